@@ -138,3 +138,26 @@ def check_choice(name: str, value: Any, allowed: tuple[Any, ...]) -> None:
     """Raise ValueError listing what is allowed when ``value`` is not one of ``allowed``."""
     if value not in allowed:
         raise ValueError(f"{name}={value!r} is not allowed; choose one of {allowed}")
+
+
+@dataclass(frozen=True)
+class CalibrationData:
+    """Fault-free data of one mower for :meth:`Detector.fit`.
+
+    ``logs``: one entry per input log, each group's full, time-ordered chunk (a log's clock
+    is its own; never concatenate times across logs). ``mass_kg``: the mower's mass if the
+    user gave it, else None (detectors that need it fit ``a*m`` jointly or use a default).
+    """
+
+    logs: list[dict[Group, Any]]
+    mass_kg: float | None = None
+
+
+# Calibration contract (every detector that can be calibrated):
+#   @classmethod
+#   def fit(cls, data: CalibrationData) -> dict[str, Any]
+# returns the detector's table for mower.toml: plain TOML values; each fitted parameter
+# ``p`` is stored with ``p_unit`` (str), and where meaningful ``p_stderr``; plus fit
+# quality (``n_samples``, ``residual_sigma``...). Raise CalibrationError naming what is
+# missing when the data have no usable segment. The constructor accepts that same table
+# as ``calibration=`` (keyword) and falls back to documented defaults when it is None.
