@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from mowerwatch.detectors.base import DetectorOutput
-from mowerwatch.signals import Group, GroupChunk, I64Array, I8Array
+from mowerwatch.signals import Group, GroupChunk, I8Array, I64Array
 from mowerwatch.truth import TruthEvent
 
 

@@ -18,12 +18,17 @@ class RawChunk:
     ``t_ns``: (n,) int64 sample time (header stamp where set and non-zero, else log time).
     ``log_ns``: (n,) int64 time the message was recorded (bag/receive time).
     ``values``: (n, len(GROUP_FIELDS[group])) float64 in SI units, NaN where unavailable.
+    ``read_upto_ns``: optional promise that every message with log time < this value has
+    now been yielded (in this or an earlier chunk). A reader that buffers per group sets it
+    on the last chunk of a flush of ALL its group buffers. The engine uses it to release
+    rows while some group is silent; without it, the engine waits for every group.
     """
 
     group: Group
     t_ns: I64Array
     log_ns: I64Array
     values: F64Array
+    read_upto_ns: int | None = None
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
