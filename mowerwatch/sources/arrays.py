@@ -54,7 +54,7 @@ class ArraySource:
         densest = max(len(c) / max(1, int(c.t_ns.max()) - int(c.t_ns.min()) + 1)
                       for c in self._data.values())
         window = max(1, int(self._chunk_rows / densest))
-        edges = list(range(t_lo, t_hi + 1, window)) + [t_hi + 1]
+        edges = [*range(t_lo, t_hi + 1, window), t_hi + 1]
         for lo, hi in itertools.pairwise(edges):
             pieces = []
             for g, c in self._data.items():

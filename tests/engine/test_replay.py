@@ -76,7 +76,8 @@ def wheel_chunk(n: int, t0: int = T0):
 
 
 def test_replay_logs_every_accepted_row_and_alarm_intervals():
-    src = ArraySource({Group.IMU: imu_chunk(2000, spikes=(500, 1500)), Group.WHEELS: wheel_chunk(200)})
+    data = {Group.IMU: imu_chunk(2000, spikes=(500, 1500)), Group.WHEELS: wheel_chunk(200)}
+    src = ArraySource(data)
     sink = MemorySink()
     res = replay(src, [SpikeDetector()], sink)
     assert sink.rows(Group.IMU) == 2000 and sink.rows(Group.WHEELS) == 200

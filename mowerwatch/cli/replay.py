@@ -1,0 +1,204 @@
+"""``mowerwatch replay``: the main job."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from mowerwatch.cli import fail, guarded
+from mowerwatch.engine.replay import ReplayResult, file_sha256, replay
+from mowerwatch.engine.setup import make_detectors, recording_properties
+from mowerwatch.errors import MowerwatchError
+from mowerwatch.sinks.base import Sink
+from mowerwatch.sinks.report import build_report, write_report
+from mowerwatch.sources.base import Source
+
+SIM_PREFIX = "sim:"
+
+
+def open_input(
+    log: str,
+    *,
+    profile: str | None,
+    salvage: bool,
+    seed: int,
+    duration_s: float,
+    realtime: bool,
+) -> tuple[Source, Path | None]:
+    """A log path, or ``sim:SCENARIO`` for a simulation fed straight to the engine."""
+    if log.startswith(SIM_PREFIX):
+        from mowerwatch.sim.source import SimSource
+
+        return SimSource(log[len(SIM_PREFIX) :], duration_s=duration_s, seed=seed,
+                         realtime=realtime), None
+    from mowerwatch.sources.rosbag_source import open_log
+
+    path = Path(log)
+    return open_log(path, profile, salvage=salvage), path
+
+
+def _format_t(t_ns: int, t0_ns: int | None) -> str:
+    return f"{(t_ns - (t0_ns or 0)) * 1e-9:8.2f} s"
+
+
+def summarize(result: ReplayResult, saved: list[str]) -> list[str]:
+    """Lines printed after a replay: where it went and what fired."""
+    lines = []
+    dur = (
+        (result.t_end_ns - result.t_start_ns) * 1e-9
+        if result.t_start_ns is not None and result.t_end_ns is not None
+        else 0.0
+    )
+    n_in = sum(c.accepted for c in result.streams.values())
+    n_rej = sum(sum(c.rejected.values()) for c in result.streams.values())
+    lines.append(
+        f"replayed {result.source_name} ({result.profile_name} profile): {dur:.1f} s, "
+        f"{n_in} samples, {n_rej} rejected, {len(result.detectors)} detectors"
+    )
+    for name, why in result.skipped.items():
+        lines.append(f"skipped detector {name}: {why}")
+    for w in result.warnings:
+        lines.append(f"warning: {w}")
+    for name, alarms in result.detector_alarms.items():
+        lines.append(f"  {name}: {len(alarms)} alarm(s)")
+    if result.alarms:
+        lines.append(f"alarms (combined): {len(result.alarms)}")
+        for a in result.alarms[:20]:
+            lines.append(
+                f"  {_format_t(a.start_ns, result.t_start_ns)} .. "
+                f"{_format_t(a.end_ns, result.t_start_ns)}  {a.fault}"
+            )
+        if len(result.alarms) > 20:
+            lines.append(f"  ... {len(result.alarms) - 20} more (see the report)")
+    else:
+        lines.append("alarms (combined): none")
+    if result.truth:
+        lines.append(f"ground truth: {len(result.truth)} event(s)")
+        for e in result.truth:
+            lines.append(
+                f"  {_format_t(e.start_ns, result.t_start_ns)} .. "
+                f"{_format_t(e.end_ns, result.t_start_ns)}  {e.kind} ({e.mode})"
+            )
+    lines.extend(saved)
+    return lines
+
+
+def _progress(source: Source) -> tuple[Any, Any]:
+    """A rich progress bar over log time, when stderr is a terminal and the span is known."""
+    span = getattr(source, "time_range_ns", None)
+    if not sys.stderr.isatty() or not span:
+        return None, None
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TimeElapsedColumn
+
+    t0, t1 = span
+    bar = Progress(
+        "[progress.description]{task.description}", BarColumn(),
+        "[progress.percentage]{task.percentage:>3.0f}%", TimeElapsedColumn(),
+        console=Console(stderr=True), transient=True,
+    )
+    task = bar.add_task("replay", total=max(1, t1 - t0))
+    return bar, lambda t: bar.update(task, completed=max(0, t - t0))
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``replay`` command."""
+
+    @app.command(
+        "replay",
+        help=(
+            "Replay a log through every detector into a Rerun recording.\n\n"
+            "LOG is a ROS1 .bag, a ROS2 bag folder (sqlite3 or mcap), an .mcap file, or "
+            "sim:SCENARIO for a simulation fed straight to the engine.\n\n"
+            "Examples:\n\n"
+            "  mowerwatch replay samples/lift_front_driving.bag --save out.rrd "
+            "--report report.json\n\n"
+            "  mowerwatch replay field.bag --config mower.toml --spawn\n\n"
+            "  mowerwatch replay sim:lift_side_driving --duration 30 --realtime --spawn"
+        ),
+    )
+    @guarded
+    def replay_cmd(
+        log: str = typer.Argument(..., help="Log file/folder, or sim:SCENARIO."),
+        save: Path | None = typer.Option(None, "--save", help="Write the recording to this .rrd."),
+        spawn: bool = typer.Option(False, "--spawn", help="Open a Rerun viewer and stream to it."),
+        connect: str | None = typer.Option(
+            None,
+            "--connect",
+            help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.",
+        ),
+        report: Path | None = typer.Option(None, "--report", help="Write report.json here."),
+        profile: str | None = typer.Option(
+            None,
+            "--profile",
+            help="Profile name (default, openmower) or a TOML file; default: detect.",
+        ),
+        config: Path | None = typer.Option(
+            None, "--config", help="Calibration file from `mowerwatch calibrate`."
+        ),
+        detector: list[str] = typer.Option(
+            [], "--detector", "-d", help="Run only this detector (repeatable)."
+        ),
+        salvage: bool = typer.Option(
+            False, "--salvage", help="Replay what is readable of a truncated or corrupt log."
+        ),
+        seed: int = typer.Option(0, "--seed", help="Seed for sim:SCENARIO."),
+        duration: float = typer.Option(60.0, "--duration", help="Seconds for sim:SCENARIO."),
+        realtime: bool = typer.Option(
+            False, "--realtime", help="Feed sim:SCENARIO at wall-clock pace (live view)."
+        ),
+    ) -> None:
+        cfg: dict[str, Any] | None = None
+        if config is not None:
+            from mowerwatch.config import load_config
+
+            cfg = load_config(config)
+        if save is not None and save.suffix != ".rrd":
+            raise fail(f"--save expects a .rrd file name, got {save}")
+        source, path = open_input(
+            log, profile=profile, salvage=salvage, seed=seed, duration_s=duration,
+            realtime=realtime,
+        )
+        detectors, skipped = make_detectors(source.available, cfg, detector or None)
+        for name, why in skipped.items():
+            typer.echo(f"skipped detector {name}: {why}", err=True)
+        sha = file_sha256(path) if path is not None else None
+        props = recording_properties(
+            input_name=path.name if path else log, sha256=sha, profile=source.profile_name,
+            detectors=detectors, skipped=skipped, config_path=config,
+        )
+        sink: Sink | None = None
+        if save is not None or spawn or connect is not None:
+            from mowerwatch.sinks.rerun_sink import RerunSink
+
+            try:
+                sink = RerunSink(
+                    recording_name=path.name if path else log, save=save, spawn=spawn,
+                    connect=connect,
+                )
+            except (OSError, ValueError, RuntimeError) as err:
+                raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
+        bar, tick = _progress(source)
+        live = realtime or spawn or connect is not None
+        kwargs: dict[str, Any] = {"batch_ns": 200_000_000} if live else {}
+        if bar is not None:
+            with bar:
+                result = replay(source, detectors, sink, properties=props, skipped=skipped,
+                                progress=tick, **kwargs)
+        else:
+            result = replay(source, detectors, sink, properties=props, skipped=skipped, **kwargs)
+        saved = []
+        if save is not None:
+            saved.append(f"recording saved to {save} (open with: rerun {save})")
+        if report is not None:
+            counts = getattr(source, "message_counts", None)
+            write_report(report, build_report(result, input_path=path, sha256=sha,
+                                              message_counts=counts, recording=save))
+            saved.append(f"report written to {report}")
+        if sink is None:
+            saved.append("no recording written (use --save FILE.rrd, --spawn or --connect URL)")
+        for line in summarize(result, saved):
+            typer.echo(line)

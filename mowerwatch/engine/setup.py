@@ -1,0 +1,75 @@
+"""Building what a replay needs: the source, the detectors (with calibration), properties."""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from mowerwatch import __version__
+from mowerwatch.detectors import REGISTRY
+from mowerwatch.detectors.base import Detector
+from mowerwatch.engine.replay import missing_inputs
+from mowerwatch.errors import ConfigError
+from mowerwatch.signals import Group
+
+
+def make_detectors(
+    available: Mapping[Group, tuple[str, ...]],
+    config: Mapping[str, Any] | None = None,
+    names: Sequence[str] | None = None,
+) -> tuple[list[Detector], dict[str, str]]:
+    """Instantiate detectors (all registered ones, or ``names``) with their calibration table
+    from ``config``; those whose inputs the source lacks are skipped with a reason."""
+    config = config or {}
+    wanted = list(names) if names else list(REGISTRY)
+    unknown = [n for n in wanted if n not in REGISTRY]
+    if unknown:
+        raise ConfigError(
+            f"unknown detector {', '.join(unknown)}; known: {', '.join(sorted(REGISTRY))}"
+        )
+    active: list[Detector] = []
+    skipped: dict[str, str] = {}
+    for name in wanted:
+        cls = REGISTRY[name]
+        missing = missing_inputs(cls, dict(available))
+        if missing:
+            skipped[name] = "missing input " + ", ".join(missing)
+            continue
+        table = config.get(name)
+        try:
+            if table is not None and "calibration" in inspect.signature(cls).parameters:
+                active.append(cls(calibration=table))  # type: ignore[call-arg]
+            else:
+                active.append(cls())
+        except (TypeError, ValueError, KeyError) as err:
+            raise ConfigError(f"bad settings for detector {name}: {err}") from err
+    return active, skipped
+
+
+def recording_properties(
+    *,
+    input_name: str,
+    sha256: str | None,
+    profile: str,
+    detectors: Sequence[Detector],
+    skipped: Mapping[str, str],
+    config_path: Path | None = None,
+) -> dict[str, str]:
+    """Flat string properties stored in the recording."""
+    props = {
+        "tool": "mowerwatch",
+        "tool_version": __version__,
+        "input_file": input_name,
+        "input_sha256": sha256 or "",
+        "profile": profile,
+        "config": str(config_path) if config_path else "",
+        "detectors": ",".join(d.name for d in detectors),
+    }
+    for det in detectors:
+        for key, value in det.settings().items():
+            props[f"detector.{det.name}.{key}"] = str(value)
+    for name, why in skipped.items():
+        props[f"detector.{name}.skipped"] = why
+    return props
