@@ -34,7 +34,7 @@ def _run(*cmd: str | Path) -> None:
 
 def ensure_env(extras: str) -> None:
     """Create the venv and install the package (editable) with ``extras`` if needed."""
-    if sys.version_info < (3, 11):
+    if sys.version_info < (3, 11):  # noqa: UP036  (run with any python3, say why it fails)
         sys.exit(f"mowerwatch needs Python >= 3.11, this is {sys.version.split()[0]}")
     if not PY.exists():
         print(f"creating virtual environment {VENV}", flush=True)

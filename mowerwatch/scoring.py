@@ -40,7 +40,7 @@ import numpy as np
 
 from mowerwatch.alarms import AlarmInterval, intervals_from_codes
 from mowerwatch.detectors.base import DetectorOutput
-from mowerwatch.signals import F64Array, Fault, I8Array, I64Array
+from mowerwatch.signals import F64Array, I8Array, I64Array
 from mowerwatch.truth import TruthEvent
 
 NS_PER_S = 1_000_000_000
@@ -501,7 +501,9 @@ def aggregate(
     motion_known = bool(scores) and all(s.fault_free_ns_by_mode for s in scores)
     detectors: dict[str, DetectorSummary] = {}
     for s in scores:
-        summary = detectors.setdefault(s.detector, DetectorSummary(s.detector, CaseStats("all"), {}))
+        summary = detectors.setdefault(
+            s.detector, DetectorSummary(s.detector, CaseStats("all"), {})
+        )
         for m in s.matches:
             summary.all.add_match(m)
             cs = summary.cases.get(m.case)
@@ -516,7 +518,8 @@ def aggregate(
         summary.all.fault_free_ns = sum(s.fault_free_ns for s in mine)
         for cs in summary.cases.values():
             if cs.fa_scope == "all":
-                cs.false_alarms, cs.fault_free_ns = summary.all.false_alarms, summary.all.fault_free_ns
+                cs.false_alarms = summary.all.false_alarms
+                cs.fault_free_ns = summary.all.fault_free_ns
             else:
                 cs.false_alarms = sum(
                     1 for s in mine for fa in s.false_alarms if fa.mode == cs.fa_scope
@@ -594,12 +597,10 @@ def evaluation_table(ev: Evaluation, title: str = "") -> Any:
     table = Table(title=title or None, show_lines=False)
     for i, h in enumerate(TABLE_HEADER):
         table.add_column(h, justify="left" if i < 2 else "right")
-    prev = ""
-    for row in table_rows(ev):
-        table.add_row(*row, end_section=False)
-        if prev and prev != row[0]:
-            pass
-        prev = row[0]
+    rows = table_rows(ev)
+    for i, row in enumerate(rows):
+        last_of_detector = i + 1 < len(rows) and rows[i + 1][0] != row[0]
+        table.add_row(*row, end_section=last_of_detector)
     return table
 
 
@@ -625,14 +626,16 @@ class RatioSeries:
 def ratio_of(out: DetectorOutput) -> F64Array:
     """Largest ``statistic / threshold`` per instant (NaN-safe; -inf where none defined).
 
-    A non-positive threshold gives +inf where the statistic exceeds it, else -inf.
+    A non-positive threshold gives +inf where the statistic exceeds it, else -inf. A detector
+    without any statistic/threshold pair gets +inf everywhere (scaling cannot silence it).
     """
     n = len(out)
+    keys = [k for k in out.statistics if k in out.thresholds]
+    if not keys:
+        return np.full(n, np.inf)
     best = np.full(n, -np.inf)
-    for key, stat in out.statistics.items():
-        thr = out.thresholds.get(key)
-        if thr is None:
-            continue
+    for key in keys:
+        stat, thr = out.statistics[key], out.thresholds[key]
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.where(thr > 0, stat / thr, np.where(stat > thr, np.inf, -np.inf))
         r = np.where(np.isnan(r), -np.inf, r)
@@ -729,8 +732,3 @@ def tune_threshold_scale(
         idx = len(ok) - 1
     scale, fa = tried[idx]
     return ScaleChoice(scale, fa, ff_h, target_per_h, tuple(tried))
-
-
-def is_specific_fault(label: str) -> bool:
-    """A label naming a force (not ``external_force`` or ``none``)."""
-    return label not in ("none", Fault.EXTERNAL_FORCE.value)
