@@ -9,7 +9,8 @@ Rules (documented in the README, tested in tests/engine/):
   intervals) is counted as a ``gap``; the row is kept. Every rejection and gap is counted,
   shown in the recording (``/streams/<group>/issues``) and reported.
 * **Merge.** Groups are merged on a watermark: all rows with ``t <= W`` are released,
-  ``W = max(min_g last_g, read_upto - max_lag_ns)`` over groups seen so far, where
+  ``W = max(min_g last_g, read_upto - max_lag_ns)``, the minimum taken once every group the
+  source declares has been seen, where
   ``read_upto`` is the log time up to which the source has delivered everything. A silent
   group (e.g. a command topic that only publishes while driving) thus holds the others back
   by at most ``max_lag_ns``; sample stamps are assumed to lag their log time by less than
@@ -343,6 +344,7 @@ def replay(
             )
 
     read_upto: int | None = None
+    declared = set(source.available)
     for chunk in source.chunks():
         if chunk.read_upto_ns is not None:
             read_upto = chunk.read_upto_ns
@@ -351,12 +353,9 @@ def replay(
         if sink is not None:
             for kind, t_bad in issues.items():
                 sink.log_issues(StreamIssues(chunk.group, kind, t_bad))
-        lasts = [s.last_t for s in states.values() if s.last_t is not None]
-        if not lasts:
+        watermark = _watermark(states, declared, read_upto, max_lag_ns)
+        if watermark is None:
             continue
-        watermark = min(lasts)
-        if read_upto is not None:
-            watermark = max(watermark, read_upto - max_lag_ns)
         buffered = sum(s.buffered for s in states.values())
         firsts = [s.first_t for s in states.values() if s.first_t is not None]
         ref = released if released is not None else min(firsts)
@@ -401,6 +400,23 @@ def replay(
         truth=truth,
         n_batches=n_batches,
     )
+
+
+def _watermark(
+    states: dict[Group, _GroupState], declared: set[Group], read_upto: int | None, max_lag_ns: int
+) -> int | None:
+    """Time up to which every group is complete (see the module docstring), or None.
+
+    The per-group minimum only counts once every group the source declares has been seen:
+    an unseen group could still deliver earlier rows.
+    """
+    candidates = []
+    seen = {g for g, s in states.items() if s.last_t is not None}
+    if seen and declared <= seen:
+        candidates.append(min(s.last_t for s in states.values() if s.last_t is not None))
+    if read_upto is not None:
+        candidates.append(read_upto - max_lag_ns)
+    return max(candidates) if candidates else None
 
 
 def file_sha256(path: Path) -> str:
