@@ -1,0 +1,755 @@
+"""The Rerun recording: every input signal, residual, statistic, threshold and alarm of a
+replay on one timeline, plus the default blueprint that lays them out.
+
+This is the only module of the package that imports ``rerun`` (pinned to the 0.41 series,
+whose API moves every minor release: a move costs this one file).
+
+Timeline: one timestamp timeline, :data:`TIMELINE` (``log_time``), in the log's own clock
+(integer ns, normally since the Unix epoch). Rerun's automatic wall-clock ``log_time`` is
+switched off, so the name only ever carries the log's clock.
+
+Entity tree (see ``docs/recording.md``)::
+
+    /signals/imu/accel            Scalars x,y,z   specific force, m/s^2
+    /signals/imu/gyro             Scalars x,y,z   angular rate, rad/s
+    /signals/imu/quat             Scalars w,x,y,z orientation quaternion
+    /signals/wheels/speed         Scalars left,right  wheel angular speed, rad/s
+    /signals/wheels/current       Scalars left,right  motor current, A
+    /signals/cmd/linear           Scalar  commanded linear speed, m/s
+    /signals/cmd/angular          Scalar  commanded turn rate, rad/s
+    /detectors/<d>/residual/<r>   Scalar  residual r, unit named by its suffix
+    /detectors/<d>/statistic/<s>  Scalar  test statistic s
+    /detectors/<d>/threshold/<s>  Scalar  threshold of s (alarm when statistic > threshold)
+    /detectors/<d>/alarm          StateChange  fault label of detector d, on transitions
+    /alarms                       StateChange  combined decision, on transitions
+    /truth                        StateChange  ground-truth fault label, on transitions
+    /truth/events                 TextLog  one line per ground-truth event
+    /events                       TextLog  alarm on/off, skipped detectors, damage (with level)
+    /streams/<group>/issues       TextLog  one line per out_of_order/duplicate/late/gap sample
+
+Logging is columnar only (``send_columns``): rows are buffered and sent in batches of about
+``flush_rows`` rows, never one ``log`` call per sample.
+"""
+
+from __future__ import annotations
+
+import sys
+import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from mowerwatch.detectors.base import DetectorOutput
+from mowerwatch.errors import MowerwatchError
+from mowerwatch.signals import (
+    FAULT_CODES,
+    GROUP_FIELDS,
+    F64Array,
+    Fault,
+    Group,
+    GroupChunk,
+    I8Array,
+    I64Array,
+)
+from mowerwatch.sinks.base import DetectorInfo, StreamIssues
+from mowerwatch.truth import TruthEvent
+
+TIMELINE = "log_time"
+"""Name of the one timeline (timestamps in the log's own clock)."""
+
+APPLICATION_ID = "mowerwatch"
+DEFAULT_FLUSH_ROWS = 20_000
+"""Buffered rows (over all entities) at which the sink sends what it holds."""
+
+DEFAULT_SPAWN_PORT = 9876
+GENERAL_PROPERTY = "general"
+"""Recording property that holds the keys without a dot (see :func:`property_groups`)."""
+
+SIGNALS_ROOT = "/signals"
+DETECTORS_ROOT = "/detectors"
+ALARMS_PATH = "/alarms"
+TRUTH_PATH = "/truth"
+TRUTH_LOG_PATH = "/truth/events"
+EVENTS_PATH = "/events"
+STREAMS_ROOT = "/streams"
+
+NO_FAULT = FAULT_CODES[0]
+"""State label while no alarm holds (``none``)."""
+
+Rgb = tuple[int, int, int]
+
+_RED: Rgb = (228, 26, 28)
+_GREEN: Rgb = (77, 175, 74)
+_BLUE: Rgb = (55, 126, 184)
+_PURPLE: Rgb = (152, 78, 163)
+_ORANGE: Rgb = (255, 127, 0)
+_GREY: Rgb = (150, 150, 150)
+_LEFT: Rgb = (31, 120, 180)
+_RIGHT: Rgb = (255, 127, 0)
+
+_FAULT_COLORS: dict[str, Rgb] = {
+    NO_FAULT: (120, 170, 120),
+    Fault.LIFT_FRONT.value: (215, 48, 39),
+    Fault.LIFT_BACK.value: (244, 109, 67),
+    Fault.LIFT_WHOLE.value: (165, 0, 38),
+    Fault.LIFT_SIDE.value: (253, 174, 97),
+    Fault.COLLISION.value: (116, 55, 148),
+    Fault.WHEEL_SLIP.value: (69, 117, 180),
+    Fault.EXTERNAL_FORCE.value: (230, 85, 13),
+}
+_FAULT_TEXT: dict[str, str] = {NO_FAULT: "no alarm"}
+_TRUTH_TEXT: dict[str, str] = {NO_FAULT: "no external force"}
+
+
+@dataclass(frozen=True)
+class SignalEntity:
+    """One input entity: several fields of one group shown as one multi-series plot."""
+
+    group: Group
+    path: str
+    fields: tuple[str, ...]
+    series: tuple[str, ...]
+    colors: tuple[Rgb, ...]
+    title: str
+
+
+SIGNAL_ENTITIES: tuple[SignalEntity, ...] = (
+    SignalEntity(
+        Group.IMU, f"{SIGNALS_ROOT}/imu/accel",
+        ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2"),
+        ("x m/s²", "y m/s²", "z m/s²"), (_RED, _GREEN, _BLUE), "IMU specific force",
+    ),
+    SignalEntity(
+        Group.IMU, f"{SIGNALS_ROOT}/imu/gyro",
+        ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s"),
+        ("x rad/s", "y rad/s", "z rad/s"), (_RED, _GREEN, _BLUE), "IMU angular rate",
+    ),
+    SignalEntity(
+        Group.IMU, f"{SIGNALS_ROOT}/imu/quat",
+        ("quat_w", "quat_x", "quat_y", "quat_z"),
+        ("w", "x", "y", "z"), (_GREY, _RED, _GREEN, _BLUE), "IMU orientation quaternion",
+    ),
+    SignalEntity(
+        Group.WHEELS, f"{SIGNALS_ROOT}/wheels/speed",
+        ("speed_left_rad_s", "speed_right_rad_s"),
+        ("left rad/s", "right rad/s"), (_LEFT, _RIGHT), "Wheel angular speed",
+    ),
+    SignalEntity(
+        Group.WHEELS, f"{SIGNALS_ROOT}/wheels/current",
+        ("current_left_a", "current_right_a"),
+        ("left A", "right A"), (_LEFT, _RIGHT), "Motor current",
+    ),
+    SignalEntity(
+        Group.CMD, f"{SIGNALS_ROOT}/cmd/linear", ("linear_m_s",),
+        ("linear m/s",), (_PURPLE,), "Commanded linear speed",
+    ),
+    SignalEntity(
+        Group.CMD, f"{SIGNALS_ROOT}/cmd/angular", ("angular_rad_s",),
+        ("angular rad/s",), (_ORANGE,), "Commanded turn rate",
+    ),
+)
+"""Every input entity, in display order. Every field of :data:`GROUP_FIELDS` is in one."""
+
+
+def detector_path(name: str) -> str:
+    """Root entity of one detector."""
+    return f"{DETECTORS_ROOT}/{name}"
+
+
+def residual_path(name: str, residual: str) -> str:
+    """Entity of one residual of a detector."""
+    return f"{detector_path(name)}/residual/{residual}"
+
+
+def statistic_path(name: str, statistic: str) -> str:
+    """Entity of one test statistic of a detector."""
+    return f"{detector_path(name)}/statistic/{statistic}"
+
+
+def threshold_path(name: str, statistic: str) -> str:
+    """Entity of the threshold that a statistic is tested against."""
+    return f"{detector_path(name)}/threshold/{statistic}"
+
+
+def alarm_path(name: str) -> str:
+    """State lane of one detector's fault label."""
+    return f"{detector_path(name)}/alarm"
+
+
+def issues_path(group: Group | str) -> str:
+    """Text log of a group's rejected or flagged samples."""
+    return f"{STREAMS_ROOT}/{Group(group).value}/issues"
+
+
+def available_entities(
+    groups: Mapping[Group, Sequence[str]],
+) -> list[tuple[SignalEntity, tuple[str, ...]]]:
+    """The input entities that have at least one available field, with those fields.
+
+    ``groups``: group -> its available fields (as handed to :meth:`RerunSink.begin`).
+    """
+    out: list[tuple[SignalEntity, tuple[str, ...]]] = []
+    avail = {Group(g): set(f) for g, f in groups.items()}
+    for ent in SIGNAL_ENTITIES:
+        present = tuple(f for f in ent.fields if f in avail.get(ent.group, set()))
+        if present:
+            out.append((ent, present))
+    return out
+
+
+def property_groups(properties: Mapping[str, str]) -> dict[str, dict[str, str]]:
+    """Split flat recording properties into Rerun properties.
+
+    A key ``a.b.c`` goes to property ``a.b`` as field ``c`` (so every detector's settings,
+    e.g. ``detector.standstill.k_sigma``, form one property); a key without a dot goes to
+    property :data:`GENERAL_PROPERTY`.
+    """
+    out: dict[str, dict[str, str]] = {}
+    for key, value in properties.items():
+        prop, _, name = key.rpartition(".")
+        out.setdefault(prop or GENERAL_PROPERTY, {})[name] = str(value)
+    return out
+
+
+# --------------------------------------------------------------------------- blueprint
+
+
+def _time_axis() -> rrb.TimeAxis:
+    return rrb.TimeAxis(link="LinkToGlobal")
+
+
+def input_views(groups: Mapping[Group, Sequence[str]]) -> list[tuple[str, list[str]]]:
+    """(view title, entity paths) of the input plots for the available entities: one plot
+    per entity, except that the two drive commands share one plot."""
+    views: list[tuple[str, list[str]]] = []
+    cmd: list[str] = []
+    for ent, _ in available_entities(groups):
+        if ent.group is Group.CMD:
+            cmd.append(ent.path)
+        else:
+            views.append((ent.title, [ent.path]))
+    if cmd:
+        views.append(("Drive command", cmd))
+    return views
+
+
+MAX_STACKED_DETECTORS = 3
+"""Up to this many detectors get one row each; more go into one row of tabs."""
+
+
+def build_blueprint(
+    groups: Mapping[Group, Sequence[str]], detectors: Sequence[DetectorInfo]
+) -> rrb.Blueprint:
+    """The default layout, from the same entity paths the sink logs to.
+
+    Top row: the combined alarms over the ground truth, each detector's alarm lane below,
+    and the text logs (events, stream issues) on the right. Then per detector its statistics
+    against their thresholds next to its residuals (one row each, or one tab each when
+    there are more than :data:`MAX_STACKED_DETECTORS`). Bottom: the available inputs.
+    """
+    n_det = len(detectors)
+    lanes: list[rrb.View] = [
+        rrb.StateTimelineView(
+            name="Alarms and ground truth", origin="/", contents=[ALARMS_PATH, TRUTH_PATH],
+            time_view=_time_axis(),
+        )
+    ]
+    lane_shares = [3.0]
+    if detectors:
+        lanes.append(
+            rrb.StateTimelineView(
+                name="Detector alarms", origin=DETECTORS_ROOT,
+                contents=[alarm_path(d.name) for d in detectors], time_view=_time_axis(),
+            )
+        )
+        lane_shares.append(1.0 + 1.2 * n_det)
+    top = rrb.Horizontal(
+        rrb.Vertical(*lanes, row_shares=lane_shares),
+        rrb.Tabs(
+            rrb.TextLogView(name="Events", origin="/", contents=[EVENTS_PATH, TRUTH_LOG_PATH]),
+            rrb.TextLogView(name="Stream issues", origin=STREAMS_ROOT),
+        ),
+        column_shares=[3, 2],
+        name="Decisions",
+    )
+    per_detector = [
+        rrb.Horizontal(
+            rrb.TimeSeriesView(
+                name=f"{d.title}: statistic vs threshold",
+                origin=detector_path(d.name),
+                contents=["$origin/statistic/**", "$origin/threshold/**"],
+                axis_x=_time_axis(),
+            ),
+            rrb.TimeSeriesView(
+                name=f"{d.title}: residuals",
+                origin=detector_path(d.name),
+                contents=["$origin/residual/**"],
+                axis_x=_time_axis(),
+            ),
+            name=d.name,
+        )
+        for d in detectors
+    ]
+    rows: list[rrb.Container] = [top]
+    shares = [min(5.0, 2.5 + 0.4 * n_det)]
+    if n_det > MAX_STACKED_DETECTORS:
+        rows.append(rrb.Tabs(*per_detector, name="Detectors"))
+        shares.append(3.0)
+    else:
+        rows.extend(per_detector)
+        shares.extend([2.0] * n_det)
+    inputs: list[rrb.View] = [
+        rrb.TimeSeriesView(name=title, origin="/", contents=paths, axis_x=_time_axis())
+        for title, paths in input_views(groups)
+    ]
+    if inputs:
+        rows.append(rrb.Grid(*inputs, grid_columns=min(3, len(inputs)), name="Inputs"))
+        shares.append(3.0)
+    return rrb.Blueprint(
+        rrb.Vertical(*rows, row_shares=shares),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        auto_layout=False,
+        auto_views=False,
+    )
+
+
+def save_blueprint(
+    path: Path,
+    groups: Mapping[Group, Sequence[str]],
+    detectors: Sequence[DetectorInfo],
+    *,
+    application_id: str = APPLICATION_ID,
+) -> None:
+    """Write :func:`build_blueprint` as a ``.rbl`` file (open it in the viewer next to an
+    ``.rrd`` of the same application id)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    build_blueprint(groups, detectors).save(application_id, str(path))
+
+
+# --------------------------------------------------------------------------- buffers
+
+
+def _time_column(t_ns: I64Array) -> rr.TimeColumn:
+    """Timestamp column; ``datetime64[ns]`` so Rerun takes the values as ns, not seconds."""
+    t = np.ascontiguousarray(t_ns, dtype=np.int64).view("datetime64[ns]")
+    return rr.TimeColumn(TIMELINE, timestamp=t)
+
+
+@dataclass
+class _StateLane:
+    """Transitions of one discrete state (fault codes or labels), collected for sending."""
+
+    path: str
+    last: str | None = None
+    t_ns: list[I64Array] = field(default_factory=list)
+    states: list[str] = field(default_factory=list)
+
+    first_ns: int | None = None
+    """Time of the earliest transition held or sent."""
+    first_state: str | None = None
+
+    def feed(self, t_ns: I64Array, labels: Sequence[str] | np.ndarray) -> int:
+        """Keep the rows where the state changes (and the very first row); return how many."""
+        lab = np.asarray(labels, dtype=object)
+        if lab.shape[0] == 0:
+            return 0
+        prev = np.empty_like(lab)
+        prev[0] = self.last
+        prev[1:] = lab[:-1]
+        idx = np.flatnonzero(lab != prev)
+        self.last = str(lab[-1])
+        if idx.shape[0]:
+            self.add(np.asarray(t_ns, dtype=np.int64)[idx], [str(v) for v in lab[idx]])
+        return int(idx.shape[0])
+
+    def add(self, t_ns: I64Array, states: list[str]) -> None:
+        """Hold transitions as they are."""
+        if not states:
+            return
+        self.t_ns.append(t_ns)
+        self.states.extend(states)
+        k = int(np.argmin(t_ns))
+        if self.first_ns is None or int(t_ns[k]) < self.first_ns:
+            self.first_ns, self.first_state = int(t_ns[k]), states[k]
+
+    def start_at(self, t_ns: int) -> None:
+        """Show ``none`` from ``t_ns`` when the lane's first state is an alarm that begins
+        later (e.g. the combined decision or the truth, known only from their changes)."""
+        if self.first_ns is not None and t_ns < self.first_ns and self.first_state != NO_FAULT:
+            self.add(np.asarray([t_ns], dtype=np.int64), [NO_FAULT])
+
+    def take(self) -> tuple[I64Array, list[str]]:
+        t = np.concatenate(self.t_ns) if self.t_ns else np.empty(0, dtype=np.int64)
+        states = self.states
+        self.t_ns, self.states = [], []
+        return t, states
+
+
+@dataclass
+class _TextBuffer:
+    """Text-log rows of one entity."""
+
+    t_ns: list[int] = field(default_factory=list)
+    texts: list[str] = field(default_factory=list)
+    levels: list[str] = field(default_factory=list)
+
+    def add(self, t_ns: Iterable[int], texts: Iterable[str], levels: Iterable[str]) -> None:
+        self.t_ns.extend(int(t) for t in t_ns)
+        self.texts.extend(texts)
+        self.levels.extend(levels)
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+_FAULT_LABELS = np.asarray(FAULT_CODES, dtype=object)
+_ISSUE_TEXT = {
+    "out_of_order": "out-of-order sample rejected",
+    "duplicate": "duplicate sample rejected",
+    "late": "late sample rejected (older than the merge watermark)",
+    "gap": "gap before this sample",
+}
+
+
+def _labels(codes: I8Array) -> np.ndarray:
+    return _FAULT_LABELS[np.asarray(codes, dtype=np.intp)]
+
+
+def truth_transitions(events: Sequence[TruthEvent]) -> tuple[list[int], list[str]]:
+    """Ground truth as a level: at each start/end instant, the active kinds joined by ``+``
+    (or ``none``); consecutive equal states are merged. Events are end-exclusive."""
+    edges = sorted({e.start_ns for e in events} | {e.end_ns for e in events})
+    t_out: list[int] = []
+    s_out: list[str] = []
+    for t in edges:
+        active = sorted({e.kind for e in events if e.start_ns <= t < e.end_ns})
+        state = "+".join(active) if active else NO_FAULT
+        if not s_out or s_out[-1] != state:
+            t_out.append(t)
+            s_out.append(state)
+    return t_out, s_out
+
+
+# --------------------------------------------------------------------------- the sink
+
+
+def _viewer_executable() -> str | None:
+    """The ``rerun`` viewer installed next to the running Python (a venv that is not
+    activated has it off ``PATH``), else None to let Rerun search ``PATH``."""
+    local = Path(sys.executable).with_name("rerun")
+    return str(local) if local.exists() else None
+
+
+class RerunSink:
+    """Writes a replay into a Rerun recording (``.rrd`` file, spawned viewer, or both).
+
+    ``save``: path of the ``.rrd`` to write. ``spawn``: start a viewer (port
+    :data:`DEFAULT_SPAWN_PORT`) and stream to it. ``connect``: stream to a running viewer at
+    a gRPC URL such as ``rerun+http://127.0.0.1:9876/proxy``. Any combination works (one
+    recording tee'd to every sink); at least one is required. ``flush_rows``: buffered rows
+    at which data is sent.
+    """
+
+    def __init__(
+        self,
+        *,
+        application_id: str = APPLICATION_ID,
+        recording_name: str,
+        save: Path | None = None,
+        spawn: bool = False,
+        connect: str | None = None,
+        flush_rows: int = DEFAULT_FLUSH_ROWS,
+        spawn_port: int = DEFAULT_SPAWN_PORT,
+    ) -> None:
+        if save is None and not spawn and connect is None:
+            raise ValueError("RerunSink needs at least one of save=, spawn=True, connect=")
+        if flush_rows < 1:
+            raise ValueError(f"flush_rows must be >= 1, got {flush_rows}")
+        self.application_id = application_id
+        self.recording_name = recording_name
+        self.save_path = save
+        self.flush_rows = flush_rows
+        self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+        self._rec.set_log_time_enabled(False)
+        self._rec.set_log_tick_enabled(False)
+        sinks: list[rr.FileSink | rr.GrpcSink] = []
+        if save is not None:
+            save.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(save)))
+        urls: list[str] = []
+        if spawn:
+            try:
+                rr.spawn(
+                    port=spawn_port, connect=False, executable_path=_viewer_executable(),
+                    recording=self._rec,
+                )
+            except Exception as err:  # rerun raises plain exceptions
+                raise MowerwatchError(f"cannot start the Rerun viewer: {err}") from err
+            urls.append(f"rerun+http://127.0.0.1:{spawn_port}/proxy")
+        if connect is not None and connect not in urls:
+            urls.append(connect)
+        for url in urls:
+            try:
+                sinks.append(rr.GrpcSink(url))
+            except (RuntimeError, ValueError) as err:
+                raise MowerwatchError(f"bad Rerun viewer URL {url!r}: {err}") from err
+        self._streaming = bool(urls)
+        self._rec.set_sinks(*sinks)
+        self._begun = False
+        self._closed = False
+        self._entities: dict[Group, list[tuple[SignalEntity, list[int]]]] = {}
+        self._inputs: dict[Group, list[GroupChunk]] = {g: [] for g in GROUP_FIELDS}
+        self._outputs: dict[str, list[DetectorOutput]] = {}
+        self._lanes: dict[str, _StateLane] = {}
+        self._texts: dict[str, _TextBuffer] = {}
+        self._buffered_rows = 0
+        self._first_t_ns: int | None = None
+        self.rows_sent: dict[str, int] = {}
+        """Rows sent per entity path so far (for tests and the report)."""
+
+    # -- Sink protocol -------------------------------------------------------------
+
+    def begin(
+        self,
+        properties: dict[str, str],
+        groups: dict[Group, tuple[str, ...]],
+        detectors: list[DetectorInfo],
+    ) -> None:
+        """Send the recording name and properties, static styling and the blueprint."""
+        if self._begun:
+            raise RuntimeError("RerunSink.begin() called twice")
+        self._begun = True
+        rec = self._rec
+        rec.send_recording_name(self.recording_name)
+        for prop, values in property_groups(properties).items():
+            bundle = rr.AnyValues()
+            for key, value in values.items():
+                # a one-element list: pyarrow cannot type a bare empty string
+                bundle = bundle.with_component_from_data(key, [value], drop_untyped_nones=False)
+            rec.send_property(prop, bundle)
+        for ent, present in available_entities(groups):
+            idx = [GROUP_FIELDS[ent.group].index(f) for f in present]
+            self._entities.setdefault(ent.group, []).append((ent, idx))
+            keep = [ent.fields.index(f) for f in present]
+            rec.log(
+                ent.path,
+                rr.SeriesLines(
+                    names=[ent.series[i] for i in keep], colors=[ent.colors[i] for i in keep]
+                ),
+                static=True,
+            )
+        fault_config = rr.StateConfiguration(
+            values=list(FAULT_CODES),
+            labels=[_FAULT_TEXT.get(c, c) for c in FAULT_CODES],
+            colors=[_FAULT_COLORS[c] for c in FAULT_CODES],
+        )
+        rec.log(ALARMS_PATH, fault_config, static=True)
+        rec.log(
+            TRUTH_PATH,
+            rr.StateConfiguration(
+                values=list(FAULT_CODES),
+                labels=[_TRUTH_TEXT.get(c, c) for c in FAULT_CODES],
+                colors=[_FAULT_COLORS[c] for c in FAULT_CODES],
+            ),
+            static=True,
+        )
+        for path in (ALARMS_PATH, TRUTH_PATH):
+            self._lanes[path] = _StateLane(path)
+        for d in detectors:
+            self._outputs[d.name] = []
+            self._lanes[alarm_path(d.name)] = _StateLane(alarm_path(d.name))
+            rec.log(alarm_path(d.name), fault_config, static=True)
+            for i, r in enumerate(d.residuals):
+                color = (_BLUE, _GREEN, _PURPLE, _ORANGE)[i % 4]
+                rec.log(residual_path(d.name, r), rr.SeriesLines(names=[r], colors=[color]),
+                        static=True)
+            for s in d.statistics:
+                rec.log(statistic_path(d.name, s), rr.SeriesLines(names=[s], colors=[_BLUE]),
+                        static=True)
+                rec.log(
+                    threshold_path(d.name, s),
+                    rr.SeriesLines(names=[f"threshold of {s}"], colors=[_RED],
+                                   interpolation_mode="StepAfter"),
+                    static=True,
+                )
+        rec.send_blueprint(build_blueprint(groups, detectors), make_active=True, make_default=True)
+
+    def log_inputs(self, chunk: GroupChunk) -> None:
+        """Buffer accepted input rows of one group (only available fields are sent)."""
+        self._require_begun()
+        n = len(chunk)
+        if n == 0:
+            return
+        t_first = int(chunk.t_ns[0])
+        if self._first_t_ns is None:
+            self._rec.send_recording_start_time_nanos(t_first)
+        self._first_t_ns = t_first if self._first_t_ns is None else min(self._first_t_ns, t_first)
+        self._inputs[chunk.group].append(chunk)
+        self._add_rows(n)
+
+    def log_detector(self, name: str, out: DetectorOutput) -> None:
+        """Buffer one detector's output; the alarm lane keeps only its transitions."""
+        self._require_begun()
+        if len(out) == 0:
+            return
+        self._outputs.setdefault(name, []).append(out)
+        lane = self._lanes.setdefault(alarm_path(name), _StateLane(alarm_path(name)))
+        lane.feed(out.t_ns, _labels(out.fault_code))
+        self._add_rows(len(out))
+
+    def log_combined(self, t_ns: I64Array, fault_code: I8Array) -> None:
+        """The combined decision as a state lane (transitions only)."""
+        self._require_begun()
+        self._add_rows(self._lanes[ALARMS_PATH].feed(t_ns, _labels(fault_code)))
+
+    def log_issues(self, issues: StreamIssues) -> None:
+        """One text-log line per rejected or flagged sample of a group."""
+        self._require_begun()
+        n = int(issues.t_ns.shape[0])
+        if n == 0:
+            return
+        text = f"{Group(issues.group).value}: {_ISSUE_TEXT.get(issues.kind, issues.kind)}"
+        self._text(issues_path(issues.group)).add(
+            issues.t_ns.tolist(), [text] * n, ["WARN"] * n
+        )
+        self._add_rows(n)
+
+    def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
+        """Human-readable events on ``/events`` (level ``INFO``, ``WARN`` or ``ERROR``).
+
+        An event stamped before the first input sample (e.g. ``0`` for "detector skipped")
+        is shown at that first sample.
+        """
+        self._require_begun()
+        if not (len(t_ns) == len(texts) == len(levels)):
+            raise ValueError("log_events: t_ns, texts and levels must have the same length")
+        self._text(EVENTS_PATH).add(t_ns, texts, levels)
+        self._add_rows(len(t_ns))
+
+    def log_truth(self, events: list[TruthEvent]) -> None:
+        """Ground truth: a state lane on ``/truth`` and one text line per event."""
+        self._require_begun()
+        if not events:
+            return
+        t, states = truth_transitions(events)
+        lane = self._lanes[TRUTH_PATH]
+        lane.add(np.asarray(t, dtype=np.int64), states)
+        lane.last = states[-1]
+        lines = [
+            f"truth: {e.kind} ({e.mode}{', ' + e.side if e.side else ''}"
+            f"{f', size {e.size:g} {e.size_unit}' if e.size_unit else ''})"
+            f" for {(e.end_ns - e.start_ns) / 1e9:.3f} s"
+            for e in events
+        ]
+        self._text(TRUTH_LOG_PATH).add([e.start_ns for e in events], lines, ["INFO"] * len(events))
+        self._add_rows(len(t) + len(events))
+
+    def close(self) -> None:
+        """Send everything buffered, then finish the file and close viewer connections.
+
+        Raises MowerwatchError (after the file is finished) when a viewer could not be
+        reached.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        if self._first_t_ns is not None:  # state lanes start with the log
+            for lane in self._lanes.values():
+                lane.start_at(self._first_t_ns)
+        self.flush()
+        failure: RuntimeError | None = None
+        try:
+            self._rec.flush(timeout_sec=60.0 if self._streaming else 1e38)
+        except RuntimeError as err:  # a viewer that never answered
+            failure = err
+        finally:
+            self._rec.disconnect()  # finishes the .rrd (footer) either way
+        if failure is not None:
+            saved = f"; {self.save_path} is complete" if self.save_path is not None else ""
+            raise MowerwatchError(f"could not stream to the Rerun viewer: {failure}{saved}")
+
+    # -- extras --------------------------------------------------------------------
+
+    def __enter__(self) -> RerunSink:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def flush(self) -> None:
+        """Send every buffered row now (one ``send_columns`` call per entity)."""
+        for group, chunks in self._inputs.items():
+            if chunks:
+                self._send_inputs(group, chunks)
+                self._inputs[group] = []
+        for name, outs in self._outputs.items():
+            if outs:
+                self._send_detector(name, DetectorOutput.concat(outs))
+                self._outputs[name] = []
+        for lane in self._lanes.values():
+            t, states = lane.take()
+            if states:
+                order = np.argsort(t, kind="stable")
+                self._send(lane.path, t[order], rr.StateChange.columns(
+                    state=[states[i] for i in order]))
+        for path, buf in self._texts.items():
+            if len(buf):
+                t = np.asarray(buf.t_ns, dtype=np.int64)
+                if path == EVENTS_PATH and self._first_t_ns is not None:
+                    # events stamped before the log (e.g. t=0 for "detector skipped") are
+                    # shown at its first sample, not decades earlier on the time axis
+                    t = np.maximum(t, self._first_t_ns)
+                order = np.argsort(t, kind="stable")
+                self._send(path, t[order], rr.TextLog.columns(
+                    text=[buf.texts[i] for i in order], level=[buf.levels[i] for i in order]))
+                self._texts[path] = _TextBuffer()
+        self._buffered_rows = 0
+
+    # -- internals -----------------------------------------------------------------
+
+    def _require_begun(self) -> None:
+        if not self._begun:
+            raise RuntimeError("RerunSink.begin() must be called before logging")
+        if self._closed:
+            raise RuntimeError("RerunSink is closed")
+
+    def _add_rows(self, n: int) -> None:
+        self._buffered_rows += n
+        if self._buffered_rows >= self.flush_rows:
+            self.flush()
+
+    def _text(self, path: str) -> _TextBuffer:
+        return self._texts.setdefault(path, _TextBuffer())
+
+    def _send(self, path: str, t_ns: I64Array, columns: Iterable[rr.ComponentColumn]) -> None:
+        self._rec.send_columns(path, indexes=[_time_column(t_ns)], columns=columns)
+        self.rows_sent[path] = self.rows_sent.get(path, 0) + int(t_ns.shape[0])
+
+    def _send_scalars(self, path: str, t_ns: I64Array, values: F64Array) -> None:
+        self._send(path, t_ns, rr.Scalars.columns(scalars=np.ascontiguousarray(values)))
+
+    def _send_inputs(self, group: Group, chunks: list[GroupChunk]) -> None:
+        t = np.concatenate([c.t_ns for c in chunks])
+        values = np.concatenate([c.values for c in chunks])
+        for ent, idx in self._entities.get(group, []):
+            self._send_scalars(ent.path, t, values[:, idx])
+
+    def _send_detector(self, name: str, out: DetectorOutput) -> None:
+        t = out.t_ns
+        for r, v in out.residuals.items():
+            self._send_scalars(residual_path(name, r), t, v)
+        for s, v in out.statistics.items():
+            self._send_scalars(statistic_path(name, s), t, v)
+        for s, v in out.thresholds.items():
+            self._send_scalars(threshold_path(name, s), t, v)
