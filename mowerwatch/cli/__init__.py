@@ -85,8 +85,8 @@ def _register_all() -> None:
 def main() -> None:
     """Console-script entry point."""
     _register_all()
-    app(prog_name="mowerwatch")
+    app(prog_name="mowerwatch")  # typer exits the process itself
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    main()

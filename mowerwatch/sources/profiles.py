@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -185,7 +185,7 @@ class ResolvedTopic:
 
 
 @dataclass
-class Mapping_:
+class ProfileMatch:
     """The result of matching a profile to a log's topics."""
 
     profile: Profile
@@ -197,14 +197,18 @@ def _validate(profile: Profile) -> None:
     if not profile.topics:
         raise ProfileError(f"profile {profile.name!r} maps no topics")
     if profile.wheel_radius_m <= 0 or profile.track_width_m <= 0:
-        raise ProfileError(f"profile {profile.name!r}: wheel_radius_m and track_width_m must be > 0")
+        raise ProfileError(
+            f"profile {profile.name!r}: wheel_radius_m and track_width_m must be > 0"
+        )
     seen: dict[str, str] = {}
     for tm in profile.topics:
         allowed = set(GROUP_FIELDS[tm.group])
         if tm.group is Group.WHEELS:
             allowed |= set(BODY_FIELDS)
         if not tm.topics:
-            raise ProfileError(f"profile {profile.name!r}: an entry of group {tm.group} has no topic")
+            raise ProfileError(
+                f"profile {profile.name!r}: an entry of group {tm.group} has no topic"
+            )
         names = [fm.signal for fm in tm.fields]
         if not names:
             raise ProfileError(f"profile {profile.name!r}: topic {tm.topics[0]} maps no fields")
@@ -217,7 +221,9 @@ def _validate(profile: Profile) -> None:
             if not _PATH_RE.match(fm.path):
                 raise ProfileError(f"profile {profile.name!r}: bad field path {fm.path!r}")
             if not math.isfinite(fm.scale) or not math.isfinite(fm.offset):
-                raise ProfileError(f"profile {profile.name!r}: scale/offset of {fm.signal} not finite")
+                raise ProfileError(
+                    f"profile {profile.name!r}: scale/offset of {fm.signal} not finite"
+                )
         if any(b in names for b in BODY_FIELDS) and not all(b in names for b in BODY_FIELDS):
             raise ProfileError(
                 f"profile {profile.name!r}: {BODY_LINEAR} and {BODY_ANGULAR} go together"
@@ -356,7 +362,10 @@ def openmower_profile(
     )
 
 
-BUILTINS: dict[str, Any] = {"default": default_profile, "openmower": openmower_profile}
+BUILTINS: dict[str, Callable[[], Profile]] = {
+    "default": default_profile,
+    "openmower": openmower_profile,
+}
 """Built-in profile factories by name (``auto`` is resolved against a log, see
 :func:`auto_profile`)."""
 AUTO = "auto"
@@ -456,8 +465,7 @@ def get_profile(name_or_path: str | Path | None) -> Profile | None:
     if name_or_path == AUTO:
         return None
     if name_or_path in BUILTINS:
-        profile: Profile = BUILTINS[name_or_path]()
-        return profile
+        return BUILTINS[name_or_path]()
     raise ProfileError(
         f"unknown profile {name_or_path!r}; built-in profiles: "
         f"{', '.join([*BUILTINS, AUTO])} (or a path to a .toml profile file)"
@@ -472,14 +480,14 @@ def _describe_topics(log_topics: Mapping[str, str]) -> str:
     return ", ".join(f"{t} ({ty})" for t, ty in sorted(log_topics.items())) or "none"
 
 
-def resolve(profile: Profile, log_topics: Mapping[str, str]) -> Mapping_:
+def resolve(profile: Profile, log_topics: Mapping[str, str]) -> ProfileMatch:
     """Bind each TopicMap to a topic of the log (``{topic: msgtype}``).
 
     Raises ProfileError (one line naming the log's topics) when a required topic is absent or
     has the wrong type.
     """
     by_norm = {normalize_topic(t): t for t in log_topics}
-    out = Mapping_(profile)
+    out = ProfileMatch(profile)
     problems: list[str] = []
     for tm in profile.topics:
         found = next((by_norm[normalize_topic(t)] for t in tm.topics
@@ -576,7 +584,7 @@ def wheel_joints(names: Sequence[str]) -> tuple[str, str] | None:
 def builtin_match(log_topics: Mapping[str, str]) -> Profile | None:
     """The first built-in profile whose required topics the log has, else None."""
     for factory in BUILTINS.values():
-        prof: Profile = factory()
+        prof = factory()
         try:
             resolve(prof, log_topics)
         except ProfileError:

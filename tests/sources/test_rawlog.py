@@ -1,0 +1,57 @@
+"""The streaming ROS1 reader yields what rosbags' AnyReader yields, with flat memory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Writer as Writer1
+
+from mowerwatch.sources.rawlog import AnyRaw, Ros1Stream, open_raw
+from tests.sources.bagutil import DEFAULT_TOPICS, default_messages, typestore
+
+
+def write_ros1(path: Path, seconds: float, *, shuffle_seed: int | None = None,
+               compression: Writer1.CompressionFormat | None = None) -> Path:
+    """A default log in small chunks (2 kB), optionally written in shuffled time order."""
+    store = typestore("ros1")
+    msgs = default_messages(seconds, store=store)
+    if shuffle_seed is not None:
+        order = np.random.default_rng(shuffle_seed).permutation(len(msgs))
+        msgs = [msgs[i] for i in order]
+    w = Writer1(path)
+    if compression is not None:
+        w.set_compression(compression)
+    w.chunk_threshold = 2048
+    with w:
+        conns = {t: w.add_connection(t, ty, typestore=store) for t, ty in DEFAULT_TOPICS.items()}
+        for m in msgs:
+            w.write(conns[m.topic], m.log_ns, store.serialize_ros1(m.msg, DEFAULT_TOPICS[m.topic]))
+    return path
+
+
+def rosbags_messages(path: Path) -> list[tuple[str, int, bytes]]:
+    with AnyReader([path]) as reader:
+        return [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+
+
+def test_streaming_reader_matches_anyreader_message_for_message(tmp_path: Path) -> None:
+    for comp in (None, Writer1.CompressionFormat.BZ2, Writer1.CompressionFormat.LZ4):
+        path = write_ros1(tmp_path / f"s{comp}.bag", 3.0, compression=comp)
+        raw = open_raw(path)
+        assert isinstance(raw, Ros1Stream) and raw.ordered
+        ours = [(c.topic, t, bytes(d)) for c, t, d in raw.messages({c.id for c in raw.connections})]
+        assert ours == rosbags_messages(path)
+        assert {c.topic: c.count for c in raw.connections} == {"/imu/data": 540,
+                                                               "/wheels/state": 54,
+                                                               "/cmd_vel": 30}
+
+
+def test_bag_with_chunks_overlapping_in_time_is_left_to_rosbags(tmp_path: Path) -> None:
+    path = write_ros1(tmp_path / "shuffled.bag", 2.0, shuffle_seed=1)
+    assert not Ros1Stream(path).ordered
+    raw = open_raw(path)
+    assert isinstance(raw, AnyRaw)
+    times = [t for _c, t, _d in raw.messages({c.id for c in raw.connections})]
+    assert times == sorted(times) and len(times) == 416
