@@ -69,9 +69,15 @@ def _root(
     """mowerwatch: detect lifts, collisions and wheel slip from IMU + wheel signals."""
 
 
-def _register_all() -> None:
+_REGISTERED: list[str] = []
+
+
+def get_app() -> typer.Typer:
+    """The app with every subcommand registered (idempotent; used by main and tests)."""
     import importlib
 
+    if _REGISTERED:
+        return app
     for mod in ("replay", "info", "simulate", "calibrate", "evaluate"):
         try:
             module = importlib.import_module(f"mowerwatch.cli.{mod}")
@@ -80,12 +86,16 @@ def _register_all() -> None:
                 raise
             continue
         module.register(app)
+        _REGISTERED.append(mod)
+    return app
+
+
+_register_all = get_app  # older name, used by some tests
 
 
 def main() -> None:
     """Console-script entry point."""
-    _register_all()
-    app(prog_name="mowerwatch")  # typer exits the process itself
+    get_app()(prog_name="mowerwatch")  # typer exits the process itself
 
 
 if __name__ == "__main__":  # pragma: no cover

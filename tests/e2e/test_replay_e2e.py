@@ -1,0 +1,211 @@
+"""End to end: logs written with rosbags' own writers -> `mowerwatch replay` -> .rrd + report.
+
+Checks that nothing is lost (recording rows == messages per topic), that the report's alarms
+are the recording's alarm lane, that `rerun rrd verify` accepts the file, and that bad input
+is one ERROR line and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from mowerwatch.cli import get_app
+from mowerwatch.sim.writer import write_log as write_sim_log
+from tests import rrdutil
+from tests.sources import bagutil
+
+runner = CliRunner()
+
+SIGNAL_ENTITIES = {
+    "/imu/data": ["/signals/imu/accel", "/signals/imu/gyro", "/signals/imu/quat"],
+    "/wheels/state": ["/signals/wheels/speed", "/signals/wheels/current"],
+    "/cmd_vel": ["/signals/cmd/linear", "/signals/cmd/angular"],
+}
+
+
+def run(*args: str) -> tuple[int, str, str]:
+    result = runner.invoke(get_app(), list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+@pytest.fixture(scope="module")
+def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("sim") / "lift_front_driving.bag"
+    write_sim_log(path, "lift_front_driving", 20.0, seed=5)
+    return path
+
+
+@pytest.fixture(scope="module")
+def replayed(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("out")
+    rrd, report = out / "run.rrd", out / "report.json"
+    code, stdout, stderr = run("replay", str(sim_bag), "--save", str(rrd), "--report", str(report))
+    assert code == 0, stderr
+    assert f"recording saved to {rrd}" in stdout
+    return rrd, json.loads(report.read_text())
+
+
+def test_every_input_message_is_a_row_in_the_recording(replayed):
+    rrd, report = replayed
+    rows = rrdutil.entity_row_counts(rrd)
+    for topic, entities in SIGNAL_ENTITIES.items():
+        n = report["input"]["messages"][topic]
+        assert n > 0
+        for entity in entities:
+            assert rows[entity] == n, (entity, rows.get(entity), n)
+    for stream in report["streams"]:
+        assert stream["received"] == stream["accepted"] + sum(stream["rejected"].values())
+    for topic in report["topics"]:
+        assert topic["read"] == topic["decoded"] + sum(topic["rejected"].values())
+
+
+def test_report_alarms_match_the_recordings_alarm_lane(replayed):
+    rrd, report = replayed
+    lane = rrdutil.state_changes(rrd, "/alarms")
+    onsets = [(t, s) for t, s in lane if s != "none"]
+    assert [(a["start_ns"], a["fault"]) for a in report["alarms"]] == onsets
+    clears = [t for t, s in lane if s == "none" and t > lane[0][0]]
+    ends = [a["end_ns"] for a in report["alarms"]]
+    assert clears == ends[: len(clears)]
+    for name, det in report["detectors"].items():
+        det_lane = rrdutil.state_changes(rrd, f"/detectors/{name}/alarm")
+        det_onsets = [(t, s) for t, s in det_lane if s != "none"]
+        assert [(a["start_ns"], a["fault"]) for a in det["alarms"]] == det_onsets, name
+
+
+def test_recording_carries_truth_properties_and_passes_rerun_verify(replayed, sim_bag):
+    rrd, report = replayed
+    props = rrdutil.properties(rrd)
+    assert any(v == sim_bag.name for v in props.values())
+    assert report["input"]["sha256"] in props.values()
+    assert rrdutil.state_changes(rrd, "/truth")
+    assert report["truth"] and report["truth"][0]["kind"] == "lift_front"
+    assert rrdutil.blueprint_view_names(rrd)
+    proc = rrdutil.verify(rrd)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_the_seeded_front_lift_is_flagged_while_it_happens(replayed):
+    _, report = replayed
+    event = report["truth"][0]
+    hits = [a for a in report["alarms"]
+            if a["start_ns"] < event["end_ns"] and a["end_ns"] > event["start_ns"]]
+    assert hits, report["alarms"]
+    assert hits[0]["start_ns"] - event["start_ns"] < 1_000_000_000
+
+
+def test_ros2_mcap_with_a_custom_message_type_replays_without_registration(tmp_path):
+    store = bagutil.typestore("mcap")
+    c = bagutil.Classes(store)
+    msgs = []
+    for k in range(900):  # 5 s of 180 Hz IMU
+        t = bagutil.T0_NS + k * 5_555_556
+        msgs.append(bagutil.Msg("ll/imu/data_raw", t,
+                                c.imu(t, (0.0, 0.0, 9.82), (0.0, 0.0, 0.0), (1, 0, 0, 0),
+                                      orientation=False)))
+    for j in range(90):  # 18 Hz ESC status per side
+        t = bagutil.T0_NS + j * 55_555_556 + 3
+        msgs.append(bagutil.Msg("ll/diff_drive/left_esc_status", t, c.esc(300, 0.28)))
+        msgs.append(bagutil.Msg("ll/diff_drive/right_esc_status", t + 1, c.esc(300, 0.29)))
+    msgs.sort(key=lambda m: m.log_ns)
+    topics = {"ll/imu/data_raw": bagutil.IMU_T,
+              "ll/diff_drive/left_esc_status": bagutil.ESC_TYPE,
+              "ll/diff_drive/right_esc_status": bagutil.ESC_TYPE}
+    log = bagutil.write_log(tmp_path / "om", "mcap", topics, msgs, store)
+    rrd, report = tmp_path / "om.rrd", tmp_path / "om.json"
+    code, stdout, stderr = run("replay", str(log), "--profile", "openmower",
+                               "--save", str(rrd), "--report", str(report))
+    assert code == 0, stderr
+    rep = json.loads(report.read_text())
+    rows = rrdutil.entity_row_counts(rrd)
+    assert rows["/signals/imu/accel"] == 900
+    wheels = next(s for s in rep["streams"] if s["group"] == "wheels")
+    assert rows["/signals/wheels/current"] == wheels["accepted"] == 180
+    assert rrdutil.verify(rrd).returncode == 0
+
+
+def test_a_robot_bag_without_currents_replays_and_names_what_is_missing(tmp_path):
+    store = bagutil.typestore("ros1", custom=False)
+    c = bagutil.Classes(store)
+    msgs = []
+    for k in range(200):  # 40 Hz IMU, 5 s
+        t = bagutil.T0_NS + k * 25_000_000
+        msgs.append(bagutil.Msg("/mobile_base/imu", t,
+                                c.imu(t, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0), (1, 0, 0, 0))))
+    for j in range(100):  # 20 Hz odometry
+        t = bagutil.T0_NS + j * 50_000_000 + 1
+        msgs.append(bagutil.Msg("/odom", t, c.odometry(t, 0.4, 0.0)))
+    msgs.sort(key=lambda m: m.log_ns)
+    topics = {"/mobile_base/imu": bagutil.IMU_T, "/odom": "nav_msgs/msg/Odometry"}
+    log = bagutil.write_log(tmp_path / "robot.bag", "ros1", topics, msgs, store)
+    code, stdout, stderr = run("replay", str(log), "--report", str(tmp_path / "r.json"))
+    assert code == 0, stderr
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["skipped_detectors"]
+    assert all(why.startswith("missing input ") for why in rep["skipped_detectors"].values())
+    assert any("current" in why for why in rep["skipped_detectors"].values())
+    assert "skipped detector" in stdout
+
+
+def test_a_truncated_bag_is_one_error_line_and_salvage_replays_the_rest(sim_bag, tmp_path):
+    broken = tmp_path / "broken.bag"
+    data = sim_bag.read_bytes()
+    broken.write_bytes(data[: len(data) * 2 // 3])
+    code, stdout, stderr = run("replay", str(broken), "--save", str(tmp_path / "b.rrd"))
+    assert code != 0
+    lines = [x for x in stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("ERROR: "), stderr
+    assert "Traceback" not in stderr + stdout
+    code, stdout, stderr = run("replay", str(broken), "--salvage",
+                               "--save", str(tmp_path / "b.rrd"),
+                               "--report", str(tmp_path / "b.json"))
+    assert code == 0, stderr
+    rep = json.loads((tmp_path / "b.json").read_text())
+    assert rep["warnings"]
+    imu = next(s for s in rep["streams"] if s["group"] == "imu")
+    assert 0 < imu["accepted"] < 20 * 180
+    assert rrdutil.entity_row_counts(tmp_path / "b.rrd")["/signals/imu/accel"] == imu["accepted"]
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["replay", "does/not/exist.bag", "--save", "x.rrd"], "does/not/exist.bag"),
+        (["replay", "README.md", "--save", "x.rrd"], "README.md"),
+        (["replay", "samples/lift_front_driving.bag", "--profile", "nosuch"], "nosuch"),
+        (["replay", "samples/lift_front_driving.bag", "--save", "x.txt"], ".rrd"),
+        (["replay", "samples/lift_front_driving.bag", "--detector", "nosuch"], "nosuch"),
+        (["info", "does/not/exist.bag"], "does/not/exist.bag"),
+    ],
+)
+def test_bad_input_is_one_error_line_and_a_nonzero_exit(args, needle):
+    code, stdout, stderr = run(*args)
+    assert code != 0
+    lines = [x for x in stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("ERROR: ") and needle in lines[0], stderr
+    assert "Traceback" not in stderr + stdout
+
+
+def test_a_mapping_that_fails_names_the_topics_the_log_has(tmp_path):
+    store = bagutil.typestore("ros1", custom=False)
+    c = bagutil.Classes(store)
+    msgs = [bagutil.Msg("/chatter", bagutil.T0_NS + i, c.string("hi")) for i in range(3)]
+    log = bagutil.write_log(tmp_path / "chatter.bag", "ros1",
+                            {"/chatter": "std_msgs/msg/String"}, msgs, store)
+    code, _, stderr = run("replay", str(log), "--profile", "default")
+    assert code != 0
+    assert "/chatter" in stderr and stderr.startswith("ERROR: ")
+
+
+def test_the_same_log_gives_the_same_report(sim_bag, tmp_path):
+    reports = []
+    for i in range(2):
+        path = tmp_path / f"r{i}.json"
+        code, _, stderr = run("replay", str(sim_bag), "--report", str(path))
+        assert code == 0, stderr
+        reports.append(json.loads(path.read_text()))
+    assert reports[0] == reports[1]
