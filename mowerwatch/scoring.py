@@ -557,7 +557,9 @@ def table_rows(ev: Evaluation) -> list[list[str]]:
     for name, summary in ev.detectors.items():
         for cs in [*(summary.cases[c] for c in sorted(summary.cases)), summary.all]:
             d = cs.to_dict()
-            sides = " ".join(f"{s}:{v['detected']}/{v['n_events']}" for s, v in d["sides"].items())
+            sides = " ".join(
+                f"{s[:1].upper()}{v['detected']}/{v['n_events']}" for s, v in d["sides"].items()
+            )
             rows.append(
                 [
                     name,
@@ -590,17 +592,30 @@ def evaluation_markdown(ev: Evaluation) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluation_table(ev: Evaluation, title: str = "") -> Any:
-    """The summary table as a :class:`rich.table.Table`."""
-    from rich.table import Table
+RICH_HEADER: tuple[str, ...] = (
+    "case", "n", "det", "miss", "label", "med s", "p90 s", "max s", "FA", "ff h", "FA/h",
+)
+"""Short column names of the terminal table (same columns as :data:`TABLE_HEADER` minus
+the detector, which heads each block)."""
 
-    table = Table(title=title or None, show_lines=False)
-    for i, h in enumerate(TABLE_HEADER):
-        table.add_column(h, justify="left" if i < 2 else "right")
-    rows = table_rows(ev)
-    for i, row in enumerate(rows):
-        last_of_detector = i + 1 < len(rows) and rows[i + 1][0] != row[0]
-        table.add_row(*row, end_section=last_of_detector)
+
+def evaluation_table(ev: Evaluation, title: str = "") -> Any:
+    """The summary table as a compact :class:`rich.table.Table`: a heading row per detector,
+    then its cases and ``all``. Delays: median / 90th percentile / max of detected events, s;
+    FA = false alarms, ff h = fault-free hours in the row's mode."""
+    from rich import box
+    from rich.table import Table
+    from rich.text import Text
+
+    table = Table(title=title or None, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)
+    for i, h in enumerate(RICH_HEADER):
+        table.add_column(h, justify="left" if i == 0 else "right", no_wrap=i == 0)
+    prev = None
+    for row in table_rows(ev):
+        if row[0] != prev:
+            table.add_row(Text(row[0], style="bold"), *([""] * (len(RICH_HEADER) - 1)))
+            prev = row[0]
+        table.add_row(Text("  " + row[1]), *row[2:])
     return table
 
 
@@ -696,6 +711,7 @@ def tune_threshold_scale(
     rules: MatchRules = MatchRules(),
     *,
     n_grid: int = 60,
+    n_refine: int = 8,
     max_scale: float | None = None,
 ) -> ScaleChoice:
     """Smallest threshold scale from which on false alarms/h <= ``target_per_h`` on the
@@ -704,7 +720,8 @@ def tune_threshold_scale(
     The grid is geometric from 1 to just above the largest finite ratio seen in fault-free
     time (or ``max_scale``), ``n_grid`` points. With under ``1/target_per_h`` hours of data
     the target allows no false alarm at all, so the result is the smallest scale that silences
-    the data (optimistic: say so when reporting it).
+    the data (optimistic: say so when reporting it). The step from the last failing grid
+    scale to the chosen one is then bisected ``n_refine`` times (geometric midpoints).
     """
     if target_per_h < 0:
         raise ValueError("target false-alarm rate must be >= 0")
@@ -731,4 +748,13 @@ def tune_threshold_scale(
     if idx == len(ok):  # even the largest scale fails (inf ratios): take the largest
         idx = len(ok) - 1
     scale, fa = tried[idx]
+    if 0 < idx < len(ok) and ok[idx]:  # refine between the last failing and the first passing
+        lo = tried[idx - 1][0]
+        for _ in range(n_refine):
+            mid = float(np.sqrt(lo * scale))
+            fa_mid, _ = false_alarms_at_scale(series, mid, rules)
+            if fa_mid <= allowed:
+                scale, fa = mid, fa_mid
+            else:
+                lo = mid
     return ScaleChoice(scale, fa, ff_h, target_per_h, tuple(tried))

@@ -7,7 +7,6 @@ stderr and exit code 2; nothing else is caught here, so a bug still shows its tr
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 from functools import wraps
 from typing import ParamSpec, TypeVar

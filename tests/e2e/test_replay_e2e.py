@@ -117,7 +117,7 @@ def test_ros2_mcap_with_a_custom_message_type_replays_without_registration(tmp_p
               "ll/diff_drive/right_esc_status": bagutil.ESC_TYPE}
     log = bagutil.write_log(tmp_path / "om", "mcap", topics, msgs, store)
     rrd, report = tmp_path / "om.rrd", tmp_path / "om.json"
-    code, stdout, stderr = run("replay", str(log), "--profile", "openmower",
+    code, _stdout, stderr = run("replay", str(log), "--profile", "openmower",
                                "--save", str(rrd), "--report", str(report))
     assert code == 0, stderr
     rep = json.loads(report.read_text())
