@@ -1,0 +1,126 @@
+"""``mowerwatch simulate``: write simulated logs with labelled external forces."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+from mowerwatch.cli import guarded
+from mowerwatch.errors import SimulationError
+
+HELP = """Simulate the thesis mower and write a ROS1 .bag or ROS2 .mcap log, with ground truth.
+
+Every log gets a sidecar <log>.truth.json and a /mowerwatch/truth topic. The same seed gives
+a byte-identical log.
+
+Examples:
+
+\b
+  mowerwatch simulate --list
+  mowerwatch simulate lift_front_driving --duration 30 --seed 1 --out lift.bag
+  mowerwatch simulate fault_free_mixed --duration 3600 --out hour.mcap --mass 12.5
+  mowerwatch simulate collision_standing --duration 40 --out c.bag --terrain rough
+  mowerwatch simulate --suite quick --out suite/
+"""
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``simulate`` command to the CLI."""
+    app.command("simulate", help=HELP, no_args_is_help=True)(simulate_cmd)
+
+
+@guarded
+def simulate_cmd(
+    scenario: str = typer.Argument(
+        None, help="Scenario name (see --list), e.g. lift_front_driving.", show_default=False
+    ),
+    duration: float = typer.Option(30.0, "--duration", "-d", help="Simulated seconds."),
+    seed: int = typer.Option(0, "--seed", "-s", help="Random seed (same seed, same log)."),
+    out: Path = typer.Option(
+        None, "--out", "-o", help="Output file (.bag/.mcap), or folder with --suite.",
+        show_default=False,
+    ),
+    fmt: str = typer.Option(
+        None, "--format", "-f", help="bag (ROS1) or mcap (ROS2); default from the suffix.",
+        show_default=False,
+    ),
+    mass: float = typer.Option(None, "--mass", help="Mower mass, kg (9-13; default 11)."),
+    terrain: str = typer.Option(
+        None, "--terrain",
+        help="Lawn preset: flat, gentle, slopes, rough, mixed (default: the scenario's).",
+        show_default=False,
+    ),
+    noise_scale: float = typer.Option(
+        1.0, "--noise-scale", help="Multiply all sensor noise, bias and vibration (0 = ideal)."
+    ),
+    terrain_scale: float = typer.Option(
+        1.0, "--terrain-scale", help="Multiply bump heights and grass-load fluctuation."
+    ),
+    suite: str = typer.Option(
+        None, "--suite", help="Write a whole suite (smoke, quick, thesis) into --out.",
+        show_default=False,
+    ),
+    compress: str = typer.Option(
+        None, "--compress",
+        help="Chunk compression for .bag output: lz4 or bz2 (suites: lz4 by default).",
+        show_default=False,
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
+    list_: bool = typer.Option(False, "--list", help="List scenarios, terrains and suites."),
+) -> None:
+    """Simulate the thesis mower and write a log with ground truth."""
+    from mowerwatch.sim.core import LOG_EPOCH_NS
+    from mowerwatch.sim.scenarios import REGISTRY
+    from mowerwatch.sim.suites import SUITES, write_suite
+    from mowerwatch.sim.terrain import TERRAINS
+    from mowerwatch.sim.writer import write_log
+
+    if list_:
+        typer.echo("Scenarios:")
+        for name in sorted(REGISTRY):
+            typer.echo(f"  {name:24s} {REGISTRY[name].description}")
+        typer.echo("Terrains: " + ", ".join(TERRAINS))
+        typer.echo("Suites:")
+        for name, (desc, entries) in SUITES.items():
+            typer.echo(f"  {name:8s} {len(entries):3d} logs  {desc}")
+        return
+    overrides: dict[str, float] = {"noise_scale": noise_scale, "terrain_scale": terrain_scale}
+    if mass is not None:
+        overrides["mass_kg"] = mass
+    if suite is not None:
+        if out is None:
+            raise SimulationError("--suite needs --out DIR")
+        t0 = time.monotonic()
+
+        def progress(i: int, n: int, summary: object) -> None:
+            typer.echo(f"[{i}/{n}] {getattr(summary, 'path', '')}", err=True)
+
+        suite_path = write_suite(
+            suite, out, fmt=fmt or "bag", overwrite=force, compression=compress or "lz4",
+            progress=progress, **overrides,
+        )
+        typer.echo(f"wrote {suite_path} in {time.monotonic() - t0:.1f} s")
+        return
+    if scenario is None:
+        raise SimulationError("give a SCENARIO (see --list) or --suite NAME")
+    if out is None:
+        raise SimulationError("--out FILE is required (e.g. --out run.bag)")
+    t0 = time.monotonic()
+    summary = write_log(
+        out, scenario, duration, seed, fmt=fmt, terrain=terrain, overwrite=force,
+        compression=compress, **overrides,
+    )
+    wall = time.monotonic() - t0
+    n_msgs = sum(summary.messages.values())
+    typer.echo(
+        f"wrote {summary.path} ({summary.fmt}, {duration:g} s, {n_msgs} messages, "
+        f"{len(summary.truth)} events) in {wall:.1f} s"
+    )
+    for ev in summary.truth:
+        typer.echo(
+            f"  {ev.kind:11s} {ev.mode:8s} {ev.side or '-':5s} size {ev.size:g} {ev.size_unit:5s}"
+            f" t = {(ev.start_ns - LOG_EPOCH_NS) / 1e9:.2f}"
+            f"-{(ev.end_ns - LOG_EPOCH_NS) / 1e9:.2f} s"
+        )

@@ -1,0 +1,122 @@
+"""Scenario suites for evaluation: many logs plus one truth file (``suite.json``).
+
+``suite.json`` lists every log with its scenario, seed, duration, fault-free duration and
+events, so an evaluator can score detection (per event) and false alarms (per fault-free
+hour) without opening the logs.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from mowerwatch.errors import SimulationError
+from mowerwatch.sim.scenarios import FAULT_CASES, MODES
+from mowerwatch.sim.writer import WriteSummary, write_log
+
+SUITE_FILE = "suite.json"
+
+
+@dataclass(frozen=True)
+class SuiteEntry:
+    """One log of a suite."""
+
+    scenario: str
+    seed: int
+    duration_s: float
+    terrain: str | None = None
+
+    def file_name(self, fmt: str) -> str:
+        """``<scenario>_s<seed>.<fmt>``."""
+        return f"{self.scenario}_s{self.seed}.{fmt}"
+
+
+def _cases(seeds: range, duration_s: float) -> list[SuiteEntry]:
+    return [
+        SuiteEntry(f"{kind.value}_{mode}", seed, duration_s)
+        for kind in FAULT_CASES
+        for mode in MODES
+        for seed in seeds
+    ]
+
+
+SUITES: dict[str, tuple[str, list[SuiteEntry]]] = {
+    "smoke": (
+        "1 seed of each of the 12 cases (20 s) + 60 s fault-free; for tests",
+        [*_cases(range(1), 20.0), SuiteEntry("fault_free_flat", 0, 60.0)],
+    ),
+    "quick": (
+        "2 seeds of each of the 12 cases (40 s) + a 10-minute realistic fault-free run",
+        [*_cases(range(2), 40.0), SuiteEntry("fault_free_mixed", 0, 600.0)],
+    ),
+    "thesis": (
+        "5 seeds of each case (120 s) + 2 h mixed, 30 min slopes, 30 min rough, 10 min standing",
+        [
+            *_cases(range(5), 120.0),
+            SuiteEntry("fault_free_mixed", 0, 3600.0),
+            SuiteEntry("fault_free_mixed", 1, 3600.0),
+            SuiteEntry("fault_free_slopes", 0, 1800.0),
+            SuiteEntry("fault_free_rough", 0, 1800.0),
+            SuiteEntry("fault_free_standing", 0, 600.0),
+        ],
+    ),
+}
+"""Suite name -> (description, logs)."""
+
+
+def write_suite(
+    name: str,
+    out_dir: Path,
+    *,
+    fmt: str = "bag",
+    overwrite: bool = False,
+    compression: str | None = "lz4",
+    progress: Callable[[int, int, WriteSummary], None] | None = None,
+    **overrides: Any,
+) -> Path:
+    """Write every log of suite ``name`` into ``out_dir`` and its ``suite.json``; returns
+    the path of ``suite.json``. ROS1 bags are LZ4-compressed by default (``thesis`` is about
+    5 h of logs: ~0.4 GB compressed, ~1.3 GB not). Raises SimulationError for an unknown
+    suite."""
+    if name not in SUITES:
+        raise SimulationError(f"unknown suite {name!r}; known: {', '.join(sorted(SUITES))}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SimulationError(f"--out {out_dir} is a file; a suite needs a folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _, entries = SUITES[name]
+    logs: list[dict[str, Any]] = []
+    for i, entry in enumerate(entries):
+        path = out_dir / entry.file_name(fmt)
+        comp = compression if fmt == "bag" else None
+        summary = write_log(
+            path, entry.scenario, entry.duration_s, entry.seed, fmt=fmt,
+            terrain=entry.terrain, overwrite=overwrite, compression=comp, **overrides,
+        )
+        logs.append({
+            "path": path.name,
+            "scenario": entry.scenario,
+            "seed": entry.seed,
+            "duration_s": entry.duration_s,
+            "fault_free_s": round(summary.fault_free_s, 3),
+            "events": [asdict(e) for e in summary.truth],
+        })
+        if progress is not None:
+            progress(i + 1, len(entries), summary)
+    doc = {
+        "schema_version": 1,
+        "suite": name,
+        "format": fmt,
+        "compression": compression if fmt == "bag" else None,
+        "overrides": overrides,
+        "logs": logs,
+        "total_duration_s": sum(log["duration_s"] for log in logs),
+        "total_fault_free_s": round(sum(log["fault_free_s"] for log in logs), 3),
+        "total_events": sum(len(log["events"]) for log in logs),
+    }
+    suite_path = out_dir / SUITE_FILE
+    suite_path.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    return suite_path
