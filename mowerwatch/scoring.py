@@ -7,8 +7,8 @@ Pure functions, no I/O. The matching rule (documented for users in ``docs/evalua
    clipped to the log span.
 2. **Detection** uses raw alarm onsets (each :class:`~mowerwatch.alarms.AlarmInterval`
    start; a label change inside an alarm is a new onset). ``e`` is *detected* by the earliest
-   onset inside its window, whatever its label; it is *label-correct* when the earliest onset
-   inside the window whose label equals ``e.kind`` exists (``external_force`` never matches).
+   onset inside its window, whatever its label; it is *label-correct* when some onset inside
+   the window carries ``e.kind`` (``external_force`` never matches).
    An alarm that began before the window and is still on does not detect ``e`` (it is flagged
    as ``alarm_active_at_start``). One onset may detect every event whose window holds it.
 3. **Delay** = onset - ``e.start_ns``, signed (not clipped): it lies in
@@ -27,7 +27,8 @@ Aggregation sums counts and pools delays over logs; a case is ``<kind>/<mode>``.
 Threshold scaling for a target false-alarm rate (``tune_threshold_scale``): a detector's
 *ratio* at an instant is the largest ``statistic / threshold`` over its statistics; at scale
 ``s >= 1`` it alarms where it alarmed originally *and* ratio > ``s``. The smallest grid scale
-from which on every larger grid scale meets the target on fault-free data is chosen.
+from which on every larger grid scale meets the target on fault-free data is chosen, then
+refined by bisection towards the grid point below it.
 """
 
 from __future__ import annotations
@@ -139,6 +140,10 @@ class LogScore:
     matches: list[EventMatch]
     false_alarms: list[FalseAlarm]
     n_episodes: int
+    alarm_on_ns: int = 0
+    """Time the detector alarmed during fault-free time, ns (a latched or chattering alarm
+    raises few false alarms but is on most of the time)."""
+    alarm_on_ns_by_mode: dict[str, int] = field(default_factory=dict)
 
     @property
     def duration_ns(self) -> int:
@@ -208,6 +213,34 @@ def intersect_length(a: Sequence[Span], b: Sequence[Span]) -> int:
     return total
 
 
+def intersect_spans(a: Sequence[Span], b: Sequence[Span]) -> list[Span]:
+    """Intersection of two disjoint sorted span lists (disjoint, sorted)."""
+    out: list[Span] = []
+    i = j = 0
+    while i < len(a) and j < len(b):
+        lo, hi = max(a[i][0], b[j][0]), min(a[i][1], b[j][1])
+        if hi > lo:
+            out.append((lo, hi))
+        if a[i][1] < b[j][1]:
+            i += 1
+        else:
+            j += 1
+    return out
+
+
+def complement_spans(spans: Sequence[Span], lo: int, hi: int) -> list[Span]:
+    """``[lo, hi]`` minus disjoint sorted spans inside it."""
+    out: list[Span] = []
+    cur = lo
+    for a, b in spans:
+        if a > cur:
+            out.append((cur, a))
+        cur = max(cur, b)
+    if cur < hi:
+        out.append((cur, hi))
+    return out
+
+
 def _in_spans(t_ns: int, spans: Sequence[Span]) -> bool:
     return any(a <= t_ns <= b for a, b in spans)
 
@@ -267,6 +300,13 @@ def score_log(
         if driving is not None:
             mode = "driving" if _in_spans(ep.start_ns, drive_spans) else "standing"
         false_alarms.append(FalseAlarm(ep.start_ns, ep.end_ns, ep.faults, mode))
+    alarm_spans = union_spans(((a.start_ns, a.end_ns) for a in alarms), t_start_ns, t_end_ns)
+    on_ff = intersect_spans(alarm_spans, complement_spans(windows, t_start_ns, t_end_ns))
+    on_ns = spans_length(on_ff)
+    on_by_mode: dict[str, int] = {}
+    if driving is not None:
+        on_drive = intersect_length(on_ff, drive_spans)
+        on_by_mode = {"standing": on_ns - on_drive, "driving": on_drive}
     return LogScore(
         log=log,
         detector=detector,
@@ -277,6 +317,8 @@ def score_log(
         matches=matches,
         false_alarms=false_alarms,
         n_episodes=len(episodes),
+        alarm_on_ns=on_ns,
+        alarm_on_ns_by_mode=on_by_mode,
     )
 
 
@@ -318,6 +360,7 @@ class CaseStats:
     label_delays_ns: list[int] = field(default_factory=list)
     false_alarms: int = 0
     fault_free_ns: int = 0
+    alarm_on_ns: int = 0
     fa_scope: str = "all"
     sides: dict[str, list[int]] = field(default_factory=dict)
     """side -> [n_events, detected, label_correct] (lift_side and other sided events)."""
@@ -336,6 +379,11 @@ class CaseStats:
     def false_alarms_per_h(self) -> float | None:
         """False alarms per fault-free hour (None without fault-free time)."""
         return self.false_alarms / self.fault_free_h if self.fault_free_ns > 0 else None
+
+    @property
+    def alarm_on_fraction(self) -> float | None:
+        """Share of the fault-free time in scope during which the detector alarmed."""
+        return self.alarm_on_ns / self.fault_free_ns if self.fault_free_ns > 0 else None
 
     def add_match(self, m: EventMatch) -> None:
         """Count one event."""
@@ -379,6 +427,9 @@ class CaseStats:
             "false_alarms": self.false_alarms,
             "fault_free_h": round(self.fault_free_h, 6),
             "false_alarms_per_h": None if fa_h is None else round(fa_h, 6),
+            "alarm_on_fraction": (
+                None if self.alarm_on_fraction is None else round(self.alarm_on_fraction, 6)
+            ),
             "fa_scope": self.fa_scope,
             "sides": {
                 s: {"n_events": r[0], "detected": r[1], "label_correct": r[2]}
@@ -516,11 +567,14 @@ def aggregate(
         mine = [s for s in scores if s.detector == name]
         summary.all.false_alarms = sum(len(s.false_alarms) for s in mine)
         summary.all.fault_free_ns = sum(s.fault_free_ns for s in mine)
+        summary.all.alarm_on_ns = sum(s.alarm_on_ns for s in mine)
         for cs in summary.cases.values():
             if cs.fa_scope == "all":
                 cs.false_alarms = summary.all.false_alarms
                 cs.fault_free_ns = summary.all.fault_free_ns
+                cs.alarm_on_ns = summary.all.alarm_on_ns
             else:
+                cs.alarm_on_ns = sum(s.alarm_on_ns_by_mode.get(cs.fa_scope, 0) for s in mine)
                 cs.false_alarms = sum(
                     1 for s in mine for fa in s.false_alarms if fa.mode == cs.fa_scope
                 )
@@ -574,6 +628,8 @@ def table_rows(ev: Evaluation) -> list[list[str]]:
                     str(cs.false_alarms),
                     _fmt(cs.fault_free_h, ".3f"),
                     _fmt(cs.false_alarms_per_h, ".1f"),
+                    _fmt(None if cs.alarm_on_fraction is None else 100 * cs.alarm_on_fraction,
+                         ".1f"),
                 ]
             )
     return rows
@@ -581,7 +637,7 @@ def table_rows(ev: Evaluation) -> list[list[str]]:
 
 TABLE_HEADER: tuple[str, ...] = (
     "detector", "case", "events", "detected", "missed", "label ok",
-    "delay med s", "delay p90 s", "delay max s", "false al.", "fault-free h", "FA/h",
+    "delay med s", "delay p90 s", "delay max s", "false al.", "fault-free h", "FA/h", "on %",
 )
 
 
@@ -593,7 +649,7 @@ def evaluation_markdown(ev: Evaluation) -> str:
 
 
 RICH_HEADER: tuple[str, ...] = (
-    "case", "n", "det", "miss", "label", "med s", "p90 s", "max s", "FA", "ff h", "FA/h",
+    "case", "n", "det", "miss", "label", "med s", "p90 s", "max s", "FA", "ff h", "FA/h", "on %",
 )
 """Short column names of the terminal table (same columns as :data:`TABLE_HEADER` minus
 the detector, which heads each block)."""
@@ -602,7 +658,8 @@ the detector, which heads each block)."""
 def evaluation_table(ev: Evaluation, title: str = "") -> Any:
     """The summary table as a compact :class:`rich.table.Table`: a heading row per detector,
     then its cases and ``all``. Delays: median / 90th percentile / max of detected events, s;
-    FA = false alarms, ff h = fault-free hours in the row's mode."""
+    FA = false alarms, ff h = fault-free hours in the row's mode, on % = share of that time
+    the detector alarmed."""
     from rich import box
     from rich.table import Table
     from rich.text import Text

@@ -41,7 +41,9 @@ class ArraySource:
                 for g, c in self._data.items()
             }
         self.available = dict(available)
-        self.group_topics = {g: (f"/{g.value}",) for g in self._data}
+        self.group_topics: dict[Group, tuple[str, ...]] = {
+            g: (f"/{g.value}",) for g in self._data
+        }
         self.truth = list(truth or [])
 
     def chunks(self) -> Iterator[RawChunk]:
