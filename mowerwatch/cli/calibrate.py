@@ -1,0 +1,72 @@
+"""``mowerwatch calibrate``: fit every detector's parameters from fault-free logs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from mowerwatch.cli import guarded
+from mowerwatch.errors import CalibrationError
+
+
+def _summary_lines(doc: dict[str, dict[str, object]]) -> list[str]:
+    """One line per fitted detector: its parameters with units and standard errors."""
+    lines = []
+    for name, table in doc.items():
+        if name == "meta":
+            continue
+        parts = []
+        for key, value in table.items():
+            if key.endswith(("_unit", "_stderr", "_source")) or not isinstance(value, float):
+                continue
+            unit = table.get(f"{key}_unit", "")
+            se = table.get(f"{key}_stderr")
+            se_txt = f" ± {se:.3g}" if isinstance(se, float) and se == se else ""
+            unit_txt = f" {unit}" if unit and unit != "1" else ""
+            parts.append(f"{key}={value:.4g}{se_txt}{unit_txt}")
+        n = table.get("n_samples")
+        lines.append(f"  {name}: " + ", ".join(parts[:4]) + (f" (n={n})" if n else ""))
+    return lines
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``calibrate`` command."""
+
+    @app.command(
+        "calibrate",
+        help=(
+            "Fit every detector's parameters from fault-free logs of one mower and write "
+            "them, with units and fit quality, to a TOML file for `replay --config`.\n\n"
+            "The logs need standing periods (no drive command for a few seconds) and "
+            "straight driving of at least 5 s, ideally over slopes.\n\n"
+            "Example:\n\n"
+            "  mowerwatch calibrate lawn1.bag lawn2.mcap --out mower.toml --mass 11"
+        ),
+    )
+    @guarded
+    def calibrate_cmd(
+        logs: list[Path] = typer.Argument(
+            ..., metavar="LOG", help="Fault-free logs of one mower."
+        ),
+        out: Path = typer.Option(Path("mower.toml"), "--out", help="Calibration file to write."),
+        profile: str | None = typer.Option(
+            None, "--profile", help="Topic profile: default, openmower, auto, or a TOML file."
+        ),
+        mass: float | None = typer.Option(
+            None, "--mass", help="Mower mass, kg (default: the detectors' own default, 11 kg)."
+        ),
+        partial: bool = typer.Option(
+            False, "--partial", help="Write what could be fitted instead of failing."
+        ),
+    ) -> None:
+        from mowerwatch.calibration import calibrate, write_calibration
+
+        if mass is not None and not mass > 0:
+            raise CalibrationError(f"--mass must be > 0 kg, got {mass}")
+        doc = calibrate(logs, profile, mass, strict=not partial)
+        write_calibration(out, doc)
+        fitted = [k for k in doc if k != "meta"]
+        typer.echo(f"wrote {out} ({len(fitted)} detector(s) calibrated from {len(logs)} log(s))")
+        for line in _summary_lines(doc):
+            typer.echo(line)

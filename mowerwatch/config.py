@@ -1,0 +1,117 @@
+"""``mower.toml``: the calibration file of one mower (read with tomllib, written here).
+
+Layout: a ``[meta]`` table (tool, tool_version, inputs, input_sha256, mass_kg if given) and
+one table per detector, named by the detector's registry name, holding what its ``fit``
+returned: each parameter ``p`` with ``p_unit`` and, where meaningful, ``p_stderr``, plus fit
+quality (``n_samples``, ``residual_sigma``...). ``replay --config mower.toml`` hands each
+detector its own table as ``calibration=``.
+
+Example::
+
+    [meta]
+    tool = "mowerwatch"
+    tool_version = "0.1.0"
+    inputs = ["fault_free.bag"]
+    input_sha256 = ["3f1c..."]
+
+    [pitch_current_static]
+    a = 0.01312
+    a_unit = "A/N"
+    a_stderr = 0.00011
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from mowerwatch.errors import ConfigError
+
+META_TABLE = "meta"
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _key(name: str) -> str:
+    return name if _BARE_KEY.match(name) else json.dumps(name)
+
+
+def _value(v: Any, where: str) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string: JSON escapes are valid TOML escapes
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x, where) for x in v) + "]"
+    raise ConfigError(f"cannot write {where}: {type(v).__name__} is not a TOML scalar or list")
+
+
+def dumps_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
+    """TOML text of ``{table: {key: value}}`` with scalar or list values (one level of
+    tables; a nested mapping value becomes a ``[table.key]`` sub-table)."""
+    lines: list[str] = []
+
+    def emit(header: str, body: Mapping[str, Any]) -> None:
+        subs = {k: v for k, v in body.items() if isinstance(v, Mapping)}
+        if lines:
+            lines.append("")
+        lines.append(f"[{header}]")
+        for k, v in body.items():
+            if k not in subs:
+                lines.append(f"{_key(k)} = {_value(v, f'{header}.{k}')}")
+        for k, v in subs.items():
+            emit(f"{header}.{_key(k)}", v)
+
+    for name, body in tables.items():
+        emit(_key(name), body)
+    return "\n".join(lines) + "\n"
+
+
+def write_config(path: Path, tables: Mapping[str, Mapping[str, Any]]) -> None:
+    """Write ``tables`` to ``path`` as TOML (read back with :func:`load_config`)."""
+    text = dumps_toml(tables)
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"cannot write {path}: {err.strerror or err}") from err
+
+
+def load_config(path: Path) -> dict[str, dict[str, Any]]:
+    """Read a ``mower.toml``: table name -> table. Raises ConfigError when the file is
+    missing, not TOML, or holds a non-table at top level."""
+    try:
+        with Path(path).open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError as err:
+        raise ConfigError(f"config file {path} not found") from err
+    except OSError as err:
+        raise ConfigError(f"cannot read config file {path}: {err.strerror or err}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {path} is not valid TOML: {err}") from err
+    bad = [k for k, v in doc.items() if not isinstance(v, dict)]
+    if bad:
+        raise ConfigError(
+            f"config file {path}: top-level key(s) {', '.join(bad)} must be tables "
+            "([meta] or one [detector] table each)"
+        )
+    return doc
+
+
+def detector_table(config: Mapping[str, Any] | None, name: str) -> dict[str, Any] | None:
+    """A detector's calibration table, or None when the config has none."""
+    if not config:
+        return None
+    table = config.get(name)
+    return dict(table) if isinstance(table, Mapping) else None

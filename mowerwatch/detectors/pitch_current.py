@@ -1,0 +1,545 @@
+"""Static pitch-current residual (Norin 2017 §4.2.1, §5.1.2).
+
+While driving straight at constant speed, the mean motor current follows the along-track
+gravity load (eq. 4.8)::
+
+    i = a * A + F + e,    A = -m * g * sin(pitch)   [N]
+
+``i = (i_left + i_right) / 2`` in A, ``a`` in A/N, ``F`` in A. Sign: positive pitch is nose
+down (REP-103), so uphill (pitch < 0) gives ``A > 0`` and needs more current. The residual
+``r = i - (a*A + F)`` (A) is formed at every wheel sample (18 Hz) with the pitch of the
+latest IMU sample before it (at equal stamps the IMU counts as later, per the Batch
+contract; an IMU sample older than ``max_imu_age_s`` gives NaN), and only while driving
+straight (see :mod:`mowerwatch.detectors.segments`); elsewhere it is NaN. Each straight
+segment starts the evaluation afresh.
+
+Fault label, decided once at the alarm's first sample and held while it lasts, from the
+change of pitch and roll over the last ``label_window_s`` (``tilt_deg`` = the least change
+that counts) and the residual's side:
+
+* roll changed more than pitch -> ``lift_side``;
+* pitch fell (nose up) -> ``lift_front``; pitch rose (nose down) -> ``lift_back``
+  (a bump under the casters also pitches the nose up: it is labelled a front lift);
+* no tilt, current below the model (wheels unloaded) -> ``lift_whole`` (a slipping wheel
+  also lowers the current and lands here);
+* no tilt, current above the model -> ``collision`` (pushing against an obstacle).
+
+The pitch in the model is low-passed (first order, ``pitch_filter_s``, default 1 s, about
+the wheelbase over the cruise speed): the gravity load follows the slope under the drive
+wheels, not the body's quick pitching when the casters roll over a bump. ``pitch_filter_s
+= 0`` is the thesis's unfiltered model.
+
+Defaults without calibration: the thesis fit (eq. 5.1) a = 13.1 mA/N, F = 282.7 mA, mass
+11 kg, and residual sigma 0.062 A: the thesis's "N(0, 62)" read as a standard deviation in
+mA (read as a variance it would be 7.9 mA, far below the spread its Fig. 5.6 shows).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+
+from mowerwatch.detectors.base import (
+    CalibrationData,
+    Detector,
+    DetectorOutput,
+    SettingValue,
+    check_choice,
+    register,
+)
+from mowerwatch.detectors.evaluation import (
+    EVALUATIONS,
+    Debounce,
+    Evaluator,
+    Hold,
+    evaluate_segments,
+    make_evaluator,
+)
+from mowerwatch.detectors.segments import (
+    NS_PER_S,
+    MotionState,
+    SegmentRules,
+    mask_segments,
+    motion_flags,
+    run_starts,
+)
+from mowerwatch.errors import CalibrationError, ConfigError
+from mowerwatch.signals import G_M_S2, Batch, F64Array, Fault, Group, GroupChunk, I64Array
+from mowerwatch.signals import fault_code as code_of
+
+DEFAULT_A_A_PER_N = 0.0131
+"""Thesis eq. 5.1: 13.1 mA per newton of gravity load, in A/N."""
+DEFAULT_F_A = 0.2827
+"""Thesis eq. 5.1: 282.7 mA, in A."""
+DEFAULT_MASS_KG = 11.0
+"""Mower mass used when neither calibration nor the user gives one, kg."""
+DEFAULT_PITCH_FILTER_S = 1.0
+"""Time constant of the pitch low-pass, s (about wheelbase / speed, see the module doc)."""
+DEFAULT_SIGMA_A = 0.062
+"""Residual standard deviation without calibration, A (thesis eq. 5.3 read as sigma)."""
+
+QUAT_FIELDS = ("quat_w", "quat_x", "quat_y", "quat_z")
+
+HAC_LAG = 36
+"""Autocovariance lags (samples, 2 s at 18 Hz) used for the fit's standard errors and the
+residual's long-run sigma."""
+
+
+def pitch_rad(quat_wxyz: F64Array) -> F64Array:
+    """Pitch (rad, positive = nose down, REP-103 ZYX Euler) of (n, 4) quaternions w, x, y, z."""
+    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
+    norm2 = w * w + x * x + y * y + z * z
+    s = 2.0 * (w * y - z * x) / np.where(norm2 > 0, norm2, np.nan)
+    return np.arcsin(np.clip(s, -1.0, 1.0))
+
+
+def roll_rad(quat_wxyz: F64Array) -> F64Array:
+    """Roll (rad, positive = left side up, REP-103 ZYX Euler) of (n, 4) quaternions."""
+    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
+    return np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
+
+
+def gravity_load_n(pitch: F64Array, mass_kg: float) -> F64Array:
+    """Along-track gravity load the wheels must overcome, N: ``-m g sin(pitch)``."""
+    return -mass_kg * G_M_S2 * np.sin(pitch)
+
+
+class PitchFilter:
+    """Causal first-order low-pass of the pitch at wheel instants (time constant ``tau_s``).
+
+    ``y_n = y_{n-1} + (1 - exp(-dt / tau)) (x_n - y_{n-1})`` with ``dt`` the time since the
+    previous sample; NaN samples pass through as NaN and leave the state alone; the first
+    finite sample (and any after a gap of more than ``5 tau``) starts the filter at its own
+    value. ``tau_s = 0`` passes the pitch through. Runs at 18 Hz: a plain loop.
+    """
+
+    def __init__(self, tau_s: float) -> None:
+        if tau_s < 0:
+            raise ValueError(f"pitch_filter_s={tau_s!r} must be >= 0")
+        self.tau_ns = tau_s * NS_PER_S
+        self.reset()
+
+    def reset(self) -> None:
+        self._y = math.nan
+        self._t_ns = 0
+
+    def update(self, t_ns: I64Array, pitch: F64Array) -> F64Array:
+        if self.tau_ns == 0:
+            return pitch
+        out = np.full(pitch.shape, np.nan)
+        y, t_prev = self._y, self._t_ns
+        for i in range(pitch.shape[0]):
+            x = float(pitch[i])
+            if not math.isfinite(x):
+                continue
+            t = int(t_ns[i])
+            dt = t - t_prev
+            if not math.isfinite(y) or dt > 5 * self.tau_ns:
+                y = x
+            else:
+                y += (1.0 - math.exp(-dt / self.tau_ns)) * (x - y)
+            t_prev = t
+            out[i] = y
+        self._y, self._t_ns = y, t_prev
+        return out
+
+
+def mean_current_a(wheels: GroupChunk) -> F64Array:
+    """Mean of the left and right motor currents, A."""
+    return (wheels.col("current_left_a") + wheels.col("current_right_a")) / 2.0
+
+
+def align_latest_before(
+    t_query_ns: I64Array, t_ns: I64Array, values: F64Array, max_age_ns: int
+) -> F64Array:
+    """Rows of ``values`` (n, k) of the latest ``t_ns`` strictly before each query time;
+    NaN where there is none or it is older than ``max_age_ns``."""
+    j = np.searchsorted(t_ns, t_query_ns, side="left") - 1
+    out = np.full((t_query_ns.shape[0], values.shape[1]), np.nan)
+    ok = j >= 0
+    if t_ns.shape[0]:
+        jj = np.maximum(j, 0)
+        ok &= t_query_ns - t_ns[jj] <= max_age_ns
+        out[ok] = values[jj[ok]]
+    return out
+
+
+@register
+class PitchCurrentStatic(Detector):
+    """Mean motor current against the gravity load while driving straight (eq. 4.8)."""
+
+    name: ClassVar[str] = "pitch_current_static"
+    title: ClassVar[str] = "Static pitch-current residual (mean current vs m*g*sin(pitch))"
+    requires: ClassVar[dict[Group, tuple[str, ...]]] = {
+        Group.IMU: QUAT_FIELDS,
+        Group.WHEELS: ("current_left_a", "current_right_a"),
+    }
+    thesis_ref: ClassVar[str] = "Norin 2017 §4.2.1, §5.1.2"
+
+    residual_names: ClassVar[tuple[str, ...]] = ("current_a",)
+    statistic_names: ClassVar[tuple[str, ...]] = ("current",)
+
+    def __init__(
+        self,
+        *,
+        calibration: dict[str, Any] | None = None,
+        evaluation: str = "cusum",
+        alpha: float = 0.05,
+        false_alarms_per_hour: float = 0.1,
+        drift_sigma: float = 0.5,
+        sample_rate_hz: float = 18.0,
+        settle_s: float = 1.0,
+        cmd_timeout_s: float = 1.0,
+        min_speed_m_s: float = 0.1,
+        max_turn_rad_s: float = 0.05,
+        max_imu_age_s: float = 0.1,
+        min_alarm_s: float = 0.0,
+        hold_s: float = 0.5,
+        label_window_s: float = 3.0,
+        tilt_deg: float = 2.0,
+        mass_kg: float | None = None,
+        pitch_filter_s: float | None = None,
+    ) -> None:
+        check_choice("evaluation", evaluation, EVALUATIONS)
+        for key, val in (("false_alarms_per_hour", false_alarms_per_hour),
+                         ("sample_rate_hz", sample_rate_hz), ("label_window_s", label_window_s),
+                         ("max_imu_age_s", max_imu_age_s)):
+            if not val > 0:
+                raise ValueError(f"{key}={val!r} must be > 0")
+        if not 0.0 < alpha < 1.0:
+            raise ValueError(f"alpha={alpha!r} must be in (0, 1)")
+        if hold_s < 0:
+            raise ValueError(f"hold_s={hold_s!r} must be >= 0")
+        if min_alarm_s < 0 or tilt_deg < 0:
+            raise ValueError("min_alarm_s and tilt_deg must be >= 0")
+        self.evaluation = evaluation
+        self.alpha = float(alpha)
+        self.false_alarms_per_hour = float(false_alarms_per_hour)
+        self.drift_sigma = float(drift_sigma)
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.rules = SegmentRules(
+            settle_s=settle_s,
+            cmd_timeout_s=cmd_timeout_s,
+            straight_min_m_s=min_speed_m_s,
+            straight_max_turn_rad_s=max_turn_rad_s,
+        )
+        self.max_imu_age_s = float(max_imu_age_s)
+        self.min_alarm_s = float(min_alarm_s)
+        self.hold_s = float(hold_s)
+        self.label_window_s = float(label_window_s)
+        self.tilt_deg = float(tilt_deg)
+
+        self.calibrated = calibration is not None
+        cal = calibration or {}
+        try:
+            self.a_a_per_n = float(cal.get("a", DEFAULT_A_A_PER_N))
+            self.f_a = float(cal.get("f", DEFAULT_F_A))
+            self.residual_mean_a = float(cal.get("residual_mean", 0.0))
+            self.residual_sigma_a = float(cal.get("residual_sigma", DEFAULT_SIGMA_A))
+            lr = cal.get("residual_sigma_long_run", self.residual_sigma_a)
+            self.residual_sigma_long_run_a = float(lr)
+            cal_mass = cal.get("mass_kg")
+            cal_tau = float(cal.get("pitch_filter_s", DEFAULT_PITCH_FILTER_S))
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"[{self.name}] calibration table has a non-number: {err}") from err
+        if calibration is not None and ("a" not in cal or "f" not in cal):
+            raise ConfigError(f"[{self.name}] calibration table lacks 'a' or 'f'")
+        self.mass_kg = float(
+            mass_kg if mass_kg is not None else cal_mass if cal_mass is not None
+            else DEFAULT_MASS_KG
+        )
+        if not (self.mass_kg > 0 and self.residual_sigma_a > 0):
+            raise ConfigError(f"[{self.name}] mass_kg and residual_sigma must be > 0")
+        # The CUSUM sums samples: it needs the long-run sigma of an autocorrelated residual.
+        sigma = self.residual_sigma_a if evaluation == "gaussian" else (
+            self.residual_sigma_long_run_a
+        )
+        self._evaluator: Evaluator = make_evaluator(
+            evaluation,
+            sigma=sigma,
+            mean=self.residual_mean_a,
+            sample_rate_hz=self.sample_rate_hz,
+            alpha=self.alpha if evaluation == "gaussian" else None,
+            false_alarms_per_hour=self.false_alarms_per_hour,
+            drift_sigma=self.drift_sigma,
+        )
+        self.pitch_filter_s = float(pitch_filter_s if pitch_filter_s is not None else cal_tau)
+        self._pitch_filter = PitchFilter(self.pitch_filter_s)
+        self._debounce = Debounce(round(self.min_alarm_s * NS_PER_S))
+        self._hold = Hold(round(self.hold_s * NS_PER_S))
+        self.reset()
+
+    def settings(self) -> dict[str, SettingValue]:
+        out: dict[str, SettingValue] = {
+            "calibrated": self.calibrated,
+            "a_a_per_n": self.a_a_per_n,
+            "f_a": self.f_a,
+            "mass_kg": self.mass_kg,
+            "pitch_filter_s": self.pitch_filter_s,
+            "residual_sigma_a": self.residual_sigma_a,
+            "residual_sigma_long_run_a": self.residual_sigma_long_run_a,
+            "settle_s": self.rules.settle_s,
+            "cmd_timeout_s": self.rules.cmd_timeout_s,
+            "min_speed_m_s": self.rules.straight_min_m_s,
+            "max_turn_rad_s": self.rules.straight_max_turn_rad_s,
+            "max_imu_age_s": self.max_imu_age_s,
+            "min_alarm_s": self.min_alarm_s,
+            "hold_s": self.hold_s,
+            "label_window_s": self.label_window_s,
+            "tilt_deg": self.tilt_deg,
+            "sample_rate_hz": self.sample_rate_hz,
+            "false_alarms_per_hour": self.false_alarms_per_hour,
+        }
+        out.update(self._evaluator.settings())
+        return out
+
+    def reset(self) -> None:
+        self._motion = MotionState(self.rules)
+        self._evaluator.reset()
+        self._debounce.reset()
+        self._hold.reset()
+        self._imu_t_ns = np.empty(0, dtype=np.int64)  # last IMU sample (0 or 1 rows)
+        self._imu_angles = np.empty((0, 2))  # (pitch, roll) rad
+        self._pitch_filter.reset()
+        self._hist_t_ns = np.empty(0, dtype=np.int64)  # wheel instants for labelling
+        self._hist_angles = np.empty((0, 2))
+        self._was_valid = False
+        self._alarm = False
+        self._code = 0
+
+    @property
+    def alarm(self) -> bool:
+        return self._alarm
+
+    def _angles(self, imu: GroupChunk) -> F64Array:
+        q = imu.cols(*QUAT_FIELDS)
+        return np.column_stack((pitch_rad(q), roll_rad(q)))
+
+    def update(self, batch: Batch) -> DetectorOutput:
+        wheels = batch[Group.WHEELS]
+        imu = batch[Group.IMU]
+        t = wheels.t_ns
+        flags = self._motion.update(batch, t)
+        imu_t = np.concatenate((self._imu_t_ns, imu.t_ns))
+        imu_ang = np.concatenate((self._imu_angles, self._angles(imu)))
+        if imu.t_ns.shape[0]:
+            self._imu_t_ns = imu_t[-1:].copy()
+            self._imu_angles = imu_ang[-1:].copy()
+        n = t.shape[0]
+        if n == 0:
+            return self._empty()
+        max_age = round(self.max_imu_age_s * NS_PER_S)
+        angles = align_latest_before(t, imu_t, imu_ang, max_age)
+        load = gravity_load_n(self._pitch_filter.update(t, angles[:, 0]), self.mass_kg)
+        model = self.a_a_per_n * load + self.f_a
+        valid = flags.straight & np.isfinite(model)
+        current = mean_current_a(wheels)
+        resid = np.where(valid, current - model, np.nan)
+        starts = run_starts(valid, self._was_valid)
+        self._was_valid = bool(valid[-1])
+        ev = evaluate_segments(self._evaluator, resid, starts)
+        alarm = self._hold.update(t, self._debounce.update(t, ev.alarm))
+
+        # angle history for labels: keep one row at or before (last - window)
+        hist_t = np.concatenate((self._hist_t_ns, t))
+        hist_a = np.concatenate((self._hist_angles, angles))
+        window_ns = round(self.label_window_s * NS_PER_S)
+        codes = np.zeros(n, dtype=np.int8)
+        prev = self._alarm
+        code = self._code
+        for i in range(n):  # 18 Hz: a plain loop over alarm transitions is fine
+            if alarm[i] and not prev:
+                code = self._label(t[i], angles[i], int(ev.side[i]), hist_t, hist_a, window_ns)
+            if not alarm[i]:
+                code = 0
+            codes[i] = code
+            prev = bool(alarm[i])
+        keep_from = int(np.searchsorted(hist_t, hist_t[-1] - window_ns, side="right")) - 1
+        keep_from = max(keep_from, 0)
+        self._hist_t_ns = hist_t[keep_from:].copy()
+        self._hist_angles = hist_a[keep_from:].copy()
+        self._alarm = bool(alarm[-1])
+        self._code = code
+        return DetectorOutput(
+            t_ns=t.copy(),
+            residuals={"current_a": resid},
+            statistics={"current": ev.statistic},
+            thresholds={"current": ev.threshold},
+            fault_code=codes,
+        )
+
+    def _label(
+        self,
+        t_ns: int,
+        angles_now: F64Array,
+        side: int,
+        hist_t: I64Array,
+        hist_a: F64Array,
+        window_ns: int,
+    ) -> int:
+        j = int(np.searchsorted(hist_t, t_ns - window_ns, side="right")) - 1
+        base = hist_a[max(j, 0)]
+        d_pitch, d_roll = np.degrees(angles_now - base)
+        tilt = self.tilt_deg
+        if abs(d_roll) >= tilt and abs(d_roll) > abs(d_pitch):
+            return code_of(Fault.LIFT_SIDE)
+        if d_pitch <= -tilt:
+            return code_of(Fault.LIFT_FRONT)
+        if d_pitch >= tilt:
+            return code_of(Fault.LIFT_BACK)
+        if side < 0:
+            return code_of(Fault.LIFT_WHOLE)
+        if side > 0:
+            return code_of(Fault.COLLISION)
+        return code_of(Fault.EXTERNAL_FORCE)
+
+    def _empty(self) -> DetectorOutput:
+        e = np.empty(0)
+        return DetectorOutput(
+            t_ns=np.empty(0, dtype=np.int64),
+            residuals={"current_a": e},
+            statistics={"current": e.copy()},
+            thresholds={"current": e.copy()},
+            fault_code=np.empty(0, dtype=np.int8),
+        )
+
+    @classmethod
+    def fit(
+        cls,
+        data: CalibrationData,
+        *,
+        min_segment_s: float = 5.0,
+        pitch_filter_s: float | None = None,
+    ) -> dict[str, Any]:
+        """Least-squares a and F (eq. 4.17) from the driving-straight segments
+        (>= ``min_segment_s``) of fault-free logs, with standard errors from eq. 4.20,
+        ``Cov = (H'H)^-1 H'RH (H'H)^-1``, where the noise covariance R is estimated from
+        the residual's own autocovariance up to :data:`HAC_LAG` samples (Bartlett weights,
+        Newey-West; never across segments): grass load makes the residual autocorrelated,
+        and R = sigma^2 I would understate the errors several-fold."""
+        mass = data.mass_kg if data.mass_kg is not None else DEFAULT_MASS_KG
+        if pitch_filter_s is None:
+            pitch_filter_s = DEFAULT_PITCH_FILTER_S
+        loads: list[F64Array] = []
+        currents: list[F64Array] = []
+        pitches: list[F64Array] = []
+        rules = SegmentRules()
+        for log in data.logs:
+            wheels = log.get(Group.WHEELS)
+            imu = log.get(Group.IMU)
+            if wheels is None or imu is None or not len(wheels) or not len(imu):
+                continue
+            flags = motion_flags(log, wheels.t_ns, rules)
+            q = imu.cols(*QUAT_FIELDS)
+            ang = align_latest_before(
+                wheels.t_ns, imu.t_ns, pitch_rad(q)[:, None], int(0.1 * NS_PER_S)
+            )[:, 0]
+            ang = PitchFilter(pitch_filter_s).update(wheels.t_ns, ang)
+            cur = mean_current_a(wheels)
+            ok = flags.straight & np.isfinite(ang) & np.isfinite(cur)
+            for lo, hi in mask_segments(wheels.t_ns, ok, min_segment_s):
+                seg_load = gravity_load_n(ang[lo:hi], mass)
+                loads.append(seg_load)
+                currents.append(cur[lo:hi])
+                pitches.append(ang[lo:hi])
+        if not loads:
+            raise CalibrationError(
+                f"no driving-straight segment of >= {min_segment_s:g} s found "
+                "(needs commanded straight forward driving, or wheel speeds without commands, "
+                "with IMU orientation and motor currents); pitch_current_static needs one"
+            )
+        load = np.concatenate(loads)
+        cur = np.concatenate(currents)
+        pitch_span_deg = float(np.degrees(np.ptp(np.concatenate(pitches))))
+        n = load.shape[0]
+        if np.std(load) * DEFAULT_A_A_PER_N < 1e-3 or pitch_span_deg < 1.0:
+            # flat lawn: the slope a is not identifiable; keep the default, fit F only
+            a_source = "default"
+            h = np.ones((n, 1))
+            theta = np.array([np.mean(cur - DEFAULT_A_A_PER_N * load)])
+            resid = cur - (DEFAULT_A_A_PER_N * load + theta[0])
+        else:
+            a_source = "fit"
+            h = np.column_stack((load, np.ones(n)))
+            theta, *_ = np.linalg.lstsq(h, cur, rcond=None)
+            resid = cur - h @ theta
+        p = h.shape[1]
+        sigma = float(np.sqrt(resid @ resid / (n - p)))
+        cov = _sandwich_cov(h, resid, [seg.shape[0] for seg in loads], HAC_LAG)
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        if a_source == "fit":
+            a, f = float(theta[0]), float(theta[1])
+            a_se, f_se = float(se[0]), float(se[1])
+        else:
+            a, f = DEFAULT_A_A_PER_N, float(theta[0])
+            a_se, f_se = math.nan, float(se[0])
+        bounds = np.cumsum([0, *[seg.shape[0] for seg in loads]])
+        long_run = max(
+            sigma,
+            _long_run_sigma(
+                [resid[lo:hi] for lo, hi in itertools.pairwise(bounds)], lag_max=HAC_LAG
+            ),
+        )
+        return {
+            "a": a,
+            "a_unit": "A/N",
+            "a_stderr": a_se,
+            "a_source": a_source,
+            "f": f,
+            "f_unit": "A",
+            "f_stderr": f_se,
+            "mass_kg": float(mass),
+            "mass_source": "given" if data.mass_kg is not None else "default",
+            "residual_mean": 0.0,
+            "residual_mean_unit": "A",
+            "residual_sigma": sigma,
+            "residual_sigma_unit": "A",
+            "residual_sigma_long_run": long_run,
+            "residual_sigma_long_run_unit": "A",
+            "pitch_span_deg": pitch_span_deg,
+            "pitch_filter_s": float(pitch_filter_s),
+            "pitch_filter_s_unit": "s",
+            "n_samples": int(n),
+            "n_segments": len(loads),
+        }
+
+
+def _sandwich_cov(h: F64Array, resid: F64Array, run_lengths: list[int], lag: int) -> F64Array:
+    """Newey-West covariance of least-squares parameters, autocovariances within runs."""
+    hth_inv = np.linalg.inv(h.T @ h)
+    u = h * resid[:, None]
+    meat = np.zeros((h.shape[1], h.shape[1]))
+    start = 0
+    for m in run_lengths:
+        seg = u[start : start + m]
+        start += m
+        meat += seg.T @ seg
+        for k in range(1, min(lag, m - 1) + 1):
+            w = 1.0 - k / (lag + 1.0)
+            g = seg[k:].T @ seg[:-k]
+            meat += w * (g + g.T)
+    return np.asarray(hth_inv @ meat @ hth_inv, dtype=np.float64)
+
+
+def _long_run_sigma(runs: list[F64Array], lag_max: int) -> float:
+    """Long-run standard deviation of a stationary residual: ``sigma * sqrt(1 + 2 sum_k
+    w_k rho_k)`` with Bartlett weights ``w_k = 1 - k/(L+1)`` up to lag L (Newey-West),
+    autocovariances pooled over separate runs (never across a gap)."""
+    total = sum(r.shape[0] for r in runs)
+    if total < 2:
+        return 0.0
+    mean = float(np.concatenate(runs).mean())
+    gamma = np.zeros(lag_max + 1)
+    for r in runs:
+        d = r - mean
+        for k in range(min(lag_max, d.shape[0] - 1) + 1):
+            gamma[k] += float(d[k:] @ d[: d.shape[0] - k])
+    gamma /= total
+    if gamma[0] <= 0:
+        return 0.0
+    weights = 1.0 - np.arange(1, lag_max + 1) / (lag_max + 1.0)
+    var = gamma[0] + 2.0 * float(weights @ gamma[1:])
+    return float(math.sqrt(max(var, gamma[0])))

@@ -1,0 +1,100 @@
+"""Shared helpers for the detector tests: running a detector over cuts, simulator logs."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from functools import lru_cache
+
+import numpy as np
+
+from mowerwatch.alarms import AlarmInterval, intervals_from_codes
+from mowerwatch.detectors.base import Detector, DetectorOutput
+from mowerwatch.engine.batching import cut_batches
+from mowerwatch.signals import Group, GroupChunk
+from mowerwatch.truth import TruthEvent
+
+NS = 1_000_000_000
+
+
+def run(
+    det: Detector, data: Mapping[Group, GroupChunk], cuts_ns: Iterable[int] = ()
+) -> DetectorOutput:
+    """Reset the detector and feed it the whole log, cut at ``cuts_ns``."""
+    det.reset()
+    return DetectorOutput.concat([det.update(b) for b in cut_batches(data, list(cuts_ns))])
+
+
+def assert_identical(a: DetectorOutput, b: DetectorOutput) -> None:
+    """Bit-identical outputs (NaN equal to NaN)."""
+    assert np.array_equal(a.t_ns, b.t_ns)
+    assert np.array_equal(a.fault_code, b.fault_code)
+    for name in ("residuals", "statistics", "thresholds"):
+        da, db = getattr(a, name), getattr(b, name)
+        assert set(da) == set(db), name
+        for k in da:
+            assert np.array_equal(da[k], db[k], equal_nan=True), f"{name}[{k}] differs"
+
+
+def intervals(out: DetectorOutput) -> list[AlarmInterval]:
+    """Alarm intervals of a whole output."""
+    return intervals_from_codes(out.t_ns, out.fault_code)
+
+
+def onsets_s(out: DetectorOutput, t0_ns: int) -> list[tuple[float, str]]:
+    """(onset time in s since t0, label) of every alarm interval."""
+    return [((iv.start_ns - t0_ns) / NS, iv.fault) for iv in intervals(out)]
+
+
+@lru_cache(maxsize=64)
+def sim_log(
+    scenario: str, duration_s: float, seed: int, overrides: tuple[tuple[str, float], ...] = ()
+) -> tuple[dict[Group, GroupChunk], tuple[TruthEvent, ...], int]:
+    """A simulator log (cached per test session): groups, truth events, t0_ns.
+    ``overrides``: simulator parameters, e.g. ``(("accel_bias_m_s2", 0.0),)``."""
+    from mowerwatch.sim import simulate
+
+    res = simulate(scenario, duration_s, seed=seed, **dict(overrides))
+    return dict(res.groups), tuple(res.truth), int(res.t0_ns)
+
+
+def detections(
+    out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS
+) -> list[tuple[TruthEvent, AlarmInterval | None]]:
+    """For each event, the first alarm interval starting in [start - 0.1 s, end + grace]."""
+    ivs = intervals(out)
+    found = []
+    for e in truth:
+        hit = [iv for iv in ivs if e.start_ns - NS // 10 <= iv.start_ns <= e.end_ns + grace_ns]
+        found.append((e, hit[0] if hit else None))
+    return found
+
+
+def false_onsets(
+    out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS, merge_ns: int = NS // 2
+) -> list[AlarmInterval]:
+    """Alarm episodes (intervals merged over gaps < merge_ns) starting outside every
+    event window [start - 0.1 s, end + grace]."""
+    events = list(truth)
+    episodes: list[AlarmInterval] = []
+    for iv in intervals(out):
+        if episodes and iv.start_ns - episodes[-1].end_ns < merge_ns:
+            last = episodes[-1]
+            episodes[-1] = AlarmInterval(last.start_ns, iv.end_ns, last.fault)
+        else:
+            episodes.append(iv)
+    return [
+        ep for ep in episodes
+        if not any(e.start_ns - NS // 10 <= ep.start_ns <= e.end_ns + grace_ns for e in events)
+    ]
+
+
+@lru_cache(maxsize=1)
+def sim_calibration() -> dict[str, dict[str, object]]:
+    """Calibration tables fitted on two fault-free simulator logs (4 min each)."""
+    from mowerwatch.calibration import calibrate_logs
+
+    logs = [
+        sim_log("fault_free_mixed", 240.0, 101)[0],
+        sim_log("fault_free_slopes", 240.0, 102)[0],
+    ]
+    return calibrate_logs(logs, detectors=["pitch_current_static", "standstill"])

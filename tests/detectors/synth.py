@@ -1,0 +1,173 @@
+"""A small synthetic mower log for detector unit tests (not the project simulator).
+
+IMU at 180 Hz (specific force, rates, quaternion from roll/pitch), wheels at 18 Hz on every
+10th IMU stamp (so the CMD < WHEELS < IMU tie rule is exercised), commands at 10 Hz. While
+driving straight the pitch follows a sinusoidal lawn along the distance driven and the mean
+current is exactly the thesis model ``a * (-m g sin(pitch)) + F`` plus white noise.
+
+Faults (``fault=``) start at ``fault_t_s`` and last ``fault_len_s``:
+
+* ``lift_front`` / ``lift_back`` / ``lift_side``: the body tilts by ``fault_deg`` (nose up,
+  nose down, roll) over 0.3 s and back at the end; while driving, lifting the drive wheels
+  (back, side) drops the current to free-spin, lifting the front leaves it at the flat value;
+* ``lift_whole``: vertical specific-force pulses (+2 m/s^2 up, -2 m/s^2 down, 0.25 s) and,
+  while driving, free-spin current;
+* ``collision``: a horizontal specific-force spike and, while driving, stall current;
+* ``push``: wheels turn at 1 rad/s while standing (pushed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mowerwatch.engine.batching import make_chunk
+from mowerwatch.signals import G_M_S2, WHEEL_RADIUS_M, Group, GroupChunk
+
+IMU_HZ = 180
+WHEEL_EVERY = 10  # wheels on every 10th IMU sample -> 18 Hz
+CMD_HZ = 10
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class SynthTruth:
+    """What the generator used."""
+
+    a_a_per_n: float
+    f_a: float
+    mass_kg: float
+    current_sigma_a: float
+    fault: str
+    fault_t_s: float
+    fault_len_s: float
+
+
+def quat_from_roll_pitch(roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """(n, 4) w, x, y, z of ZYX Euler angles with zero yaw."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    return np.column_stack((cr * cp, sr * cp, cr * sp, -sr * sp))
+
+
+def _ramp(t: np.ndarray, t0: float, t1: float, rise: float) -> np.ndarray:
+    """0 before t0, up to 1 over ``rise`` s, 1 until t1, down to 0 over ``rise`` s."""
+    up = np.clip((t - t0) / rise, 0.0, 1.0)
+    down = np.clip((t1 - t) / rise, 0.0, 1.0)
+    return np.minimum(up, down)
+
+
+def make_log(
+    duration_s: float = 40.0,
+    seed: int = 0,
+    *,
+    drive: tuple[tuple[float, float], ...] = ((6.0, 26.0),),
+    fault: str = "",
+    fault_t_s: float = 0.0,
+    fault_len_s: float = 2.0,
+    fault_deg: float = 10.0,
+    a_a_per_n: float = 0.0131,
+    f_a: float = 0.2827,
+    mass_kg: float = 11.0,
+    slope_deg: float = 4.0,
+    lawn_wavelength_m: float = 20.0,
+    current_sigma_a: float = 0.02,
+    speed_m_s: float = 0.3,
+    with_cmd: bool = True,
+) -> tuple[dict[Group, GroupChunk], SynthTruth]:
+    """A whole log as group chunks plus its truth."""
+    rng = np.random.default_rng(seed)
+    n = int(duration_s * IMU_HZ)
+    k = np.arange(n)
+    t_ns = (k * NS) // IMU_HZ
+    t = t_ns / NS
+    driving = np.zeros(n, dtype=bool)
+    for t0, t1 in drive:
+        driving |= (t >= t0) & (t < t1)
+    dist = np.cumsum(np.where(driving, speed_m_s / IMU_HZ, 0.0))
+    pitch = np.radians(slope_deg) * np.sin(2 * np.pi * dist / lawn_wavelength_m)
+    roll = np.zeros(n)
+    extra_acc = np.zeros((n, 3))
+    wheel_extra = np.zeros(n)
+    mode = np.zeros(n)  # 0 normal, 1 free-spin current, 2 stall current, 3 flat current
+    if fault:
+        ramp = _ramp(t, fault_t_s, fault_t_s + fault_len_s, 0.3)
+        on = (t >= fault_t_s) & (t < fault_t_s + fault_len_s)
+        tilt = np.radians(fault_deg) * ramp
+        if fault == "lift_front":
+            pitch = pitch - tilt
+            mode[on] = 3
+        elif fault == "lift_back":
+            pitch = pitch + tilt
+            mode[on] = 1
+        elif fault == "lift_side":
+            roll = roll + tilt
+            mode[on] = 1
+        elif fault == "lift_whole":
+            up = (t >= fault_t_s) & (t < fault_t_s + 0.25)
+            down = (t >= fault_t_s + fault_len_s - 0.25) & (t < fault_t_s + fault_len_s)
+            extra_acc[up, 2] = 2.0
+            extra_acc[down, 2] = -2.0
+            mode[on] = 1
+        elif fault == "collision":
+            spike = (t >= fault_t_s) & (t < fault_t_s + 0.15)
+            extra_acc[spike, 0] = -4.0
+            mode[on] = 2
+        elif fault == "push":
+            wheel_extra[on] = 1.0
+            extra_acc[(t >= fault_t_s) & (t < fault_t_s + 0.2), 0] = 0.5
+        else:
+            raise ValueError(f"unknown synthetic fault {fault!r}")
+
+    q = quat_from_roll_pitch(roll, pitch)
+    f_body = np.column_stack((
+        -G_M_S2 * np.sin(pitch),
+        G_M_S2 * np.sin(roll) * np.cos(pitch),
+        G_M_S2 * np.cos(roll) * np.cos(pitch),
+    ))
+    acc = f_body + extra_acc + rng.normal(0.0, 0.03, (n, 3)) + np.array([0.02, -0.03, 0.05])
+    rates = np.column_stack((np.gradient(roll, t), np.gradient(pitch, t), np.zeros(n)))
+    gyro = rates + rng.normal(0.0, 0.002, (n, 3)) + np.array([0.003, -0.002, 0.004])
+    q_noisy = quat_from_roll_pitch(
+        roll + rng.normal(0.0, 0.002, n), pitch + rng.normal(0.0, 0.002, n)
+    )
+    del q
+    imu = make_chunk(Group.IMU, t_ns, {
+        "accel_x_m_s2": acc[:, 0], "accel_y_m_s2": acc[:, 1], "accel_z_m_s2": acc[:, 2],
+        "gyro_x_rad_s": gyro[:, 0], "gyro_y_rad_s": gyro[:, 1], "gyro_z_rad_s": gyro[:, 2],
+        "quat_w": q_noisy[:, 0], "quat_x": q_noisy[:, 1],
+        "quat_y": q_noisy[:, 2], "quat_z": q_noisy[:, 3],
+    })
+
+    w = k[::WHEEL_EVERY]
+    m = w.shape[0]
+    drv = driving[w]
+    load = -mass_kg * G_M_S2 * np.sin(pitch[w])
+    flat = a_a_per_n * 0.0 + f_a
+    mean_i = np.where(drv, a_a_per_n * load + f_a, 0.0)
+    mean_i = np.where(drv & (mode[w] == 1), 0.06, mean_i)
+    mean_i = np.where(drv & (mode[w] == 2), 0.9, mean_i)
+    mean_i = np.where(drv & (mode[w] == 3), flat, mean_i)
+    noise = rng.normal(0.0, current_sigma_a, (m, 2))
+    i_l = mean_i + noise[:, 0]
+    i_r = mean_i + noise[:, 1]
+    spd = np.where(drv, speed_m_s / WHEEL_RADIUS_M, 0.0) + wheel_extra[w]
+    spd_noise = np.where(drv[:, None], rng.normal(0.0, 0.01, (m, 2)), 0.0)
+    wheels = make_chunk(Group.WHEELS, t_ns[w], {
+        "speed_left_rad_s": spd + spd_noise[:, 0], "speed_right_rad_s": spd + spd_noise[:, 1],
+        "current_left_a": i_l, "current_right_a": i_r,
+    })
+    out = {Group.IMU: imu, Group.WHEELS: wheels}
+    if with_cmd:
+        c_ns = np.arange(int(duration_s * CMD_HZ)) * (NS // CMD_HZ)
+        ct = c_ns / NS
+        c_drive = np.zeros(c_ns.shape[0], dtype=bool)
+        for t0, t1 in drive:
+            c_drive |= (ct >= t0) & (ct < t1)
+        out[Group.CMD] = make_chunk(Group.CMD, c_ns, {
+            "linear_m_s": np.where(c_drive, speed_m_s, 0.0),
+            "angular_rad_s": np.zeros(c_ns.shape[0]),
+        })
+    truth = SynthTruth(a_a_per_n, f_a, mass_kg, current_sigma_a, fault, fault_t_s, fault_len_s)
+    return out, truth

@@ -1,0 +1,103 @@
+"""Calibration from fault-free logs: every calibratable detector, errors, the CLI."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from mowerwatch.calibration import calibrate, calibrate_logs
+from mowerwatch.cli import _register_all, app
+from mowerwatch.config import load_config
+from mowerwatch.errors import CalibrationError
+from tests.detectors.synth import make_log
+
+
+def test_calibrate_logs_fits_every_detector_that_has_a_fit() -> None:
+    from mowerwatch.detectors import REGISTRY
+
+    logs = [make_log(60.0, seed=s, drive=((5.0, 50.0),))[0] for s in (1, 2)]
+    tables = calibrate_logs(logs, mass_kg=11.0, strict=False)
+    expected = {n for n, c in REGISTRY.items() if hasattr(c, "fit")}
+    assert {"pitch_current_static", "standstill"} <= set(tables) <= expected
+    assert tables["pitch_current_static"]["mass_source"] == "given"
+
+
+def test_a_log_without_driving_names_the_detector_the_log_and_what_is_missing() -> None:
+    standing_only = make_log(30.0, seed=1, drive=())[0]
+    with pytest.raises(CalibrationError) as err:
+        calibrate_logs(
+            [standing_only], names=["yard.bag"], detectors=["pitch_current_static"]
+        )
+    msg = str(err.value)
+    assert "pitch_current_static" in msg and "yard.bag" in msg
+    assert "no driving-straight segment of >= 5 s" in msg
+
+
+def test_partial_calibration_leaves_out_what_cannot_be_fitted() -> None:
+    standing_only = make_log(30.0, seed=1, drive=())[0]
+    tables = calibrate_logs(
+        [standing_only], detectors=["pitch_current_static", "standstill"], strict=False
+    )
+    assert set(tables) == {"standstill"}
+
+
+def test_calibrate_rejects_no_logs_and_a_bad_mass() -> None:
+    with pytest.raises(CalibrationError, match="no log"):
+        calibrate_logs([])
+    with pytest.raises(CalibrationError, match="mass"):
+        calibrate_logs([make_log(10.0)[0]], mass_kg=-1.0)
+
+
+@pytest.fixture(scope="module")
+def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from mowerwatch.sim.writer import write_log
+
+    path = tmp_path_factory.mktemp("cal") / "lawn.bag"
+    write_log(path, "fault_free_turns", 60.0, 3)  # straight legs and a 30 s stop
+    return path
+
+
+def test_calibrate_reads_a_log_file_and_records_its_sha256(sim_bag: Path) -> None:
+    from mowerwatch.engine.replay import file_sha256
+
+    doc = calibrate([sim_bag], detectors=["pitch_current_static", "standstill"])
+    assert doc["meta"]["inputs"] == [str(sim_bag)]
+    assert doc["meta"]["input_sha256"] == [file_sha256(sim_bag)]
+    pc = doc["pitch_current_static"]
+    assert abs(pc["a"] - 0.0131) < 4 * pc["a_stderr"]
+
+
+def test_cli_calibrate_writes_a_toml_that_replay_can_load(sim_bag: Path, tmp_path: Path) -> None:
+    _register_all()
+    out = tmp_path / "mower.toml"
+    result = CliRunner().invoke(app, ["calibrate", str(sim_bag), "--out", str(out), "--partial"])
+    assert result.exit_code == 0, result.output
+    assert f"wrote {out}" in result.output
+    doc = load_config(out)
+    assert tomllib.loads(out.read_text()) == doc
+    assert doc["meta"]["tool"] == "mowerwatch"
+    assert doc["pitch_current_static"]["a_unit"] == "A/N"
+    assert doc["standstill"]["gyro_x_sigma"] > 0
+
+
+def test_cli_calibrate_fails_with_one_line_on_a_standing_only_log(tmp_path: Path) -> None:
+    from mowerwatch.sim.writer import write_log
+
+    path = tmp_path / "parked.bag"
+    write_log(path, "fault_free_standing", 20.0, 1)
+    _register_all()
+    result = CliRunner().invoke(app, ["calibrate", str(path), "--out", str(tmp_path / "m.toml")])
+    assert result.exit_code == 2
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("ERROR: cannot calibrate")
+    assert "parked.bag" in lines[0] and "driving" in lines[0]
+    assert not (tmp_path / "m.toml").exists()
+
+
+def test_cli_calibrate_reports_a_missing_file(tmp_path: Path) -> None:
+    _register_all()
+    result = CliRunner().invoke(app, ["calibrate", str(tmp_path / "none.bag")])
+    assert result.exit_code == 2 and "ERROR:" in result.output

@@ -1,0 +1,146 @@
+"""Standstill detector: any change beyond rest noise while no drive command is active."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mowerwatch.detectors.base import CalibrationData
+from mowerwatch.detectors.standstill import CHANNELS, Standstill
+from mowerwatch.errors import CalibrationError
+from mowerwatch.signals import Group
+from tests.detectors.detkit import (
+    NS,
+    detections,
+    false_onsets,
+    intervals,
+    onsets_s,
+    run,
+    sim_calibration,
+    sim_log,
+)
+from tests.detectors.synth import make_log
+
+# drive 6-26 s; standing settles at 27 s, reference window 27-28 s, evaluated from 28 s
+FAULT_T_S = 30.0
+
+
+@pytest.mark.parametrize(
+    ("fault", "label"),
+    [
+        ("lift_front", "lift_front"),
+        ("lift_back", "lift_back"),
+        ("lift_side", "lift_side"),
+        ("lift_whole", "lift_whole"),
+        ("collision", "collision"),
+        ("push", "wheel_slip"),
+    ],
+)
+def test_standstill_finds_a_standing_force_at_once_with_its_label(fault: str, label: str) -> None:
+    data, _ = make_log(fault=fault, fault_t_s=FAULT_T_S)
+    found = onsets_s(run(Standstill(), data), 0)
+    assert found, "no alarm"
+    t_first, first_label = found[0]
+    assert FAULT_T_S <= t_first < FAULT_T_S + 0.15
+    assert first_label == label
+
+
+def test_standstill_stays_quiet_on_a_fault_free_log() -> None:
+    data, _ = make_log(seed=1)
+    out = run(Standstill(), data)
+    assert not out.alarm.any()
+    # it did evaluate the standing periods (0-6 s needs settle + learning: from 2 s on)
+    t_s = out.t_ns / NS
+    evaluated = np.isfinite(out.statistics["gyro_y"])
+    assert evaluated[(t_s > 2.1) & (t_s < 6.0)].all() and evaluated[t_s > 28.1].all()
+    assert not evaluated[(t_s > 6.0) & (t_s < 28.0)].any()
+
+
+def test_standstill_ignores_forces_while_driving() -> None:
+    data, _ = make_log(fault="lift_front", fault_t_s=15.0)
+    assert not run(Standstill(), data).alarm.any()
+
+
+def test_a_force_inside_the_reference_window_is_not_learned_as_noise() -> None:
+    # tilt starts during the first reference window (27-28 s); the set-down ramp is 29.9-30.2 s
+    data, _ = make_log(fault="lift_side", fault_t_s=27.2, fault_len_s=3.0)
+    det = Standstill()
+    found = onsets_s(run(det, data), 0)
+    learned = np.median(np.vstack(det._imu.window_sigmas), axis=0)
+    roll = list(det._imu.names).index("roll")
+    assert learned[roll] < 0.005  # rest noise (0.002 rad), not the tilt ramp
+    assert found[0][1] == "lift_side" and 29.9 <= found[0][0] <= 30.0
+
+
+def test_without_commands_the_wheels_tell_standing_and_a_lift_is_found() -> None:
+    data, _ = make_log(fault="lift_back", fault_t_s=FAULT_T_S, with_cmd=False)
+    found = onsets_s(run(Standstill(), data), 0)
+    assert found and found[0][1] == "lift_back" and FAULT_T_S <= found[0][0] < FAULT_T_S + 0.15
+
+
+def test_with_the_imu_alone_standstill_never_alarms() -> None:
+    data, _ = make_log(fault="lift_back", fault_t_s=FAULT_T_S, with_cmd=False)
+    out = run(Standstill(), {Group.IMU: data[Group.IMU]})
+    assert not out.alarm.any()
+    assert all(np.isnan(v).all() for v in out.residuals.values())
+
+
+def test_gaussian_evaluation_at_five_percent_alarms_far_more_often_than_cusum() -> None:
+    data, _ = make_log(seed=2)
+    gauss = run(Standstill(evaluation="gaussian", alpha=0.05), data)
+    cusum = run(Standstill(), data)
+    assert gauss.alarm.mean() > 0.3 and not cusum.alarm.any()
+
+
+def test_fit_recovers_the_rest_noise_of_each_channel() -> None:
+    logs = [make_log(seed=s)[0] for s in (3, 4)]
+    table = Standstill.fit(CalibrationData(logs))
+    assert table["gyro_x_sigma"] == pytest.approx(0.002, rel=0.1)
+    assert table["accel_z_sigma"] == pytest.approx(0.03, rel=0.1)
+    assert table["pitch_sigma"] == pytest.approx(0.002, rel=0.1)
+    assert table["gyro_x_sigma_unit"] == "rad/s" and table["accel_z_sigma_unit"] == "m/s2"
+    assert table["wheel_left_sigma"] == 0.0  # the synthetic wheels read exactly 0 at rest
+    det = Standstill(calibration=table)
+    assert det.settings()["accel_z_sigma"] == table["accel_z_sigma"]
+
+
+def test_fit_without_a_standing_segment_says_what_is_missing() -> None:
+    data, _ = make_log(duration_s=20.0, drive=((0.0, 20.0),))
+    with pytest.raises(CalibrationError, match=r"no standing segment .* standstill needs one"):
+        Standstill.fit(CalibrationData([data]))
+
+
+STANDING_CASES = ["lift_front", "lift_back", "lift_side", "lift_whole", "collision", "wheel_slip"]
+
+
+@pytest.mark.parametrize("kind", STANDING_CASES)
+def test_standstill_detects_every_simulated_standing_event_with_its_label(kind: str) -> None:
+    data, truth, _ = sim_log(f"{kind}_standing", 60.0, 3)
+    table: dict[str, Any] = sim_calibration()["standstill"]
+    out = run(Standstill(calibration=table), data)
+    found = detections(out, truth)
+    assert len(found) >= 2
+    for event, hit in found:
+        assert hit is not None, f"missed {event}"
+        assert hit.start_ns - event.start_ns < 0.2 * NS
+    # the label is among the event's alarm labels (the first may be a generic onset)
+    labels = {iv.fault for iv in intervals(out)}
+    assert kind in labels
+
+
+@pytest.mark.parametrize(
+    "scenario", ["fault_free_standing", "fault_free_mixed", "fault_free_turns"]
+)
+def test_standstill_is_quiet_on_fault_free_simulated_logs(scenario: str) -> None:
+    data, truth, _ = sim_log(scenario, 120.0, 4)
+    for det in (Standstill(), Standstill(calibration=sim_calibration()["standstill"])):
+        out = run(det, data)
+        assert false_onsets(out, truth) == []
+
+
+def test_every_channel_has_a_residual_statistic_and_threshold() -> None:
+    out = run(Standstill(), make_log(duration_s=10.0)[0])
+    assert set(out.statistics) == set(CHANNELS) == set(out.thresholds)
+    assert len(out.residuals) == len(CHANNELS)
