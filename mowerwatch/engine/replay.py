@@ -53,6 +53,9 @@ from mowerwatch.truth import TruthEvent
 GROUP_ORDER: tuple[Group, ...] = (Group.CMD, Group.WHEELS, Group.IMU)
 """Tie order of groups at equal timestamps (see :class:`~mowerwatch.signals.Batch`)."""
 
+GAP_FACTOR = 5.0
+"""A step between accepted rows larger than this many nominal periods is a gap."""
+
 _EXTERNAL = FAULT_CODES.index(Fault.EXTERNAL_FORCE.value)
 _PERIOD_SAMPLES = 32
 
@@ -174,7 +177,8 @@ class _GroupState:
             return np.empty(0, dtype=np.int64)
         is_gap = dt > GAP_FACTOR * self.period_ns
         self.counts.gaps += int(is_gap.sum())
-        return t_ok[is_gap]
+        gaps: I64Array = t_ok[is_gap]
+        return gaps
 
     def release(self, upto_ns: int) -> GroupChunk:
         """Take every buffered row with t <= upto_ns."""
@@ -190,10 +194,6 @@ class _GroupState:
             self._t, self._v = [], []
         self.buffered = int(t.shape[0]) - cut
         return out
-
-
-GAP_FACTOR = 5.0
-"""A step between accepted rows larger than this many nominal periods is a gap."""
 
 
 class _Combiner:

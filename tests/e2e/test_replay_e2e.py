@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
@@ -19,6 +20,7 @@ from tests import rrdutil
 from tests.sources import bagutil
 
 runner = CliRunner()
+Replayed = tuple[Path, dict[str, Any]]
 
 SIGNAL_ENTITIES = {
     "/imu/data": ["/signals/imu/accel", "/signals/imu/gyro", "/signals/imu/quat"],
@@ -40,7 +42,9 @@ def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def replayed(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+def replayed(
+    sim_bag: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("out")
     rrd, report = out / "run.rrd", out / "report.json"
     code, stdout, stderr = run("replay", str(sim_bag), "--save", str(rrd), "--report", str(report))
@@ -49,7 +53,7 @@ def replayed(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[P
     return rrd, json.loads(report.read_text())
 
 
-def test_every_input_message_is_a_row_in_the_recording(replayed):
+def test_every_input_message_is_a_row_in_the_recording(replayed: Replayed) -> None:
     rrd, report = replayed
     rows = rrdutil.entity_row_counts(rrd)
     for topic, entities in SIGNAL_ENTITIES.items():
@@ -63,7 +67,7 @@ def test_every_input_message_is_a_row_in_the_recording(replayed):
         assert topic["read"] == topic["decoded"] + sum(topic["rejected"].values())
 
 
-def test_report_alarms_match_the_recordings_alarm_lane(replayed):
+def test_report_alarms_match_the_recordings_alarm_lane(replayed: Replayed) -> None:
     rrd, report = replayed
     lane = rrdutil.state_changes(rrd, "/alarms")
     onsets = [(t, s) for t, s in lane if s != "none"]
@@ -77,7 +81,9 @@ def test_report_alarms_match_the_recordings_alarm_lane(replayed):
         assert [(a["start_ns"], a["fault"]) for a in det["alarms"]] == det_onsets, name
 
 
-def test_recording_carries_truth_properties_and_passes_rerun_verify(replayed, sim_bag):
+def test_recording_carries_truth_properties_and_passes_rerun_verify(
+    replayed: Replayed, sim_bag: Path
+) -> None:
     rrd, report = replayed
     props = rrdutil.properties(rrd)
     assert any(v == sim_bag.name for v in props.values())
@@ -89,7 +95,7 @@ def test_recording_carries_truth_properties_and_passes_rerun_verify(replayed, si
     assert proc.returncode == 0, proc.stderr
 
 
-def test_the_seeded_front_lift_is_flagged_while_it_happens(replayed):
+def test_the_seeded_front_lift_is_flagged_while_it_happens(replayed: Replayed) -> None:
     _, report = replayed
     event = report["truth"][0]
     hits = [a for a in report["alarms"]
@@ -98,7 +104,7 @@ def test_the_seeded_front_lift_is_flagged_while_it_happens(replayed):
     assert hits[0]["start_ns"] - event["start_ns"] < 1_000_000_000
 
 
-def test_ros2_mcap_with_a_custom_message_type_replays_without_registration(tmp_path):
+def test_ros2_mcap_with_a_custom_message_type_replays_without_registration(tmp_path: Path) -> None:
     store = bagutil.typestore("mcap")
     c = bagutil.Classes(store)
     msgs = []
@@ -128,7 +134,7 @@ def test_ros2_mcap_with_a_custom_message_type_replays_without_registration(tmp_p
     assert rrdutil.verify(rrd).returncode == 0
 
 
-def test_a_robot_bag_without_currents_replays_and_names_what_is_missing(tmp_path):
+def test_a_robot_bag_without_currents_replays_and_names_what_is_missing(tmp_path: Path) -> None:
     store = bagutil.typestore("ros1", custom=False)
     c = bagutil.Classes(store)
     msgs = []
@@ -151,7 +157,9 @@ def test_a_robot_bag_without_currents_replays_and_names_what_is_missing(tmp_path
     assert "skipped detector" in stdout
 
 
-def test_a_truncated_bag_is_one_error_line_and_salvage_replays_the_rest(sim_bag, tmp_path):
+def test_a_truncated_bag_is_one_error_line_and_salvage_replays_the_rest(
+    sim_bag: Path, tmp_path: Path
+) -> None:
     broken = tmp_path / "broken.bag"
     data = sim_bag.read_bytes()
     broken.write_bytes(data[: len(data) * 2 // 3])
@@ -182,7 +190,7 @@ def test_a_truncated_bag_is_one_error_line_and_salvage_replays_the_rest(sim_bag,
         (["info", "does/not/exist.bag"], "does/not/exist.bag"),
     ],
 )
-def test_bad_input_is_one_error_line_and_a_nonzero_exit(args, needle):
+def test_bad_input_is_one_error_line_and_a_nonzero_exit(args: list[str], needle: str) -> None:
     code, stdout, stderr = run(*args)
     assert code != 0
     lines = [x for x in stderr.splitlines() if x.strip()]
@@ -190,7 +198,7 @@ def test_bad_input_is_one_error_line_and_a_nonzero_exit(args, needle):
     assert "Traceback" not in stderr + stdout
 
 
-def test_a_mapping_that_fails_names_the_topics_the_log_has(tmp_path):
+def test_a_mapping_that_fails_names_the_topics_the_log_has(tmp_path: Path) -> None:
     store = bagutil.typestore("ros1", custom=False)
     c = bagutil.Classes(store)
     msgs = [bagutil.Msg("/chatter", bagutil.T0_NS + i, c.string("hi")) for i in range(3)]
@@ -201,7 +209,7 @@ def test_a_mapping_that_fails_names_the_topics_the_log_has(tmp_path):
     assert "/chatter" in stderr and stderr.startswith("ERROR: ")
 
 
-def test_the_same_log_gives_the_same_report(sim_bag, tmp_path):
+def test_the_same_log_gives_the_same_report(sim_bag: Path, tmp_path: Path) -> None:
     reports = []
     for i in range(2):
         path = tmp_path / f"r{i}.json"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import ClassVar
 
 import numpy as np
@@ -12,9 +13,10 @@ from hypothesis import strategies as st
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.engine.replay import replay
-from mowerwatch.signals import Batch, Fault, Group, fault_code
+from mowerwatch.signals import Batch, Fault, Group, GroupChunk, fault_code
 from mowerwatch.sinks.memory import MemorySink
 from mowerwatch.sources.arrays import ArraySource
+from mowerwatch.sources.base import RawChunk
 
 T0 = 1_700_000_000_000_000_000
 IMU_DT = 5_555_556
@@ -62,7 +64,7 @@ class SpikeDetector(Detector):
         )
 
 
-def imu_chunk(n: int, spikes: tuple[int, ...] = (), t0: int = T0):
+def imu_chunk(n: int, spikes: tuple[int, ...] = (), t0: int = T0) -> GroupChunk:
     t = t0 + np.arange(n, dtype=np.int64) * IMU_DT
     z = np.full(n, 9.82) + np.sin(np.arange(n)) * 0.01
     for s in spikes:
@@ -70,12 +72,12 @@ def imu_chunk(n: int, spikes: tuple[int, ...] = (), t0: int = T0):
     return make_chunk(Group.IMU, t, {"accel_z_m_s2": z})
 
 
-def wheel_chunk(n: int, t0: int = T0):
+def wheel_chunk(n: int, t0: int = T0) -> GroupChunk:
     t = t0 + np.arange(n, dtype=np.int64) * WHEEL_DT
     return make_chunk(Group.WHEELS, t, {"speed_left_rad_s": np.ones(n)})
 
 
-def test_replay_logs_every_accepted_row_and_alarm_intervals():
+def test_replay_logs_every_accepted_row_and_alarm_intervals() -> None:
     data = {Group.IMU: imu_chunk(2000, spikes=(500, 1500)), Group.WHEELS: wheel_chunk(200)}
     src = ArraySource(data)
     sink = MemorySink()
@@ -91,14 +93,12 @@ def test_replay_logs_every_accepted_row_and_alarm_intervals():
     assert sink.closed
 
 
-def test_replay_rejects_duplicates_and_out_of_order_rows_and_counts_gaps():
+def test_replay_rejects_duplicates_and_out_of_order_rows_and_counts_gaps() -> None:
     c = imu_chunk(400)
     t = c.t_ns.copy()
     t[100] = t[99]  # duplicate
     t[200] = t[150]  # out of order
     t[300:] += 2_000_000_000  # a 2 s gap
-    from mowerwatch.signals import GroupChunk
-
     src = ArraySource({Group.IMU: GroupChunk(Group.IMU, t, c.values)})
     sink = MemorySink()
     res = replay(src, [], sink)
@@ -111,17 +111,15 @@ def test_replay_rejects_duplicates_and_out_of_order_rows_and_counts_gaps():
     assert kinds == ["duplicate", "gap", "out_of_order"]
 
 
-def test_replay_rejects_rows_that_arrive_after_their_time_was_released():
+def test_replay_rejects_rows_that_arrive_after_their_time_was_released() -> None:
     imu = imu_chunk(2000)
     late_wheels = wheel_chunk(5, t0=T0)  # served after 10 s of IMU: more than max_lag behind
     src = ArraySource({Group.IMU: imu}, chunk_rows=100)
     chunks = list(src.chunks())
-    from mowerwatch.sources.base import RawChunk
-
     late = RawChunk(Group.WHEELS, late_wheels.t_ns, late_wheels.t_ns, late_wheels.values)
 
     class Feed(ArraySource):
-        def chunks(self):
+        def chunks(self) -> Iterator[RawChunk]:
             yield from chunks
             yield late
 
@@ -129,7 +127,7 @@ def test_replay_rejects_rows_that_arrive_after_their_time_was_released():
     assert res.streams[Group.WHEELS].rejected == {"late": 5}
 
 
-def test_combined_decision_prefers_a_specific_label_over_external_force():
+def test_combined_decision_prefers_a_specific_label_over_external_force() -> None:
     src = ArraySource({Group.IMU: imu_chunk(1000, spikes=(300,))})
     a = SpikeDetector(Fault.EXTERNAL_FORCE)
     b = SpikeDetector(Fault.COLLISION)
@@ -143,7 +141,9 @@ def test_combined_decision_prefers_a_specific_label_over_external_force():
     batch_s=st.floats(min_value=0.01, max_value=30.0),
     chunk_rows=st.integers(min_value=1, max_value=3000),
 )
-def test_replay_output_does_not_depend_on_batch_or_chunk_size(batch_s, chunk_rows):
+def test_replay_output_does_not_depend_on_batch_or_chunk_size(
+    batch_s: float, chunk_rows: int
+) -> None:
     data = {Group.IMU: imu_chunk(3000, spikes=(700, 2100)), Group.WHEELS: wheel_chunk(300)}
     ref_sink = MemorySink()
     ref = replay(ArraySource(data), [SpikeDetector()], ref_sink, batch_ns=10**12)
