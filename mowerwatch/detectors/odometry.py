@@ -1,0 +1,873 @@
+"""Odometry detectors: body velocities that should be zero (Norin 2017 §2.3, §4.1, §6.2).
+
+Valid motion of a differential-drive mower is straight along body x plus a yaw rate from the
+wheel-speed difference (eq. 2.5, 2.7); the IMU sits on the rear axle between the drive wheels,
+so its body velocities across and up are zero (the nonholonomic constraints, eq. 2.9). A lift,
+a collision or a slip breaks them.
+
+Two registered detectors:
+
+``odometry`` (the thesis method, §4.1)
+    Removes gravity with the IMU orientation (eq. 4.5), removes the accelerometer bias measured
+    at rest, and integrates to body velocities (eq. 4.6, zero-order hold). The residuals are the
+    body velocities ``vy_m_s`` and ``vz_m_s`` at the IMU rate. A pure integrator drifts without
+    bound, as the thesis found (§5.1.1); ``leak_tau_s > 0`` turns it into a leaky integrator
+    (a first-order high-pass on velocity, time constant ``leak_tau_s``).
+
+``odometry_kf`` (the improvement proposed in §6.2, default odometry)
+    A Kalman filter on body velocity and accelerometer bias, ``[vx, vy, vz, bx, by, bz]``,
+    driven by the gravity-compensated accelerometer (with the rotating-frame term
+    ``-omega x v``, ``vx`` held over each wheel period), and updated at every wheel sample
+    (18 Hz) with the velocity that valid motion implies: ``[r (w_l + w_r) / 2, 0, 0]``. The
+    updates bound the integration drift and learn the accelerometer bias online (in the
+    first seconds; ``warmup_s`` of no alarms). With the wheels trusted (small measurement
+    noise) each innovation is the velocity change the IMU saw during one wheel period and the
+    wheels did not, so the test channels accumulate them with time constant
+    ``accumulate_tau_s`` (leaky sums, exact across batches):
+
+    * ``vx_m_s`` / ``vy_m_s``: along-track / lateral velocity the IMU saw and the wheels did
+      not (a collision, a slip, a held mower; a side push),
+    * ``dz_m``: the leaky double sum of the vertical innovations, an unexplained height
+      change: a lift (bumps go up and down again, a lift stays up),
+    * ``yaw_rate_rad_s``: ``gyro_z - r (w_r - w_l) / d`` (eq. 2.5).
+
+    Each channel is standardised with its fault-free mean and spread for the current motion
+    mode (standing / driving, from :mod:`mowerwatch.detectors.segments`), then evaluated. The
+    residuals are autocorrelated and heavy-tailed (terrain), so when the threshold comes from
+    ``false_alarms_per_hour`` the spread is raised until the threshold clears the largest
+    fault-free residual of the calibration by ``tail_margin``; with ``shared_scale`` the
+    larger of the two modes' spreads is used in both (standing spreads are tiny and would
+    turn every put-down after a lift into an alarm).
+
+Specific force convention (REP-145): the accelerometer reads ``f = a - g_world`` in body axes,
+``+9.82`` on z at rest, so the kinematic acceleration is ``a_body = f - g * up_body`` where
+``up_body = R^T [0, 0, 1]`` is world up seen in body axes (R: body to world, from the IMU's
+quaternion). Pitch follows :mod:`mowerwatch.signals`: positive pitch = nose down.
+
+Fault labels (decided at alarm onset and held while the alarm lasts), from the attitude change
+over the last ``label_window_s`` and the channels' statistic/threshold ratios. ``odometry_kf``:
+roll change above ``label_tilt_deg`` and above the pitch change -> ``lift_side``; ``dz`` the
+largest ratio, or a pitch change above twice ``label_tilt_deg`` -> by the pitch change: nose
+down (back raised) ``lift_back``, nose up ``lift_front``, else ``lift_whole``; otherwise a
+yaw-rate mismatch beyond its threshold -> ``collision`` (an impact turns the mower), else
+(``vx``/``vy`` only) -> ``wheel_slip``. ``odometry``: the same tilt rules, then ``vz`` up ->
+``lift_whole``, ``vy`` -> ``lift_side``, else ``external_force``. Measured on the simulator
+(see docs/detectors.md): head-on collisions that do not turn the mower are called
+``wheel_slip``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from scipy.signal import lfilter
+
+from mowerwatch.detectors.base import (
+    CalibrationData,
+    Detector,
+    DetectorOutput,
+    SettingValue,
+    check_choice,
+    register,
+)
+from mowerwatch.detectors.evaluation import EVALUATIONS, Debounce, Evaluator, make_evaluator
+from mowerwatch.detectors.pitch_current import pitch_rad, roll_rad
+from mowerwatch.detectors.segments import MotionState, SegmentRules, motion_flags
+from mowerwatch.errors import CalibrationError
+from mowerwatch.signals import (
+    G_M_S2,
+    TRACK_WIDTH_M,
+    WHEEL_RADIUS_M,
+    Batch,
+    BoolArray,
+    F64Array,
+    Fault,
+    Group,
+    GroupChunk,
+    I8Array,
+    I64Array,
+    fault_code,
+)
+
+NS_PER_S = 1e9
+ACCEL_COLS = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
+GYRO_COLS = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s")
+QUAT_COLS = ("quat_w", "quat_x", "quat_y", "quat_z")
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def up_in_body(quat_wxyz: F64Array) -> F64Array:
+    """World up (unit vector) in body axes, (n, 3), from (n, 4) quaternions w, x, y, z.
+
+    It is the third row of the body-to-world rotation matrix; quaternions are normalised first.
+    """
+    q = quat_wxyz / np.linalg.norm(quat_wxyz, axis=1, keepdims=True)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.column_stack(
+        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    )
+
+
+def pitch_roll_rad(quat_wxyz: F64Array) -> tuple[F64Array, F64Array]:
+    """Pitch (positive = nose down) and roll (positive = left side up), rad, (n,) each."""
+    return pitch_rad(quat_wxyz), roll_rad(quat_wxyz)
+
+
+def gravity_free_accel(specific_force_m_s2: F64Array, quat_wxyz: F64Array) -> F64Array:
+    """Kinematic acceleration in body axes (eq. 4.5), m/s^2: ``f - g * up_body``, (n, 3)."""
+    return specific_force_m_s2 - G_M_S2 * up_in_body(quat_wxyz)
+
+
+def dt_seconds(t_ns: I64Array, last_t_ns: int | None) -> F64Array:
+    """Sample intervals in s ending at each sample (0 for the first sample of a stream)."""
+    prev = np.empty_like(t_ns)
+    if t_ns.shape[0]:
+        prev[0] = t_ns[0] if last_t_ns is None else last_t_ns
+        prev[1:] = t_ns[:-1]
+    return (t_ns - prev).astype(np.float64) / NS_PER_S
+
+
+# --------------------------------------------------------------------------- labelling
+
+
+class AttitudeHistory:
+    """Pitch and roll at the last ``n`` evaluation instants, for attitude-change labels."""
+
+    def __init__(self, n: int) -> None:
+        self.n = max(int(n), 1)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history."""
+        self._pitch = np.full(self.n, np.nan)
+        self._roll = np.full(self.n, np.nan)
+
+    def change(self, pitch_rad: F64Array, roll_rad: F64Array) -> tuple[F64Array, F64Array]:
+        """Change of pitch and roll at each new instant relative to ``n`` instants earlier."""
+        p = np.concatenate((self._pitch, pitch_rad))
+        r = np.concatenate((self._roll, roll_rad))
+        self._pitch = p[-self.n :].copy()
+        self._roll = r[-self.n :].copy()
+        m = pitch_rad.shape[0]
+        return p[self.n :] - p[: m], r[self.n :] - r[: m]
+
+
+def tilt_label(d_pitch_rad: float, d_roll_rad: float, tilt_rad: float) -> Fault | None:
+    """Lift label from an attitude change, or None when the attitude hardly changed."""
+    if not (np.isfinite(d_pitch_rad) and np.isfinite(d_roll_rad)):
+        return None
+    if abs(d_roll_rad) > tilt_rad and abs(d_roll_rad) > abs(d_pitch_rad):
+        return Fault.LIFT_SIDE
+    if d_pitch_rad > tilt_rad:
+        return Fault.LIFT_BACK
+    if d_pitch_rad < -tilt_rad:
+        return Fault.LIFT_FRONT
+    return None
+
+
+@dataclass
+class FaultLatch:
+    """Holds the fault code decided at alarm onset while the alarm lasts."""
+
+    code: int = 0
+
+    def apply(self, alarm: BoolArray, onset_code: Callable[[int], int]) -> I8Array:
+        """Fault codes per instant; ``onset_code(i)`` decides the code at an onset index."""
+        n = alarm.shape[0]
+        if n == 0:
+            return np.empty(0, dtype=np.int8)
+        prev = np.concatenate(([self.code > 0], alarm[:-1]))
+        onsets = np.flatnonzero(alarm & ~prev)
+        run_codes = np.array([self.code] + [int(onset_code(int(i))) for i in onsets])
+        run_id = np.cumsum(alarm & ~prev)  # 0 = the run carried over from the last batch
+        out = np.where(alarm, run_codes[run_id], 0).astype(np.int8)
+        self.code = int(out[-1])
+        return out
+
+
+def channel_evaluators(
+    kind: str,
+    means: dict[str, float],
+    sigmas: dict[str, float],
+    alpha: float,
+    false_alarms_per_hour: float,
+    rate_hz: float,
+) -> dict[str, Evaluator]:
+    """One evaluator per residual channel; ``alpha = 0`` derives it from the target rate."""
+    return {
+        k: make_evaluator(
+            kind, sigma=sigmas[k], sample_rate_hz=rate_hz, mean=means[k],
+            alpha=alpha if alpha > 0 else None, false_alarms_per_hour=false_alarms_per_hour,
+        )
+        for k in sigmas
+    }
+
+
+# --------------------------------------------------------------------------- plain integrator
+
+
+@register
+class OdometryDetector(Detector):
+    """Integrated body velocities Vy, Vz as residuals (Norin 2017 §4.1, eq. 4.5-4.6)."""
+
+    name: ClassVar[str] = "odometry"
+    title: ClassVar[str] = "Integrated accelerometer body velocities Vy, Vz (thesis §4.1)"
+    requires: ClassVar[dict[Group, tuple[str, ...]]] = {
+        Group.IMU: (*ACCEL_COLS, *QUAT_COLS),
+        Group.CMD: ("linear_m_s", "angular_rad_s"),
+    }
+    thesis_ref: ClassVar[str] = "Norin 2017 §4.1, eq. 4.5-4.6"
+
+    DEFAULT_SIGMA_M_S: ClassVar[float] = 0.05
+
+    def __init__(
+        self,
+        *,
+        leak_tau_s: float = 0.0,
+        nominal_rate_hz: float = 180.0,
+        bias_window_s: float = 2.0,
+        settle_s: float = 0.5,
+        evaluation: str = "cusum",
+        alpha: float = 0.0,
+        false_alarms_per_hour: float = 0.1,
+        label_window_s: float = 0.5,
+        label_tilt_deg: float = 2.0,
+        calibration: dict[str, Any] | None = None,
+    ) -> None:
+        check_choice("evaluation", evaluation, EVALUATIONS)
+        if leak_tau_s < 0 or bias_window_s <= 0 or nominal_rate_hz <= 0:
+            raise ValueError("leak_tau_s >= 0, bias_window_s > 0 and nominal_rate_hz > 0 needed")
+        self.leak_tau_s = float(leak_tau_s)
+        self.nominal_rate_hz = float(nominal_rate_hz)
+        self.bias_window_s = float(bias_window_s)
+        self.settle_s = float(settle_s)
+        self.evaluation = evaluation
+        self.alpha = float(alpha)
+        self.false_alarms_per_hour = float(false_alarms_per_hour)
+        self.label_window_s = float(label_window_s)
+        self.label_tilt_deg = float(label_tilt_deg)
+        self.calibration = dict(calibration) if calibration else None
+        cal = self.calibration or {}
+        bias = cal.get("accel_bias_m_s2")
+        self._cal_bias = None if bias is None else np.asarray(bias, dtype=np.float64)
+        self.sigma_m_s = {
+            "vy": float(cal.get("vy_sigma_m_s", self.DEFAULT_SIGMA_M_S)),
+            "vz": float(cal.get("vz_sigma_m_s", self.DEFAULT_SIGMA_M_S)),
+        }
+        self.mean_m_s = {
+            "vy": float(cal.get("vy_mean_m_s", 0.0)),
+            "vz": float(cal.get("vz_mean_m_s", 0.0)),
+        }
+        self._lambda = (
+            1.0 if self.leak_tau_s == 0 else float(np.exp(-1.0 / (nominal_rate_hz * leak_tau_s)))
+        )
+        self._motion = MotionState(SegmentRules(settle_s=self.settle_s))
+        self._hist = AttitudeHistory(round(label_window_s * nominal_rate_hz))
+        self.reset()
+
+    def settings(self) -> dict[str, SettingValue]:
+        s: dict[str, SettingValue] = {
+            "leak_tau_s": self.leak_tau_s,
+            "nominal_rate_hz": self.nominal_rate_hz,
+            "bias_window_s": self.bias_window_s,
+            "settle_s": self.settle_s,
+            "evaluation": self.evaluation,
+            "alpha": self.alpha,
+            "false_alarms_per_hour": self.false_alarms_per_hour,
+            "label_window_s": self.label_window_s,
+            "label_tilt_deg": self.label_tilt_deg,
+            "calibrated": self.calibration is not None,
+            "vy_sigma_m_s": self.sigma_m_s["vy"],
+            "vz_sigma_m_s": self.sigma_m_s["vz"],
+        }
+        if self._cal_bias is not None:
+            for ax, b in zip("xyz", self._cal_bias, strict=True):
+                s[f"accel_bias_{ax}_m_s2"] = float(b)
+        return s
+
+    def reset(self) -> None:
+        self._motion.reset()
+        self._hist.reset()
+        self._last_t_ns: int | None = None
+        self._v_m_s = np.zeros(3)
+        self._bias = np.zeros(3) if self._cal_bias is None else self._cal_bias.copy()
+        self._bias_known = self._cal_bias is not None
+        self._bias_rows: list[F64Array] = []
+        self._bias_time_ns = 0
+        self._tests = channel_evaluators(
+            self.evaluation, self.mean_m_s, self.sigma_m_s, self.alpha,
+            self.false_alarms_per_hour, self.nominal_rate_hz,
+        )
+        self._latch = FaultLatch()
+        self._alarm = False
+
+    @property
+    def alarm(self) -> bool:
+        return self._alarm
+
+    def _integrate(self, a_dt: F64Array) -> F64Array:
+        """Run eq. 4.6 (leaky when lambda < 1) on increments, carrying the state exactly."""
+        if a_dt.shape[0] == 0:
+            return np.empty((0, 3))
+        zi = (self._lambda * self._v_m_s)[None, :]
+        v, _ = lfilter([1.0], [1.0, -self._lambda], a_dt, axis=0, zi=zi)
+        self._v_m_s = v[-1].copy()
+        return np.asarray(v, dtype=np.float64)
+
+    def update(self, batch: Batch) -> DetectorOutput:
+        imu = batch[Group.IMU]
+        n = len(imu)
+        if n == 0:
+            return DetectorOutput.empty()
+        t = imu.t_ns
+        dt = dt_seconds(t, self._last_t_ns)
+        self._last_t_ns = int(t[-1])
+        quat = imu.cols(*QUAT_COLS)
+        acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
+        bad = ~np.all(np.isfinite(acc), axis=1)
+        acc = np.where(bad[:, None], 0.0, acc)  # a missing sample adds nothing
+        standing = self._motion.update(batch, t).standing
+        split = n
+        known_from = self._bias_known
+        if not self._bias_known:
+            elig = standing & ~bad
+            # integer ns so that the window closes at the same sample however the log is cut
+            dt_ns = np.round(dt * NS_PER_S).astype(np.int64)
+            cum_ns = self._bias_time_ns + np.cumsum(np.where(elig, dt_ns, 0))
+            done = np.flatnonzero(elig & (cum_ns >= round(self.bias_window_s * NS_PER_S)))
+            last = int(done[0]) if done.size else n - 1
+            self._bias_rows.append(acc[: last + 1][elig[: last + 1]])
+            self._bias_time_ns = int(cum_ns[last])
+            if done.size:
+                self._bias = np.concatenate(self._bias_rows).mean(axis=0)
+                self._bias_known = True
+                self._bias_rows = []
+                split = last + 1
+        v = self._integrate((acc[:split] - self._bias) * dt[:split, None])
+        if split < n:
+            self._v_m_s = np.zeros(3)
+            v = np.concatenate((v, self._integrate((acc[split:] - self._bias) * dt[split:, None])))
+        if not known_from:
+            v[:split] = np.nan  # the thesis removes the bias measured at rest first
+        v[bad] = np.nan
+        residuals = {"vy_m_s": v[:, 1], "vz_m_s": v[:, 2]}
+        stats: dict[str, F64Array] = {}
+        thr: dict[str, F64Array] = {}
+        alarm = np.zeros(n, dtype=bool)
+        for key in ("vy", "vz"):
+            ev = self._tests[key].update(residuals[f"{key}_m_s"])
+            stats[key], thr[key] = ev.statistic, ev.threshold
+            alarm |= ev.alarm
+        d_pitch, d_roll = self._hist.change(*pitch_roll_rad(quat))
+        tilt = np.deg2rad(self.label_tilt_deg)
+
+        def onset(i: int) -> int:
+            lab = tilt_label(float(d_pitch[i]), float(d_roll[i]), tilt)
+            if lab is None:
+                ratio_y = stats["vy"][i] / thr["vy"][i]
+                ratio_z = stats["vz"][i] / thr["vz"][i]
+                if ratio_z >= ratio_y and v[i, 2] > 0:
+                    lab = Fault.LIFT_WHOLE
+                elif ratio_y > ratio_z:
+                    lab = Fault.LIFT_SIDE
+                else:
+                    lab = Fault.EXTERNAL_FORCE
+            return fault_code(lab)
+
+        codes = self._latch.apply(alarm, onset)
+        self._alarm = bool(codes[-1] > 0)
+        return DetectorOutput(t_ns=t.copy(), residuals=residuals, statistics=stats,
+                              thresholds=thr, fault_code=codes)
+
+    @classmethod
+    def fit(
+        cls, data: CalibrationData, *, settings: dict[str, SettingValue] | None = None
+    ) -> dict[str, Any]:
+        """Accelerometer bias at rest and the fault-free spread of the integrated Vy, Vz.
+
+        Needs in at least one log a standing-still stretch (zero command) longer than
+        ``settle_s + bias_window_s`` of the defaults.
+        """
+        det = cls()
+        rows = []
+        for log in data.logs:
+            imu = log.get(Group.IMU)
+            if imu is None or not len(imu):
+                continue
+            flags = motion_flags(log, imu.t_ns, SegmentRules(settle_s=det.settle_s))
+            acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_COLS))
+            keep = flags.standing.copy()
+            keep &= np.all(np.isfinite(acc), axis=1)
+            rows.append(acc[keep])
+        stand = np.concatenate(rows) if rows else np.empty((0, 3))
+        if stand.shape[0] < det.bias_window_s * det.nominal_rate_hz / 4:
+            raise CalibrationError(
+                f"{cls.name}: no standing-still segment (zero command for more than "
+                f"{det.settle_s + det.bias_window_s:.1f} s with IMU accel and quaternion)"
+            )
+        bias = stand.mean(axis=0)
+        out: dict[str, Any] = {
+            "accel_bias_m_s2": [float(b) for b in bias],
+            "accel_bias_m_s2_unit": "m/s^2",
+            "accel_bias_m_s2_stderr": [float(s) for s in stand.std(axis=0) / np.sqrt(len(stand))],
+            "accel_noise_m_s2": [float(s) for s in stand.std(axis=0)],
+            "accel_noise_m_s2_unit": "m/s^2",
+            "n_samples": int(stand.shape[0]),
+        }
+        vel: list[F64Array] = []
+        for log in data.logs:
+            d = cls(calibration=out, **(settings or {}))  # type: ignore[arg-type]
+            o = d.update(whole_log_batch(log))
+            if len(o):
+                vel.append(np.column_stack((o.residuals["vy_m_s"], o.residuals["vz_m_s"])))
+        allv = np.concatenate(vel) if vel else np.zeros((0, 2))
+        allv = allv[np.all(np.isfinite(allv), axis=1)]
+        for j, key in enumerate(("vy", "vz")):
+            out[f"{key}_mean_m_s"] = float(np.mean(allv[:, j])) if len(allv) else 0.0
+            out[f"{key}_mean_m_s_unit"] = "m/s"
+            out[f"{key}_sigma_m_s"] = float(np.std(allv[:, j])) if len(allv) else 0.05
+            out[f"{key}_sigma_m_s_unit"] = "m/s"
+        out["residual_sigma"] = max(out["vy_sigma_m_s"], out["vz_sigma_m_s"])
+        return out
+
+
+def whole_log_batch(log: dict[Group, Any]) -> Batch:
+    """One batch holding a whole calibration log."""
+    chunks = {g: log.get(g) or GroupChunk.empty(g) for g in Group}
+    ts = [int(c.t_ns[0]) for c in chunks.values() if len(c)]
+    te = [int(c.t_ns[-1]) for c in chunks.values() if len(c)]
+    if not ts:
+        return Batch(0, 0, chunks)
+    return Batch(min(ts) - 1, max(te), chunks)
+
+
+# --------------------------------------------------------------------------- Kalman filter
+
+MODES: tuple[str, ...] = ("standing", "driving")
+"""Motion modes with their own residual statistics (index 0 and 1)."""
+
+DEFAULT_KF_SIGMA: dict[str, tuple[float, float]] = {
+    "vx": (0.025, 0.026),
+    "vy": (0.0015, 0.008),
+    "dz": (0.0011, 0.0018),
+    "yaw_rate": (0.0104, 0.0106),
+}
+"""Uncalibrated spread of each channel (m/s, m/s, m, rad/s) while standing and driving,
+rounded from a calibration on 20 min of the simulator's fault-free logs (mixed, slopes,
+rough) with the default filter settings."""
+
+DEFAULT_KF_PEAK: dict[str, tuple[float, float]] = {
+    "vx": (0.10, 0.16),
+    "vy": (0.004, 0.06),
+    "dz": (0.0054, 0.019),
+    "yaw_rate": (0.033, 0.055),
+}
+"""Uncalibrated largest fault-free ``|residual - mean|`` per channel and mode (same source)."""
+
+CHANNEL_UNITS: dict[str, str] = {"vx": "m/s", "vy": "m/s", "dz": "m", "yaw_rate": "rad/s"}
+
+
+def kf_label(ratios: dict[str, float], d_pitch_rad: float, d_roll_rad: float,
+             tilt_rad: float) -> Fault:
+    """Fault label of an ``odometry_kf`` alarm onset from the channels' statistic/threshold
+    ratios and the attitude change (see the module docstring for the rules)."""
+    if np.isfinite(d_roll_rad) and abs(d_roll_rad) > tilt_rad and abs(d_roll_rad) > abs(
+        d_pitch_rad
+    ):
+        return Fault.LIFT_SIDE
+    top = max(ratios, key=lambda c: ratios[c])
+    if top == "dz" or (np.isfinite(d_pitch_rad) and abs(d_pitch_rad) > 2.0 * tilt_rad):
+        return tilt_label(d_pitch_rad, 0.0, tilt_rad) or Fault.LIFT_WHOLE
+    if ratios.get("yaw_rate", 0.0) >= 1.0:
+        return Fault.COLLISION  # an impact turns the mower
+    return Fault.WHEEL_SLIP  # the wheels and the body disagree without a turn
+
+
+@register
+class OdometryKalmanDetector(Detector):
+    """Kalman filter on body velocity with the wheels as velocity measurement (§6.2)."""
+
+    name: ClassVar[str] = "odometry_kf"
+    title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
+    requires: ClassVar[dict[Group, tuple[str, ...]]] = {
+        Group.IMU: (*ACCEL_COLS, *GYRO_COLS, *QUAT_COLS),
+        Group.WHEELS: ("speed_left_rad_s", "speed_right_rad_s"),
+    }
+    thesis_ref: ClassVar[str] = "Norin 2017 §6.2 (with §2.3 eq. 2.5, 2.9 and §4.1 eq. 4.5)"
+
+    CHANNELS: ClassVar[tuple[str, ...]] = ("vx", "vy", "dz", "yaw_rate")
+
+    def __init__(
+        self,
+        *,
+        accel_noise_m_s2: float = 1.0,
+        bias_walk_m_s2_sqrt_s: float = 0.01,
+        bias_sigma0_m_s2: float = 0.2,
+        wheel_speed_sigma_m_s: float = 0.01,
+        lateral_sigma_m_s: float = 0.005,
+        nominal_rate_hz: float = 180.0,
+        wheel_rate_hz: float = 18.0,
+        wheel_radius_m: float = WHEEL_RADIUS_M,
+        track_width_m: float = TRACK_WIDTH_M,
+        evaluation: str = "gaussian",
+        alpha: float = 0.0,
+        false_alarms_per_hour: float = 0.1,
+        min_alarm_s: float = 0.0,
+        accumulate_tau_s: float = 0.5,
+        tail_margin: float = 1.25,
+        warmup_s: float = 5.0,
+        shared_scale: bool = True,
+        label_window_s: float = 0.5,
+        label_tilt_deg: float = 2.0,
+        calibration: dict[str, Any] | None = None,
+    ) -> None:
+        check_choice("evaluation", evaluation, EVALUATIONS)
+        if not (accumulate_tau_s > 0 and tail_margin >= 0):
+            raise ValueError("accumulate_tau_s must be > 0 and tail_margin >= 0")
+        for nm, val in (("accel_noise_m_s2", accel_noise_m_s2),
+                        ("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s),
+                        ("lateral_sigma_m_s", lateral_sigma_m_s)):
+            if not val > 0:
+                raise ValueError(f"{nm} must be > 0, got {val!r}")
+        cal = dict(calibration) if calibration else {}
+        self.calibration = dict(calibration) if calibration else None
+        self.accel_noise_m_s2 = float(accel_noise_m_s2)
+        self.bias_walk_m_s2_sqrt_s = float(bias_walk_m_s2_sqrt_s)
+        self.bias_sigma0_m_s2 = float(bias_sigma0_m_s2)
+        self.wheel_speed_sigma_m_s = float(wheel_speed_sigma_m_s)
+        self.lateral_sigma_m_s = float(lateral_sigma_m_s)
+        self.nominal_rate_hz = float(nominal_rate_hz)
+        self.wheel_rate_hz = float(wheel_rate_hz)
+        self.wheel_radius_m = float(wheel_radius_m)
+        self.track_width_m = float(track_width_m)
+        self.evaluation = evaluation
+        self.alpha = float(alpha)
+        self.false_alarms_per_hour = float(false_alarms_per_hour)
+        self.min_alarm_s = float(min_alarm_s)
+        self.accumulate_tau_s = float(accumulate_tau_s)
+        self.tail_margin = float(tail_margin)
+        self.warmup_s = float(warmup_s)
+        self.shared_scale = bool(shared_scale)
+        self.label_window_s = float(label_window_s)
+        self.label_tilt_deg = float(label_tilt_deg)
+        self._lambda = float(np.exp(-1.0 / (self.wheel_rate_hz * self.accumulate_tau_s)))
+        bias = cal.get("accel_bias_m_s2")
+        self._bias0 = np.zeros(3) if bias is None else np.asarray(bias, dtype=np.float64)
+        # mean and sigma of each channel's residual per mode: [standing, driving]
+        self.means = {
+            c: np.array([float(cal.get(f"{c}_{m}_mean", 0.0)) for m in MODES])
+            for c in self.CHANNELS
+        }
+        self.sigmas = {
+            c: np.array([float(cal.get(f"{c}_{m}_sigma", DEFAULT_KF_SIGMA[c][i]))
+                         for i, m in enumerate(MODES)])
+            for c in self.CHANNELS
+        }
+        self.peaks = {
+            c: np.array([float(cal.get(f"{c}_{m}_peak", DEFAULT_KF_PEAK[c][i]))
+                         for i, m in enumerate(MODES)])
+            for c in self.CHANNELS
+        }
+        self._motion = MotionState()
+        self._debounce = Debounce(round(self.min_alarm_s * NS_PER_S))
+        probe = make_evaluator(
+            evaluation, sigma=1.0, sample_rate_hz=self.wheel_rate_hz,
+            alpha=self.alpha if self.alpha > 0 else None,
+            false_alarms_per_hour=self.false_alarms_per_hour,
+        )
+        # effective sigma: the calibrated spread, raised so that the threshold clears the
+        # largest fault-free residual by ``tail_margin`` when the threshold comes from a rate
+        use_tail = self.alpha == 0 and self.tail_margin > 0 and probe.threshold > 0
+        self.scale = {
+            c: np.maximum(self.sigmas[c], self.tail_margin * self.peaks[c] / probe.threshold)
+            if use_tail else self.sigmas[c].copy()
+            for c in self.CHANNELS
+        }
+        if self.shared_scale:
+            self.scale = {c: np.full(2, float(v.max())) for c, v in self.scale.items()}
+        self._q_a = self.accel_noise_m_s2**2 / self.nominal_rate_hz
+        self._q_b = self.bias_walk_m_s2_sqrt_s**2
+        self._r = np.diag([wheel_speed_sigma_m_s**2, lateral_sigma_m_s**2, lateral_sigma_m_s**2])
+        self._hist = AttitudeHistory(round(label_window_s * wheel_rate_hz))
+        self.reset()
+
+    def settings(self) -> dict[str, SettingValue]:
+        s: dict[str, SettingValue] = {
+            "accel_noise_m_s2": self.accel_noise_m_s2,
+            "bias_walk_m_s2_sqrt_s": self.bias_walk_m_s2_sqrt_s,
+            "bias_sigma0_m_s2": self.bias_sigma0_m_s2,
+            "wheel_speed_sigma_m_s": self.wheel_speed_sigma_m_s,
+            "lateral_sigma_m_s": self.lateral_sigma_m_s,
+            "wheel_radius_m": self.wheel_radius_m,
+            "track_width_m": self.track_width_m,
+            "evaluation": self.evaluation,
+            "alpha": self.alpha,
+            "false_alarms_per_hour": self.false_alarms_per_hour,
+            "label_window_s": self.label_window_s,
+            "label_tilt_deg": self.label_tilt_deg,
+            "min_alarm_s": self.min_alarm_s,
+            "accumulate_tau_s": self.accumulate_tau_s,
+            "tail_margin": self.tail_margin,
+            "warmup_s": self.warmup_s,
+            "shared_scale": self.shared_scale,
+            "calibrated": self.calibration is not None,
+        }
+        for c in self.CHANNELS:
+            for i, m in enumerate(MODES):
+                s[f"{c}_{m}_mean"] = float(self.means[c][i])
+                s[f"{c}_{m}_sigma"] = float(self.sigmas[c][i])
+                s[f"{c}_{m}_peak"] = float(self.peaks[c][i])
+                s[f"{c}_{m}_scale"] = float(self.scale[c][i])
+        for ax, b in zip("xyz", self._bias0, strict=True):
+            s[f"accel_bias_{ax}_m_s2"] = float(b)
+        return s
+
+    def reset(self) -> None:
+        self._hist.reset()
+        self._last_t_ns: int | None = None
+        self._x = np.concatenate((np.zeros(3), self._bias0))
+        self._p = np.diag([0.1**2] * 3 + [self.bias_sigma0_m_s2**2] * 3)
+        self._pending = np.empty((0, 7))
+        self._last_quat = np.array([[1.0, 0.0, 0.0, 0.0]])
+        self._motion.reset()
+        self._debounce.reset()
+        self._first_t_ns: int | None = None
+        self._acc_v = np.zeros(3)  # leaky sums of the innovations, m/s
+        self._acc_dz_m = 0.0  # leaky sum of the vertical one times the wheel period, m
+        self._tests = channel_evaluators(
+            self.evaluation, dict.fromkeys(self.CHANNELS, 0.0), dict.fromkeys(self.CHANNELS, 1.0),
+            self.alpha, self.false_alarms_per_hour, self.wheel_rate_hz,
+        )
+        self._latch = FaultLatch()
+        self._alarm = False
+
+    @property
+    def alarm(self) -> bool:
+        return self._alarm
+
+    def _step(self, seg: F64Array, z: F64Array) -> tuple[F64Array, F64Array, float, float]:
+        """Predict over one IMU segment (rows a*dt, w*dt, dt) and update with wheel velocity z.
+
+        Returns (innovation m/s, innovation sigma m/s, mean gyro z rad/s, segment length s).
+        """
+        sums = seg.sum(axis=0) if seg.shape[0] else np.zeros(7)
+        sa, sw, t_s = sums[:3], sums[3:6], float(sums[6])
+        x, p = self._x, self._p
+        vx = x[0]
+        # v += int(a) - int(w) x (vx e_x) - b T   (rotating frame, vx held over the segment)
+        x[:3] += sa - np.array([0.0, sw[2] * vx, -sw[1] * vx]) - x[3:] * t_s
+        f = np.eye(6)
+        f[:3, 3:] = -t_s * np.eye(3)
+        qd = np.zeros((6, 6))
+        i3 = np.eye(3)
+        qd[:3, :3] = (self._q_a * t_s + self._q_b * t_s**3 / 3.0) * i3
+        qd[:3, 3:] = qd[3:, :3] = -self._q_b * t_s**2 / 2.0 * i3
+        qd[3:, 3:] = self._q_b * t_s * i3
+        p = f @ p @ f.T + qd
+        gyro_z = sw[2] / t_s if t_s > 0 else np.nan
+        if not (np.all(np.isfinite(z)) and t_s > 0):
+            self._p = p
+            return np.full(3, np.nan), np.full(3, np.nan), gyro_z, t_s
+        s = p[:3, :3] + self._r
+        innov = z - x[:3]
+        k = np.linalg.solve(s, p[:3, :]).T
+        x += k @ innov
+        ikh = np.eye(6)
+        ikh[:, :3] -= k
+        self._p = ikh @ p @ ikh.T + k @ self._r @ k.T
+        self._x = x
+        return innov, np.sqrt(np.diag(s)), gyro_z, t_s
+
+    def _run(
+        self, batch: Batch
+    ) -> tuple[I64Array, F64Array, F64Array, F64Array, F64Array, BoolArray]:
+        """Filter one batch: (wheel t_ns, innovation m/s (m, 3), its sigma m/s (m, 3),
+        yaw-rate residual rad/s (m,), quaternion at each wheel sample (m, 4), driving (m,):
+        not settled standing, from :class:`~mowerwatch.detectors.segments.MotionState`)."""
+        imu = batch[Group.IMU]
+        wheels = batch[Group.WHEELS]
+        driving = ~self._motion.update(batch, wheels.t_ns).standing
+        t_imu = imu.t_ns
+        dt = dt_seconds(t_imu, self._last_t_ns)
+        if len(imu):
+            self._last_t_ns = int(t_imu[-1])
+        quat = imu.cols(*QUAT_COLS)
+        acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
+        gyro = imu.cols(*GYRO_COLS)
+        ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
+        rows = np.column_stack(
+            (np.where(ok[:, None], acc, 0.0) * dt[:, None],
+             np.where(ok[:, None], gyro, 0.0) * dt[:, None], np.where(ok, dt, 0.0))
+        )
+        m = len(wheels)
+        if m == 0:
+            self._pending = np.concatenate((self._pending, rows))
+            if len(imu):
+                self._last_quat = quat[-1:]
+            e = np.empty((0, 3))
+            return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), driving
+        bounds = np.searchsorted(t_imu, wheels.t_ns, side="left")
+        w_l = wheels.col("speed_left_rad_s")
+        w_r = wheels.col("speed_right_rad_s")
+        v_wheel = self.wheel_radius_m * (w_l + w_r) / 2.0
+        yaw_wheel = self.wheel_radius_m * (w_r - w_l) / self.track_width_m
+        innov = np.empty((m, 3))
+        sig = np.empty((m, 3))
+        gyro_z = np.empty(m)
+        q_at = np.empty((m, 4))
+        lo = 0
+        for k in range(m):
+            hi = int(bounds[k])
+            if k == 0:
+                seg = np.concatenate((self._pending, rows[:hi]))
+            else:
+                seg = np.ascontiguousarray(rows[lo:hi])
+            z = np.array([v_wheel[k], 0.0, 0.0])
+            innov[k], sig[k], gyro_z[k], _ = self._step(seg, z)
+            if hi > 0:
+                self._last_quat = quat[hi - 1 : hi]
+            q_at[k] = self._last_quat[0]
+            lo = hi
+        self._pending = np.ascontiguousarray(rows[lo:])
+        if len(imu):
+            self._last_quat = quat[-1:]
+        return wheels.t_ns.copy(), innov, sig, gyro_z - yaw_wheel, q_at, driving
+
+    def _channels(self, innov: F64Array, yaw_res: F64Array) -> dict[str, F64Array]:
+        """Test channels from the innovations (state carried exactly): leaky sums of the
+        along-track and lateral innovations (m/s: velocity the IMU saw and the wheels did
+        not), the leaky double sum of the vertical one (m: unexplained height change), and
+        the yaw-rate residual (rad/s)."""
+        lam = self._lambda
+        x = np.where(np.isfinite(innov), innov, 0.0)
+        u, _ = lfilter([1.0], [1.0, -lam], x, axis=0, zi=(lam * self._acc_v)[None, :])
+        if u.shape[0]:
+            self._acc_v = u[-1].copy()
+        t_s = 1.0 / self.wheel_rate_hz
+        dz, _ = lfilter([t_s], [1.0, -lam], u[:, 2], zi=[lam * self._acc_dz_m])
+        if dz.shape[0]:
+            self._acc_dz_m = float(dz[-1])
+        missing = ~np.isfinite(innov[:, 2])
+        return {
+            "vx": np.where(missing, np.nan, u[:, 0]),
+            "vy": np.where(missing, np.nan, u[:, 1]),
+            "dz": np.where(missing, np.nan, dz),
+            "yaw_rate": yaw_res,
+        }
+
+    def _warm(self, t_ns: I64Array) -> BoolArray:
+        """True once ``warmup_s`` has passed since the first wheel sample (bias learnt)."""
+        if self._first_t_ns is None and t_ns.shape[0]:
+            self._first_t_ns = int(t_ns[0])
+        first = self._first_t_ns if self._first_t_ns is not None else 0
+        return np.asarray(t_ns - first >= round(self.warmup_s * NS_PER_S), dtype=np.bool_)
+
+    def update(self, batch: Batch) -> DetectorOutput:
+        t_w, innov, _, yaw_res, q_at, driving = self._run(batch)
+        m = t_w.shape[0]
+        if m == 0:
+            return DetectorOutput.empty()
+        warm = self._warm(t_w)
+        ch = self._channels(innov, yaw_res)
+        residuals = {
+            "innov_vx_m_s": innov[:, 0],
+            "innov_vy_m_s": innov[:, 1],
+            "innov_vz_m_s": innov[:, 2],
+            "vx_m_s": ch["vx"],
+            "vy_m_s": ch["vy"],
+            "dz_m": ch["dz"],
+            "yaw_rate_rad_s": yaw_res,
+        }
+        mode = driving.astype(np.int64)
+        stats: dict[str, F64Array] = {}
+        thr: dict[str, F64Array] = {}
+        alarm = np.zeros(m, dtype=bool)
+        for c in self.CHANNELS:
+            z = (ch[c] - self.means[c][mode]) / self.scale[c][mode]
+            ev = self._tests[c].update(np.where(warm, z, np.nan))
+            stats[c], thr[c] = ev.statistic, ev.threshold
+            alarm |= ev.alarm
+        alarm = self._debounce.update(t_w, alarm)
+        d_pitch, d_roll = self._hist.change(*pitch_roll_rad(q_at))
+        tilt = np.deg2rad(self.label_tilt_deg)
+
+        def onset(i: int) -> int:
+            ratios = {c: float(stats[c][i] / thr[c][i]) for c in self.CHANNELS}
+            ratios = {c: r if np.isfinite(r) else 0.0 for c, r in ratios.items()}
+            return fault_code(kf_label(ratios, float(d_pitch[i]), float(d_roll[i]), tilt))
+
+        codes = self._latch.apply(alarm, onset)
+        self._alarm = bool(codes[-1] > 0)
+        return DetectorOutput(t_ns=t_w, residuals=residuals, statistics=stats,
+                              thresholds=thr, fault_code=codes)
+
+    @classmethod
+    def fit(
+        cls, data: CalibrationData, *, settings: dict[str, SettingValue] | None = None
+    ) -> dict[str, Any]:
+        """Bias at rest, driving vibration, and the fault-free spread of the innovations.
+
+        Bias: mean gravity-free acceleration while standing (zero command). Driving vibration:
+        standard deviation of the gravity-free acceleration while driving (sets the process
+        noise). Innovation mean/sigma per channel: from running the filter on the logs.
+        """
+        base = OdometryDetector.fit(data, settings={"evaluation": "gaussian"})
+        drive_rows = []
+        for log in data.logs:
+            imu = log.get(Group.IMU)
+            if imu is None or not len(imu):
+                continue
+            flags = motion_flags(log, imu.t_ns)
+            acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_COLS))
+            keep = flags.drive_active & ~flags.standing
+            keep &= np.all(np.isfinite(acc), axis=1)
+            drive_rows.append(acc[keep] - np.asarray(base["accel_bias_m_s2"]))
+        drive = np.concatenate(drive_rows) if drive_rows else np.empty((0, 3))
+        if drive.shape[0] < 180:
+            raise CalibrationError(
+                f"{cls.name}: no driving segment (non-zero command for more than 1.5 s with "
+                "IMU accel and quaternion)"
+            )
+        noise = float(np.sqrt(np.mean(np.var(drive, axis=0))))
+        out: dict[str, Any] = {
+            "accel_bias_m_s2": base["accel_bias_m_s2"],
+            "accel_bias_m_s2_unit": "m/s^2",
+            "accel_bias_m_s2_stderr": base["accel_bias_m_s2_stderr"],
+            "accel_vibration_driving_m_s2": noise,
+            "accel_vibration_driving_m_s2_unit": "m/s^2",
+        }
+        parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
+        modes: list[BoolArray] = []
+        for log in data.logs:
+            det = cls(calibration=out, **(settings or {}))  # type: ignore[arg-type]
+            t_w, innov, _, yaw_res, _, driving = det._run(whole_log_batch(log))
+            warm = det._warm(t_w)
+            for c, v in det._channels(innov, yaw_res).items():
+                parts[c].append(np.where(warm, v, np.nan))
+            modes.append(driving)
+        drive_flag = np.concatenate(modes) if modes else np.empty(0, dtype=bool)
+        n_samples = 0
+        for c in cls.CHANNELS:
+            vals = np.concatenate(parts[c]) if parts[c] else np.empty(0)
+            unit = CHANNEL_UNITS[c]
+            for i, mname in enumerate(MODES):
+                v = vals[(drive_flag == bool(i)) & np.isfinite(vals)]
+                n_samples += int(v.size) if c == "vx" else 0
+                ok = v.size > 10
+                mean = float(np.mean(v)) if ok else 0.0
+                sd = float(np.std(v)) if ok else DEFAULT_KF_SIGMA[c][i]
+                peak = float(np.max(np.abs(v - mean))) if ok else DEFAULT_KF_PEAK[c][i]
+                out[f"{c}_{mname}_mean"] = mean
+                out[f"{c}_{mname}_mean_unit"] = unit
+                out[f"{c}_{mname}_sigma"] = max(sd, 1e-6)
+                out[f"{c}_{mname}_sigma_unit"] = unit
+                out[f"{c}_{mname}_peak"] = peak
+                out[f"{c}_{mname}_peak_unit"] = unit
+        out["n_samples"] = n_samples
+        out["residual_sigma"] = out["vx_driving_sigma"]
+        return out

@@ -1,0 +1,85 @@
+"""Frequency detector: band energy of short current windows, and its drop on a lifted wheel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mowerwatch.detectors.base import CalibrationData
+from mowerwatch.detectors.frequency import FrequencyDetector, hf_log_energy, parse_windows
+from mowerwatch.errors import CalibrationError
+from mowerwatch.signals import FAULT_CODES
+from mowerwatch.sim import simulate
+from tests.detectors.synth_b import assert_same_output, make_log, random_cuts, run_detector
+
+
+def test_band_energy_over_every_non_dc_bin_is_the_window_variance() -> None:
+    x = np.random.default_rng(3).standard_normal(200)
+    windows = np.lib.stride_tricks.sliding_window_view(x, 20)
+    np.testing.assert_allclose(np.exp(hf_log_energy(x, 20, 18.0, 0.5)), windows.var(axis=1))
+
+
+def test_a_sine_puts_its_energy_in_its_own_bin_only() -> None:
+    t = np.arange(60) / 18.0
+    x = 0.1 * np.sin(2 * np.pi * 6.0 * t)  # 6 Hz: bin 10 of a 30-sample window
+    above = np.exp(hf_log_energy(x, 30, 18.0, 3.0))
+    np.testing.assert_allclose(above, 0.1**2 / 2, rtol=1e-9)  # mean power of a sine
+    assert np.exp(hf_log_energy(x, 30, 18.0, 7.0)).max() < 1e-9
+
+
+def test_an_exactly_constant_window_has_no_residual() -> None:
+    assert np.isnan(hf_log_energy(np.full(40, 0.3), 10, 18.0, 0.5)).all()
+
+
+def test_windows_setting_is_parsed_and_checked() -> None:
+    assert parse_windows("30, 10,20") == (10, 20, 30)
+    with pytest.raises(ValueError, match="windows"):
+        FrequencyDetector(windows="3")
+
+
+@pytest.fixture(scope="module")
+def synth_cal() -> dict[str, object]:
+    logs = [make_log(seed=s, duration_s=90.0).chunks for s in (51, 52)]
+    return FrequencyDetector.fit(CalibrationData(logs))
+
+
+def test_fit_gives_each_wheel_and_window_its_spread(synth_cal: dict[str, object]) -> None:
+    for wheel in ("left", "right"):
+        sig = [float(synth_cal[f"{wheel}_w{n}_sigma_ln"]) for n in (10, 20, 30)]  # type: ignore[arg-type]
+        assert sig[0] > sig[1] > sig[2] > 0  # longer windows average more bins
+        assert synth_cal[f"{wheel}_w30_mean_ln_a2_unit"] == "ln(A^2)"
+
+
+@pytest.mark.parametrize("fault, label", [("lift_side", "lift_side"),
+                                          ("lift_whole", "lift_whole")])
+def test_frequency_finds_a_flat_current_on_the_lifted_wheels(
+    fault: str, label: str, synth_cal: dict[str, object]
+) -> None:
+    log = make_log(seed=57, duration_s=35.0, fault=fault, fault_t_s=25.0, fault_s=4.0)
+    out = run_detector(FrequencyDetector(calibration=synth_cal), log.chunks)
+    assert log.fault_start_ns is not None and log.fault_end_ns is not None
+    alarm_t = out.t_ns[out.alarm]
+    assert alarm_t.size and alarm_t[0] > log.fault_start_ns
+    assert (alarm_t[0] - log.fault_start_ns) / 1e9 < 2.0  # within the longest window
+    assert alarm_t[-1] < log.fault_end_ns + 2_000_000_000
+    assert label in {FAULT_CODES[c] for c in out.fault_code[out.alarm]}
+
+
+def test_frequency_stays_quiet_on_simulated_fault_free_mowing() -> None:
+    res = simulate("fault_free_rough", 150.0, seed=9)
+    out = run_detector(FrequencyDetector(), res.groups)
+    assert np.isfinite(out.residuals["left_w30_ln"]).sum() > 1000
+    assert not out.alarm.any()
+
+
+def test_fit_without_driving_names_what_is_missing() -> None:
+    standing = simulate("fault_free_standing", 20.0, seed=1).groups
+    with pytest.raises(CalibrationError, match="driving segment"):
+        FrequencyDetector.fit(CalibrationData([standing]))
+
+
+def test_frequency_output_does_not_depend_on_how_the_log_is_cut() -> None:
+    log = make_log(seed=58, duration_s=35.0, fault="lift_side", fault_t_s=20.0)
+    whole = run_detector(FrequencyDetector(), log.chunks)
+    cut = run_detector(FrequencyDetector(), log.chunks, random_cuts(log.chunks, seed=5))
+    assert_same_output(whole, cut)
