@@ -22,6 +22,7 @@ import typer
 
 from mowerwatch.alarms import AlarmInterval
 from mowerwatch.cli import guarded
+from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
 from mowerwatch.errors import ConfigError, MowerwatchError
 from mowerwatch.scoring import (
@@ -348,7 +349,8 @@ def score_runs(
     """Score every detector (and ``combined``) of every run.
 
     With ``scales``, each detector's alarms are recomputed at its threshold scale from the
-    kept series, and ``combined`` is the union of the scaled detectors' alarms.
+    kept series, and ``combined`` is the union of the scaled alarms of the detectors that
+    count in the combined decision (``in_combined``).
     """
     scores: list[LogScore] = []
     for r in runs:
@@ -358,7 +360,9 @@ def score_runs(
             per_det = {
                 n: scaled_alarms(s, scales.get(n, 1.0)) for n, s in r.series.items()
             }
-            combined = [a for alarms in per_det.values() for a in alarms]
+            combined = [
+                a for n, alarms in per_det.items() if REGISTRY[n].in_combined for a in alarms
+            ]
         for name, alarms in [*per_det.items(), (COMBINED, combined)]:
             scores.append(
                 score_log(

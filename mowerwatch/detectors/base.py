@@ -87,6 +87,9 @@ class Detector(ABC):
     ``requires``: group -> fields the detector needs; missing ones make the engine skip it
     with one line naming the missing input.
     ``thesis_ref``: where the method comes from (e.g. "Norin 2017 §4.2.1").
+    ``in_combined``: whether its alarms count in the combined decision (``/alarms`` and the
+    report's top-level ``alarms``). A method kept only for comparison (the thesis's plain
+    integrator, which drifts) sets it False; its own alarms are still logged and reported.
 
     Constructor takes keyword settings only (validated, stored as public attributes) and
     an optional calibration mapping (the detector's own table of a ``mower.toml``).
@@ -96,6 +99,7 @@ class Detector(ABC):
     title: ClassVar[str]
     requires: ClassVar[dict[Group, tuple[str, ...]]]
     thesis_ref: ClassVar[str] = ""
+    in_combined: ClassVar[bool] = True
 
     @abstractmethod
     def settings(self) -> dict[str, SettingValue]:

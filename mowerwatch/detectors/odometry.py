@@ -216,6 +216,7 @@ class OdometryDetector(Detector):
     """Integrated body velocities Vy, Vz as residuals (Norin 2017 §4.1, eq. 4.5-4.6)."""
 
     name: ClassVar[str] = "odometry"
+    in_combined: ClassVar[bool] = False  # drifts (thesis §5.1.1): kept for comparison only
     title: ClassVar[str] = "Integrated accelerometer body velocities Vy, Vz (thesis §4.1)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: (*ACCEL_COLS, *QUAT_COLS),

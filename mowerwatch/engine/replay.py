@@ -18,9 +18,9 @@ Rules (documented in the README, tested in tests/engine/):
   ``late``.
 * **Batches** are contiguous time windows ``(t_start, t_end]`` holding every released row of
   every group; detectors must not depend on where they are cut (tested per detector).
-* **Combined decision**: alarming while any detector alarms; its label is the first
-  specific label (not ``external_force``) among alarming detectors in registry order, else
-  ``external_force``.
+* **Combined decision**: alarming while any detector with ``in_combined`` alarms; its label
+  is the first specific label (not ``external_force``) among alarming detectors in registry
+  order, else ``external_force``.
 """
 
 from __future__ import annotations
@@ -295,7 +295,7 @@ def replay(
     states = {g: _GroupState(g, tuple(topics.get(g, ()))) for g in GROUP_FIELDS}
     names = [d.name for d in detectors]
     trackers = {d.name: IntervalTracker() for d in detectors}
-    combiner = _Combiner(names)
+    combiner = _Combiner([d.name for d in detectors if d.in_combined])
     infos = [detector_info(d, _probe_names(d)) for d in detectors]
     warnings: list[str] = []
     if sink is not None:

@@ -160,3 +160,14 @@ def test_replay_output_does_not_depend_on_batch_or_chunk_size(
     assert np.array_equal(a.statistics["sum"], b.statistics["sum"])
     assert np.array_equal(a.fault_code, b.fault_code)
     assert res.alarms == ref.alarms
+
+
+def test_a_detector_kept_for_comparison_does_not_raise_the_combined_alarm() -> None:
+    class ComparisonOnly(SpikeDetector):
+        name = "comparison_only"
+        in_combined = False
+
+    src = ArraySource({Group.IMU: imu_chunk(1000, spikes=(300,))})
+    res = replay(src, [ComparisonOnly()], MemorySink())
+    assert len(res.detector_alarms["comparison_only"]) == 1
+    assert res.alarms == []
