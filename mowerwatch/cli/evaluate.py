@@ -339,6 +339,12 @@ def tune_scales(
     }
 
 
+def _in_combined(name: str) -> bool:
+    """Whether a detector counts in the combined decision (unregistered ones do)."""
+    cls = REGISTRY.get(name)
+    return cls.in_combined if cls is not None else True
+
+
 def score_runs(
     runs: Sequence[LogRun],
     rules: MatchRules = MatchRules(),
@@ -360,9 +366,7 @@ def score_runs(
             per_det = {
                 n: scaled_alarms(s, scales.get(n, 1.0)) for n, s in r.series.items()
             }
-            combined = [
-                a for n, alarms in per_det.items() if REGISTRY[n].in_combined for a in alarms
-            ]
+            combined = [a for n, alarms in per_det.items() if _in_combined(n) for a in alarms]
         for name, alarms in [*per_det.items(), (COMBINED, combined)]:
             scores.append(
                 score_log(
