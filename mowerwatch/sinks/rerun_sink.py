@@ -49,6 +49,7 @@ from mowerwatch.errors import MowerwatchError
 from mowerwatch.signals import (
     FAULT_CODES,
     GROUP_FIELDS,
+    BoolArray,
     F64Array,
     Fault,
     Group,
@@ -439,6 +440,32 @@ def truth_transitions(events: Sequence[TruthEvent]) -> tuple[list[int], list[str
 # --------------------------------------------------------------------------- the sink
 
 
+def nan_run_heads(values: F64Array) -> BoolArray:
+    """Rows worth sending of a series: all but the 2nd.. rows of each run of NaN.
+
+    A detector's residual is NaN while it is not defined (e.g. not driving straight); one NaN
+    row already breaks the plotted line, the rest of the run only costs space.
+    """
+    nan = np.isnan(values)
+    keep = np.ones(values.shape[0], dtype=bool)
+    keep[1:] = ~(nan[1:] & nan[:-1])
+    return keep
+
+
+def step_points(values: F64Array) -> BoolArray:
+    """Rows needed to draw a step series (StepAfter) exactly: the first and last row, every
+    row whose value differs from the one before, and the row before each change."""
+    n = values.shape[0]
+    keep = np.zeros(n, dtype=bool)
+    if n == 0:
+        return keep
+    same = (values[1:] == values[:-1]) | (np.isnan(values[1:]) & np.isnan(values[:-1]))
+    keep[1:] = ~same
+    keep[:-1] |= keep[1:]
+    keep[0] = keep[-1] = True
+    return keep
+
+
 def _viewer_executable() -> str | None:
     """The ``rerun`` viewer installed next to the running Python (a venv that is not
     activated has it off ``PATH``), else None to let Rerun search ``PATH``."""
@@ -748,8 +775,11 @@ class RerunSink:
     def _send_detector(self, name: str, out: DetectorOutput) -> None:
         t = out.t_ns
         for r, v in out.residuals.items():
-            self._send_scalars(residual_path(name, r), t, v)
+            keep = nan_run_heads(v)
+            self._send_scalars(residual_path(name, r), t[keep], v[keep])
         for s, v in out.statistics.items():
-            self._send_scalars(statistic_path(name, s), t, v)
+            keep = nan_run_heads(v)
+            self._send_scalars(statistic_path(name, s), t[keep], v[keep])
         for s, v in out.thresholds.items():
-            self._send_scalars(threshold_path(name, s), t, v)
+            keep = step_points(v)
+            self._send_scalars(threshold_path(name, s), t[keep], v[keep])

@@ -205,7 +205,7 @@ def test_only_the_log_clock_timeline_is_recorded(replay: tuple[Path, dict[str, o
     assert int(t[0]) == T0_NS  # ns digits kept: the times are the log's own clock
 
 
-def test_detector_series_have_one_row_per_evaluation(
+def test_detector_series_have_one_row_per_evaluation_and_thresholds_their_steps(
     replay: tuple[Path, dict[str, object]],
 ) -> None:
     path, _ = replay
@@ -215,11 +215,25 @@ def test_detector_series_have_one_row_per_evaluation(
             assert counts[residual_path(info.name, r)] == 160
         for s in info.statistics:
             assert counts[statistic_path(info.name, s)] == 160
-            assert counts[threshold_path(info.name, s)] == 160
+            # a constant threshold needs only the ends of each block the sink wrote
+            assert 2 <= counts[threshold_path(info.name, s)] < 160
     _, v = rrdutil.scalar_column(path, residual_path("standstill", "speed_dev_rad_s"))
     np.testing.assert_array_equal(v[:, 0], np.arange(160) + 1.0)
     _, thr = rrdutil.scalar_column(path, threshold_path("standstill", "glr"))
     assert np.all(thr == 7.0)
+
+
+def test_step_points_redraw_the_same_step_series_and_nan_runs_keep_their_head() -> None:
+    from mowerwatch.sinks.rerun_sink import nan_run_heads, step_points
+
+    v = np.array([1.0, 1.0, 1.0, 2.0, 2.0, np.nan, np.nan, 3.0, 3.0, 3.0])
+    keep = step_points(v)
+    idx = np.flatnonzero(keep)
+    held = v[idx[np.searchsorted(idx, np.arange(v.size), side="right") - 1]]
+    np.testing.assert_array_equal(held, v)  # StepAfter through the kept rows gives v back
+    assert keep.sum() < v.size
+    r = np.array([np.nan, np.nan, np.nan, 1.0, np.nan, np.nan, 2.0])
+    np.testing.assert_array_equal(nan_run_heads(r), [1, 0, 0, 1, 1, 0, 1])
 
 
 def test_alarm_lane_holds_only_transitions_across_batch_edges(
