@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,14 @@ def open_input(
 
     path = Path(log)
     return open_log(path, profile, salvage=salvage), path
+
+
+def _rerun_command() -> str:
+    """How to start the Rerun viewer from here: ``rerun`` if on PATH, else the venv's."""
+    if shutil.which("rerun"):
+        return "rerun"
+    local = Path(sys.executable).parent / "rerun"
+    return str(local) if local.exists() else "rerun"
 
 
 def _format_t(t_ns: int, t0_ns: int | None) -> str:
@@ -192,7 +201,7 @@ def register(app: typer.Typer) -> None:
             result = replay(source, detectors, sink, properties=props, skipped=skipped, **kwargs)
         saved = []
         if save is not None:
-            saved.append(f"recording saved to {save} (open with: rerun {save})")
+            saved.append(f"recording saved to {save} (open with: {_rerun_command()} {save})")
         if report is not None:
             counts = getattr(source, "message_counts", None)
             write_report(report, build_report(result, input_path=path, sha256=sha,

@@ -160,6 +160,21 @@ class LogSource:
                 st.read += c.count
                 st.rejected["not_mapped"] += c.count
 
+    @property
+    def time_range_ns(self) -> tuple[int, int] | None:
+        """First and last log time of the file, ns (for progress display), or None if empty."""
+        if self.raw.end_ns <= self.raw.start_ns:
+            return None
+        return (int(self.raw.start_ns), int(self.raw.end_ns))
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages per topic as the log's index states them (every topic, mapped or not)."""
+        counts: dict[str, int] = {}
+        for c in self.raw.connections:
+            counts[c.topic] = counts.get(c.topic, 0) + int(c.count)
+        return counts
+
     # -- Source protocol ----------------------------------------------------------------------
 
     def topic_stats(self) -> list[TopicStats]:
