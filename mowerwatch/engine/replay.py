@@ -18,9 +18,11 @@ Rules (documented in the README, tested in tests/engine/):
   ``late``.
 * **Batches** are contiguous time windows ``(t_start, t_end]`` holding every released row of
   every group; detectors must not depend on where they are cut (tested per detector).
-* **Combined decision**: alarming while any detector with ``in_combined`` alarms; its label
-  is the first specific label (not ``external_force``) among alarming detectors in registry
-  order, else ``external_force``.
+* **Combined decision**: alarming while any detector with ``in_combined`` alarms. Its label
+  is chosen when the episode starts — the first specific label (not ``external_force``)
+  among the alarming detectors in registry order, else ``external_force`` — and kept until
+  every detector has cleared (an ``external_force`` episode takes the first specific label
+  that appears, which splits the interval there).
 """
 
 from __future__ import annotations
@@ -234,11 +236,17 @@ class _Combiner:
         return t_arr, c_arr
 
     def _decide(self) -> int:
+        """Combined code: 0 when no detector alarms; else the label chosen at the onset of
+        the episode, kept while it lasts (upgraded once from ``external_force`` to the
+        first specific label that appears)."""
         active = [self._codes[n] for n in self._names if self._codes[n]]
         if not active:
             return 0
         specific = [c for c in active if c != _EXTERNAL]
-        return specific[0] if specific else _EXTERNAL
+        fresh = specific[0] if specific else _EXTERNAL
+        if self.code and not (self.code == _EXTERNAL and fresh != _EXTERNAL):
+            return self.code
+        return fresh
 
 
 def missing_inputs(

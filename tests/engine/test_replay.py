@@ -171,3 +171,33 @@ def test_a_detector_kept_for_comparison_does_not_raise_the_combined_alarm() -> N
     res = replay(src, [ComparisonOnly()], MemorySink())
     assert len(res.detector_alarms["comparison_only"]) == 1
     assert res.alarms == []
+
+
+class WindowDetector(SpikeDetector):
+    """Test detector: alarms with a fixed label for IMU samples with t in [on_ns, off_ns)."""
+
+    def __init__(self, name: str, label: Fault, on_ns: int, off_ns: int) -> None:
+        super().__init__(label)
+        self.name = name  # type: ignore[misc]
+        self.on_ns, self.off_ns = on_ns, off_ns
+
+    def update(self, batch: Batch) -> DetectorOutput:
+        t = batch[Group.IMU].t_ns
+        on = (t >= self.on_ns) & (t < self.off_ns)
+        return DetectorOutput(t_ns=t, fault_code=np.where(on, fault_code(self.label), 0)
+                              .astype(np.int8))
+
+
+def test_combined_episode_keeps_the_label_it_started_with_until_all_detectors_clear() -> None:
+    src = ArraySource({Group.IMU: imu_chunk(1000)})
+    t = lambda k: T0 + k * IMU_DT  # noqa: E731
+    side = WindowDetector("side", Fault.LIFT_SIDE, t(300), t(320))
+    hit = WindowDetector("hit", Fault.COLLISION, t(310), t(340))
+    vague = WindowDetector("vague", Fault.EXTERNAL_FORCE, t(500), t(520))
+    late = WindowDetector("late", Fault.LIFT_BACK, t(510), t(530))
+    res = replay(src, [side, hit, vague, late], MemorySink())
+    assert [(a.start_ns, a.end_ns, a.fault) for a in res.alarms] == [
+        (t(300), t(340), "lift_side"),
+        (t(500), t(510), "external_force"),
+        (t(510), t(530), "lift_back"),
+    ]
