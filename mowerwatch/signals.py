@@ -7,7 +7,7 @@ Conventions (fixed for the whole project):
   about +9.82 m/s^2 on z at rest.
 * Pitch is the rotation about body y (right-hand rule, REP-103): **positive pitch = nose
   down**. Driving uphill therefore has negative pitch, and gravity's along-track component
-  that the wheels must overcome is ``-m*g*sin(pitch)``. Use :func:`mowerwatch.geometry`
+  that the wheels must overcome is ``-m*g*sin(pitch)``. Use the :mod:`mowerwatch.geometry`
   helpers rather than re-deriving.
 * SI units inside; field names carry their unit suffix.
 * Time is integer nanoseconds (``np.int64``) in the log's own clock.

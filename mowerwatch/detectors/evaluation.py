@@ -378,6 +378,34 @@ def make_evaluator(
     raise ValueError(f"evaluation={kind!r} is not allowed; choose one of {EVALUATIONS}")
 
 
+def long_run_sigma(runs: list[F64Array], lag_max: int) -> float:
+    """Long-run standard deviation of a stationary, autocorrelated residual, in the
+    residual's own unit: the sigma a sum of its samples grows with, which is what a CUSUM
+    needs (the per-sample sigma understates it when neighbouring samples are correlated).
+
+    ``sigma * sqrt(1 + 2 sum_k w_k rho_k)`` with Bartlett weights ``w_k = 1 - k/(L+1)`` up to
+    lag ``L = lag_max`` samples (Newey-West). ``runs`` are separate stretches of residual
+    (e.g. driving-straight segments): one mean over all of them, autocovariances pooled over
+    the runs and never taken across a gap. Never below the plain sigma; 0.0 when there are
+    fewer than two samples or no spread.
+    """
+    total = sum(r.shape[0] for r in runs)
+    if total < 2:
+        return 0.0
+    mean = float(np.concatenate(runs).mean())
+    gamma = np.zeros(lag_max + 1)
+    for r in runs:
+        d = r - mean
+        for k in range(min(lag_max, d.shape[0] - 1) + 1):
+            gamma[k] += float(d[k:] @ d[: d.shape[0] - k])
+    gamma /= total
+    if gamma[0] <= 0:
+        return 0.0
+    weights = 1.0 - np.arange(1, lag_max + 1) / (lag_max + 1.0)
+    var = gamma[0] + 2.0 * float(weights @ gamma[1:])
+    return float(math.sqrt(max(var, gamma[0])))
+
+
 def evaluate_segments(evaluator: Evaluator, residual: F64Array, starts: BoolArray) -> Evaluated:
     """Evaluate ``residual``, resetting the evaluator just before every sample where
     ``starts`` is True (the first sample of a new segment)."""

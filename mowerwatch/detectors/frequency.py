@@ -37,9 +37,8 @@ from mowerwatch.detectors.base import (
     check_choice,
     register,
 )
-from mowerwatch.detectors.evaluation import EVALUATIONS, Evaluator
+from mowerwatch.detectors.evaluation import EVALUATIONS, Evaluator, long_run_sigma
 from mowerwatch.detectors.odometry import channel_evaluators, whole_log_batch
-from mowerwatch.detectors.pitch_current import _long_run_sigma
 from mowerwatch.detectors.pitch_current_arx import effective_sigma, run_lengths
 from mowerwatch.detectors.segments import MotionState, SegmentRules
 from mowerwatch.errors import CalibrationError
@@ -293,7 +292,7 @@ class FrequencyDetector(Detector):
             out[f"{k}_sigma_ln"] = float(max(v.std(), 1e-3))
             out[f"{k}_sigma_ln_unit"] = "1"
             n_win = int(k.rsplit("_w", 1)[1])
-            out[f"{k}_sigma_long_run_ln"] = float(_long_run_sigma(runs[k], 2 * n_win))
+            out[f"{k}_sigma_long_run_ln"] = float(long_run_sigma(runs[k], 2 * n_win))
             out[f"{k}_sigma_long_run_ln_unit"] = "1"
             out[f"{k}_peak_drop_ln"] = float(v.mean() - v.min())
             out[f"{k}_peak_drop_ln_unit"] = "1"

@@ -42,7 +42,8 @@ Two registered detectors:
 Specific force convention (REP-145): the accelerometer reads ``f = a - g_world`` in body axes,
 ``+9.82`` on z at rest, so the kinematic acceleration is ``a_body = f - g * up_body`` where
 ``up_body = R^T [0, 0, 1]`` is world up seen in body axes (R: body to world, from the IMU's
-quaternion). Pitch follows :mod:`mowerwatch.signals`: positive pitch = nose down.
+quaternion; see :func:`mowerwatch.geometry.gravity_free_accel`). Pitch follows
+:mod:`mowerwatch.signals`: positive pitch = nose down.
 
 Fault labels (decided at alarm onset and held while the alarm lasts), from the attitude change
 over the last ``label_window_s`` and the channels' statistic/threshold ratios. ``odometry_kf``:
@@ -74,11 +75,10 @@ from mowerwatch.detectors.base import (
     register,
 )
 from mowerwatch.detectors.evaluation import EVALUATIONS, Debounce, Evaluator, make_evaluator
-from mowerwatch.detectors.pitch_current import pitch_rad, roll_rad
-from mowerwatch.detectors.segments import MotionState, SegmentRules, motion_flags
+from mowerwatch.detectors.segments import NS_PER_S, MotionState, SegmentRules, motion_flags
 from mowerwatch.errors import CalibrationError
+from mowerwatch.geometry import QUAT_FIELDS, gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
-    G_M_S2,
     TRACK_WIDTH_M,
     WHEEL_RADIUS_M,
     Batch,
@@ -92,35 +92,11 @@ from mowerwatch.signals import (
     fault_code,
 )
 
-NS_PER_S = 1e9
 ACCEL_COLS = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
 GYRO_COLS = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s")
-QUAT_COLS = ("quat_w", "quat_x", "quat_y", "quat_z")
 
 
-# --------------------------------------------------------------------------- geometry helpers
-
-
-def up_in_body(quat_wxyz: F64Array) -> F64Array:
-    """World up (unit vector) in body axes, (n, 3), from (n, 4) quaternions w, x, y, z.
-
-    It is the third row of the body-to-world rotation matrix; quaternions are normalised first.
-    """
-    q = quat_wxyz / np.linalg.norm(quat_wxyz, axis=1, keepdims=True)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.column_stack(
-        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
-    )
-
-
-def pitch_roll_rad(quat_wxyz: F64Array) -> tuple[F64Array, F64Array]:
-    """Pitch (positive = nose down) and roll (positive = left side up), rad, (n,) each."""
-    return pitch_rad(quat_wxyz), roll_rad(quat_wxyz)
-
-
-def gravity_free_accel(specific_force_m_s2: F64Array, quat_wxyz: F64Array) -> F64Array:
-    """Kinematic acceleration in body axes (eq. 4.5), m/s^2: ``f - g * up_body``, (n, 3)."""
-    return specific_force_m_s2 - G_M_S2 * up_in_body(quat_wxyz)
+# --------------------------------------------------------------------------- time helpers
 
 
 def dt_seconds(t_ns: I64Array, last_t_ns: int | None) -> F64Array:
@@ -219,7 +195,7 @@ class OdometryDetector(Detector):
     in_combined: ClassVar[bool] = False  # drifts (thesis §5.1.1): kept for comparison only
     title: ClassVar[str] = "Integrated accelerometer body velocities Vy, Vz (thesis §4.1)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
-        Group.IMU: (*ACCEL_COLS, *QUAT_COLS),
+        Group.IMU: (*ACCEL_COLS, *QUAT_FIELDS),
         Group.CMD: ("linear_m_s", "angular_rad_s"),
     }
     thesis_ref: ClassVar[str] = "Norin 2017 §4.1, eq. 4.5-4.6"
@@ -328,7 +304,7 @@ class OdometryDetector(Detector):
         t = imu.t_ns
         dt = dt_seconds(t, self._last_t_ns)
         self._last_t_ns = int(t[-1])
-        quat = imu.cols(*QUAT_COLS)
+        quat = imu.cols(*QUAT_FIELDS)
         acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
         bad = ~np.all(np.isfinite(acc), axis=1)
         acc = np.where(bad[:, None], 0.0, acc)  # a missing sample adds nothing
@@ -401,7 +377,7 @@ class OdometryDetector(Detector):
             if imu is None or not len(imu):
                 continue
             flags = motion_flags(log, imu.t_ns, SegmentRules(settle_s=det.settle_s))
-            acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_COLS))
+            acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
             keep = flags.standing.copy()
             keep &= np.all(np.isfinite(acc), axis=1)
             rows.append(acc[keep])
@@ -496,7 +472,7 @@ class OdometryKalmanDetector(Detector):
     name: ClassVar[str] = "odometry_kf"
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
-        Group.IMU: (*ACCEL_COLS, *GYRO_COLS, *QUAT_COLS),
+        Group.IMU: (*ACCEL_COLS, *GYRO_COLS, *QUAT_FIELDS),
         Group.WHEELS: ("speed_left_rad_s", "speed_right_rad_s"),
     }
     thesis_ref: ClassVar[str] = "Norin 2017 §6.2 (with §2.3 eq. 2.5, 2.9 and §4.1 eq. 4.5)"
@@ -697,7 +673,7 @@ class OdometryKalmanDetector(Detector):
         dt = dt_seconds(t_imu, self._last_t_ns)
         if len(imu):
             self._last_t_ns = int(t_imu[-1])
-        quat = imu.cols(*QUAT_COLS)
+        quat = imu.cols(*QUAT_FIELDS)
         acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
         gyro = imu.cols(*GYRO_COLS)
         ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
@@ -824,7 +800,7 @@ class OdometryKalmanDetector(Detector):
             if imu is None or not len(imu):
                 continue
             flags = motion_flags(log, imu.t_ns)
-            acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_COLS))
+            acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
             keep = flags.drive_active & ~flags.standing
             keep &= np.all(np.isfinite(acc), axis=1)
             drive_rows.append(acc[keep] - np.asarray(base["accel_bias_m_s2"]))

@@ -56,6 +56,7 @@ from mowerwatch.detectors.evaluation import (
     Evaluator,
     Hold,
     evaluate_segments,
+    long_run_sigma,
     make_evaluator,
 )
 from mowerwatch.detectors.segments import (
@@ -67,7 +68,8 @@ from mowerwatch.detectors.segments import (
     run_starts,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
-from mowerwatch.signals import G_M_S2, Batch, F64Array, Fault, Group, GroupChunk, I64Array
+from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_rad, roll_rad
+from mowerwatch.signals import Batch, F64Array, Fault, Group, GroupChunk, I64Array
 from mowerwatch.signals import fault_code as code_of
 
 DEFAULT_A_A_PER_N = 0.0131
@@ -81,30 +83,9 @@ DEFAULT_PITCH_FILTER_S = 1.0
 DEFAULT_SIGMA_A = 0.062
 """Residual standard deviation without calibration, A (thesis eq. 5.3 read as sigma)."""
 
-QUAT_FIELDS = ("quat_w", "quat_x", "quat_y", "quat_z")
-
 HAC_LAG = 36
 """Autocovariance lags (samples, 2 s at 18 Hz) used for the fit's standard errors and the
 residual's long-run sigma."""
-
-
-def pitch_rad(quat_wxyz: F64Array) -> F64Array:
-    """Pitch (rad, positive = nose down, REP-103 ZYX Euler) of (n, 4) quaternions w, x, y, z."""
-    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
-    norm2 = w * w + x * x + y * y + z * z
-    s = 2.0 * (w * y - z * x) / np.where(norm2 > 0, norm2, np.nan)
-    return np.arcsin(np.clip(s, -1.0, 1.0))
-
-
-def roll_rad(quat_wxyz: F64Array) -> F64Array:
-    """Roll (rad, positive = left side up, REP-103 ZYX Euler) of (n, 4) quaternions."""
-    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
-    return np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
-
-
-def gravity_load_n(pitch: F64Array, mass_kg: float) -> F64Array:
-    """Along-track gravity load the wheels must overcome, N: ``-m g sin(pitch)``."""
-    return -mass_kg * G_M_S2 * np.sin(pitch)
 
 
 class PitchFilter:
@@ -479,7 +460,7 @@ class PitchCurrentStatic(Detector):
         bounds = np.cumsum([0, *[seg.shape[0] for seg in loads]])
         long_run = max(
             sigma,
-            _long_run_sigma(
+            long_run_sigma(
                 [resid[lo:hi] for lo, hi in itertools.pairwise(bounds)], lag_max=HAC_LAG
             ),
         )
@@ -523,23 +504,3 @@ def _sandwich_cov(h: F64Array, resid: F64Array, run_lengths: list[int], lag: int
             meat += w * (g + g.T)
     return np.asarray(hth_inv @ meat @ hth_inv, dtype=np.float64)
 
-
-def _long_run_sigma(runs: list[F64Array], lag_max: int) -> float:
-    """Long-run standard deviation of a stationary residual: ``sigma * sqrt(1 + 2 sum_k
-    w_k rho_k)`` with Bartlett weights ``w_k = 1 - k/(L+1)`` up to lag L (Newey-West),
-    autocovariances pooled over separate runs (never across a gap)."""
-    total = sum(r.shape[0] for r in runs)
-    if total < 2:
-        return 0.0
-    mean = float(np.concatenate(runs).mean())
-    gamma = np.zeros(lag_max + 1)
-    for r in runs:
-        d = r - mean
-        for k in range(min(lag_max, d.shape[0] - 1) + 1):
-            gamma[k] += float(d[k:] @ d[: d.shape[0] - k])
-    gamma /= total
-    if gamma[0] <= 0:
-        return 0.0
-    weights = 1.0 - np.arange(1, lag_max + 1) / (lag_max + 1.0)
-    var = gamma[0] + 2.0 * float(weights @ gamma[1:])
-    return float(math.sqrt(max(var, gamma[0])))

@@ -46,13 +46,16 @@ from mowerwatch.detectors.base import (
     check_choice,
     register,
 )
-from mowerwatch.detectors.evaluation import EVALUATIONS, evaluate_segments, make_evaluator
+from mowerwatch.detectors.evaluation import (
+    EVALUATIONS,
+    evaluate_segments,
+    long_run_sigma,
+    make_evaluator,
+)
 from mowerwatch.detectors.odometry import (
-    QUAT_COLS,
     AttitudeHistory,
     FaultLatch,
     channel_evaluators,
-    pitch_roll_rad,
     tilt_label,
     whole_log_batch,
 )
@@ -61,12 +64,11 @@ from mowerwatch.detectors.pitch_current import (
     DEFAULT_F_A,
     DEFAULT_MASS_KG,
     DEFAULT_SIGMA_A,
-    _long_run_sigma,
-    gravity_load_n,
     mean_current_a,
 )
 from mowerwatch.detectors.segments import MotionState, SegmentRules
 from mowerwatch.errors import CalibrationError
+from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_roll_rad
 from mowerwatch.signals import Batch, BoolArray, F64Array, Fault, Group, I64Array, fault_code
 
 DEFAULT_PEAK_A = 4.0 * DEFAULT_SIGMA_A
@@ -144,7 +146,7 @@ class PitchCurrentArxDetector(Detector):
     name: ClassVar[str] = "pitch_current_arx"
     title: ClassVar[str] = "Pitch-current ARX prediction error, mean motor current (thesis §4.2.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
-        Group.IMU: QUAT_COLS,
+        Group.IMU: QUAT_FIELDS,
         Group.WHEELS: ("current_left_a", "current_right_a"),
         Group.CMD: ("linear_m_s", "angular_rad_s"),
     }
@@ -262,7 +264,7 @@ class PitchCurrentArxDetector(Detector):
         wheels = batch[Group.WHEELS]
         imu = batch[Group.IMU]
         t_w = wheels.t_ns
-        quat = imu.cols(*QUAT_COLS)
+        quat = imu.cols(*QUAT_FIELDS)
         idx = np.searchsorted(imu.t_ns, t_w, side="left") - 1
         q_at = np.where((idx >= 0)[:, None], quat[np.maximum(idx, 0)] if len(imu) else
                         self._last_quat, self._last_quat)
@@ -411,7 +413,7 @@ class PitchCurrentArxDetector(Detector):
             breaks = np.flatnonzero(np.diff(rows) > 1) + 1
             runs.extend(np.split(r_part, breaks))
             start += n_r
-        long_run = float(_long_run_sigma(runs, lag_max=36)) or sigma
+        long_run = float(long_run_sigma(runs, lag_max=36)) or sigma
         # steady-state gain sum(b) / (1 + sum(a)): comparable with the static model's a
         grad = np.zeros(theta.size)
         den = 1.0 + float(np.sum(theta[:na]))

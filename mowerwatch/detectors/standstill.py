@@ -77,7 +77,6 @@ from mowerwatch.detectors.evaluation import (
     Hold,
     make_evaluator,
 )
-from mowerwatch.detectors.pitch_current import pitch_rad, roll_rad
 from mowerwatch.detectors.segments import (
     NS_PER_S,
     MotionState,
@@ -86,6 +85,7 @@ from mowerwatch.detectors.segments import (
     motion_flags,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
+from mowerwatch.geometry import pitch_rad, roll_rad
 from mowerwatch.signals import (
     Batch,
     BoolArray,

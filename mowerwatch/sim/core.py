@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import lfilter
 
+from mowerwatch.geometry import quat_from_rpy
 from mowerwatch.signals import (
     G_M_S2,
     F64Array,
@@ -589,7 +590,7 @@ class Simulator:
         )
         roll_est, pitch_est = self._attitude_filter(accel, gyro_m, roll, pitch)
         o_noise = rng.standard_normal((n_imu, 3)) * (p.orientation_noise_rad * ns)
-        quat = _quat_wxyz(
+        quat = quat_from_rpy(
             roll_est + o_noise[:, 0],
             pitch_est + o_noise[:, 1],
             yaw + self._yaw_drift * t_s + o_noise[:, 2],
@@ -648,19 +649,6 @@ class Simulator:
         pole = math.exp(-1.0 / (1.5 * self.p.imu_rate_hz))
         level, self._blade_zi = lfilter([1.0 - pole], [1.0, -pole], target, zi=self._blade_zi)
         return np.asarray(level, dtype=np.float64)
-
-
-def _quat_wxyz(roll: F64Array, pitch: F64Array, yaw: F64Array) -> F64Array:
-    """Quaternion (w, x, y, z) of the ZYX rotation yaw-pitch-roll, shape (n, 4)."""
-    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
-    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
-    cyw, syw = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
-    return np.column_stack([
-        cr * cp * cyw + sr * sp * syw,
-        sr * cp * cyw - cr * sp * syw,
-        cr * sp * cyw + sr * cp * syw,
-        cr * cp * syw - sr * sp * cyw,
-    ])
 
 
 def quat_to_pitch_roll(quat_wxyz: F64Array) -> tuple[F64Array, F64Array]:

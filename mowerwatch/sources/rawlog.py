@@ -338,13 +338,17 @@ class _ScanState:
     defs: dict[int, tuple[str, str, str]] = field(default_factory=dict)
 
 
-class Ros1Scan:
-    """Sequential reader of a ROS1 bag that needs no index (for damaged or unindexed bags)."""
+class _SequentialScan:
+    """What the sequential scanners share: at open, one pass over the whole file counts the
+    messages per connection and finds the time span (raising :class:`LogReadError` at damage
+    unless ``salvage``); :meth:`messages` walks the file again. Subclasses implement
+    :meth:`_walk` (which records damage in :attr:`damage` and stops there)."""
+
+    kind = ""
+    cdr = False
 
     def __init__(self, path: Path, *, salvage: bool) -> None:
         self.path = path
-        self.kind = "ros1"
-        self.cdr = False
         self.salvage = salvage
         self.damage: BreakInfo | None = None
         counts: dict[int, int] = {}
@@ -361,6 +365,33 @@ class Ros1Scan:
         self.typestore = typestore_from_defs(list(state.defs.values()))
         self.start_ns = t_lo if counts else 0
         self.end_ns = t_hi if counts else 0
+
+    def _walk(self, state: _ScanState, want: set[int] | None
+              ) -> Iterator[tuple[int, int, bytes]]:
+        """(connection id, log time ns, serialized bytes) in file order, only ``want`` (all
+        if None), filling ``state`` with the connections met."""
+        raise NotImplementedError
+
+    def messages(self, conn_ids: set[int]) -> Iterator[tuple[Any, int, bytes]]:
+        """Messages in file order; stops at damage and records it in :attr:`damage`."""
+        self.damage = None
+        objs = {c.id: c for c in self.connections}
+        for cid, log_ns, data in self._walk(_ScanState(), conn_ids):
+            yield objs[cid], log_ns, data
+
+    def conn_object(self, conn_id: int) -> Any:
+        """The ConnInfo of ``conn_id``."""
+        return next(c for c in self.connections if c.id == conn_id)
+
+    def close(self) -> None:
+        """Nothing to release (the file is opened per pass)."""
+
+
+class Ros1Scan(_SequentialScan):
+    """Sequential reader of a ROS1 bag that needs no index (for damaged or unindexed bags)."""
+
+    kind = "ros1"
+    cdr = False
 
     def _walk(self, state: _ScanState, want: set[int] | None
               ) -> Iterator[tuple[int, int, bytes]]:
@@ -434,20 +465,6 @@ class Ros1Scan:
         msgtype = rostype.replace("/", "/msg/", 1) if rostype.count("/") == 1 else rostype
         state.conns[cid] = ConnInfo(cid, topic, msgtype, 0)
         state.defs[cid] = ("msg", cf.get("message_definition", b"").decode(), msgtype)
-
-    def messages(self, conn_ids: set[int]) -> Iterator[tuple[Any, int, bytes]]:
-        """Messages in file order; stops at damage and records it in :attr:`damage`."""
-        self.damage = None
-        objs = {c.id: c for c in self.connections}
-        for cid, log_ns, data in self._walk(_ScanState(), conn_ids):
-            yield objs[cid], log_ns, data
-
-    def conn_object(self, conn_id: int) -> Any:
-        """The ConnInfo of ``conn_id``."""
-        return next(c for c in self.connections if c.id == conn_id)
-
-    def close(self) -> None:
-        """Nothing to release (the file is opened per pass)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -630,28 +647,11 @@ def _mcap_str(buf: memoryview, pos: int) -> tuple[str, int]:
     return bytes(buf[pos:pos + n]).decode(), pos + n
 
 
-class McapScan:
+class McapScan(_SequentialScan):
     """Sequential reader of an MCAP file that needs no summary/index (damaged files)."""
 
-    def __init__(self, path: Path, *, salvage: bool) -> None:
-        self.path = path
-        self.kind = "ros2-mcap"
-        self.cdr = True
-        self.damage: BreakInfo | None = None
-        state = _ScanState()
-        counts: dict[int, int] = {}
-        t_lo, t_hi = 2**63 - 1, 0
-        for cid, log_ns, _raw in self._walk(state, None):
-            counts[cid] = counts.get(cid, 0) + 1
-            t_lo, t_hi = min(t_lo, log_ns), max(t_hi, log_ns)
-        if self.damage and not salvage:
-            raise LogReadError(f"{path} is truncated or corrupt: {self.damage.describe()}")
-        self.damage = None
-        self.connections = [ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0))
-                            for c in state.conns.values()]
-        self.typestore = typestore_from_defs(list(state.defs.values()))
-        self.start_ns = t_lo if counts else 0
-        self.end_ns = t_hi if counts else 0
+    kind = "ros2-mcap"
+    cdr = True
 
     def _walk(self, state: _ScanState, want: set[int] | None
               ) -> Iterator[tuple[int, int, bytes]]:
@@ -708,20 +708,6 @@ class McapScan:
                         raise _Cut(f"chunk cut short ({len(body)} of {size} bytes)")
         except (_Cut, ValueError, KeyError, struct.error, OSError, EOFError) as err:
             self.damage = BreakInfo(f"{err}", offset, count, last_topic, last_ns)
-
-    def messages(self, conn_ids: set[int]) -> Iterator[tuple[Any, int, bytes]]:
-        """Messages in file order; stops at damage and records it in :attr:`damage`."""
-        self.damage = None
-        objs = {c.id: c for c in self.connections}
-        for cid, log_ns, data in self._walk(_ScanState(), conn_ids):
-            yield objs[cid], log_ns, data
-
-    def conn_object(self, conn_id: int) -> Any:
-        """The ConnInfo of ``conn_id``."""
-        return next(c for c in self.connections if c.id == conn_id)
-
-    def close(self) -> None:
-        """Nothing to release (the file is opened per pass)."""
 
 
 def _mcap_chunk_records(mv: memoryview, cut: bool) -> list[tuple[int, memoryview]]:

@@ -1,9 +1,11 @@
-"""Shared helpers for the detector tests: running a detector over cuts, simulator logs."""
+"""Shared helpers for the detector tests: running a detector over cuts, comparing outputs,
+simulator logs."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -24,15 +26,24 @@ def run(
     return DetectorOutput.concat([det.update(b) for b in cut_batches(data, list(cuts_ns))])
 
 
+def random_cuts(chunks: Mapping[Group, GroupChunk], seed: int, n: int = 40) -> list[int]:
+    """Sorted random cut times inside the log, including cuts on sample timestamps."""
+    rng = np.random.default_rng(seed)
+    t = np.concatenate([c.t_ns for c in chunks.values()])
+    lo, hi = int(t.min()), int(t.max())
+    cuts = set(rng.integers(lo, hi, n).tolist()) | set(rng.choice(t, n // 2).tolist())
+    return sorted(int(c) for c in cuts)
+
+
 def assert_identical(a: DetectorOutput, b: DetectorOutput) -> None:
     """Bit-identical outputs (NaN equal to NaN)."""
-    assert np.array_equal(a.t_ns, b.t_ns)
-    assert np.array_equal(a.fault_code, b.fault_code)
+    np.testing.assert_array_equal(a.t_ns, b.t_ns)
+    np.testing.assert_array_equal(a.fault_code, b.fault_code)
     for name in ("residuals", "statistics", "thresholds"):
         da, db = getattr(a, name), getattr(b, name)
-        assert set(da) == set(db), name
+        assert da.keys() == db.keys(), name
         for k in da:
-            assert np.array_equal(da[k], db[k], equal_nan=True), f"{name}[{k}] differs"
+            np.testing.assert_array_equal(da[k], db[k], err_msg=f"{name}[{k}] differs")
 
 
 def intervals(out: DetectorOutput) -> list[AlarmInterval]:
@@ -53,7 +64,8 @@ def sim_log(
     ``overrides``: simulator parameters, e.g. ``(("accel_bias_m_s2", 0.0),)``."""
     from mowerwatch.sim import simulate
 
-    res = simulate(scenario, duration_s, seed=seed, **dict(overrides))
+    params: dict[str, Any] = dict(overrides)  # MowerParams fields only
+    res = simulate(scenario, duration_s, seed=seed, **params)
     return dict(res.groups), tuple(res.truth), int(res.t0_ns)
 
 

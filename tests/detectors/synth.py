@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mowerwatch.engine.batching import make_chunk
+from mowerwatch.geometry import quat_from_rpy
 from mowerwatch.signals import G_M_S2, WHEEL_RADIUS_M, Group, GroupChunk
 
 IMU_HZ = 180
@@ -42,13 +43,6 @@ class SynthTruth:
     fault: str
     fault_t_s: float
     fault_len_s: float
-
-
-def quat_from_roll_pitch(roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
-    """(n, 4) w, x, y, z of ZYX Euler angles with zero yaw."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    return np.column_stack((cr * cp, sr * cp, cr * sp, -sr * sp))
 
 
 def _ramp(t: np.ndarray, t0: float, t1: float, rise: float) -> np.ndarray:
@@ -120,7 +114,6 @@ def make_log(
         else:
             raise ValueError(f"unknown synthetic fault {fault!r}")
 
-    q = quat_from_roll_pitch(roll, pitch)
     f_body = np.column_stack((
         -G_M_S2 * np.sin(pitch),
         G_M_S2 * np.sin(roll) * np.cos(pitch),
@@ -129,10 +122,9 @@ def make_log(
     acc = f_body + extra_acc + rng.normal(0.0, 0.03, (n, 3)) + np.array([0.02, -0.03, 0.05])
     rates = np.column_stack((np.gradient(roll, t), np.gradient(pitch, t), np.zeros(n)))
     gyro = rates + rng.normal(0.0, 0.002, (n, 3)) + np.array([0.003, -0.002, 0.004])
-    q_noisy = quat_from_roll_pitch(
-        roll + rng.normal(0.0, 0.002, n), pitch + rng.normal(0.0, 0.002, n)
+    q_noisy = quat_from_rpy(
+        roll + rng.normal(0.0, 0.002, n), pitch + rng.normal(0.0, 0.002, n), np.zeros(n)
     )
-    del q
     imu = make_chunk(Group.IMU, t_ns, {
         "accel_x_m_s2": acc[:, 0], "accel_y_m_s2": acc[:, 1], "accel_z_m_s2": acc[:, 2],
         "gyro_x_rad_s": gyro[:, 0], "gyro_y_rad_s": gyro[:, 1], "gyro_z_rad_s": gyro[:, 2],

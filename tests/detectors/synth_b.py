@@ -10,15 +10,15 @@ still, then drives straight at 0.3 m/s over gently rolling ground; an optional f
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter
 
-from mowerwatch.detectors.base import Detector, DetectorOutput
-from mowerwatch.engine.batching import cut_batches, make_chunk
+from mowerwatch.detectors.base import DetectorOutput
+from mowerwatch.engine.batching import make_chunk
+from mowerwatch.geometry import quat_from_rpy
 from mowerwatch.signals import G_M_S2, WHEEL_RADIUS_M, F64Array, Group, GroupChunk
 
 IMU_HZ = 180.0
@@ -101,9 +101,7 @@ def make_log(
     omega = np.column_stack((np.gradient(roll, t_imu), np.gradient(pitch, t_imu),
                              np.zeros_like(vx)))
     a_body = np.gradient(v_body, t_imu, axis=0) + np.cross(omega, v_body)
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    quat = np.column_stack((cr * cp, sr * cp, cr * sp, -sr * sp))
+    quat = quat_from_rpy(roll, pitch, np.zeros_like(roll))
     up = np.column_stack((-np.sin(pitch), np.sin(roll) * np.cos(pitch),
                           np.cos(roll) * np.cos(pitch)))
     vib = 0.15 + 0.25 * drive * (1.0 - 0.8 * held)
@@ -153,33 +151,6 @@ def make_log(
         return SynthLog(chunks, None, None)
     return SynthLog(chunks, int(to_ns(np.array([fault_t_s]))[0]),
                     int(to_ns(np.array([fault_t_s + fault_s]))[0]))
-
-
-def run_detector(
-    det: Detector, chunks: dict[Group, GroupChunk], cuts_ns: Sequence[int] | None = None
-) -> DetectorOutput:
-    """Feed a whole log to ``det`` (one batch, or cut at ``cuts_ns``) and join the outputs."""
-    return DetectorOutput.concat([det.update(b) for b in cut_batches(chunks, cuts_ns or [])])
-
-
-def random_cuts(chunks: dict[Group, GroupChunk], seed: int, n: int = 40) -> list[int]:
-    """Sorted random cut times inside the log, including cuts on sample timestamps."""
-    rng = np.random.default_rng(seed)
-    t = np.concatenate([c.t_ns for c in chunks.values()])
-    lo, hi = int(t.min()), int(t.max())
-    cuts = set(rng.integers(lo, hi, n).tolist()) | set(rng.choice(t, n // 2).tolist())
-    return sorted(int(c) for c in cuts)
-
-
-def assert_same_output(a: DetectorOutput, b: DetectorOutput) -> None:
-    """Bit-identical outputs (NaN equal to NaN)."""
-    np.testing.assert_array_equal(a.t_ns, b.t_ns)
-    np.testing.assert_array_equal(a.fault_code, b.fault_code)
-    for name in ("residuals", "statistics", "thresholds"):
-        da, db = getattr(a, name), getattr(b, name)
-        assert da.keys() == db.keys()
-        for k in da:
-            np.testing.assert_array_equal(da[k], db[k], err_msg=f"{name}[{k}]")
 
 
 def first_alarm_s(out: DetectorOutput, t0_ns: int) -> float | None:

@@ -10,7 +10,6 @@ from mowerwatch.detectors.pitch_current import (
     DEFAULT_A_A_PER_N,
     DEFAULT_F_A,
     PitchCurrentStatic,
-    gravity_load_n,
 )
 from mowerwatch.detectors.pitch_current_arx import (
     PitchCurrentArxDetector,
@@ -18,16 +17,11 @@ from mowerwatch.detectors.pitch_current_arx import (
     run_lengths,
 )
 from mowerwatch.errors import CalibrationError
+from mowerwatch.geometry import gravity_load_n
 from mowerwatch.signals import FAULT_CODES
 from mowerwatch.sim import simulate
-from tests.detectors.synth_b import (
-    MASS_KG,
-    ArxTruth,
-    assert_same_output,
-    make_log,
-    random_cuts,
-    run_detector,
-)
+from tests.detectors.detkit import assert_identical, random_cuts, run
+from tests.detectors.synth_b import MASS_KG, ArxTruth, make_log
 
 
 def test_run_lengths_continue_across_batches() -> None:
@@ -82,7 +76,7 @@ def test_arx_finds_the_first_simulated_event_while_driving(
     scenario: str, sim_cal: dict[str, object]
 ) -> None:
     res = simulate(scenario, 30.0, seed=2)
-    out = run_detector(PitchCurrentArxDetector(calibration=sim_cal), res.groups)
+    out = run(PitchCurrentArxDetector(calibration=sim_cal), res.groups)
     event = res.truth[0]
     onsets = np.flatnonzero(out.alarm & ~np.concatenate(([False], out.alarm[:-1])))
     assert onsets.size and out.t_ns[onsets[0]] >= event.start_ns - 100_000_000
@@ -104,7 +98,7 @@ def test_arx_steady_state_gain_matches_the_static_pitch_current_fit(
 
 def test_arx_stays_quiet_on_simulated_fault_free_mowing(sim_cal: dict[str, object]) -> None:
     res = simulate("fault_free_mixed", 150.0, seed=8)
-    out = run_detector(PitchCurrentArxDetector(calibration=sim_cal), res.groups)
+    out = run(PitchCurrentArxDetector(calibration=sim_cal), res.groups)
     assert np.isfinite(out.residuals["current_a"]).sum() > 1000
     assert not out.alarm.any()
 
@@ -113,7 +107,7 @@ def test_arx_residual_recovers_after_a_fault_because_it_predicts_from_measured_c
     sim_cal: dict[str, object],
 ) -> None:
     res = simulate("lift_whole_driving", 50.0, seed=2)
-    out = run_detector(PitchCurrentArxDetector(calibration=sim_cal), res.groups)
+    out = run(PitchCurrentArxDetector(calibration=sim_cal), res.groups)
     first, second = res.truth[0], res.truth[1]
     r = out.residuals["current_a"]
     sigma_a = float(sim_cal["residual_sigma_a"])  # type: ignore[arg-type]
@@ -132,8 +126,7 @@ def test_fit_without_straight_driving_names_what_is_missing() -> None:
 
 def test_arx_output_does_not_depend_on_how_the_log_is_cut(sim_cal: dict[str, object]) -> None:
     groups = simulate("lift_back_driving", 30.0, seed=3).groups
-    whole = run_detector(PitchCurrentArxDetector(calibration=sim_cal), groups)
+    whole = run(PitchCurrentArxDetector(calibration=sim_cal), groups)
     assert whole.alarm.any()
-    cut = run_detector(PitchCurrentArxDetector(calibration=sim_cal), groups,
-                       random_cuts(groups, seed=4))
-    assert_same_output(whole, cut)
+    cut = run(PitchCurrentArxDetector(calibration=sim_cal), groups, random_cuts(groups, seed=4))
+    assert_identical(whole, cut)

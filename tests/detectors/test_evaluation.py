@@ -18,6 +18,7 @@ from mowerwatch.detectors.evaluation import (
     alpha_for_false_alarm_rate,
     cusum_threshold_for_arl,
     evaluate_segments,
+    long_run_sigma,
     make_evaluator,
     siegmund_arl,
 )
@@ -177,3 +178,20 @@ def test_debounce_and_hold_do_not_depend_on_the_cut(raw: list[bool], cut: int, h
         obj = make()
         parts = np.concatenate([obj.update(t[:cut], r[:cut]), obj.update(t[cut:], r[cut:])])
         assert np.array_equal(whole, parts)
+
+
+def test_long_run_sigma_of_an_ar1_residual_exceeds_its_sigma_by_the_textbook_factor() -> None:
+    rng = np.random.default_rng(11)
+    rho, n = 0.5, 20_000
+    e = rng.standard_normal(n)
+    x = np.empty(n)
+    x[0] = e[0]
+    for i in range(1, n):
+        x[i] = rho * x[i - 1] + e[i]
+    runs = list(np.split(x, 4))
+    sigma = float(x.std())
+    # Bartlett weights at lag 36 shave ~2 % off sqrt((1 + rho) / (1 - rho)) = sqrt(3)
+    assert long_run_sigma(runs, lag_max=36) == pytest.approx(sigma * np.sqrt(3.0), rel=0.05)
+    white = list(np.split(e, 4))
+    assert long_run_sigma(white, lag_max=36) == pytest.approx(float(e.std()), rel=0.05)
+    assert long_run_sigma([np.ones(5)], lag_max=3) == 0.0  # no spread

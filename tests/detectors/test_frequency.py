@@ -10,7 +10,8 @@ from mowerwatch.detectors.frequency import FrequencyDetector, hf_log_energy, par
 from mowerwatch.errors import CalibrationError
 from mowerwatch.signals import FAULT_CODES
 from mowerwatch.sim import simulate
-from tests.detectors.synth_b import assert_same_output, make_log, random_cuts, run_detector
+from tests.detectors.detkit import assert_identical, random_cuts, run
+from tests.detectors.synth_b import make_log
 
 
 def test_band_energy_over_every_non_dc_bin_is_the_window_variance() -> None:
@@ -56,7 +57,7 @@ def test_frequency_finds_a_flat_current_on_the_lifted_wheels(
     fault: str, label: str, synth_cal: dict[str, object]
 ) -> None:
     log = make_log(seed=57, duration_s=35.0, fault=fault, fault_t_s=25.0, fault_s=4.0)
-    out = run_detector(FrequencyDetector(calibration=synth_cal), log.chunks)
+    out = run(FrequencyDetector(calibration=synth_cal), log.chunks)
     assert log.fault_start_ns is not None and log.fault_end_ns is not None
     alarm_t = out.t_ns[out.alarm]
     assert alarm_t.size and alarm_t[0] > log.fault_start_ns
@@ -67,7 +68,7 @@ def test_frequency_finds_a_flat_current_on_the_lifted_wheels(
 
 def test_frequency_stays_quiet_on_simulated_fault_free_mowing() -> None:
     res = simulate("fault_free_rough", 150.0, seed=9)
-    out = run_detector(FrequencyDetector(), res.groups)
+    out = run(FrequencyDetector(), res.groups)
     assert np.isfinite(out.residuals["left_w30_ln"]).sum() > 1000
     assert not out.alarm.any()
 
@@ -80,6 +81,6 @@ def test_fit_without_driving_names_what_is_missing() -> None:
 
 def test_frequency_output_does_not_depend_on_how_the_log_is_cut() -> None:
     log = make_log(seed=58, duration_s=35.0, fault="lift_side", fault_t_s=20.0)
-    whole = run_detector(FrequencyDetector(), log.chunks)
-    cut = run_detector(FrequencyDetector(), log.chunks, random_cuts(log.chunks, seed=5))
-    assert_same_output(whole, cut)
+    whole = run(FrequencyDetector(), log.chunks)
+    cut = run(FrequencyDetector(), log.chunks, random_cuts(log.chunks, seed=5))
+    assert_identical(whole, cut)

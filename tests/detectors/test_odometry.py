@@ -9,19 +9,14 @@ from mowerwatch.detectors.base import CalibrationData
 from mowerwatch.detectors.odometry import (
     OdometryDetector,
     OdometryKalmanDetector,
-    gravity_free_accel,
-    pitch_roll_rad,
 )
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.errors import CalibrationError
-from mowerwatch.signals import FAULT_CODES, G_M_S2, Group
+from mowerwatch.geometry import gravity_free_accel, pitch_roll_rad
+from mowerwatch.signals import FAULT_CODES, G_M_S2, Group, GroupChunk
 from mowerwatch.sim import simulate
-from tests.detectors.synth_b import (
-    assert_same_output,
-    make_log,
-    random_cuts,
-    run_detector,
-)
+from tests.detectors.detkit import assert_identical, random_cuts, run
+from tests.detectors.synth_b import make_log
 
 T0 = 1_000_000_000
 
@@ -37,7 +32,9 @@ def test_gravity_free_accel_is_zero_for_a_mower_resting_nose_down() -> None:
     assert r[0] == pytest.approx(0.0)
 
 
-def _still_imu(accel_extra: tuple[float, float, float], seconds: float) -> dict[Group, object]:
+def _still_imu(
+    accel_extra: tuple[float, float, float], seconds: float
+) -> dict[Group, GroupChunk]:
     n = int(seconds * 180)
     t = T0 + np.arange(n, dtype=np.int64) * 5_555_556
     cols = {"quat_w": np.ones(n), "quat_x": np.zeros(n), "quat_y": np.zeros(n),
@@ -50,7 +47,7 @@ def _still_imu(accel_extra: tuple[float, float, float], seconds: float) -> dict[
 def test_plain_integrator_follows_eq_4_6_for_a_constant_acceleration() -> None:
     cal = {"accel_bias_m_s2": [0.0, 0.0, 0.0]}
     det = OdometryDetector(calibration=cal)
-    out = run_detector(det, _still_imu((0.0, 0.2, -0.1), 2.0))  # type: ignore[arg-type]
+    out = run(det, _still_imu((0.0, 0.2, -0.1), 2.0))
     elapsed_s = (out.t_ns - out.t_ns[0]) / 1e9
     np.testing.assert_allclose(out.residuals["vy_m_s"], 0.2 * elapsed_s, atol=1e-6)
     np.testing.assert_allclose(out.residuals["vz_m_s"], -0.1 * elapsed_s, atol=1e-6)
@@ -58,7 +55,7 @@ def test_plain_integrator_follows_eq_4_6_for_a_constant_acceleration() -> None:
 
 def test_leaky_integrator_settles_at_acceleration_times_time_constant() -> None:
     det = OdometryDetector(leak_tau_s=0.5, calibration={"accel_bias_m_s2": [0.0, 0.0, 0.0]})
-    out = run_detector(det, _still_imu((0.0, 0.2, 0.0), 5.0))  # type: ignore[arg-type]
+    out = run(det, _still_imu((0.0, 0.2, 0.0), 5.0))
     assert out.residuals["vy_m_s"][-1] == pytest.approx(0.2 * 0.5, rel=0.01)
 
 
@@ -67,7 +64,7 @@ def test_plain_integrator_removes_the_bias_learned_from_the_first_standing_secon
     imu = _still_imu((0.05, 0.07, -0.03), 4.0)
     cmd = make_chunk(Group.CMD, np.array([T0 - 1], dtype=np.int64),
                      {"linear_m_s": np.zeros(1), "angular_rad_s": np.zeros(1)})
-    out = run_detector(det, {**imu, Group.CMD: cmd})  # type: ignore[dict-item]
+    out = run(det, {**imu, Group.CMD: cmd})
     vy = out.residuals["vy_m_s"]
     assert np.isnan(vy[:100]).all()  # no bias yet: no residual
     np.testing.assert_allclose(vy[np.isfinite(vy)], 0.0, atol=1e-9)
@@ -75,9 +72,9 @@ def test_plain_integrator_removes_the_bias_learned_from_the_first_standing_secon
 
 def test_plain_integrator_drifts_on_fault_free_mowing_as_the_thesis_found() -> None:
     res = simulate("fault_free_mixed", 60.0, seed=5)
-    vy = run_detector(OdometryDetector(), res.groups).residuals["vy_m_s"]
+    vy = run(OdometryDetector(), res.groups).residuals["vy_m_s"]
     assert np.nanmax(np.abs(vy)) > 0.1  # m/s of lateral "velocity" that is not there
-    leaky = run_detector(OdometryDetector(leak_tau_s=1.0), res.groups).residuals["vy_m_s"]
+    leaky = run(OdometryDetector(leak_tau_s=1.0), res.groups).residuals["vy_m_s"]
     assert np.nanmax(np.abs(leaky)) < np.nanmax(np.abs(vy)) / 3
 
 
@@ -96,7 +93,7 @@ def test_kalman_odometry_finds_the_first_simulated_event_within_a_quarter_second
     scenario: str, labels: set[str]
 ) -> None:
     res = simulate(scenario, 30.0, seed=1)
-    out = run_detector(OdometryKalmanDetector(), res.groups)
+    out = run(OdometryKalmanDetector(), res.groups)
     event = res.truth[0]
     onsets = np.flatnonzero(out.alarm & ~np.concatenate(([False], out.alarm[:-1])))
     assert onsets.size and out.t_ns[onsets[0]] >= event.start_ns - 100_000_000  # none before
@@ -108,7 +105,7 @@ def test_kalman_odometry_finds_the_first_simulated_event_within_a_quarter_second
 @pytest.mark.parametrize("scenario", ["fault_free_mixed", "fault_free_rough"])
 def test_kalman_odometry_stays_quiet_on_simulated_fault_free_mowing(scenario: str) -> None:
     res = simulate(scenario, 120.0, seed=7)
-    out = run_detector(OdometryKalmanDetector(), res.groups)
+    out = run(OdometryKalmanDetector(), res.groups)
     assert len(out) > 2000
     assert not out.alarm.any()
 
@@ -126,7 +123,7 @@ def test_kalman_fit_recovers_the_accelerometer_bias_and_the_channel_spreads() ->
     assert cal["vx_driving_sigma"] > cal["vx_standing_sigma"]
     det = OdometryKalmanDetector(calibration=cal)
     assert det.settings()["calibrated"] is True
-    assert not run_detector(det, make_log(seed=33).chunks).alarm.any()
+    assert not run(det, make_log(seed=33).chunks).alarm.any()
 
 
 def test_kalman_fit_without_a_standing_segment_names_what_is_missing() -> None:
@@ -140,7 +137,7 @@ def test_odometry_output_does_not_depend_on_how_the_log_is_cut(
     cls: type[OdometryDetector] | type[OdometryKalmanDetector],
 ) -> None:
     groups = simulate("lift_back_standing", 25.0, seed=4).groups
-    whole = run_detector(cls(), groups)
+    whole = run(cls(), groups)
     assert np.isfinite(next(iter(whole.residuals.values()))).sum() > 200
     for seed in (1, 2):
-        assert_same_output(whole, run_detector(cls(), groups, random_cuts(groups, seed=seed)))
+        assert_identical(whole, run(cls(), groups, random_cuts(groups, seed=seed)))

@@ -12,11 +12,9 @@ from mowerwatch.detectors.pitch_current import (
     DEFAULT_A_A_PER_N,
     DEFAULT_F_A,
     PitchCurrentStatic,
-    gravity_load_n,
-    pitch_rad,
-    roll_rad,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
+from mowerwatch.geometry import gravity_load_n, pitch_rad, quat_from_rpy, roll_rad
 from mowerwatch.signals import G_M_S2
 from tests.detectors.detkit import (
     NS,
@@ -27,7 +25,7 @@ from tests.detectors.detkit import (
     sim_calibration,
     sim_log,
 )
-from tests.detectors.synth import make_log, quat_from_roll_pitch
+from tests.detectors.synth import make_log
 
 
 def test_positive_pitch_is_nose_down_and_uphill_needs_more_current() -> None:
@@ -35,7 +33,7 @@ def test_positive_pitch_is_nose_down_and_uphill_needs_more_current() -> None:
     assert pitch_rad(nose_down)[0] == pytest.approx(0.2)
     uphill = -0.1  # nose up
     assert gravity_load_n(np.array([uphill]), 11.0)[0] == pytest.approx(11 * G_M_S2 * np.sin(0.1))
-    q = quat_from_roll_pitch(np.array([0.3]), np.array([-0.2]))
+    q = quat_from_rpy(np.array([0.3]), np.array([-0.2]), np.zeros(1))
     assert roll_rad(q)[0] == pytest.approx(0.3) and pitch_rad(q)[0] == pytest.approx(-0.2)
 
 

@@ -190,7 +190,10 @@ class WindowDetector(SpikeDetector):
 
 def test_combined_episode_keeps_the_label_it_started_with_until_all_detectors_clear() -> None:
     src = ArraySource({Group.IMU: imu_chunk(1000)})
-    t = lambda k: T0 + k * IMU_DT  # noqa: E731
+
+    def t(k: int) -> int:
+        return T0 + k * IMU_DT
+
     side = WindowDetector("side", Fault.LIFT_SIDE, t(300), t(320))
     hit = WindowDetector("hit", Fault.COLLISION, t(310), t(340))
     vague = WindowDetector("vague", Fault.EXTERNAL_FORCE, t(500), t(520))

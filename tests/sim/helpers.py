@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mowerwatch.signals import G_M_S2, F64Array, Group
+from mowerwatch.signals import F64Array, Group
 from mowerwatch.sim import SimResult, make_plan
 from mowerwatch.sim.core import quat_to_pitch_roll
 from mowerwatch.sim.events import SimEvent
@@ -40,7 +40,3 @@ def mean_current_a(res: SimResult) -> F64Array:
     w = res.groups[Group.WHEELS]
     return np.asarray(0.5 * (w.col("current_left_a") + w.col("current_right_a")))
 
-
-def gravity_load_n(res: SimResult, pitch_rad: F64Array) -> F64Array:
-    """Thesis A = m g sin(theta) in our sign convention: -m g sin(pitch), N."""
-    return np.asarray(-res.params.mass_kg * G_M_S2 * np.sin(pitch_rad))

@@ -8,12 +8,13 @@ from scipy.ndimage import median_filter
 from scipy.signal import find_peaks
 
 from mowerwatch.errors import SimulationError
+from mowerwatch.geometry import gravity_load_n
 from mowerwatch.signals import G_M_S2, Group
 from mowerwatch.sim import simulate
 from mowerwatch.sim.params import CAL_FLAT_CURRENT_A, CAL_SLOPE_A_PER_N, MowerParams
 from mowerwatch.sim.terrain import TERRAINS, Terrain
 
-from .helpers import gravity_load_n, mean_current_a, measured_pitch_roll, window
+from .helpers import mean_current_a, measured_pitch_roll, window
 
 
 def _straight_mask(res: object, t_s: np.ndarray, settle_s: float = 3.0) -> np.ndarray:
@@ -69,7 +70,7 @@ def test_static_pitch_current_fit_recovers_thesis_slope_and_offset() -> None:
     pitch, _ = measured_pitch_roll(res)
     pitch_w = pitch[::10][: len(t_w)]
     assert np.ptp(np.degrees(pitch_w[ok])) > 15.0  # the hills really are hilly
-    a_n = gravity_load_n(res, pitch_w)[ok]
+    a_n = gravity_load_n(pitch_w, res.params.mass_kg)[ok]
     h = np.column_stack([a_n, np.ones_like(a_n)])
     (a_fit, f_fit), *_ = np.linalg.lstsq(h, cur, rcond=None)
     assert a_fit == pytest.approx(CAL_SLOPE_A_PER_N, rel=0.12)

@@ -1,0 +1,88 @@
+"""Orientation and gravity helpers shared by the detectors and the simulator.
+
+Conventions (see :mod:`mowerwatch.signals`):
+
+* REP-103 body axes: x forward, y left, z up; world z up.
+* Quaternions are ``(w, x, y, z)`` columns, (n, 4), rotating body axes into world axes
+  (body to world), as in ``sensor_msgs/Imu.orientation`` and :data:`QUAT_FIELDS`.
+* Euler angles are ZYX (yaw, then pitch, then roll), in rad. **Positive pitch = nose down**
+  (right-hand rotation about body +y), so driving uphill has negative pitch; positive roll =
+  left side up (rotation about body +x).
+* REP-145 specific force: the accelerometer reads ``f = a - g_world`` in body axes, about
+  ``+G_M_S2`` on z at rest.
+
+Every function works on whole arrays (n rows at a time).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mowerwatch.signals import G_M_S2, F64Array
+
+QUAT_FIELDS: tuple[str, ...] = ("quat_w", "quat_x", "quat_y", "quat_z")
+"""The IMU group's quaternion columns, in ``(w, x, y, z)`` order."""
+
+
+def quat_from_rpy(roll_rad: F64Array, pitch_rad: F64Array, yaw_rad: F64Array) -> F64Array:
+    """Quaternion (w, x, y, z), shape (n, 4), of the ZYX rotation yaw-pitch-roll (rad each,
+    (n,)): body to world. Not normalised beyond what the trigonometry gives (unit length)."""
+    cr, sr = np.cos(0.5 * roll_rad), np.sin(0.5 * roll_rad)
+    cp, sp = np.cos(0.5 * pitch_rad), np.sin(0.5 * pitch_rad)
+    cyw, syw = np.cos(0.5 * yaw_rad), np.sin(0.5 * yaw_rad)
+    return np.column_stack([
+        cr * cp * cyw + sr * sp * syw,
+        sr * cp * cyw - cr * sp * syw,
+        cr * sp * cyw + sr * cp * syw,
+        cr * cp * syw - sr * sp * cyw,
+    ])
+
+
+def pitch_rad(quat_wxyz: F64Array) -> F64Array:
+    """Pitch, rad, (n,), of (n, 4) quaternions w, x, y, z (ZYX Euler; positive = nose down).
+
+    The quaternions need not be unit length (the sine is divided by the squared norm); a zero
+    quaternion gives NaN.
+    """
+    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
+    norm2 = w * w + x * x + y * y + z * z
+    s = 2.0 * (w * y - z * x) / np.where(norm2 > 0, norm2, np.nan)
+    return np.arcsin(np.clip(s, -1.0, 1.0))
+
+
+def roll_rad(quat_wxyz: F64Array) -> F64Array:
+    """Roll, rad, (n,), of (n, 4) quaternions w, x, y, z (ZYX Euler; positive = left side
+    up). Scale-free: the quaternions need not be unit length."""
+    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
+    return np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
+
+
+def pitch_roll_rad(quat_wxyz: F64Array) -> tuple[F64Array, F64Array]:
+    """Pitch (positive = nose down) and roll (positive = left side up), rad, (n,) each, of
+    (n, 4) quaternions w, x, y, z (see :func:`pitch_rad`, :func:`roll_rad`)."""
+    return pitch_rad(quat_wxyz), roll_rad(quat_wxyz)
+
+
+def up_in_body(quat_wxyz: F64Array) -> F64Array:
+    """World up (unit vector, dimensionless) in body axes, (n, 3), from (n, 4) quaternions
+    w, x, y, z: ``R^T [0, 0, 1]``, the third row of the body-to-world rotation matrix R.
+
+    Quaternions are normalised first. Level: ``[0, 0, 1]``; nose down (pitch > 0): x < 0.
+    """
+    q = quat_wxyz / np.linalg.norm(quat_wxyz, axis=1, keepdims=True)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.column_stack(
+        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    )
+
+
+def gravity_free_accel(specific_force_m_s2: F64Array, quat_wxyz: F64Array) -> F64Array:
+    """Kinematic acceleration in body axes, m/s^2, (n, 3): ``f - G_M_S2 * up_body`` (Norin
+    2017 eq. 4.5), from the (n, 3) specific force in m/s^2 (REP-145) and (n, 4) quaternions."""
+    return specific_force_m_s2 - G_M_S2 * up_in_body(quat_wxyz)
+
+
+def gravity_load_n(pitch: F64Array, mass_kg: float) -> F64Array:
+    """Along-track gravity load the wheels must overcome, N: ``-m g sin(pitch)`` with pitch in
+    rad (positive = nose down), so uphill (pitch < 0) gives a positive load (thesis ``A``)."""
+    return -mass_kg * G_M_S2 * np.sin(pitch)
