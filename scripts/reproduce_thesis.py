@@ -29,16 +29,21 @@ Steps (each prints progress and its wall time):
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
+import re
 import shlex
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
@@ -46,10 +51,12 @@ sys.path.insert(0, str(REPO))
 from mowerwatch.cli.evaluate import (  # noqa: E402
     LogRun,
     run_log,
+    run_source,
     score_runs,
     thesis_settings,
     tune_scales,
 )
+from mowerwatch.detectors.base import Detector  # noqa: E402
 from mowerwatch.scoring import (  # noqa: E402
     COMBINED,
     CaseStats,
@@ -154,26 +161,202 @@ def _duration_s(path: Path) -> float:
     return 600.0
 
 
-def _run_one(args: tuple[Path, Path, float]) -> LogRun:
-    path, config, alpha = args
+_THRESHOLD_SCALE = [1.0]
+"""Factor applied to every :class:`GaussianTest` threshold built while it is set (see
+:func:`_threshold_scale`); 1.0 leaves the detectors exactly as they are."""
+
+
+@contextmanager
+def _threshold_scale(scale: float) -> Iterator[None]:
+    """Within the block, every Gaussian test a detector builds has its threshold x ``scale``."""
+    _install_threshold_scaling()
+    old = _THRESHOLD_SCALE[0]
+    _THRESHOLD_SCALE[0] = float(scale)
+    try:
+        yield
+    finally:
+        _THRESHOLD_SCALE[0] = old
+
+
+def _install_threshold_scaling() -> None:
+    """Wrap ``GaussianTest.__init__`` (once per process) so that its threshold is multiplied
+    by the scale in force. The detectors have no threshold-scale setting; raising the thesis
+    test's threshold *inside* the detector keeps its own debounce, hold, re-arm and latch
+    logic, which scaling the recorded statistic after the fact cannot (docs/evaluation.md:
+    an approximation for detectors that hold or debounce)."""
+    from mowerwatch.detectors import evaluation
+
+    cls = evaluation.GaussianTest
+    if getattr(cls, "_reproduce_thesis_scaled", False):
+        return
+    original = cls.__init__
+
+    def init(self: Any, mean: float = 0.0, sigma: float = 1.0, alpha: float = 0.05) -> None:
+        original(self, mean, sigma, alpha)
+        if _THRESHOLD_SCALE[0] != 1.0:
+            self._threshold *= _THRESHOLD_SCALE[0]
+
+    cls.__init__ = init  # type: ignore[method-assign]
+    cls._reproduce_thesis_scaled = True  # type: ignore[attr-defined]
+
+
+def _scaled_class(cls: type[Detector], scale: float) -> type[Detector]:
+    """A subclass of ``cls`` (same name) whose Gaussian tests use ``scale`` x threshold; tests
+    are built in ``__init__`` or ``reset`` (the engine resets every detector at the start)."""
+
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        with _threshold_scale(scale):
+            cls.__init__(self, *args, **kwargs)
+
+    def reset(self: Any) -> None:
+        with _threshold_scale(scale):
+            cls.reset(self)
+
+    return type(cls.__name__, (cls,), {"__init__": __init__, "reset": reset,
+                                       "__module__": cls.__module__})
+
+
+def _run_one(args: tuple[Path, Path, float, dict[str, float] | None, bool]) -> LogRun:
+    """Replay one log at the thesis test (``alpha``); with ``scales``, each detector's Gaussian
+    thresholds are multiplied by its scale inside the detector."""
+    path, config_path, alpha, scales, keep_series = args
     from mowerwatch.config import load_config
 
-    return run_log(
-        path, config=dict(load_config(config)), settings=thesis_settings(alpha), keep_series=True
-    )
+    config = dict(load_config(config_path))
+    settings = thesis_settings(alpha)
+    if scales is None:
+        return run_log(path, config=config, settings=settings, keep_series=keep_series)
+    from mowerwatch.engine.setup import make_detectors
+    from mowerwatch.sources.rosbag_source import open_log
+
+    source = open_log(path, None)
+    plain, skipped = make_detectors(source.available, config, None)
+    detectors: list[Detector] = []
+    for det in plain:
+        cls = type(det)
+        params = inspect.signature(cls).parameters
+        kwargs: dict[str, Any] = {k: v for k, v in settings.items() if k in params}
+        if "alpha" not in kwargs:
+            raise SystemExit(f"detector {cls.name} has no alpha setting: cannot raise its test")
+        table = config.get(cls.name)
+        if table is not None and "calibration" in params:
+            kwargs["calibration"] = table
+        detectors.append(_scaled_class(cls, scales.get(cls.name, 1.0))(**kwargs))
+    return run_source(source, detectors, skipped=skipped, truth_path=path,
+                      keep_series=keep_series)
 
 
-def replay_all(paths: list[Path], config: Path, jobs: int) -> list[LogRun]:
+def replay_all(
+    paths: list[Path],
+    config: Path,
+    jobs: int,
+    *,
+    scales: dict[str, float] | None = None,
+    keep_series: bool = True,
+    quiet: bool = False,
+) -> list[LogRun]:
     """Replay every log once (in parallel processes), printing progress."""
     runs: list[LogRun] = []
-    work = [(p, config, THESIS_ALPHA) for p in paths]
+    work = [(p, config, THESIS_ALPHA, scales, keep_series) for p in paths]
     t0 = time.monotonic()
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         for i, run in enumerate(pool.map(_run_one, work), 1):
             runs.append(run)
-            if i == len(work) or i % max(1, len(work) // 20) == 0:
+            if not quiet and (i == len(work) or i % max(1, len(work) // 20) == 0):
                 say(f"  replayed {i}/{len(work)} logs ({time.monotonic() - t0:.0f} s)")
     return runs
+
+
+@dataclass
+class ExactChoice:
+    """Threshold scale found by re-running the detector on the calibration logs.
+
+    ``scale``: smallest scale tried that met the target (``lower``: largest that did not).
+    ``false_alarms``/``fault_free_h``: on the calibration logs at ``scale``. ``estimate``:
+    the ratio-scaling estimate the search started from. ``check_scale``/``check_false_alarms``:
+    one larger scale re-run to check that raising the threshold further stays quiet.
+    """
+
+    scale: float
+    lower: float
+    false_alarms: int
+    fault_free_h: float
+    estimate: float
+    runs: int
+    check_scale: float = 0.0
+    check_false_alarms: int = -1
+
+
+def tune_exact(
+    calibration: list[Path],
+    config: Path,
+    jobs: int,
+    estimates: dict[str, ScaleChoice],
+    at_one: Evaluation,
+    *,
+    rel_tol: float = 0.03,
+    step: float = 1.25,
+    max_rounds: int = 14,
+) -> dict[str, ExactChoice]:
+    """Per detector, the smallest threshold scale (to ``rel_tol``) whose *re-run* detector
+    raises at most ``TARGET_FA_PER_H`` x fault-free hours false alarms on the calibration
+    logs. Starts at the ratio-scaling estimate, steps by ``step`` until the target is
+    bracketed, then bisects geometrically; every round re-runs all detectors at once (each at
+    its own scale). ``at_one``: the calibration logs scored at scale 1 (alpha = 5 %)."""
+    names = list(estimates)
+    ff_h = at_one.detectors[names[0]].all.fault_free_h
+    allowed = TARGET_FA_PER_H * ff_h
+    lo: dict[str, float] = {}
+    hi: dict[str, tuple[float, int]] = {}
+    for n in names:
+        if at_one.detectors[n].all.false_alarms <= allowed:
+            hi[n] = (1.0, at_one.detectors[n].all.false_alarms)
+            lo[n] = 1.0
+        else:
+            lo[n] = 1.0
+    cand = {n: max(1.0, estimates[n].scale) for n in names}
+    rounds = 0
+
+    def done(n: str) -> bool:
+        return n in hi and hi[n][0] / lo[n] <= 1.0 + rel_tol
+
+    while rounds < max_rounds and not all(done(n) for n in names):
+        rounds += 1
+        trial = {n: (hi[n][0] if done(n) else cand[n]) for n in names}
+        runs = replay_all(calibration, config, jobs, scales=trial, keep_series=False,
+                          quiet=True)
+        ev = score_runs(runs)
+        for n in names:
+            if done(n):
+                continue
+            fa = ev.detectors[n].all.false_alarms
+            if fa <= allowed:
+                hi[n] = (trial[n], fa)
+            else:
+                lo[n] = max(lo[n], trial[n])
+            if n not in hi:
+                cand[n] = trial[n] * step
+            elif lo[n] == 1.0 and hi[n][0] == trial[n] and trial[n] / step > 1.0:
+                cand[n] = trial[n] / step  # passed at the first try: step down first
+            else:
+                cand[n] = float(np.sqrt(lo[n] * hi[n][0]))
+        say("  round {}: {}".format(rounds, ", ".join(
+            f"{n} x{trial[n]:.3g} {ev.detectors[n].all.false_alarms} FA" for n in names)))
+    missing = [n for n in names if n not in hi]
+    if missing:
+        raise SystemExit(f"no threshold scale silenced {', '.join(missing)} on the calibration "
+                         f"logs within {max_rounds} rounds")
+    check = {n: hi[n][0] * 1.5 for n in names}
+    runs = replay_all(calibration, config, jobs, scales=check, keep_series=False, quiet=True)
+    ev = score_runs(runs)
+    rounds += 1
+    out = {
+        n: ExactChoice(hi[n][0], lo[n], hi[n][1], ff_h, estimates[n].scale, rounds, check[n],
+                       ev.detectors[n].all.false_alarms)
+        for n in names
+    }
+    say("  check at 1.5 x: " + ", ".join(f"{n} {c.check_false_alarms} FA" for n, c in out.items()))
+    return out
 
 
 # --------------------------------------------------------------------------- rendering
@@ -183,21 +366,30 @@ def _cell(cs: CaseStats | None) -> str:
     if cs is None or cs.n_events == 0:
         return "-"
     d = cs.to_dict()
-    delay = f" {d['delay_median_s']:.2f} s" if d["delay_median_s"] is not None else ""
+    delay = (
+        f" {d['delay_median_s']:.2f}/{d['delay_p90_s']:.2f} s"
+        if d["delay_median_s"] is not None
+        else ""
+    )
     on = f", {cs.active_at_start} already on" if cs.active_at_start and cs.missed else ""
     return f"{cs.detected}/{cs.n_events} ({cs.label_correct}){delay}{on}"
+
+
+def _rate_cell(cs: CaseStats) -> str:
+    """``rate (count / hours h)``: false alarms per fault-free hour and what it rests on."""
+    if cs.false_alarms_per_h is None:
+        return "-"
+    return f"{cs.false_alarms_per_h:.1f} ({cs.false_alarms} / {cs.fault_free_h:.2f} h)"
 
 
 def _rate(ev: Evaluation, det: str, mode: str) -> str:
     s = ev.detectors[det]
     rows = [c for c in s.cases.values() if c.fa_scope == mode]
-    if rows:
-        return "-" if rows[0].false_alarms_per_h is None else f"{rows[0].false_alarms_per_h:.1f}"
-    return "-"
+    return _rate_cell(rows[0]) if rows else "-"
 
 
 def matrix_markdown(ev: Evaluation) -> str:
-    """Cases down, detectors across: ``detected/events (label-correct) median delay``."""
+    """Cases down, detectors across: ``detected/events (label-correct) median/p90 delay``."""
     dets = list(ev.detectors)
     lines = [
         "| case | " + " | ".join(f"`{d}`" for d in dets) + " |",
@@ -217,7 +409,7 @@ def matrix_markdown(ev: Evaluation) -> str:
         )
     lines.append(
         "| **false alarms / fault-free h (all)** | "
-        + " | ".join(_fmt_rate(ev.detectors[d].all.false_alarms_per_h) for d in dets)
+        + " | ".join(_rate_cell(ev.detectors[d].all) for d in dets)
         + " |"
     )
     lines.append(
@@ -236,20 +428,32 @@ def _fmt_rate(x: float | None) -> str:
     return "-" if x is None else f"{x:.1f}"
 
 
-def scales_markdown(choices: dict[str, ScaleChoice], held: Evaluation) -> str:
-    """The tuned scales with their tuning and held-out rates."""
+def scales_markdown(choices: dict[str, ExactChoice], held: Evaluation) -> str:
+    """The tuned scales with their tuning, check and held-out false alarms."""
     lines = [
-        "| detector | threshold scale | false alarms (tuning) | tuning fault-free h | "
-        "held-out false alarms / h |",
-        "|---|---|---|---|---|",
+        "| detector | threshold scale (largest failing) | Gaussian threshold, sigma | "
+        "false alarms in tuning | at 1.5 x scale | held-out false alarms / h | "
+        "ratio-scaling estimate |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, c in choices.items():
         out = held.detectors.get(name)
         lines.append(
-            f"| `{name}` | x{c.scale:.3g} | {c.false_alarms} | {c.fault_free_h:.2f} | "
-            f"{_fmt_rate(out.all.false_alarms_per_h) if out else '-'} |"
+            f"| `{name}` | x{c.scale:.3g} (x{c.lower:.3g}) | {_z_note(name, c.scale)} | "
+            f"{c.false_alarms} in {c.fault_free_h:.2f} h | {c.check_false_alarms} | "
+            f"{_rate_cell(out.all) if out else '-'} | x{c.estimate:.3g} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _z_note(name: str, scale: float) -> str:
+    """The per-channel Gaussian threshold in sigmas at alpha = 5 % times ``scale``."""
+    from scipy.stats import norm
+
+    from mowerwatch.detectors.standstill import CHANNELS
+
+    per_channel = THESIS_ALPHA / (len(CHANNELS) if name == "standstill" else 1)  # split alpha
+    return f"{scale * float(norm.isf(per_channel / 2)):.2f}"
 
 
 def _pick(ev: Evaluation, *needles: str) -> list[str]:
@@ -357,7 +561,7 @@ def thesis_checks(alpha_ev: Evaluation, far_ev: Evaluation) -> list[str]:
     if COMBINED in alpha_ev.detectors and COMBINED in far_ev.detectors:
         a, f = alpha_ev.detectors[COMBINED].all, far_ev.detectors[COMBINED].all
         out.append(
-            f"`combined` (any detector): alpha = 5 %: {_pct(a.detected, a.n_events)} of all "
+            f"`combined`: alpha = 5 %: {_pct(a.detected, a.n_events)} of all "
             f"events, {a.active_at_start} of them with the alarm already on when the event "
             f"began, {_fmt_rate(a.false_alarms_per_h)} false alarms/h; tuned: "
             f"{_pct(f.detected, f.n_events)}, {_fmt_rate(f.false_alarms_per_h)} false "
@@ -370,6 +574,168 @@ def thesis_checks(alpha_ev: Evaluation, far_ev: Evaluation) -> list[str]:
     return out
 
 
+@dataclass
+class Peaks:
+    """Largest statistic / threshold ratio (at alpha = 5 %) per detector: in each event's
+    window, pooled per case, and in the calibration logs' fault-free time (which sets the
+    tuned scale). Ratios are kept only while the detector alarmed, so an event it never
+    alarmed on counts as 0 ("< 1")."""
+
+    event: dict[tuple[str, str], list[float]]
+    fault_free: dict[str, tuple[float, str, float]]
+    """detector -> (ratio, log, seconds from the log's start)."""
+
+
+def find_peaks(runs: dict[Path, LogRun], suite: Suite, rules: MatchRules = MatchRules()) -> Peaks:
+    """Per-event and fault-free peaks of the kept ratio series (see :class:`Peaks`)."""
+    event: dict[tuple[str, str], list[float]] = {}
+    for p in suite.fault:
+        r = runs[p]
+        for det, ser in r.series.items():
+            ratio = np.where(np.isfinite(ser.ratio), ser.ratio, np.inf)
+            for e in r.truth:
+                m = (ser.t_ns >= e.start_ns - rules.tolerance_before_ns) & (
+                    ser.t_ns <= e.end_ns + rules.grace_ns)
+                peak = float(ratio[m].max()) if m.any() else 0.0
+                event.setdefault((det, f"{e.kind}/{e.mode}"), []).append(peak)
+    fault_free: dict[str, tuple[float, str, float]] = {}
+    for p in suite.calibration:
+        r = runs[p]
+        for det, ser in r.series.items():
+            finite = np.isfinite(ser.ratio)
+            if not finite.any():
+                continue
+            i = int(np.argmax(np.where(finite, ser.ratio, -np.inf)))
+            if det not in fault_free or ser.ratio[i] > fault_free[det][0]:
+                fault_free[det] = (float(ser.ratio[i]), r.log, (ser.t_ns[i] - r.t_start_ns) / 1e9)
+    return Peaks(event, fault_free)
+
+
+def _peak_text(v: float) -> str:
+    return "< 1" if v < 1.0 else ("inf" if not np.isfinite(v) else f"{v:.2f}")
+
+
+def peaks_markdown(peaks: Peaks, choices: dict[str, ExactChoice]) -> str:
+    """Cases down, detectors across: median (min-max) of the per-event peak ratio."""
+    dets = list(choices)
+    lines = [
+        "| case | " + " | ".join(f"`{d}`" for d in dets) + " |",
+        "|---|" + "---|" * len(dets),
+    ]
+    for case in CASE_ORDER:
+        cells = []
+        for d in dets:
+            v = peaks.event.get((d, case))
+            if not v:
+                cells.append("-")
+                continue
+            a = np.asarray(v)
+            cells.append(f"{_peak_text(float(np.median(a)))} ({_peak_text(float(a.min()))}-"
+                         f"{_peak_text(float(a.max()))})")
+        lines.append(f"| {case} | " + " | ".join(cells) + " |")
+    lines.append("| **fault-free peak (calibration logs)** | " + " | ".join(
+        "{:.2f} (`{}` at {:.1f} s)".format(*peaks.fault_free[d])
+        if d in peaks.fault_free else "-" for d in dets) + " |")
+    lines.append("| **tuned scale** | " + " | ".join(f"x{choices[d].scale:.3g}" for d in dets)
+                 + " |")
+    return "\n".join(lines) + "\n"
+
+
+NOTES = REPO / "docs" / "results_notes.md"
+"""Hand-written note included in docs/results.md (survives regeneration)."""
+PLACEHOLDER = re.compile(r"\{\{([^{}]+)\}\}")
+
+
+def resolve_placeholders(text: str, evs: dict[str, Evaluation],
+                         choices: dict[str, ExactChoice], peaks: Peaks,
+                         calibration: dict[str, Any]) -> str:
+    """Fill ``{{setting:detector:case:field}}`` (setting ``alpha`` or ``tuned``; case a case
+    name, several joined by ``+``, or ``all``; field ``det``, ``label``, ``delay``, ``p90``,
+    ``rate``, ``on``), ``{{scale:detector}}``, ``{{sigma:detector}}`` (tuned threshold in
+    sigmas), ``{{peak:detector:case}}`` (median per-event peak ratio), ``{{ffpeak:detector}}``
+    and ``{{cal:detector:key}}`` (a calibrated value from mower.toml) from this run, so that
+    the numbers in the hand-written note are always those of the tables. An unknown
+    placeholder stops the script.
+    """
+
+    def one(m: re.Match[str]) -> str:
+        parts = [x.strip() for x in m.group(1).split(":")]
+        if parts[0] == "scale" and len(parts) == 2 and parts[1] in choices:
+            return f"x{choices[parts[1]].scale:.3g}"
+        if parts[0] == "sigma" and len(parts) == 2 and parts[1] in choices:
+            return _z_note(parts[1], choices[parts[1]].scale)
+        if parts[0] == "ffpeak" and len(parts) == 2 and parts[1] in peaks.fault_free:
+            v, log, at_s = peaks.fault_free[parts[1]]
+            return f"{v:.2f} (`{log}` at {at_s:.0f} s)"
+        if parts[0] == "peak" and len(parts) == 3 and (parts[1], parts[2]) in peaks.event:
+            return _peak_text(float(np.median(peaks.event[(parts[1], parts[2])])))
+        if parts[0] == "cal" and len(parts) == 3 and parts[2] in calibration.get(parts[1], {}):
+            return f"{calibration[parts[1]][parts[2]]:.4g}"
+        if len(parts) != 4 or parts[0] not in evs or parts[1] not in evs[parts[0]].detectors:
+            raise SystemExit(f"{NOTES.name}: bad placeholder {m.group(0)}")
+        summary = evs[parts[0]].detectors[parts[1]]
+        rows = [summary.all] if parts[2] == "all" else [
+            summary.cases.get(c) for c in parts[2].split("+")
+        ]
+        if any(r is None for r in rows):
+            raise SystemExit(f"{NOTES.name}: no case {parts[2]} in {m.group(0)}")
+        cs = [r for r in rows if r is not None]
+        field_ = parts[3]
+        if field_ == "det":
+            return f"{sum(c.detected for c in cs)}/{sum(c.n_events for c in cs)}"
+        if field_ == "label":
+            return f"{sum(c.label_correct for c in cs)}/{sum(c.n_events for c in cs)}"
+        if len(cs) != 1:
+            raise SystemExit(f"{NOTES.name}: {field_} needs a single case: {m.group(0)}")
+        d = cs[0].to_dict()
+        if field_ in ("delay", "p90"):
+            v = d["delay_median_s" if field_ == "delay" else "delay_p90_s"]
+            return "-" if v is None else f"{v:.2f} s"
+        if field_ == "rate":
+            return _rate_cell(cs[0]).replace(" (", "/h (", 1)
+        if field_ == "on":
+            return f"{_fmt_pct(cs[0].alarm_on_fraction)} %"
+        raise SystemExit(f"{NOTES.name}: unknown field in {m.group(0)}")
+
+    return PLACEHOLDER.sub(one, text)
+
+
+def suite_markdown(out_dir: Path, suite: Suite) -> str:
+    """One row per scenario: seeds, duration per log, events and role (from suite.json)."""
+    doc_path = out_dir / "suite.json"
+    if not doc_path.exists():
+        return ""
+    role = {p.name: "fault" for p in suite.fault}
+    role |= {p.name: "calibration + tuning" for p in suite.calibration}
+    role |= {p.name: "held out (false alarms only)" for p in suite.held_out}
+    rows: dict[tuple[str, str], dict[str, Any]] = {}
+    for e in json.loads(doc_path.read_text()).get("logs", []):
+        key = (e["scenario"], role.get(e["path"], "not used"))
+        r = rows.setdefault(key, {"seeds": [], "dur": set(), "events": 0})
+        r["seeds"].append(e["seed"])
+        r["dur"].add(float(e["duration_s"]))
+        r["events"] += len(e.get("events", []))
+    lines = ["| scenario | seeds | duration per log | events | role |", "|---|---|---|---|---|"]
+    for (scen, rl), r in rows.items():
+        dur = ", ".join(f"{d:g} s" for d in sorted(r["dur"]))
+        seeds = ", ".join(map(str, sorted(r["seeds"])))
+        lines.append(f"| `{scen}` | {seeds} | {dur} | {r['events']} | {rl} |")
+    return "\n".join(lines) + "\n"
+
+
+def _git_state() -> str:
+    """``commit abc1234`` (plus ``, with uncommitted changes``), or "" outside git."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
+                              capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":(exclude)docs/results.md"],
+                               cwd=REPO, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+    return f"commit `{head}`" + (" with uncommitted changes" if dirty.strip() else "")
+
+
 def write_results(
     path: Path,
     *,
@@ -380,23 +746,28 @@ def write_results(
     alpha_ev: Evaluation,
     far_ev: Evaluation,
     held_ev: Evaluation,
-    choices: dict[str, ScaleChoice],
+    choices: dict[str, ExactChoice],
     timings: dict[str, float],
     out_dir: Path,
 ) -> None:
     """docs/results.md."""
+    peaks = find_peaks(runs, suite)
     fault_h = sum((runs[p].t_end_ns - runs[p].t_start_ns) for p in suite.fault) / 3.6e12
     cal_h = sum((runs[p].t_end_ns - runs[p].t_start_ns) for p in suite.calibration) / 3.6e12
     held_h = sum((runs[p].t_end_ns - runs[p].t_start_ns) for p in suite.held_out) / 3.6e12
     n_events = sum(len(runs[p].truth) for p in suite.fault)
     rules = MatchRules().to_dict()
+    allowed = int(TARGET_FA_PER_H * cal_h)
     tuned_note = (
-        f"With {cal_h:.2f} h of calibration data, 0.1 false alarms/h allows "
-        f"{int(TARGET_FA_PER_H * cal_h)} false alarm(s) there"
+        f"With {cal_h:.2f} h of calibration data, {TARGET_FA_PER_H} false alarms/h allows "
+        f"{allowed} false alarm(s) there"
         + (
-            ": the scales are the smallest that silence the calibration logs. Zero false "
+            ": each scale is the smallest that silences the calibration logs. Zero false "
             f"alarms in {cal_h:.2f} h only bounds the true rate below {3 / cal_h:.1f} per hour "
-            "(95 % confidence), so the target is met on the tuning data, not proven."
+            "(95 % confidence): the target is met on the tuning data, not shown. Showing "
+            f"{TARGET_FA_PER_H} per hour needs about {3 / TARGET_FA_PER_H:.0f} fault-free "
+            "hours without a false alarm; the held-out and fault-log hours below are far fewer, "
+            "so one false alarm there moves a rate by several per hour."
             if TARGET_FA_PER_H * cal_h < 1
             else "."
         )
@@ -407,41 +778,100 @@ def write_results(
         if suite.shared_fault_free
         else ""
     )
+    from mowerwatch.detectors import REGISTRY
+
+    left_out = [n for n in alpha_ev.detectors if n in REGISTRY and not REGISTRY[n].in_combined]
+    combined_text = (
+        "`combined` = the engine's combined decision: alarming while any detector alarms"
+        + (
+            f", except {', '.join(f'`{n}`' for n in left_out)} (`in_combined = False`: kept "
+            "for comparison only)"
+            if left_out
+            else ""
+        )
+        + "; its label is that of the first alarming detector with a specific label."
+    )
+    notes = ""
+    if NOTES.exists():
+        from mowerwatch.config import load_config
+
+        notes = resolve_placeholders(
+            re.sub(r"<!--.*?-->", "", NOTES.read_text(), flags=re.S),  # editor's comments
+            {"alpha": alpha_ev, "tuned": far_ev}, choices, peaks,
+            dict(load_config(out_dir / "mower.toml")),
+        ).strip() + "\n"
+    git = _git_state()
     text = f"""# Results: the thesis's detectors on the simulator suite
 
-Generated by `scripts/reproduce_thesis.py`; do not edit by hand. Regenerate with:
+Generated by `scripts/reproduce_thesis.py` on {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+{f"from {git}" if git else ""}. Do not edit by hand: section 4 comes from
+`docs/results_notes.md`. Regenerate from the repository root (this run took
+{sum(timings.values()) / 60:.1f} min on 2 cores and wrote ~{_du_mb(out_dir):.0f} MB of logs to
+`{out_dir}`):
 
 ```sh
 {command}
 ```
 
-Suite `{suite_name}`: {len(suite.fault)} fault logs ({fault_h:.2f} h, {n_events} events),
+Suite `{suite_name}` (`mowerwatch simulate --suite {suite_name}`; lz4-compressed ROS1 bags with
+ground truth): {len(suite.fault)} fault logs ({fault_h:.2f} h, {n_events} events),
 {len(suite.calibration)} fault-free calibration logs ({cal_h:.2f} h),
 {len(suite.held_out)} held-out fault-free logs ({held_h:.2f} h).{shared}
-Matching rule (docs/evaluation.md): event window [start - {rules['tolerance_before_s']} s,
-end + {rules['grace_s']} s], alarms closer than {rules['merge_gap_s']} s merge, false alarms per
-hour of fault-free time (fault logs outside event windows plus the held-out fault-free logs).
 
-Each cell: **detected/events (label-correct) median delay**; "N already on" counts events
-whose window opened while the detector was already alarming (such an alarm does not detect
-the event; rule 4 of docs/evaluation.md). `combined` = any detector. False-alarm rows: per
-hour of fault-free time in that mode; a latched or chattering alarm counts once, so the last
-row gives the share of fault-free time the detector spent alarming.
+{suite_markdown(out_dir, suite)}
+Calibration: `mowerwatch calibrate` on the calibration logs only (`{out_dir}/mower.toml`).
+Matching rule (docs/evaluation.md): event window [start - {rules['tolerance_before_s']} s,
+end + {rules['grace_s']} s], alarms closer than {rules['merge_gap_s']} s merge; false alarms are
+counted in fault-free time: the fault logs outside event windows plus the held-out fault-free
+logs (never the calibration logs).
+
+How to read a cell: **detected/events (label-correct) median/p90 delay**, delays in seconds
+from the labelled event start. "N already on" counts events whose window opened while the
+detector was already alarming (such an alarm does not detect the event; rule 4 of
+docs/evaluation.md). {combined_text} False-alarm rows: **false alarms per fault-free hour
+(false alarms / fault-free hours)** in that mode; a case row's cost is that of its mode. A
+latched or chattering alarm counts once, so the last row gives the share of fault-free time
+the detector spent alarming.
 
 ## 1. Thesis setting: alpha = 5 %
+
+Every detector runs its residuals through the thesis's Gaussian test, `|z| > 1.96` per
+sample (`standstill` splits alpha over its 11 channels: `|z| > 2.84` each).
 
 {matrix_markdown(alpha_ev)}
 ## 2. Thresholds for one false alarm per 10 hours
 
-Per detector, one threshold scale (statistic > scale x threshold) tuned on the calibration
-logs for at most {TARGET_FA_PER_H} false alarms per fault-free hour. {tuned_note}
+How the thresholds were chosen: per detector one **threshold scale** s: every Gaussian test
+inside the detector alarms at `|z| > s x` its alpha = 5 % threshold, and the detector runs as
+it is otherwise (its debounce, hold, re-arm and latch logic unchanged). s is the smallest scale
+(to 3 %) at which the detector, **re-run** on the calibration logs, raises at most
+{TARGET_FA_PER_H} false alarms per fault-free hour. The search starts from the estimate of
+`mowerwatch evaluate --far-per-hour` (which rescales the recorded statistic instead of
+re-running; exact for a bare Gaussian test, not for a detector that holds or debounces, see
+docs/evaluation.md), brackets the target in steps of x1.25 and bisects; one more re-run at
+1.5 x s checks that a higher threshold stays quiet. {tuned_note}
 
 {scales_markdown(choices, held_ev)}
 {matrix_markdown(far_ev)}
-## 3. Against the thesis
+### What sets each threshold: event peaks against the fault-free peak
+
+Per case, the median (min-max) over events of the largest statistic / threshold ratio inside
+the event window at alpha = 5 % ("< 1": the detector did not alarm in that window), against
+the largest ratio in the calibration logs' fault-free time, which is what the tuned scale has
+to clear. An event whose peak lies below the tuned scale is missed at 0.1 false alarms/h
+(up to the detector's own hold and debounce logic).
+
+{peaks_markdown(peaks, choices)}
+## 3. Against the thesis: automatic checks
+
+Fixed rules on the numbers above (the words "agrees"/"differs" come from the rule stated in
+each line, not from judgement; the note in section 4 does the judging).
 
 {chr(10).join("- " + c for c in thesis_checks(alpha_ev, far_ev))}
 
+## 4. Where this agrees with the thesis, where not, and why
+
+{notes or "(no docs/results_notes.md)"}
 ## Reading these numbers
 
 - The logs are simulated (`mowerwatch.sim`), calibrated to the thesis's mower (eq. 5.1 current
@@ -459,10 +889,16 @@ logs for at most {TARGET_FA_PER_H} false alarms per fault-free hour. {tuned_note
 ## Run
 
 Wall time: {", ".join(f"{k} {v:.0f} s" for k, v in timings.items())}.
-Full per-case tables (delays p90/max, sides, every event) are in the JSON files written next
-to the suite (`{out_dir}/eval_alpha05.json`, `eval_far0.1.json`).
+Full per-case tables (delays p90/max, sides, every event and false alarm) are in the JSON files
+written next to the suite (`{out_dir}/eval_alpha05.json`, `eval_far0.1.json`, schema in
+docs/evaluation.md).
 """
     path.write_text(text)
+
+
+def _du_mb(folder: Path) -> float:
+    """Size of the files in ``folder``, MB."""
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) / 1e6
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -482,11 +918,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     suite_name = args.suite or ("quick" if args.quick else "thesis")
     out: Path = args.out or Path("/tmp") / f"mowerwatch-suite-{suite_name}"
-    command = "python scripts/reproduce_thesis.py" + (" --quick" if args.quick else "")
+    command = ".venv/bin/python scripts/reproduce_thesis.py" + (" --quick" if args.quick else "")
     if args.suite:
         command += f" --suite {args.suite}"
     if args.seed is not None:
         command += f" --seed {args.seed}"
+    if args.out is not None:
+        command += f" --out {args.out}"
+    if args.jobs != 2:
+        command += f" --jobs {args.jobs}"
     timings: dict[str, float] = {}
 
     t = time.monotonic()
@@ -516,7 +956,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t = time.monotonic()
     every = list(dict.fromkeys([*suite.fault, *suite.held_out, *suite.calibration]))
     runs = dict(zip(every, replay_all(every, config, args.jobs), strict=True))
-    timings["replay"] = time.monotonic() - t
+    timings["replay alpha 5 %"] = time.monotonic() - t
 
     t = time.monotonic()
     scored = [runs[p] for p in [*suite.fault, *suite.held_out]]
@@ -524,19 +964,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         scored += [runs[p] for p in suite.calibration]
     settings: dict[str, Any] = {"alpha": THESIS_ALPHA, "suite": suite_name}
     alpha_ev = score_runs(scored, settings=settings)
-    say("tuning threshold scales on the calibration logs")
-    choices = tune_scales([runs[p] for p in suite.calibration], TARGET_FA_PER_H)
+    timings["score"] = time.monotonic() - t
+
+    t = time.monotonic()
+    say("tuning threshold scales on the calibration logs (ratio-scaling estimate, then re-runs)")
+    estimates = tune_scales([runs[p] for p in suite.calibration], TARGET_FA_PER_H)
+    at_one = score_runs([runs[p] for p in suite.calibration])
+    choices = tune_exact(suite.calibration, config, args.jobs, estimates, at_one)
     for name, c in choices.items():
-        say(f"  {name}: x{c.scale:.3g} ({c.false_alarms} false alarms in {c.fault_free_h:.2f} h)")
+        say(f"  {name}: x{c.scale:.3g} ({c.false_alarms} false alarms in {c.fault_free_h:.2f} h; "
+            f"estimate x{c.estimate:.3g})")
     scales = {n: c.scale for n, c in choices.items()}
+    timings["tune"] = time.monotonic() - t
+
+    t = time.monotonic()
+    scored_paths = [*suite.fault, *suite.held_out]
+    if suite.shared_fault_free:
+        scored_paths += suite.calibration
+    tuned = dict(zip(scored_paths, replay_all(scored_paths, config, args.jobs, scales=scales,
+                                               keep_series=False), strict=True))
     far_settings = {
         **settings,
         "far_per_hour": TARGET_FA_PER_H,
         "threshold_scales": {n: round(s, 6) for n, s in scales.items()},
+        "threshold_scaling": "re-run: Gaussian thresholds x scale inside each detector",
     }
-    far_ev = score_runs(scored, scales=scales, settings=far_settings)
-    held_ev = score_runs([runs[p] for p in suite.held_out], scales=scales)
-    timings["score"] = time.monotonic() - t
+    far_ev = score_runs([tuned[p] for p in scored_paths], settings=far_settings)
+    held_ev = score_runs([tuned[p] for p in suite.held_out])
+    timings["replay tuned"] = time.monotonic() - t
 
     (out / "eval_alpha05.json").write_text(json.dumps(alpha_ev.to_dict(), indent=1) + "\n")
     (out / "eval_far0.1.json").write_text(json.dumps(far_ev.to_dict(), indent=1) + "\n")

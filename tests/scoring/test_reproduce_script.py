@@ -42,7 +42,7 @@ def test_matrix_lists_cases_down_and_detectors_across(script: ModuleType) -> Non
     ]
     text = script.matrix_markdown(aggregate(scores))
     assert "| case | `pitch_current_static` | `frequency` |" in text
-    assert "| lift_front/driving | 1/1 (1) 0.25 s | 1/1 (1) 0.25 s |" in text
+    assert "| lift_front/driving | 1/1 (1) 0.25/0.25 s | 1/1 (1) 0.25/0.25 s |" in text
     assert "| lift_back/driving | 0/1 (0) | 0/1 (0) |" in text
 
 
@@ -69,3 +69,50 @@ def test_suite_split_keeps_fault_free_logs_apart(script: ModuleType, tmp_path: P
     ]
     assert [p.name for p in suite.held_out] == ["fault_free_mixed_s1.bag"]
     assert not suite.shared_fault_free
+
+
+def test_placeholders_fill_the_note_from_the_run(script: ModuleType) -> None:
+    alarms = [AlarmInterval(10 * S + S // 4, 11 * S, "lift_front")]
+    ev = aggregate([score_log(alarms, _events(), 0, 3600 * S, driving=[(0, 3600 * S)], log="a",
+                              detector="pitch_current_static")])
+    peaks = script.Peaks({("pitch_current_static", "lift_back/driving"): [0.0, 3.5, 4.5]},
+                         {"pitch_current_static": (6.25, "rough.bag", 1248.8)})
+    choice = script.ExactChoice(6.25, 6.08, 0, 2.17, 6.25, 5)
+    text = ("{{tuned:pitch_current_static:lift_front/driving+lift_back/driving:det}} "
+            "{{tuned:pitch_current_static:lift_front/driving:delay}} "
+            "{{peak:pitch_current_static:lift_back/driving}} {{scale:pitch_current_static}} "
+            "{{ffpeak:pitch_current_static}} {{cal:pitch_current_static:a}}")
+    out = script.resolve_placeholders(text, {"tuned": ev}, {"pitch_current_static": choice},
+                                      peaks, {"pitch_current_static": {"a": 0.012972}})
+    assert out == "1/2 0.25 s 3.50 x6.25 6.25 (`rough.bag` at 1249 s) 0.01297"
+
+
+def test_unknown_placeholder_stops_the_script(script: ModuleType) -> None:
+    ev = aggregate([score_log([], _events(), 0, 60 * S, log="a", detector="frequency")])
+    with pytest.raises(SystemExit, match="bad placeholder"):
+        script.resolve_placeholders("{{tuned:nosuch:all:det}}", {"tuned": ev}, {},
+                                    script.Peaks({}, {}), {})
+
+
+def test_threshold_scale_multiplies_gaussian_thresholds_only_inside_the_block(
+    script: ModuleType,
+) -> None:
+    from mowerwatch.detectors.evaluation import GaussianTest
+
+    plain = GaussianTest(alpha=0.05).threshold
+    with script._threshold_scale(3.0):
+        raised = GaussianTest(alpha=0.05).threshold
+    assert raised == pytest.approx(3.0 * plain)
+    assert GaussianTest(alpha=0.05).threshold == plain
+
+
+def test_scaled_detector_keeps_its_name_and_raises_its_test(script: ModuleType) -> None:
+    from mowerwatch.detectors import REGISTRY
+
+    cls = REGISTRY["pitch_current_static"]
+    calibration = {"a": 0.013, "f": 0.28, "residual_sigma": 0.04, "mass_kg": 11.0}
+    base = cls(calibration=calibration, evaluation="gaussian", alpha=0.05)
+    scaled = script._scaled_class(cls, 2.0)(calibration=calibration, evaluation="gaussian",
+                                            alpha=0.05)
+    assert scaled.name == cls.name
+    assert scaled._evaluator.threshold == pytest.approx(2.0 * base._evaluator.threshold)
