@@ -204,3 +204,9 @@ def test_combined_episode_keeps_the_label_it_started_with_until_all_detectors_cl
         (t(500), t(510), "external_force"),
         (t(510), t(530), "lift_back"),
     ]
+
+
+def test_registry_order_is_the_documented_priority_not_the_import_order() -> None:
+    from mowerwatch.detectors import PRIORITY, REGISTRY
+
+    assert list(REGISTRY)[: len(PRIORITY)] == list(PRIORITY)
