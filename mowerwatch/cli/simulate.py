@@ -12,8 +12,9 @@ from mowerwatch.errors import SimulationError
 
 HELP = """Simulate the thesis mower and write a ROS1 .bag or ROS2 .mcap log, with ground truth.
 
-Every log gets a sidecar <log>.truth.json and a /mowerwatch/truth topic. The same seed gives
-a byte-identical log.
+Every log gets a sidecar <log>.truth.json and a /mowerwatch/truth topic. The same scenario
+and seed give a byte-identical log; the random streams are keyed by (seed, scenario), so two
+scenarios run with the same seed share no noise.
 
 Examples:
 

@@ -28,7 +28,9 @@ down, positive roll = left side up):
 
 The physics loop is plain Python floats (fast for scalars); everything at 180 Hz that does
 not feed back (pose, IMU, noise) is vectorised per chunk. Chunks are 10 s; random draws are
-made per chunk in a fixed order, so the output does not depend on how it is consumed.
+made per chunk in a fixed order, so the output does not depend on how it is consumed. Every
+random stream is seeded from ``(seed, scenario name, stream)`` (:mod:`mowerwatch.sim.seeding`):
+two scenarios run with the same seed do not share noise.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from mowerwatch.signals import (
 from mowerwatch.sim.events import SimEvent, active_event
 from mowerwatch.sim.params import MowerParams
 from mowerwatch.sim.scenarios import Plan
+from mowerwatch.sim.seeding import rng_for
 from mowerwatch.sim.terrain import GrassLoad, Terrain
 from mowerwatch.truth import TruthEvent
 
@@ -138,14 +141,14 @@ class Simulator:
         self.p = params
         self.seed = seed
         self.t0_ns = t0_ns
-        self.terrain = Terrain(plan.terrain.scaled(params.terrain_scale), seed)
-        ss = np.random.SeedSequence([seed, 0x51A])
-        s_imu, s_wheel, s_grass, s_bias, s_log = ss.spawn(5)
-        self._rng_imu = np.random.default_rng(s_imu)
-        self._rng_wheel = np.random.default_rng(s_wheel)
-        self._rng_grass = np.random.default_rng(s_grass)
-        self._rng_log = np.random.default_rng(s_log)
-        rb = np.random.default_rng(s_bias)
+        scenario = plan.scenario
+        self.terrain = Terrain(plan.terrain.scaled(params.terrain_scale), seed, scenario)
+        # one independent stream per noise source, keyed by (seed, scenario): see seeding.py
+        self._rng_imu = rng_for(seed, scenario, "imu")
+        self._rng_wheel = rng_for(seed, scenario, "wheel")
+        self._rng_grass = rng_for(seed, scenario, "grass")
+        self._rng_log = rng_for(seed, scenario, "log")
+        rb = rng_for(seed, scenario, "bias")
         ns = params.noise_scale
         self._accel_bias = rb.normal(0.0, params.accel_bias_m_s2 * ns, 3)
         self._gyro_bias = rb.normal(0.0, params.gyro_bias_rad_s * ns, 3)

@@ -25,6 +25,7 @@ from mowerwatch.errors import SimulationError
 from mowerwatch.signals import Fault
 from mowerwatch.sim.events import SimEvent
 from mowerwatch.sim.params import CRUISE_SPEED_M_S
+from mowerwatch.sim.seeding import rng_for
 from mowerwatch.sim.terrain import TERRAINS, TerrainSpec, terrain_spec
 
 MODES = ("standing", "driving")
@@ -330,5 +331,5 @@ def make_plan(name: str, duration_s: float, seed: int, terrain: str | None = Non
         raise SimulationError(f"seed must be >= 0, got {seed}")
     if terrain is not None and terrain not in TERRAINS:
         terrain_spec(terrain)  # raises with the list
-    rng = np.random.default_rng([seed, 0x5CE7])
+    rng = rng_for(seed, name, "plan")
     return REGISTRY[name].build(float(duration_s), rng, terrain)

@@ -3,6 +3,11 @@
 ``suite.json`` lists every log with its scenario, seed, duration, fault-free duration and
 events, so an evaluator can score detection (per event) and false alarms (per fault-free
 hour) without opening the logs.
+
+Seeds are split by role so that no two logs share random draws and calibration data never
+doubles as test data: fault logs use seeds 0..n-1, fault-free calibration logs 100+, held-out
+fault-free logs 200+ (the highest seed of a fault-free scenario is the held-out one). The
+random streams are also keyed by the scenario name (:mod:`mowerwatch.sim.seeding`).
 """
 
 from __future__ import annotations
@@ -34,33 +39,51 @@ class SuiteEntry:
         return f"{self.scenario}_s{self.seed}.{fmt}"
 
 
-def _cases(seeds: range, duration_s: float) -> list[SuiteEntry]:
+FAULT_SEEDS_FROM = 0
+"""Fault logs use seeds 0, 1, 2, ..."""
+CALIBRATION_SEEDS_FROM = 100
+"""Fault-free logs meant for calibration and threshold tuning use seeds 100, 101, ..."""
+HELD_OUT_SEEDS_FROM = 200
+"""Fault-free logs held out for false-alarm counting use seeds 200, 201, ... (the highest seed
+of a fault-free scenario, which is how ``scripts/reproduce_thesis.py`` picks them)."""
+
+
+def _cases(n_seeds: int, duration_s: float) -> list[SuiteEntry]:
     return [
-        SuiteEntry(f"{kind.value}_{mode}", seed, duration_s)
+        SuiteEntry(f"{kind.value}_{mode}", FAULT_SEEDS_FROM + i, duration_s)
         for kind in FAULT_CASES
         for mode in MODES
-        for seed in seeds
+        for i in range(n_seeds)
     ]
+
+
+def _calibration(scenario: str, duration_s: float, i: int = 0) -> SuiteEntry:
+    return SuiteEntry(scenario, CALIBRATION_SEEDS_FROM + i, duration_s)
+
+
+def _held_out(scenario: str, duration_s: float, i: int = 0) -> SuiteEntry:
+    return SuiteEntry(scenario, HELD_OUT_SEEDS_FROM + i, duration_s)
 
 
 SUITES: dict[str, tuple[str, list[SuiteEntry]]] = {
     "smoke": (
         "1 seed of each of the 12 cases (20 s) + 60 s fault-free; for tests",
-        [*_cases(range(1), 20.0), SuiteEntry("fault_free_flat", 0, 60.0)],
+        [*_cases(1, 20.0), _calibration("fault_free_flat", 60.0)],
     ),
     "quick": (
         "2 seeds of each of the 12 cases (40 s) + a 10-minute realistic fault-free run",
-        [*_cases(range(2), 40.0), SuiteEntry("fault_free_mixed", 0, 600.0)],
+        [*_cases(2, 40.0), _calibration("fault_free_mixed", 600.0)],
     ),
     "thesis": (
-        "5 seeds of each case (120 s) + 2 h mixed, 30 min slopes, 30 min rough, 10 min standing",
+        "5 seeds of each case (120 s) + 2 h mixed (1 h calibration, 1 h held out), "
+        "30 min slopes, 30 min rough, 10 min standing",
         [
-            *_cases(range(5), 120.0),
-            SuiteEntry("fault_free_mixed", 0, 3600.0),
-            SuiteEntry("fault_free_mixed", 1, 3600.0),
-            SuiteEntry("fault_free_slopes", 0, 1800.0),
-            SuiteEntry("fault_free_rough", 0, 1800.0),
-            SuiteEntry("fault_free_standing", 0, 600.0),
+            *_cases(5, 120.0),
+            _calibration("fault_free_mixed", 3600.0),
+            _held_out("fault_free_mixed", 3600.0),
+            _calibration("fault_free_slopes", 1800.0),
+            _calibration("fault_free_rough", 1800.0),
+            _calibration("fault_free_standing", 600.0),
         ],
     ),
 }

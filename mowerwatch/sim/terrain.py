@@ -5,10 +5,10 @@ Height is a function of world position ``(X, Y)`` (ENU, metres), evaluated vecto
 * **Hills**: a sum of plane waves ``A_k cos(kx X + ky Y + phi_k)``. The amplitudes are chosen
   so that the steepest possible gradient is ``tan(slope_max_deg)``; driving a straight line
   across the field gives slowly changing pitch (along-track slope) and roll (cross slope).
-* **Roots and tussocks**: the plane is cut into 1 m cells; a hash of ``(seed, cell)`` decides
-  whether a cell holds a bump, its kind, size and position (always well inside the cell, so a
-  point only needs its own cell). Tussocks are round raised-cosine humps; roots are ridges
-  (raised-cosine across, tapered along) at a random angle. The casters meet a bump before
+* **Roots and tussocks**: the plane is cut into 1 m cells; a hash of ``(seed, scenario, cell)``
+  decides whether a cell holds a bump, its kind, size and position (always well inside the
+  cell, so a point only needs its own cell). Tussocks are round raised-cosine humps; roots
+  are ridges (raised-cosine across, tapered along) at a random angle. The casters meet a bump before
   the rear wheels, so the body first pitches nose up and then nose down (thesis §3.2.1: a
   bump looks like a front lift).
 
@@ -26,6 +26,7 @@ from scipy.signal import lfilter
 
 from mowerwatch.errors import SimulationError
 from mowerwatch.signals import F64Array
+from mowerwatch.sim.seeding import rng_for
 
 CELL_M = 1.0
 """Side of a bump cell, m."""
@@ -108,11 +109,12 @@ def _unit(h: np.ndarray) -> F64Array:
 
 
 class Terrain:
-    """Ground height of one lawn, deterministic in ``seed``."""
+    """Ground height of one lawn, deterministic in ``(seed, scenario)`` (the scenario name
+    only keys the random stream, see :mod:`mowerwatch.sim.seeding`)."""
 
-    def __init__(self, spec: TerrainSpec, seed: int) -> None:
+    def __init__(self, spec: TerrainSpec, seed: int, scenario: str = "") -> None:
         self.spec = spec
-        rng = np.random.default_rng([seed, 0x7E4A])
+        rng = rng_for(seed, scenario, "terrain")
         n_waves = 3
         lam = spec.hill_wavelength_m * np.array([1.0, 0.63, 1.55])
         direction = rng.uniform(0.0, 2.0 * np.pi, n_waves)

@@ -106,7 +106,7 @@ def sim_calibration() -> dict[str, dict[str, object]]:
     from mowerwatch.calibration import calibrate_logs
 
     logs = [
-        sim_log("fault_free_mixed", 240.0, 101)[0],
+        sim_log("fault_free_mixed", 240.0, 102)[0],  # has standing periods (9, 18, 6 s)
         sim_log("fault_free_slopes", 240.0, 102)[0],
     ]
     return calibrate_logs(logs, detectors=["pitch_current_static", "standstill"])

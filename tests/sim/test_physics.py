@@ -93,10 +93,12 @@ def test_driving_uphill_needs_more_current_than_downhill() -> None:
 
 
 def test_heavier_mower_needs_more_current_on_slopes() -> None:
-    light = simulate("fault_free_slopes", 200.0, seed=6, mass_kg=9.0)
-    heavy = simulate("fault_free_slopes", 200.0, seed=6, mass_kg=13.0)
+    # seed 8: a run that climbs for a while (some seeds stay on gentle ground for 200 s)
+    light = simulate("fault_free_slopes", 200.0, seed=8, mass_kg=9.0)
+    heavy = simulate("fault_free_slopes", 200.0, seed=8, mass_kg=13.0)
     up_l = light.wheel_states["gravity_load_n"] > 10.0
     up_h = heavy.wheel_states["gravity_load_n"] > 10.0
+    assert up_l.sum() > 100 and up_h.sum() > 100
     assert mean_current_a(heavy)[up_h].mean() > mean_current_a(light)[up_l].mean()
 
 
@@ -145,11 +147,12 @@ def test_parameters_outside_the_model_are_rejected() -> None:
 
 
 def test_scalar_and_vectorised_terrain_heights_agree() -> None:
-    terrain = Terrain(TERRAINS["rough"], seed=3)
+    terrain = Terrain(TERRAINS["rough"], seed=3, scenario="fault_free_rough")
     rng = np.random.default_rng(0)
     x, y = rng.uniform(-40, 40, 5000), rng.uniform(-40, 40, 5000)
     vec = terrain.height_m(x, y)
     scalar = np.array([terrain.height_at(a, b) for a, b in zip(x, y, strict=True)])
     np.testing.assert_allclose(scalar, vec, atol=1e-12)
-    hills_only = Terrain(TERRAINS["rough"].scaled(0.0), seed=3).height_m(x, y)
+    hills = Terrain(TERRAINS["rough"].scaled(0.0), seed=3, scenario="fault_free_rough")
+    hills_only = hills.height_m(x, y)
     assert np.mean(vec != hills_only) > 0.02  # bumps cover a real share of the lawn
