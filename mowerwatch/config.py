@@ -4,7 +4,11 @@ Layout: a ``[meta]`` table (tool, tool_version, inputs, input_sha256, mass_kg if
 one table per detector, named by the detector's registry name, holding what its ``fit``
 returned: each parameter ``p`` with ``p_unit`` and, where meaningful, ``p_stderr``, plus fit
 quality (``n_samples``, ``residual_sigma``...). ``replay --config mower.toml`` hands each
-detector its own table as ``calibration=``.
+detector its own table as ``calibration=``, except the setting keys of :data:`SETTING_KEYS`,
+which are passed as constructor settings (see :func:`split_detector_table`):
+
+- ``threshold_scale`` (float > 0, default 1.0): factor on every threshold of the detector's
+  residual evaluation, as tuned by ``mowerwatch evaluate --far-per-hour X --write-config``.
 
 Example::
 
@@ -18,6 +22,7 @@ Example::
     a = 0.01312
     a_unit = "A/N"
     a_stderr = 0.00011
+    threshold_scale = 1.42
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ from typing import Any
 from mowerwatch.errors import ConfigError
 
 META_TABLE = "meta"
+SETTING_KEYS: tuple[str, ...] = ("threshold_scale",)
+"""Keys of a detector table that are constructor settings, not calibration results."""
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -107,6 +114,26 @@ def load_config(path: Path) -> dict[str, dict[str, Any]]:
             "([meta] or one [detector] table each)"
         )
     return doc
+
+
+def split_detector_table(
+    table: Mapping[str, Any] | None, name: str = "detector"
+) -> tuple[dict[str, Any] | None, dict[str, float]]:
+    """A detector table as (calibration, settings): the :data:`SETTING_KEYS` taken out and
+    validated (``threshold_scale`` a finite number > 0, else ConfigError naming ``name``);
+    calibration is None when nothing else is left."""
+    if table is None:
+        return None, {}
+    cal = {k: v for k, v in table.items() if k not in SETTING_KEYS}
+    settings: dict[str, float] = {}
+    if "threshold_scale" in table:
+        v = table["threshold_scale"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+            math.isfinite(v) and v > 0
+        ):
+            raise ConfigError(f"[{name}] threshold_scale = {v!r} must be a number > 0")
+        settings["threshold_scale"] = float(v)
+    return (cal or None), settings
 
 
 def detector_table(config: Mapping[str, Any] | None, name: str) -> dict[str, Any] | None:

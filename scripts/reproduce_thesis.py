@@ -17,9 +17,11 @@ Steps (each prints progress and its wall time):
 4. Replay every log once with every detector at the thesis's alpha = 5 %, keeping each
    detector's statistic/threshold ratio (``mowerwatch.cli.evaluate.run_log``).
 5. Score at alpha = 5 % (the thesis setting).
-6. Tune one threshold scale per detector on the calibration logs for at most 0.1 false
-   alarms per fault-free hour (one per 10 h; ``mowerwatch.scoring.tune_threshold_scale``, rule
-   in docs/evaluation.md) and score again at those scales. False alarms in the tables come
+6. Tune one ``threshold_scale`` per detector on the calibration logs for at most 0.1 false
+   alarms per fault-free hour (one per 10 h): the ratio-rescaling estimate
+   (``mowerwatch.scoring.tune_threshold_scale``) starts the exact re-run search
+   (``mowerwatch.tuning.search_threshold_scales``; rule in docs/evaluation.md); then replay and
+   score again with those scales. False alarms in the tables come
    from the fault logs' fault-free time and the held-out fault-free logs, never from the
    calibration logs.
 7. Write docs/results.md (tables, the scales, checks against the thesis's claims, the command)
@@ -36,9 +38,8 @@ import shlex
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,12 +52,10 @@ sys.path.insert(0, str(REPO))
 from mowerwatch.cli.evaluate import (  # noqa: E402
     LogRun,
     run_log,
-    run_source,
     score_runs,
     thesis_settings,
     tune_scales,
 )
-from mowerwatch.detectors.base import Detector  # noqa: E402
 from mowerwatch.scoring import (  # noqa: E402
     COMBINED,
     CaseStats,
@@ -65,6 +64,12 @@ from mowerwatch.scoring import (  # noqa: E402
     ScaleChoice,
 )
 from mowerwatch.truth import load_truth, sidecar_path  # noqa: E402
+from mowerwatch.tuning import (  # noqa: E402
+    ExactChoice,
+    TuningError,
+    config_with_scales,
+    search_threshold_scales,
+)
 
 THESIS_ALPHA = 0.05
 TARGET_FA_PER_H = 0.1
@@ -161,89 +166,24 @@ def _duration_s(path: Path) -> float:
     return 600.0
 
 
-_THRESHOLD_SCALE = [1.0]
-"""Factor applied to every :class:`GaussianTest` threshold built while it is set (see
-:func:`_threshold_scale`); 1.0 leaves the detectors exactly as they are."""
-
-
-@contextmanager
-def _threshold_scale(scale: float) -> Iterator[None]:
-    """Within the block, every Gaussian test a detector builds has its threshold x ``scale``."""
-    _install_threshold_scaling()
-    old = _THRESHOLD_SCALE[0]
-    _THRESHOLD_SCALE[0] = float(scale)
-    try:
-        yield
-    finally:
-        _THRESHOLD_SCALE[0] = old
-
-
-def _install_threshold_scaling() -> None:
-    """Wrap ``GaussianTest.__init__`` (once per process) so that its threshold is multiplied
-    by the scale in force. The detectors have no threshold-scale setting; raising the thesis
-    test's threshold *inside* the detector keeps its own debounce, hold, re-arm and latch
-    logic, which scaling the recorded statistic after the fact cannot (docs/evaluation.md:
-    an approximation for detectors that hold or debounce)."""
-    from mowerwatch.detectors import evaluation
-
-    cls = evaluation.GaussianTest
-    if getattr(cls, "_reproduce_thesis_scaled", False):
-        return
-    original = cls.__init__
-
-    def init(self: Any, mean: float = 0.0, sigma: float = 1.0, alpha: float = 0.05) -> None:
-        original(self, mean, sigma, alpha)
-        if _THRESHOLD_SCALE[0] != 1.0:
-            self._threshold *= _THRESHOLD_SCALE[0]
-
-    cls.__init__ = init  # type: ignore[method-assign]
-    cls._reproduce_thesis_scaled = True  # type: ignore[attr-defined]
-
-
-def _scaled_class(cls: type[Detector], scale: float) -> type[Detector]:
-    """A subclass of ``cls`` (same name) whose Gaussian tests use ``scale`` x threshold; tests
-    are built in ``__init__`` or ``reset`` (the engine resets every detector at the start)."""
-
-    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
-        with _threshold_scale(scale):
-            cls.__init__(self, *args, **kwargs)
-
-    def reset(self: Any) -> None:
-        with _threshold_scale(scale):
-            cls.reset(self)
-
-    return type(cls.__name__, (cls,), {"__init__": __init__, "reset": reset,
-                                       "__module__": cls.__module__})
-
-
 def _run_one(args: tuple[Path, Path, float, dict[str, float] | None, bool]) -> LogRun:
-    """Replay one log at the thesis test (``alpha``); with ``scales``, each detector's Gaussian
-    thresholds are multiplied by its scale inside the detector."""
+    """Replay one log at the thesis test (``alpha``); with ``scales``, each detector runs with
+    its ``threshold_scale`` setting (the detector's own debounce, hold, re-arm and latch logic
+    sees the raised thresholds)."""
     path, config_path, alpha, scales, keep_series = args
     from mowerwatch.config import load_config
 
-    config = dict(load_config(config_path))
-    settings = thesis_settings(alpha)
-    if scales is None:
-        return run_log(path, config=config, settings=settings, keep_series=keep_series)
-    from mowerwatch.engine.setup import make_detectors
-    from mowerwatch.sources.rosbag_source import open_log
+    config: dict[str, Any] = dict(load_config(config_path))
+    if scales is not None:
+        from mowerwatch.detectors import REGISTRY
 
-    source = open_log(path, None)
-    plain, skipped = make_detectors(source.available, config, None)
-    detectors: list[Detector] = []
-    for det in plain:
-        cls = type(det)
-        params = inspect.signature(cls).parameters
-        kwargs: dict[str, Any] = {k: v for k, v in settings.items() if k in params}
-        if "alpha" not in kwargs:
-            raise SystemExit(f"detector {cls.name} has no alpha setting: cannot raise its test")
-        table = config.get(cls.name)
-        if table is not None and "calibration" in params:
-            kwargs["calibration"] = table
-        detectors.append(_scaled_class(cls, scales.get(cls.name, 1.0))(**kwargs))
-    return run_source(source, detectors, skipped=skipped, truth_path=path,
-                      keep_series=keep_series)
+        lacking = [n for n in scales
+                   if n in REGISTRY and "threshold_scale" not in
+                   inspect.signature(REGISTRY[n]).parameters]
+        if lacking:
+            raise SystemExit(f"detector {', '.join(lacking)} has no threshold_scale setting")
+        config = config_with_scales(config, scales)
+    return run_log(path, config=config, settings=thesis_settings(alpha), keep_series=keep_series)
 
 
 def replay_all(
@@ -267,26 +207,6 @@ def replay_all(
     return runs
 
 
-@dataclass
-class ExactChoice:
-    """Threshold scale found by re-running the detector on the calibration logs.
-
-    ``scale``: smallest scale tried that met the target (``lower``: largest that did not).
-    ``false_alarms``/``fault_free_h``: on the calibration logs at ``scale``. ``estimate``:
-    the ratio-scaling estimate the search started from. ``check_scale``/``check_false_alarms``:
-    one larger scale re-run to check that raising the threshold further stays quiet.
-    """
-
-    scale: float
-    lower: float
-    false_alarms: int
-    fault_free_h: float
-    estimate: float
-    runs: int
-    check_scale: float = 0.0
-    check_false_alarms: int = -1
-
-
 def tune_exact(
     calibration: list[Path],
     config: Path,
@@ -300,61 +220,31 @@ def tune_exact(
 ) -> dict[str, ExactChoice]:
     """Per detector, the smallest threshold scale (to ``rel_tol``) whose *re-run* detector
     raises at most ``TARGET_FA_PER_H`` x fault-free hours false alarms on the calibration
-    logs. Starts at the ratio-scaling estimate, steps by ``step`` until the target is
-    bracketed, then bisects geometrically; every round re-runs all detectors at once (each at
-    its own scale). ``at_one``: the calibration logs scored at scale 1 (alpha = 5 %)."""
+    logs (:func:`mowerwatch.tuning.search_threshold_scales`, started at the ratio-scaling
+    estimate; every round re-runs all detectors at once, each at its own ``threshold_scale``,
+    in parallel processes). ``at_one``: the calibration logs scored at scale 1 (alpha = 5 %)."""
     names = list(estimates)
     ff_h = at_one.detectors[names[0]].all.fault_free_h
-    allowed = TARGET_FA_PER_H * ff_h
-    lo: dict[str, float] = {}
-    hi: dict[str, tuple[float, int]] = {}
-    for n in names:
-        if at_one.detectors[n].all.false_alarms <= allowed:
-            hi[n] = (1.0, at_one.detectors[n].all.false_alarms)
-            lo[n] = 1.0
-        else:
-            lo[n] = 1.0
-    cand = {n: max(1.0, estimates[n].scale) for n in names}
-    rounds = 0
 
-    def done(n: str) -> bool:
-        return n in hi and hi[n][0] / lo[n] <= 1.0 + rel_tol
-
-    while rounds < max_rounds and not all(done(n) for n in names):
-        rounds += 1
-        trial = {n: (hi[n][0] if done(n) else cand[n]) for n in names}
-        runs = replay_all(calibration, config, jobs, scales=trial, keep_series=False,
+    def false_alarms_at(trial: Mapping[str, float]) -> dict[str, int]:
+        runs = replay_all(calibration, config, jobs, scales=dict(trial), keep_series=False,
                           quiet=True)
         ev = score_runs(runs)
-        for n in names:
-            if done(n):
-                continue
-            fa = ev.detectors[n].all.false_alarms
-            if fa <= allowed:
-                hi[n] = (trial[n], fa)
-            else:
-                lo[n] = max(lo[n], trial[n])
-            if n not in hi:
-                cand[n] = trial[n] * step
-            elif lo[n] == 1.0 and hi[n][0] == trial[n] and trial[n] / step > 1.0:
-                cand[n] = trial[n] / step  # passed at the first try: step down first
-            else:
-                cand[n] = float(np.sqrt(lo[n] * hi[n][0]))
-        say("  round {}: {}".format(rounds, ", ".join(
-            f"{n} x{trial[n]:.3g} {ev.detectors[n].all.false_alarms} FA" for n in names)))
-    missing = [n for n in names if n not in hi]
-    if missing:
-        raise SystemExit(f"no threshold scale silenced {', '.join(missing)} on the calibration "
-                         f"logs within {max_rounds} rounds")
-    check = {n: hi[n][0] * 1.5 for n in names}
-    runs = replay_all(calibration, config, jobs, scales=check, keep_series=False, quiet=True)
-    ev = score_runs(runs)
-    rounds += 1
-    out = {
-        n: ExactChoice(hi[n][0], lo[n], hi[n][1], ff_h, estimates[n].scale, rounds, check[n],
-                       ev.detectors[n].all.false_alarms)
-        for n in names
-    }
+        return {n: ev.detectors[n].all.false_alarms for n in names}
+
+    def report(k: int, trial: Mapping[str, float], fas: Mapping[str, int]) -> None:
+        say("  round {}: {}".format(k, ", ".join(
+            f"{n} x{trial[n]:.3g} {fas[n]} FA" for n in names)))
+
+    try:
+        out = search_threshold_scales(
+            false_alarms_at, names, TARGET_FA_PER_H, ff_h,
+            at_one={n: at_one.detectors[n].all.false_alarms for n in names},
+            start={n: estimates[n].scale for n in names},
+            rel_tol=rel_tol, step=step, max_rounds=max_rounds, on_round=report,
+        )
+    except TuningError as err:
+        raise SystemExit(str(err)) from err
     say("  check at 1.5 x: " + ", ".join(f"{n} {c.check_false_alarms} FA" for n, c in out.items()))
     return out
 
@@ -841,13 +731,14 @@ sample (`standstill` splits alpha over its 11 channels: `|z| > 2.84` each).
 {matrix_markdown(alpha_ev)}
 ## 2. Thresholds for one false alarm per 10 hours
 
-How the thresholds were chosen: per detector one **threshold scale** s: every Gaussian test
-inside the detector alarms at `|z| > s x` its alpha = 5 % threshold, and the detector runs as
-it is otherwise (its debounce, hold, re-arm and latch logic unchanged). s is the smallest scale
-(to 3 %) at which the detector, **re-run** on the calibration logs, raises at most
-{TARGET_FA_PER_H} false alarms per fault-free hour. The search starts from the estimate of
-`mowerwatch evaluate --far-per-hour` (which rescales the recorded statistic instead of
-re-running; exact for a bare Gaussian test, not for a detector that holds or debounces, see
+How the thresholds were chosen: per detector one **threshold scale** s (the detector setting
+`threshold_scale`, docs/detectors.md): every Gaussian test inside the detector alarms at
+`|z| > s x` its alpha = 5 % threshold, and the detector runs as it is otherwise (its debounce,
+hold, re-arm and latch logic unchanged). s is the smallest scale (to 3 %) at which the
+detector, **re-run** on the calibration logs, raises at most {TARGET_FA_PER_H} false alarms per
+fault-free hour. The search (`mowerwatch.tuning.search_threshold_scales`, the same one
+`mowerwatch evaluate --far-per-hour` runs) starts from the estimate that rescales the recorded
+statistic (exact for a bare Gaussian test, not for a detector that holds or debounces, see
 docs/evaluation.md), brackets the target in steps of x1.25 and bisects; one more re-run at
 1.5 x s checks that a higher threshold stays quiet. {tuned_note}
 
@@ -987,7 +878,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         **settings,
         "far_per_hour": TARGET_FA_PER_H,
         "threshold_scales": {n: round(s, 6) for n, s in scales.items()},
-        "threshold_scaling": "re-run: Gaussian thresholds x scale inside each detector",
+        "threshold_scaling": "re-run: detector setting threshold_scale (Gaussian thresholds "
+                             "x scale inside each detector)",
     }
     far_ev = score_runs([tuned[p] for p in scored_paths], settings=far_settings)
     held_ev = score_runs([tuned[p] for p in suite.held_out])

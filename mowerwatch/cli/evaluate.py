@@ -1,8 +1,9 @@
 """``mowerwatch evaluate``: score every detector against ground truth.
 
 The work is split so that scripts can reuse it: :func:`run_log` replays one log and keeps
-what scoring needs (:class:`LogRun`); :func:`tune_scales` picks per-detector threshold scales
-for a target false-alarm rate on fault-free runs; :func:`score_runs` turns runs into an
+what scoring needs (:class:`LogRun`); :func:`tune_scales` estimates per-detector threshold
+scales from recorded ratios and :func:`tune_scales_exact` finds them by re-running the
+detectors at ``threshold_scale`` (:mod:`mowerwatch.tuning`); :func:`score_runs` turns runs into an
 :class:`~mowerwatch.scoring.Evaluation`. The matching rule is in :mod:`mowerwatch.scoring`
 and ``docs/evaluation.md``.
 """
@@ -22,6 +23,7 @@ import typer
 
 from mowerwatch.alarms import AlarmInterval
 from mowerwatch.cli import guarded
+from mowerwatch.config import split_detector_table
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
 from mowerwatch.errors import ConfigError, MowerwatchError
@@ -46,6 +48,7 @@ from mowerwatch.signals import WHEEL_RADIUS_M, Batch, Group, GroupChunk, I8Array
 from mowerwatch.sinks.base import DetectorInfo, StreamIssues
 from mowerwatch.sources.base import Source
 from mowerwatch.truth import TruthEvent, load_truth, sidecar_path
+from mowerwatch.tuning import ExactChoice, config_with_scales, search_threshold_scales
 
 MOVING_SPEED_M_S = 0.02
 """Commanded (or measured) forward speed above which the mower counts as driving, m/s."""
@@ -235,7 +238,8 @@ def build_detectors(
         if not kwargs:
             out.append(det)
             continue
-        table = (config or {}).get(cls.name)
+        table, table_settings = split_detector_table((config or {}).get(cls.name), cls.name)
+        kwargs.update({k: v for k, v in table_settings.items() if k in params})
         if table is not None and "calibration" in params:
             kwargs["calibration"] = table
         try:
@@ -385,6 +389,57 @@ def _load_config(path: Path | None) -> dict[str, Any] | None:
     return dict(load_config(path))
 
 
+def tune_scales_exact(
+    paths: Sequence[Path],
+    target_per_h: float,
+    rules: MatchRules = MatchRules(),
+    *,
+    config: Mapping[str, Any] | None = None,
+    profile: str | None = None,
+    names: Sequence[str] | None = None,
+    settings: Mapping[str, SettingValue] | None = None,
+    at_one: Sequence[LogRun] | None = None,
+    echo: Callable[[str], None] = lambda _s: None,
+) -> dict[str, ExactChoice]:
+    """Per detector, the threshold scale meeting ``target_per_h`` false alarms per fault-free
+    hour on the logs ``paths``, found by re-running every detector with ``threshold_scale``
+    (:func:`mowerwatch.tuning.search_threshold_scales`). The search starts at the
+    ratio-scaling estimate (:func:`tune_scales`) of the runs at scale 1 (``at_one``, which
+    must have ``keep_series``; replayed here when not given)."""
+    if at_one is None:
+        at_one = [
+            run_log(p, config=config, profile=profile, names=names, settings=settings,
+                    keep_series=True, require_truth=False)
+            for p in paths
+        ]
+    estimates = tune_scales(at_one, target_per_h, rules)
+    base = score_runs(at_one, rules)
+    dets = [n for n in estimates if n in base.detectors]
+    if not dets:
+        return {}
+    fault_free_h = base.detectors[dets[0]].all.fault_free_h
+
+    def false_alarms_at(trial: Mapping[str, float]) -> dict[str, int]:
+        cfg = config_with_scales(config, trial)
+        runs = [
+            run_log(p, config=cfg, profile=profile, names=names, settings=settings,
+                    require_truth=False)
+            for p in paths
+        ]
+        ev = score_runs(runs, rules)
+        return {n: ev.detectors[n].all.false_alarms for n in dets}
+
+    def report(k: int, trial: Mapping[str, float], fas: Mapping[str, int]) -> None:
+        echo(f"[tune round {k}] " + ", ".join(f"{n} x{trial[n]:.3g}: {fas[n]} FA" for n in dets))
+
+    return search_threshold_scales(
+        false_alarms_at, dets, target_per_h, fault_free_h,
+        at_one={n: base.detectors[n].all.false_alarms for n in dets},
+        start={n: estimates[n].scale for n in dets},
+        on_round=report,
+    )
+
+
 def evaluate_paths(
     logs: Sequence[Path],
     *,
@@ -396,58 +451,76 @@ def evaluate_paths(
     tune_on: Sequence[Path] = (),
     rules: MatchRules = MatchRules(),
     echo: Callable[[str], None] = lambda _s: None,
-) -> tuple[Evaluation, dict[str, ScaleChoice]]:
-    """The whole ``evaluate`` job without printing the table."""
+) -> tuple[Evaluation, dict[str, ExactChoice]]:
+    """The whole ``evaluate`` job without printing the table.
+
+    With ``far_per_hour``: tune each detector's ``threshold_scale`` on ``tune_on`` (else on
+    the logs without truth events) by re-running it (:func:`tune_scales_exact`), then replay
+    ``logs`` with the tuned scales and score those runs.
+    """
     if far_per_hour is not None and far_per_hour < 0:
         raise ConfigError(f"--far-per-hour must be >= 0, got {far_per_hour}")
     config = _load_config(config_path)
     det_settings = thesis_settings(alpha) if alpha is not None else None
-    keep = far_per_hour is not None
-    runs: list[LogRun] = []
-    for i, p in enumerate(logs, 1):
-        echo(f"[{i}/{len(logs)}] replaying {p}")
-        runs.append(run_log(p, config=config, profile=profile, names=names,
-                            settings=det_settings, keep_series=keep))
-    skipped = {n: why for r in runs for n, why in r.skipped.items()}
-    for name, why in skipped.items():
-        echo(f"skipped detector {name}: {why}")
-    choices: dict[str, ScaleChoice] = {}
     settings: dict[str, Any] = {
         "alpha": alpha,
         "far_per_hour": far_per_hour,
         "config": str(config_path) if config_path else None,
-        "skipped": skipped,
     }
-    if far_per_hour is not None:
+
+    def replay_logs(cfg: Mapping[str, Any] | None, tag: str) -> list[LogRun]:
+        out: list[LogRun] = []
+        for i, p in enumerate(logs, 1):
+            echo(f"[{tag}{i}/{len(logs)}] replaying {p}")
+            out.append(run_log(p, config=cfg, profile=profile, names=names,
+                               settings=det_settings, keep_series=far_per_hour is not None))
+        return out
+
+    choices: dict[str, ExactChoice] = {}
+    if far_per_hour is None:
+        runs = replay_logs(config, "")
+    else:
         if tune_on:
-            tune_runs = []
-            for i, p in enumerate(tune_on, 1):
-                echo(f"[tune {i}/{len(tune_on)}] replaying {p}")
-                tune_runs.append(run_log(p, config=config, profile=profile, names=names,
-                                         settings=det_settings, keep_series=True,
-                                         require_truth=False))
+            tune_paths = list(tune_on)
+            at_one = []
+            for i, p in enumerate(tune_paths, 1):
+                echo(f"[tune {i}/{len(tune_paths)}] replaying {p}")
+                at_one.append(run_log(p, config=config, profile=profile, names=names,
+                                      settings=det_settings, keep_series=True,
+                                      require_truth=False))
         else:
-            tune_runs = [r for r in runs if not r.truth]
-            if not tune_runs:
+            first = replay_logs(config, "scale 1: ")
+            pairs = [(p, r) for p, r in zip(logs, first, strict=True) if not r.truth]
+            if not pairs:
                 raise ConfigError(
                     "--far-per-hour needs fault-free logs to set thresholds on: pass "
                     "--tune-on LOG (or include logs whose truth has no events)"
                 )
-        choices = tune_scales(tune_runs, far_per_hour, rules)
-        settings["threshold_scales"] = {
-            n: {
-                "scale": round(c.scale, 6),
-                "tuning_false_alarms": c.false_alarms,
-                "tuning_fault_free_h": round(c.fault_free_h, 6),
-            }
-            for n, c in choices.items()
-        }
-        settings["tuned_on"] = [r.log for r in tune_runs]
-    ev = score_runs(
-        runs, rules, scales={n: c.scale for n, c in choices.items()} if choices else None,
-        settings=settings,
-    )
-    return ev, choices
+            tune_paths = [p for p, _ in pairs]
+            at_one = [r for _, r in pairs]
+        choices = tune_scales_exact(
+            tune_paths, far_per_hour, rules, config=config, profile=profile, names=names,
+            settings=det_settings, at_one=at_one, echo=echo,
+        )
+        settings["threshold_scales"] = {n: c.to_dict() for n, c in choices.items()}
+        settings["tuned_on"] = [r.log for r in at_one]
+        runs = replay_logs(config_with_scales(config, {n: c.scale for n, c in choices.items()}),
+                           "tuned: ")
+    settings["skipped"] = {n: why for r in runs for n, why in r.skipped.items()}
+    for name, why in settings["skipped"].items():
+        echo(f"skipped detector {name}: {why}")
+    return score_runs(runs, rules, settings=settings), choices
+
+
+def write_tuned_config(
+    path: Path, config_path: Path | None, choices: Mapping[str, ExactChoice]
+) -> None:
+    """Save ``config_path``'s tables (or none) with each detector's tuned ``threshold_scale``
+    as a ``mower.toml`` at ``path`` (``replay --config path`` then uses them)."""
+    from mowerwatch.config import write_config
+
+    config = _load_config(config_path) or {}
+    write_config(path, config_with_scales(config, {n: c.scale for n, c in choices.items()}))
 
 
 def register(app: typer.Typer) -> None:
@@ -493,8 +566,14 @@ def register(app: typer.Typer) -> None:
             None,
             "--far-per-hour",
             metavar="X",
-            help="Raise each detector's thresholds until at most this many false alarms per "
-            "fault-free hour on the tuning logs (combines with --alpha).",
+            help="Tune each detector's threshold_scale (re-running it on the tuning logs) to "
+            "the smallest scale with at most this many false alarms per fault-free hour, then "
+            "score at those scales (combines with --alpha).",
+        ),
+        write_config_out: Path | None = typer.Option(
+            None, "--write-config", metavar="FILE",
+            help="With --far-per-hour: save --config's tables plus the tuned threshold_scale "
+            "per detector as a mower.toml (for `replay --config FILE`).",
         ),
         tune_on: list[Path] = typer.Option(
             [], "--tune-on", metavar="LOG",
@@ -515,6 +594,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         from rich.console import Console
 
+        if write_config_out is not None and far_per_hour is None:
+            raise ConfigError("--write-config needs --far-per-hour (it saves the tuned scales)")
         if min(merge_gap, tolerance, grace) < 0:
             raise ConfigError("--merge-gap, --tolerance and --grace must be >= 0")
         rules = MatchRules(
@@ -532,11 +613,15 @@ def register(app: typer.Typer) -> None:
         for name, c in choices.items():
             rate = c.false_alarms_per_h
             console.print(
-                f"{name}: threshold x{c.scale:.3g} ({c.false_alarms} false alarms in "
-                f"{c.fault_free_h:.2f} fault-free h"
+                f"{name}: threshold_scale {c.scale:.3g} (re-run on the tuning logs: "
+                f"{c.false_alarms} false alarms in {c.fault_free_h:.2f} fault-free h"
                 + (f", {rate:.2f}/h" if rate is not None else "")
-                + ")"
+                + f"; x{c.lower:.3g} failed; ratio estimate x{c.estimate:.3g})"
             )
+        if write_config_out is not None:
+            write_tuned_config(write_config_out, config, choices)
+            typer.echo(f"tuned config written to {write_config_out}"
+                       + (" (scales hold with --alpha only)" if alpha is not None else ""))
         if json_out is not None:
             try:
                 json_out.write_text(json.dumps(ev.to_dict(events=events), indent=2) + "\n")

@@ -14,7 +14,8 @@ and no alarm, and leave the state unchanged (the CUSUM holds; call :meth:`Evalua
 to start a new segment fresh).
 
 Gaussian test (Norin 2017, eq. 4.1-4.4): ``z = (r - mean) / sigma``, alarm when
-``|z| > T`` with ``T = Phi^-1(1 - alpha/2)`` (two-sided; 1.96 at alpha = 5 %).
+``|z| > T`` with ``T = Phi^-1(1 - alpha/2)`` (two-sided; 1.96 at alpha = 5 %), computed
+as ``-Phi^-1(alpha/2)`` so that it stays finite for tiny alpha.
 
 Two-sided CUSUM (Page's test on ``z``; Gustafsson 2000, Basseville & Nikiforov 1993)::
 
@@ -33,6 +34,12 @@ i.i.d. N(0, 1) samples::
 (k = 0.5, h = 8 gives ~19,100 samples). The two sides together alarm twice as often, so
 the two-sided ARL is ARL0 / 2. Real residuals are autocorrelated, which shortens the true
 run length: calibrate on fault-free logs and check the measured rate.
+
+Threshold scale: every evaluator (and :func:`make_evaluator`) takes ``threshold_scale``
+(default 1.0, must be > 0), a factor on the threshold after it has been derived from
+``alpha`` or the false-alarm rate (``T * s``, ``h * s``). It is the one knob
+``mowerwatch evaluate --far-per-hour`` tunes (:mod:`mowerwatch.tuning`); 1.0 leaves the
+output bit-identical to an evaluator built without it.
 """
 
 from __future__ import annotations
@@ -44,7 +51,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from scipy.optimize import brentq
-from scipy.stats import norm
+from scipy.special import ndtri
 
 from mowerwatch.detectors.base import SettingValue
 from mowerwatch.signals import BoolArray, F64Array, I8Array, I64Array
@@ -124,6 +131,15 @@ def _check_sigma(sigma: float) -> float:
     return float(sigma)
 
 
+def check_threshold_scale(threshold_scale: float) -> float:
+    """``threshold_scale`` as a float, or ValueError unless it is a finite number > 0."""
+    if isinstance(threshold_scale, bool) or not isinstance(threshold_scale, (int, float)):
+        raise ValueError(f"threshold_scale={threshold_scale!r} must be a number")
+    if not (math.isfinite(threshold_scale) and threshold_scale > 0):
+        raise ValueError(f"threshold_scale={threshold_scale!r} must be a finite number > 0")
+    return float(threshold_scale)
+
+
 def alpha_for_false_alarm_rate(sample_rate_hz: float, false_alarms_per_hour: float) -> float:
     """Per-sample false-alarm probability giving ``false_alarms_per_hour`` at i.i.d. samples."""
     if sample_rate_hz <= 0 or false_alarms_per_hour <= 0:
@@ -135,7 +151,7 @@ class GaussianTest:
     """Thesis test (eq. 4.1-4.4): alarm when ``|r - mean| / sigma`` exceeds ``T(alpha)``.
 
     ``mean``/``sigma`` in the residual's unit (from fault-free data), ``alpha`` the two-sided
-    per-sample false-alarm probability.
+    per-sample false-alarm probability, ``threshold_scale`` a factor on ``T(alpha)``.
 
     >>> test = GaussianTest(mean=0.0, sigma=0.5, alpha=0.05)
     >>> round(test.threshold, 2)
@@ -146,20 +162,35 @@ class GaussianTest:
 
     kind = "gaussian"
 
-    def __init__(self, mean: float = 0.0, sigma: float = 1.0, alpha: float = 0.05) -> None:
+    def __init__(
+        self,
+        mean: float = 0.0,
+        sigma: float = 1.0,
+        alpha: float = 0.05,
+        threshold_scale: float = 1.0,
+    ) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"alpha={alpha!r} must be in (0, 1)")
         self.mean = float(mean)
         self.sigma = _check_sigma(sigma)
         self.alpha = float(alpha)
-        self._threshold = float(norm.ppf(1.0 - alpha / 2.0))
+        self.threshold_scale = check_threshold_scale(threshold_scale)
+        # -Phi^-1(alpha/2) == Phi^-1(1 - alpha/2) without the cancellation in 1 - alpha/2
+        self._threshold = float(-ndtri(alpha / 2.0)) * self.threshold_scale
 
     @classmethod
     def for_false_alarm_rate(
-        cls, sigma: float, sample_rate_hz: float, false_alarms_per_hour: float, mean: float = 0.0
+        cls,
+        sigma: float,
+        sample_rate_hz: float,
+        false_alarms_per_hour: float,
+        mean: float = 0.0,
+        threshold_scale: float = 1.0,
     ) -> GaussianTest:
-        """A test whose per-sample alpha gives the target rate at i.i.d. samples."""
-        return cls(mean, sigma, alpha_for_false_alarm_rate(sample_rate_hz, false_alarms_per_hour))
+        """A test whose per-sample alpha gives the target rate at i.i.d. samples (before
+        ``threshold_scale``)."""
+        alpha = alpha_for_false_alarm_rate(sample_rate_hz, false_alarms_per_hour)
+        return cls(mean, sigma, alpha, threshold_scale)
 
     @property
     def threshold(self) -> float:
@@ -182,6 +213,7 @@ class GaussianTest:
             "mean": self.mean,
             "sigma": self.sigma,
             "alpha": self.alpha,
+            "threshold_scale": self.threshold_scale,
             "threshold_sigma": self._threshold,
         }
 
@@ -266,6 +298,10 @@ class Cusum:
     default h + 2) caps the statistic so an alarm clears within ``(U - h) / k`` samples after
     the residual returns to normal. Alarm is a level: statistic > h.
 
+    ``threshold_scale`` (s, default 1) multiplies h; the ceiling keeps its margin above the
+    threshold (default ``s h + 2``; an explicit ``ceiling_sigma`` U becomes ``U + (s - 1) h``),
+    so an alarm still clears within ``(U - h) / k`` samples.
+
     >>> cusum = Cusum(sigma=1.0, drift_sigma=0.5, threshold_sigma=4.0)
     >>> out = cusum.update(np.array([0.0, 2.0, 2.0, 2.0, 0.0]))
     >>> out.statistic.tolist(), out.alarm.tolist()
@@ -281,6 +317,7 @@ class Cusum:
         drift_sigma: float = 0.5,
         threshold_sigma: float = 8.0,
         ceiling_sigma: float | None = None,
+        threshold_scale: float = 1.0,
     ) -> None:
         if not drift_sigma > 0:
             raise ValueError(f"drift_sigma={drift_sigma!r} must be > 0")
@@ -289,8 +326,14 @@ class Cusum:
         self.sigma = _check_sigma(sigma)
         self.mean = float(mean)
         self.drift_sigma = float(drift_sigma)
-        self.threshold_sigma = float(threshold_sigma)
-        ceiling = threshold_sigma + 2.0 if ceiling_sigma is None else ceiling_sigma
+        self.threshold_scale = check_threshold_scale(threshold_scale)
+        base_sigma = float(threshold_sigma)
+        self.threshold_sigma = base_sigma * self.threshold_scale
+        ceiling = (
+            self.threshold_sigma + 2.0
+            if ceiling_sigma is None
+            else ceiling_sigma + (self.threshold_sigma - base_sigma)
+        )
         if not ceiling > threshold_sigma:
             raise ValueError("ceiling_sigma must be above threshold_sigma")
         self.ceiling_sigma = float(ceiling)
@@ -306,14 +349,17 @@ class Cusum:
         *,
         mean: float = 0.0,
         drift_sigma: float = 0.5,
+        threshold_scale: float = 1.0,
     ) -> Cusum:
         """A CUSUM whose Siegmund two-sided ARL equals one false alarm per
-        ``1 / false_alarms_per_hour`` hours at ``sample_rate_hz`` (i.i.d. residual)."""
+        ``1 / false_alarms_per_hour`` hours at ``sample_rate_hz`` (i.i.d. residual), before
+        ``threshold_scale``."""
         if sample_rate_hz <= 0 or false_alarms_per_hour <= 0:
             raise ValueError("sample_rate_hz and false_alarms_per_hour must be > 0")
         arl = sample_rate_hz * 3600.0 / false_alarms_per_hour
         h = cusum_threshold_for_arl(arl, drift_sigma)
-        return cls(sigma=sigma, mean=mean, drift_sigma=drift_sigma, threshold_sigma=h)
+        return cls(sigma=sigma, mean=mean, drift_sigma=drift_sigma, threshold_sigma=h,
+                   threshold_scale=threshold_scale)
 
     @property
     def threshold(self) -> float:
@@ -344,6 +390,7 @@ class Cusum:
             "mean": self.mean,
             "sigma": self.sigma,
             "drift_sigma": self.drift_sigma,
+            "threshold_scale": self.threshold_scale,
             "threshold_sigma": self.threshold_sigma,
             "ceiling_sigma": self.ceiling_sigma,
         }
@@ -358,22 +405,26 @@ def make_evaluator(
     alpha: float | None = None,
     false_alarms_per_hour: float = 0.1,
     drift_sigma: float = 0.5,
+    threshold_scale: float = 1.0,
 ) -> Evaluator:
     """Build the evaluation a detector's ``evaluation=`` setting names.
 
     ``gaussian``: the thesis test; per-sample ``alpha`` if given, else the alpha giving
     ``false_alarms_per_hour`` at ``sample_rate_hz``. ``cusum``: threshold from
-    ``false_alarms_per_hour`` (Siegmund) with drift ``drift_sigma``.
+    ``false_alarms_per_hour`` (Siegmund) with drift ``drift_sigma``. Either threshold is
+    then multiplied by ``threshold_scale`` (> 0).
     """
     if kind == "gaussian":
         if alpha is None:
             return GaussianTest.for_false_alarm_rate(
-                sigma, sample_rate_hz, false_alarms_per_hour, mean=mean
+                sigma, sample_rate_hz, false_alarms_per_hour, mean=mean,
+                threshold_scale=threshold_scale,
             )
-        return GaussianTest(mean=mean, sigma=sigma, alpha=alpha)
+        return GaussianTest(mean=mean, sigma=sigma, alpha=alpha, threshold_scale=threshold_scale)
     if kind == "cusum":
         return Cusum.for_false_alarm_rate(
-            sigma, sample_rate_hz, false_alarms_per_hour, mean=mean, drift_sigma=drift_sigma
+            sigma, sample_rate_hz, false_alarms_per_hour, mean=mean, drift_sigma=drift_sigma,
+            threshold_scale=threshold_scale,
         )
     raise ValueError(f"evaluation={kind!r} is not allowed; choose one of {EVALUATIONS}")
 

@@ -37,7 +37,12 @@ from mowerwatch.detectors.base import (
     check_choice,
     register,
 )
-from mowerwatch.detectors.evaluation import EVALUATIONS, Evaluator, long_run_sigma
+from mowerwatch.detectors.evaluation import (
+    EVALUATIONS,
+    Evaluator,
+    check_threshold_scale,
+    long_run_sigma,
+)
 from mowerwatch.detectors.odometry import channel_evaluators, whole_log_batch
 from mowerwatch.detectors.pitch_current_arx import effective_sigma, run_lengths
 from mowerwatch.detectors.segments import MotionState, SegmentRules
@@ -145,8 +150,10 @@ class FrequencyDetector(Detector):
         false_alarms_per_hour: float = 0.1,
         tail_margin: float = 1.25,
         calibration: dict[str, Any] | None = None,
+        threshold_scale: float = 1.0,
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
+        self.threshold_scale = check_threshold_scale(threshold_scale)
         if not 0 < hf_low_hz < wheel_rate_hz / 2:
             raise ValueError(f"hf_low_hz={hf_low_hz!r} must be in (0, wheel_rate_hz / 2)")
         self.windows = windows
@@ -187,6 +194,7 @@ class FrequencyDetector(Detector):
             "evaluation": self.evaluation,
             "alpha": self.alpha,
             "false_alarms_per_hour": self.false_alarms_per_hour,
+            "threshold_scale": self.threshold_scale,
             "tail_margin": self.tail_margin,
             "calibrated": self.calibration is not None,
         }
@@ -203,7 +211,7 @@ class FrequencyDetector(Detector):
         zero = dict.fromkeys(self.means, 0.0)
         self._tests: dict[str, Evaluator] = channel_evaluators(
             self.evaluation, zero, self.scales, self.alpha, self.false_alarms_per_hour,
-            self.wheel_rate_hz,
+            self.wheel_rate_hz, self.threshold_scale,
         )
         self._alarm = False
 

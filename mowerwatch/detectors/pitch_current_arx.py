@@ -48,6 +48,7 @@ from mowerwatch.detectors.base import (
 )
 from mowerwatch.detectors.evaluation import (
     EVALUATIONS,
+    check_threshold_scale,
     evaluate_segments,
     long_run_sigma,
     make_evaluator,
@@ -169,8 +170,10 @@ class PitchCurrentArxDetector(Detector):
         label_window_s: float = 0.5,
         label_tilt_deg: float = 2.0,
         calibration: dict[str, Any] | None = None,
+        threshold_scale: float = 1.0,
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
+        self.threshold_scale = check_threshold_scale(threshold_scale)
         if mass_kg < 0 or settle_s < 0:
             raise ValueError("mass_kg and settle_s must be >= 0")
         self.calibration = dict(calibration) if calibration else None
@@ -217,6 +220,7 @@ class PitchCurrentArxDetector(Detector):
             "evaluation": self.evaluation,
             "alpha": self.alpha,
             "false_alarms_per_hour": self.false_alarms_per_hour,
+            "threshold_scale": self.threshold_scale,
             "label_window_s": self.label_window_s,
             "label_tilt_deg": self.label_tilt_deg,
             "calibrated": self.calibration is not None,
@@ -246,7 +250,7 @@ class PitchCurrentArxDetector(Detector):
         self._test = channel_evaluators(
             self.evaluation, {"current": self.residual_mean_a},
             {"current": self.scale_a}, self.alpha, self.false_alarms_per_hour,
-            self.wheel_rate_hz,
+            self.wheel_rate_hz, self.threshold_scale,
         )["current"]
         self._latch = FaultLatch()
         self._alarm = False

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from mowerwatch import __version__
+from mowerwatch.config import split_detector_table
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector
 from mowerwatch.engine.replay import missing_inputs
@@ -37,12 +38,14 @@ def make_detectors(
         if missing:
             skipped[name] = "missing input " + ", ".join(missing)
             continue
-        table = config.get(name)
+        table, settings = split_detector_table(config.get(name), name)
+        params = inspect.signature(cls).parameters
+        kwargs: dict[str, Any] = {k: v for k, v in settings.items() if k in params}
         try:
-            if table is not None and "calibration" in inspect.signature(cls).parameters:
-                active.append(cls(calibration=table))  # type: ignore[call-arg]
+            if table is not None and "calibration" in params:
+                active.append(cls(calibration=table, **kwargs))  # type: ignore[call-arg]
             else:
-                active.append(cls())
+                active.append(cls(**kwargs))
         except (TypeError, ValueError, KeyError) as err:
             raise ConfigError(f"bad settings for detector {name}: {err}") from err
     return active, skipped

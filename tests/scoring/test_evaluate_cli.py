@@ -89,3 +89,37 @@ def test_far_per_hour_tunes_on_a_fault_free_log_and_reports_scales(
     assert doc["settings"]["far_per_hour"] == 0.1
     assert doc["settings"]["tuned_on"] == ["quiet.bag"]
     assert "events" not in doc
+
+
+def test_far_per_hour_writes_the_rerun_scales_to_json_and_a_tuned_config(
+    app: typer.Typer, tmp_path: Path
+) -> None:
+    from mowerwatch.config import load_config
+
+    bag = _bag(tmp_path)
+    quiet = _bag(tmp_path, "quiet.bag")
+    save_truth(tmp_path / "drive.bag.truth.json", [])
+    save_truth(tmp_path / "quiet.bag.truth.json", [])
+    out, toml = tmp_path / "eval.json", tmp_path / "tuned.toml"
+    result = CliRunner().invoke(
+        app,
+        ["evaluate", str(bag), "--far-per-hour", "0.1", "--tune-on", str(quiet),
+         "--json", str(out), "--no-events", "--write-config", str(toml)],
+    )
+    assert result.exit_code == 0, result.output
+    scales = json.loads(out.read_text())["settings"]["threshold_scales"]
+    assert scales and all(s["method"] == "rerun" and s["scale"] >= 1.0 for s in scales.values())
+    tuned = load_config(toml)
+    for name, s in scales.items():
+        assert tuned[name]["threshold_scale"] == pytest.approx(s["scale"], rel=1e-6)
+
+
+def test_write_config_without_far_per_hour_is_refused(app: typer.Typer, tmp_path: Path) -> None:
+    bag = _bag(tmp_path)
+    save_truth(tmp_path / "drive.bag.truth.json", [])
+    result = CliRunner().invoke(
+        app, ["evaluate", str(bag), "--write-config", str(tmp_path / "t.toml")]
+    )
+    assert result.exit_code == 2
+    assert "--write-config needs --far-per-hour" in result.output
+    assert not (tmp_path / "t.toml").exists()

@@ -94,25 +94,10 @@ def test_unknown_placeholder_stops_the_script(script: ModuleType) -> None:
                                     script.Peaks({}, {}), {})
 
 
-def test_threshold_scale_multiplies_gaussian_thresholds_only_inside_the_block(
-    script: ModuleType,
-) -> None:
+def test_script_uses_the_detector_setting_and_the_shared_search(script: ModuleType) -> None:
     from mowerwatch.detectors.evaluation import GaussianTest
+    from mowerwatch.tuning import ExactChoice
 
-    plain = GaussianTest(alpha=0.05).threshold
-    with script._threshold_scale(3.0):
-        raised = GaussianTest(alpha=0.05).threshold
-    assert raised == pytest.approx(3.0 * plain)
-    assert GaussianTest(alpha=0.05).threshold == plain
-
-
-def test_scaled_detector_keeps_its_name_and_raises_its_test(script: ModuleType) -> None:
-    from mowerwatch.detectors import REGISTRY
-
-    cls = REGISTRY["pitch_current_static"]
-    calibration = {"a": 0.013, "f": 0.28, "residual_sigma": 0.04, "mass_kg": 11.0}
-    base = cls(calibration=calibration, evaluation="gaussian", alpha=0.05)
-    scaled = script._scaled_class(cls, 2.0)(calibration=calibration, evaluation="gaussian",
-                                            alpha=0.05)
-    assert scaled.name == cls.name
-    assert scaled._evaluator.threshold == pytest.approx(2.0 * base._evaluator.threshold)
+    assert script.ExactChoice is ExactChoice  # one implementation, in mowerwatch.tuning
+    assert not hasattr(script, "_scaled_class") and not hasattr(script, "_threshold_scale")
+    assert not hasattr(GaussianTest, "_reproduce_thesis_scaled")  # nothing patched
