@@ -29,8 +29,12 @@ for ``settle_s + learn_s`` after the mower stops.
 (the mower is still again: set down in a new pose, or held still in the air), the IMU
 reference is learned anew from the next ``learn_s``, except the gyro references (the rate
 bias does not change with the pose, and a window that still holds slow motion must not
-become the new zero). The alarm clears during that learning; latching is the user's
-choice. Wheel channels need no re-arm.
+become the new zero). Until the re-arm the disturbance alarms as one episode, also where
+its slowly decaying tail dips below the threshold; a re-learning window counts as rest
+only when the gyros also read their kept bias (:data:`REST_FACTOR`), since after a set-down
+or a push the drive's speed loop creeps the wheels and turns the body for many seconds at
+a few sigmas. The alarm clears during that learning; latching is the user's choice. Wheel
+channels need no re-arm.
 
 **Evaluation.** ``z = (x - reference) / sigma`` per channel, evaluated with the chosen
 evaluation (CUSUM by default) at the channel's own rate; the false-alarm budget
@@ -75,6 +79,7 @@ from mowerwatch.detectors.evaluation import (
     Debounce,
     Evaluated,
     Hold,
+    check_threshold_scale,
     make_evaluator,
 )
 from mowerwatch.detectors.segments import (
@@ -136,6 +141,17 @@ TREND_FACTOR = 1.0
 """A reference window is rejected when the means of its two halves differ by more than this
 many noise sigmas (a slow drift, e.g. an attitude filter still converging, is not rest)."""
 
+REST_FACTOR = 1.0
+"""After an alarm, a re-learning window is accepted only when every gyro's mean lies within
+this many noise sigmas of the kept gyro bias: the body has stopped turning. Quiet gyros (no
+alarm for ``rearm_s``) are not enough: after a set-down or a push, the drive's speed loop
+unwinds its integrator and creeps the wheels for 10-20 s, turning the mower at a few gyro
+sigmas that decay too slowly for the trend check; armed on that, it alarms seconds later."""
+
+REST_TIMEOUT_S = 15.0
+"""Longest wait (s, from the re-arm) for a rotation-free window; after it, a window that is
+otherwise still is accepted as before (the rate bias itself may have shifted)."""
+
 SIGMA_PRIOR: dict[str, float] = {
     "gyro_x": 0.005, "gyro_y": 0.005, "gyro_z": 0.005,
     "accel_x": 0.05, "accel_y": 0.05, "accel_z": 0.05, "accel_norm": 0.05,
@@ -182,6 +198,7 @@ class _ChannelGroup:
                 alpha=owner.alpha / len(CHANNELS) if owner.evaluation == "gaussian" else None,
                 false_alarms_per_hour=per_channel_rate,
                 drift_sigma=max(owner.drift_sigma, MIN_DRIFT_SIGMA.get(c, 0.0)),
+                threshold_scale=owner.threshold_scale,
             )
             for c in names
         ]
@@ -200,12 +217,16 @@ class _ChannelGroup:
         self.last_alarm = np.zeros(len(self.names), dtype=np.bool_)
         self.last_stat = np.zeros(len(self.names))
         self.last_side = np.zeros(len(self.names))
+        self.piece_disturbed: BoolArray = np.zeros(0, dtype=np.bool_)
+        self.disturbed_rows: BoolArray = np.zeros(0, dtype=np.bool_)  # last run(), per row
+        self.last_disturbed = np.zeros(1, dtype=np.bool_)  # last row of the previous run()
 
     def reset_period(self) -> None:
         self.disturbed_since_ns: int | None = None  # first alarm of this period
         self.last_motion_ns = int(np.iinfo(np.int64).min)  # last alarm on a rearm channel
         self.learning = True
         self.kept_reference: F64Array | None = None
+        self.rearmed_ns: int | None = None  # when the re-arm rule fired (re-learning)
         self.buf_t: list[I64Array] = []
         self.buf_x: list[F64Array] = []
         self.window_start_ns: int | None = None
@@ -237,6 +258,13 @@ class _ChannelGroup:
                 trend = np.abs(np.nanmean(x[half:], axis=0) - np.nanmean(x[:half], axis=0))
             scale = np.maximum(np.where(np.isfinite(known), known, spread), self.floor)
             bad |= np.isfinite(trend) & (trend > TREND_FACTOR * scale)
+            if self.kept_reference is not None and self.rearm_idx and self.rearmed_ns is not None:
+                # after an alarm, rest means the body no longer turns: gyros at their kept bias
+                g = self.rearm_idx
+                waited_ns = int(np.concatenate(self.buf_t)[-1]) - self.rearmed_ns
+                if waited_ns < round(REST_TIMEOUT_S * NS_PER_S):
+                    turn = np.abs(ref[g] - self.kept_reference[g])
+                    bad[g] |= np.isfinite(turn) & (turn > REST_FACTOR * scale[g])
         self.buf_t, self.buf_x = [], []
         self.window_start_ns = None
         if bad.any():
@@ -261,6 +289,7 @@ class _ChannelGroup:
         thr = np.full((n, k), np.nan)
         alarm = np.zeros((n, k), dtype=np.bool_)
         side = np.zeros((n, k), dtype=np.int8)
+        disturbed = np.zeros(n, dtype=np.bool_)
         learn_ns = round(self.owner.learn_s * NS_PER_S)
         i = 0
         # walk the batch in pieces: non-standing runs, learning windows, evaluation runs
@@ -294,24 +323,30 @@ class _ChannelGroup:
                 alarm[i:stop, c] = o.alarm[: stop - i]
                 side[i:stop, c] = o.side[: stop - i]
             resid[i:stop] = x[i:stop] - self.reference
+            if self.rearm_idx is not None:
+                disturbed[i:stop] = self.piece_disturbed[: stop - i]
             if stop < j:
                 # re-learn the reference from the next sample on, keeping the gyro bias
                 kept = self.reference.copy()
                 self.reset_period()
                 self.kept_reference = kept
+                self.rearmed_ns = int(t_ns[stop - 1])
             i = stop
+        self.disturbed_rows = disturbed
         return resid, Evaluated(stat, thr, alarm, side)
 
     def _rearm_point(self, t_ns: I64Array, piece_alarm: BoolArray, offset: int) -> int:
         """Absolute index just after the sample at which the re-arm rule fires (the end of
-        the piece when it does not), updating the disturbed / last-motion state."""
+        the piece when it does not), updating the disturbed / last-motion state and
+        ``piece_disturbed`` (per row of the piece: inside a disturbance not yet re-armed)."""
         n = int(t_ns.shape[0])
+        self.piece_disturbed = np.zeros(n, dtype=np.bool_)
         any_alarm = piece_alarm.any(axis=1)
         motion = piece_alarm[:, self.rearm_idx or []].any(axis=1)
         first_dist = np.flatnonzero(any_alarm)
         if self.disturbed_since_ns is None and first_dist.size == 0:
             return offset + n
-        disturbed = np.ones(n, dtype=np.bool_)
+        disturbed = self.piece_disturbed = np.ones(n, dtype=np.bool_)
         if self.disturbed_since_ns is None:
             disturbed[: first_dist[0]] = False
             self.disturbed_since_ns = int(t_ns[first_dist[0]])
@@ -363,8 +398,10 @@ class Standstill(Detector):
         wheel_rate_hz: float = 18.0,
         min_alarm_s: float = 0.0,
         hold_s: float = 0.5,
+        threshold_scale: float = 1.0,
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
+        self.threshold_scale = check_threshold_scale(threshold_scale)
         for key, val in (("false_alarms_per_hour", false_alarms_per_hour),
                          ("learn_s", learn_s), ("reject_factor", reject_factor),
                          ("rearm_s", rearm_s),
@@ -420,6 +457,7 @@ class Standstill(Detector):
             "wheel_rate_hz": self.wheel_rate_hz,
             "min_alarm_s": self.min_alarm_s,
             "hold_s": self.hold_s,
+            "threshold_scale": self.threshold_scale,
             "imu_threshold_sigma": self._imu.evaluators[0].threshold,
             "wheel_threshold_sigma": self._wheels.evaluators[0].threshold,
         }
@@ -491,6 +529,14 @@ class Standstill(Detector):
                 score[:, col] = np.where(held[:, c], held_stat[:, c] / max(thr, 1e-9), 0.0)
                 sides[:, col] = held_side[:, c]
                 col += 1
+        # a disturbance alarms until the re-arm rule ends it (gyros quiet for rearm_s): its
+        # slowly decaying tail near the threshold is one episode, not a string of new ones
+        g = self._imu
+        alarm_any |= _hold_levels(n, ii, g.disturbed_rows[:, None], g.last_disturbed, standing)[
+            :, 0
+        ]
+        if ii.shape[0]:
+            g.last_disturbed = g.disturbed_rows[-1:].copy()
         alarm = self._hold.update(t, self._debounce.update(t, alarm_any))
         instant, strong = _labels(score, sides)
         codes = self._latch(alarm, instant, strong)

@@ -6,11 +6,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from scipy.stats import norm
 
 from mowerwatch.detectors.base import CalibrationData
 from mowerwatch.detectors.standstill import CHANNELS, Standstill
+from mowerwatch.engine.batching import make_chunk
 from mowerwatch.errors import CalibrationError
-from mowerwatch.signals import Group
+from mowerwatch.signals import GROUP_FIELDS, Group, GroupChunk
 from tests.detectors.detkit import (
     NS,
     detections,
@@ -144,3 +146,47 @@ def test_every_channel_has_a_residual_statistic_and_threshold() -> None:
     out = run(Standstill(), make_log(duration_s=10.0)[0])
     assert set(out.statistics) == set(CHANNELS) == set(out.thresholds)
     assert len(out.residuals) == len(CHANNELS)
+
+
+def _with_creep(data: dict[Group, GroupChunk], start_s: float) -> dict[Group, GroupChunk]:
+    """The log with a slow turn added to gyro z from ``start_s`` on, as the simulator's
+    speed loop makes after a set-down or a push: unwinding its integrator, it creeps the
+    wheels for 10-20 s (in gyro sigmas, 0.002 rad/s: 26 at the start, 6 after 3 s, 2.6
+    after 6 s, below 1 after 11 s)."""
+    imu = data[Group.IMU]
+    t_s = imu.t_ns / NS
+    dt_s = np.clip(t_s - start_s, 0.0, None)
+    creep_rad_s = -0.002 * (20.0 * np.exp(-dt_s / 1.5) + 6.0 * np.exp(-dt_s / 6.0))
+    values = imu.values.copy()
+    values[:, GROUP_FIELDS[Group.IMU].index("gyro_z_rad_s")] += np.where(
+        t_s >= start_s, creep_rad_s, 0.0
+    )
+    fields = dict(zip(GROUP_FIELDS[Group.IMU], values.T, strict=True))
+    return {**data, Group.IMU: make_chunk(Group.IMU, imu.t_ns, fields)}
+
+
+# the thesis reproduction's tuned test: |z| > 5.25 sigma per channel (docs/results.md, sec. 2)
+TUNED_GAUSSIAN: dict[str, Any] = {
+    "evaluation": "gaussian", "alpha": len(CHANNELS) * 2 * float(norm.sf(5.25)),
+}
+
+
+@pytest.mark.parametrize("settings", [{}, TUNED_GAUSSIAN], ids=["cusum", "tuned_gaussian"])
+@pytest.mark.parametrize(
+    ("fault", "creep_from_s"),
+    [("lift_side", 32.0), ("collision", 30.15), ("collision", 32.0)],
+    ids=["set_down_after_side_lift", "after_a_push", "starting_after_the_rearm"],
+)
+def test_a_standing_event_followed_by_a_slow_wheel_creep_raises_no_later_alarm(
+    fault: str, creep_from_s: float, settings: dict[str, Any]
+) -> None:
+    # event 30-32 s; the creep decays within the re-arm, re-learn and evaluation that follow
+    table = Standstill.fit(CalibrationData([make_log(seed=s)[0] for s in (3, 4)]))
+    for seed in range(4):
+        data, _ = make_log(duration_s=60.0, seed=seed, fault=fault, fault_t_s=30.0)
+        found = onsets_s(run(Standstill(calibration=table, **settings), _with_creep(
+            data, creep_from_s
+        )), 0)
+        assert found and found[0][1] == fault and 30.0 <= found[0][0] < 30.15
+        later = [(t_s, label) for t_s, label in found if t_s > 33.0]  # event end + 1 s
+        assert later == [], f"seed {seed}: alarms after the event {later}"
