@@ -18,7 +18,8 @@ window: each IMU channel's reference is its mean there (gyro bias and the restin
 drop out); the wheel channels' reference is 0 (a standing wheel does not turn). The noise
 sigma per channel comes from the calibration table (``<channel>_sigma``); without one it
 is learned from the log's own reference windows: the median of the windows' standard
-deviations so far. Either way it is floored at :data:`SIGMA_FLOOR`. A window whose spread
+deviations so far, times :data:`LEARNED_SIGMA_MARGIN` (a short-window estimate). Either
+way it is floored at :data:`SIGMA_FLOOR`. A window whose spread
 exceeds ``reject_factor`` times the sigma in force (for the very first window without
 calibration: times :data:`SIGMA_PRIOR`), or whose halves' means differ by more than
 :data:`TREND_FACTOR` sigmas (a drift), holds a force, not rest: it is discarded and the
@@ -148,6 +149,12 @@ alarm for ``rearm_s``) are not enough: after a set-down or a push, the drive's s
 unwinds its integrator and creeps the wheels for 10-20 s, turning the mower at a few gyro
 sigmas that decay too slowly for the trend check; armed on that, it alarms seconds later."""
 
+LEARNED_SIGMA_MARGIN = 1.15
+"""Factor on a noise sigma learned from the log's own reference windows (no calibration).
+Such a sigma is the median spread of a few 1 s windows: for white noise its 95 % upper bound
+is already ~1.1 sigma, more for correlated noise; thresholds set from an underestimate alarm
+on plain noise. A calibration table's sigma (fitted on minutes of rest) is used as it is."""
+
 REST_TIMEOUT_S = 15.0
 """Longest wait (s, from the re-arm) for a rotation-free window; after it, a window that is
 otherwise still is accepted as before (the rate bias itself may have shifted)."""
@@ -238,6 +245,7 @@ class _ChannelGroup:
             np.median(np.vstack(self.window_sigmas), axis=0)
             if self.window_sigmas else np.full(len(self.names), np.nan)
         )
+        learned = learned * LEARNED_SIGMA_MARGIN
         s = np.where(np.isfinite(self.cal_sigma), self.cal_sigma, learned)
         return np.where(np.isfinite(s), np.maximum(s, self.floor), np.nan)
 
