@@ -10,7 +10,10 @@ Two registered detectors:
 ``odometry`` (the thesis method, §4.1)
     Removes gravity with the IMU orientation (eq. 4.5), removes the accelerometer bias measured
     at rest, and integrates to body velocities (eq. 4.6, zero-order hold). The residuals are the
-    body velocities ``vy_m_s`` and ``vz_m_s`` at the IMU rate. A pure integrator drifts without
+    body velocities ``vy_m_s`` and ``vz_m_s`` at the IMU rate. The bias is the mean over the
+    first ``bias_window_s`` of settled standing (summed over standstills), or over what a
+    standstill gathered when it ends with at least ``bias_min_s``; the residuals are NaN until
+    then. A pure integrator drifts without
     bound, as the thesis found (§5.1.1); ``leak_tau_s > 0`` turns it into a leaky integrator
     (a first-order high-pass on velocity, time constant ``leak_tau_s``).
 
@@ -50,11 +53,13 @@ over the last ``label_window_s`` and the channels' statistic/threshold ratios. `
 roll change above ``label_tilt_deg`` and above the pitch change -> ``lift_side``; ``dz`` the
 largest ratio, or a pitch change above twice ``label_tilt_deg`` -> by the pitch change: nose
 down (back raised) ``lift_back``, nose up ``lift_front``, else ``lift_whole``; otherwise a
+horizontal gravity-free acceleration above ``impact_accel_m_s2`` within ``label_window_s``
+-> ``collision`` (an impact or a push accelerates the body hard; a slide does not), else a
 yaw-rate mismatch beyond its threshold -> ``collision`` (an impact turns the mower), else
 (``vx``/``vy`` only) -> ``wheel_slip``. ``odometry``: the same tilt rules, then ``vz`` up ->
 ``lift_whole``, ``vy`` -> ``lift_side``, else ``external_force``. Measured on the simulator
-(see docs/detectors.md): head-on collisions that do not turn the mower are called
-``wheel_slip``.
+(see docs/detectors.md): collisions peak at 8-44 m/s^2, slips at 0.5-1.5 m/s^2; slips
+while driving that turn the mower are still called ``collision``.
 """
 
 from __future__ import annotations
@@ -74,7 +79,13 @@ from mowerwatch.detectors.base import (
     check_choice,
     register,
 )
-from mowerwatch.detectors.evaluation import EVALUATIONS, Debounce, Evaluator, make_evaluator
+from mowerwatch.detectors.evaluation import (
+    EVALUATIONS,
+    Debounce,
+    Evaluator,
+    check_threshold_scale,
+    make_evaluator,
+)
 from mowerwatch.detectors.segments import NS_PER_S, MotionState, SegmentRules, motion_flags
 from mowerwatch.errors import CalibrationError
 from mowerwatch.geometry import QUAT_FIELDS, gravity_free_accel, pitch_roll_rad
@@ -173,12 +184,15 @@ def channel_evaluators(
     alpha: float,
     false_alarms_per_hour: float,
     rate_hz: float,
+    threshold_scale: float = 1.0,
 ) -> dict[str, Evaluator]:
-    """One evaluator per residual channel; ``alpha = 0`` derives it from the target rate."""
+    """One evaluator per residual channel; ``alpha = 0`` derives it from the target rate;
+    every threshold times ``threshold_scale``."""
     return {
         k: make_evaluator(
             kind, sigma=sigmas[k], sample_rate_hz=rate_hz, mean=means[k],
             alpha=alpha if alpha > 0 else None, false_alarms_per_hour=false_alarms_per_hour,
+            threshold_scale=threshold_scale,
         )
         for k in sigmas
     }
@@ -208,6 +222,7 @@ class OdometryDetector(Detector):
         leak_tau_s: float = 0.0,
         nominal_rate_hz: float = 180.0,
         bias_window_s: float = 2.0,
+        bias_min_s: float = 0.5,
         settle_s: float = 0.5,
         evaluation: str = "cusum",
         alpha: float = 0.0,
@@ -215,13 +230,18 @@ class OdometryDetector(Detector):
         label_window_s: float = 0.5,
         label_tilt_deg: float = 2.0,
         calibration: dict[str, Any] | None = None,
+        threshold_scale: float = 1.0,
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
+        self.threshold_scale = check_threshold_scale(threshold_scale)
         if leak_tau_s < 0 or bias_window_s <= 0 or nominal_rate_hz <= 0:
             raise ValueError("leak_tau_s >= 0, bias_window_s > 0 and nominal_rate_hz > 0 needed")
+        if not 0 < bias_min_s <= bias_window_s:
+            raise ValueError("0 < bias_min_s <= bias_window_s needed")
         self.leak_tau_s = float(leak_tau_s)
         self.nominal_rate_hz = float(nominal_rate_hz)
         self.bias_window_s = float(bias_window_s)
+        self.bias_min_s = float(bias_min_s)
         self.settle_s = float(settle_s)
         self.evaluation = evaluation
         self.alpha = float(alpha)
@@ -252,10 +272,12 @@ class OdometryDetector(Detector):
             "leak_tau_s": self.leak_tau_s,
             "nominal_rate_hz": self.nominal_rate_hz,
             "bias_window_s": self.bias_window_s,
+            "bias_min_s": self.bias_min_s,
             "settle_s": self.settle_s,
             "evaluation": self.evaluation,
             "alpha": self.alpha,
             "false_alarms_per_hour": self.false_alarms_per_hour,
+            "threshold_scale": self.threshold_scale,
             "label_window_s": self.label_window_s,
             "label_tilt_deg": self.label_tilt_deg,
             "calibrated": self.calibration is not None,
@@ -276,9 +298,10 @@ class OdometryDetector(Detector):
         self._bias_known = self._cal_bias is not None
         self._bias_rows: list[F64Array] = []
         self._bias_time_ns = 0
+        self._was_standing = False
         self._tests = channel_evaluators(
             self.evaluation, self.mean_m_s, self.sigma_m_s, self.alpha,
-            self.false_alarms_per_hour, self.nominal_rate_hz,
+            self.false_alarms_per_hour, self.nominal_rate_hz, self.threshold_scale,
         )
         self._latch = FaultLatch()
         self._alarm = False
@@ -309,6 +332,8 @@ class OdometryDetector(Detector):
         bad = ~np.all(np.isfinite(acc), axis=1)
         acc = np.where(bad[:, None], 0.0, acc)  # a missing sample adds nothing
         standing = self._motion.update(batch, t).standing
+        ends = ~standing & np.concatenate(([self._was_standing], standing[:-1]))
+        self._was_standing = bool(standing[-1])
         split = n
         known_from = self._bias_known
         if not self._bias_known:
@@ -316,7 +341,11 @@ class OdometryDetector(Detector):
             # integer ns so that the window closes at the same sample however the log is cut
             dt_ns = np.round(dt * NS_PER_S).astype(np.int64)
             cum_ns = self._bias_time_ns + np.cumsum(np.where(elig, dt_ns, 0))
-            done = np.flatnonzero(elig & (cum_ns >= round(self.bias_window_s * NS_PER_S)))
+            # the window is full, or a standstill ended with at least bias_min_s gathered
+            # (cum_ns at a non-standing sample is the time gathered before it)
+            full = elig & (cum_ns >= round(self.bias_window_s * NS_PER_S))
+            short = ends & (cum_ns >= round(self.bias_min_s * NS_PER_S))
+            done = np.flatnonzero(full | short)
             last = int(done[0]) if done.size else n - 1
             self._bias_rows.append(acc[: last + 1][elig[: last + 1]])
             self._bias_time_ns = int(cum_ns[last])
@@ -450,7 +479,7 @@ CHANNEL_UNITS: dict[str, str] = {"vx": "m/s", "vy": "m/s", "dz": "m", "yaw_rate"
 
 
 def kf_label(ratios: dict[str, float], d_pitch_rad: float, d_roll_rad: float,
-             tilt_rad: float) -> Fault:
+             tilt_rad: float, *, impact: bool = False) -> Fault:
     """Fault label of an ``odometry_kf`` alarm onset from the channels' statistic/threshold
     ratios and the attitude change (see the module docstring for the rules)."""
     if np.isfinite(d_roll_rad) and abs(d_roll_rad) > tilt_rad and abs(d_roll_rad) > abs(
@@ -460,6 +489,8 @@ def kf_label(ratios: dict[str, float], d_pitch_rad: float, d_roll_rad: float,
     top = max(ratios, key=lambda c: ratios[c])
     if top == "dz" or (np.isfinite(d_pitch_rad) and abs(d_pitch_rad) > 2.0 * tilt_rad):
         return tilt_label(d_pitch_rad, 0.0, tilt_rad) or Fault.LIFT_WHOLE
+    if impact:
+        return Fault.COLLISION  # a sharp acceleration spike: a push or a hit, not a slide
     if ratios.get("yaw_rate", 0.0) >= 1.0:
         return Fault.COLLISION  # an impact turns the mower
     return Fault.WHEEL_SLIP  # the wheels and the body disagree without a turn
@@ -501,9 +532,15 @@ class OdometryKalmanDetector(Detector):
         shared_scale: bool = True,
         label_window_s: float = 0.5,
         label_tilt_deg: float = 2.0,
+        impact_accel_m_s2: float = 4.0,
         calibration: dict[str, Any] | None = None,
+        threshold_scale: float = 1.0,
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
+        self.threshold_scale = check_threshold_scale(threshold_scale)
+        if not impact_accel_m_s2 > 0:
+            raise ValueError("impact_accel_m_s2 must be > 0")
+        self.impact_accel_m_s2 = float(impact_accel_m_s2)
         if not (accumulate_tau_s > 0 and tail_margin >= 0):
             raise ValueError("accumulate_tau_s must be > 0 and tail_margin >= 0")
         for nm, val in (("accel_noise_m_s2", accel_noise_m_s2),
@@ -585,8 +622,10 @@ class OdometryKalmanDetector(Detector):
             "evaluation": self.evaluation,
             "alpha": self.alpha,
             "false_alarms_per_hour": self.false_alarms_per_hour,
+            "threshold_scale": self.threshold_scale,
             "label_window_s": self.label_window_s,
             "label_tilt_deg": self.label_tilt_deg,
+            "impact_accel_m_s2": self.impact_accel_m_s2,
             "min_alarm_s": self.min_alarm_s,
             "accumulate_tau_s": self.accumulate_tau_s,
             "tail_margin": self.tail_margin,
@@ -609,8 +648,10 @@ class OdometryKalmanDetector(Detector):
         self._last_t_ns: int | None = None
         self._x = np.concatenate((np.zeros(3), self._bias0))
         self._p = np.diag([0.1**2] * 3 + [self.bias_sigma0_m_s2**2] * 3)
-        self._pending = np.empty((0, 7))
+        self._pending = np.empty((0, 8))
         self._last_quat = np.array([[1.0, 0.0, 0.0, 0.0]])
+        self._peaks_m_s2 = np.zeros(max(self._hist.n - 1, 0))  # last wheel periods' peaks
+        self.seg_peak_m_s2 = np.empty(0)
         self._motion.reset()
         self._debounce.reset()
         self._first_t_ns: int | None = None
@@ -618,7 +659,7 @@ class OdometryKalmanDetector(Detector):
         self._acc_dz_m = 0.0  # leaky sum of the vertical one times the wheel period, m
         self._tests = channel_evaluators(
             self.evaluation, dict.fromkeys(self.CHANNELS, 0.0), dict.fromkeys(self.CHANNELS, 1.0),
-            self.alpha, self.false_alarms_per_hour, self.wheel_rate_hz,
+            self.alpha, self.false_alarms_per_hour, self.wheel_rate_hz, self.threshold_scale,
         )
         self._latch = FaultLatch()
         self._alarm = False
@@ -679,9 +720,11 @@ class OdometryKalmanDetector(Detector):
         ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
         rows = np.column_stack(
             (np.where(ok[:, None], acc, 0.0) * dt[:, None],
-             np.where(ok[:, None], gyro, 0.0) * dt[:, None], np.where(ok, dt, 0.0))
+             np.where(ok[:, None], gyro, 0.0) * dt[:, None], np.where(ok, dt, 0.0),
+             np.where(ok, np.hypot(acc[:, 0], acc[:, 1]), 0.0))  # |a| along the ground
         )
         m = len(wheels)
+        self.seg_peak_m_s2 = np.zeros(m)
         if m == 0:
             self._pending = np.concatenate((self._pending, rows))
             if len(imu):
@@ -706,6 +749,8 @@ class OdometryKalmanDetector(Detector):
                 seg = np.ascontiguousarray(rows[lo:hi])
             z = np.array([v_wheel[k], 0.0, 0.0])
             innov[k], sig[k], gyro_z[k], _ = self._step(seg, z)
+            if seg.shape[0]:
+                self.seg_peak_m_s2[k] = float(seg[:, 7].max())
             if hi > 0:
                 self._last_quat = quat[hi - 1 : hi]
             q_at[k] = self._last_quat[0]
@@ -736,6 +781,16 @@ class OdometryKalmanDetector(Detector):
             "dz": np.where(missing, np.nan, dz),
             "yaw_rate": yaw_res,
         }
+
+    def _window_peak(self, seg_peak_m_s2: F64Array) -> F64Array:
+        """Largest horizontal gravity-free acceleration (m/s^2) over the last
+        ``label_window_s`` of wheel periods at each wheel sample (state carried)."""
+        k = self._peaks_m_s2.shape[0]
+        x = np.concatenate((self._peaks_m_s2, seg_peak_m_s2))
+        if k:
+            self._peaks_m_s2 = x[-k:].copy()
+        win = np.lib.stride_tricks.sliding_window_view(x, k + 1)
+        return np.asarray(win.max(axis=1), dtype=np.float64)
 
     def _warm(self, t_ns: I64Array) -> BoolArray:
         """True once ``warmup_s`` has passed since the first wheel sample (bias learnt)."""
@@ -772,11 +827,15 @@ class OdometryKalmanDetector(Detector):
         alarm = self._debounce.update(t_w, alarm)
         d_pitch, d_roll = self._hist.change(*pitch_roll_rad(q_at))
         tilt = np.deg2rad(self.label_tilt_deg)
+        peak = self._window_peak(self.seg_peak_m_s2)
 
         def onset(i: int) -> int:
             ratios = {c: float(stats[c][i] / thr[c][i]) for c in self.CHANNELS}
             ratios = {c: r if np.isfinite(r) else 0.0 for c, r in ratios.items()}
-            return fault_code(kf_label(ratios, float(d_pitch[i]), float(d_roll[i]), tilt))
+            impact = bool(peak[i] >= self.impact_accel_m_s2)
+            return fault_code(
+                kf_label(ratios, float(d_pitch[i]), float(d_roll[i]), tilt, impact=impact)
+            )
 
         codes = self._latch.apply(alarm, onset)
         self._alarm = bool(codes[-1] > 0)

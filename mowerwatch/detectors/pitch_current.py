@@ -13,6 +13,14 @@ contract; an IMU sample older than ``max_imu_age_s`` gives NaN), and only while 
 straight (see :mod:`mowerwatch.detectors.segments`); elsewhere it is NaN. Each straight
 segment starts the evaluation afresh.
 
+Two additions to the thesis's constant-speed model: the load includes the inertial force
+``inertia_kg * dv/dt`` (N; ``dv/dt`` from the wheel speeds, m/s^2; default the model mass),
+so the controller's current while the mower recovers its speed after a bump is explained;
+and a straight segment is evaluated only from the first instant where the wheel speed has
+stayed within ``speed_tol`` (fraction) of the commanded speed for ``settle_s`` (the
+start-up overshoot is not evaluated) to the end of the run (a fault that changes the speed
+later does not end it).
+
 Fault label, decided once at the alarm's first sample and held while it lasts, from the
 change of pitch and roll over the last ``label_window_s`` (``tilt_deg`` = the least change
 that counts) and the residual's side:
@@ -55,6 +63,7 @@ from mowerwatch.detectors.evaluation import (
     Debounce,
     Evaluator,
     Hold,
+    check_threshold_scale,
     evaluate_segments,
     long_run_sigma,
     make_evaluator,
@@ -66,11 +75,15 @@ from mowerwatch.detectors.segments import (
     mask_segments,
     motion_flags,
     run_starts,
+    speed_turn,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_rad, roll_rad
-from mowerwatch.signals import Batch, F64Array, Fault, Group, GroupChunk, I64Array
+from mowerwatch.signals import Batch, BoolArray, F64Array, Fault, Group, GroupChunk, I64Array
 from mowerwatch.signals import fault_code as code_of
+
+_NO_TIME = np.iinfo(np.int64).min
+"""Sentinel for "no such time" in int64 time arrays."""
 
 DEFAULT_A_A_PER_N = 0.0131
 """Thesis eq. 5.1: 13.1 mA per newton of gravity load, in A/N."""
@@ -176,15 +189,19 @@ class PitchCurrentStatic(Detector):
         cmd_timeout_s: float = 1.0,
         min_speed_m_s: float = 0.1,
         max_turn_rad_s: float = 0.05,
+        speed_tol: float = 0.25,
         max_imu_age_s: float = 0.1,
         min_alarm_s: float = 0.0,
         hold_s: float = 0.5,
         label_window_s: float = 3.0,
         tilt_deg: float = 2.0,
         mass_kg: float | None = None,
+        inertia_kg: float | None = None,
         pitch_filter_s: float | None = None,
+        threshold_scale: float = 1.0,
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
+        self.threshold_scale = check_threshold_scale(threshold_scale)
         for key, val in (("false_alarms_per_hour", false_alarms_per_hour),
                          ("sample_rate_hz", sample_rate_hz), ("label_window_s", label_window_s),
                          ("max_imu_age_s", max_imu_age_s)):
@@ -196,6 +213,9 @@ class PitchCurrentStatic(Detector):
             raise ValueError(f"hold_s={hold_s!r} must be >= 0")
         if min_alarm_s < 0 or tilt_deg < 0:
             raise ValueError("min_alarm_s and tilt_deg must be >= 0")
+        if not speed_tol > 0:
+            raise ValueError(f"speed_tol={speed_tol!r} must be > 0")
+        self.speed_tol = float(speed_tol)
         self.evaluation = evaluation
         self.alpha = float(alpha)
         self.false_alarms_per_hour = float(false_alarms_per_hour)
@@ -234,6 +254,9 @@ class PitchCurrentStatic(Detector):
         )
         if not (self.mass_kg > 0 and self.residual_sigma_a > 0):
             raise ConfigError(f"[{self.name}] mass_kg and residual_sigma must be > 0")
+        self.inertia_kg = float(self.mass_kg if inertia_kg is None else inertia_kg)
+        if not self.inertia_kg >= 0:
+            raise ConfigError(f"[{self.name}] inertia_kg must be >= 0")
         # The CUSUM sums samples: it needs the long-run sigma of an autocorrelated residual.
         sigma = self.residual_sigma_a if evaluation == "gaussian" else (
             self.residual_sigma_long_run_a
@@ -246,6 +269,7 @@ class PitchCurrentStatic(Detector):
             alpha=self.alpha if evaluation == "gaussian" else None,
             false_alarms_per_hour=self.false_alarms_per_hour,
             drift_sigma=self.drift_sigma,
+            threshold_scale=self.threshold_scale,
         )
         self.pitch_filter_s = float(pitch_filter_s if pitch_filter_s is not None else cal_tau)
         self._pitch_filter = PitchFilter(self.pitch_filter_s)
@@ -259,6 +283,7 @@ class PitchCurrentStatic(Detector):
             "a_a_per_n": self.a_a_per_n,
             "f_a": self.f_a,
             "mass_kg": self.mass_kg,
+            "inertia_kg": self.inertia_kg,
             "pitch_filter_s": self.pitch_filter_s,
             "residual_sigma_a": self.residual_sigma_a,
             "residual_sigma_long_run_a": self.residual_sigma_long_run_a,
@@ -266,6 +291,7 @@ class PitchCurrentStatic(Detector):
             "cmd_timeout_s": self.rules.cmd_timeout_s,
             "min_speed_m_s": self.rules.straight_min_m_s,
             "max_turn_rad_s": self.rules.straight_max_turn_rad_s,
+            "speed_tol": self.speed_tol,
             "max_imu_age_s": self.max_imu_age_s,
             "min_alarm_s": self.min_alarm_s,
             "hold_s": self.hold_s,
@@ -288,8 +314,62 @@ class PitchCurrentStatic(Detector):
         self._hist_t_ns = np.empty(0, dtype=np.int64)  # wheel instants for labelling
         self._hist_angles = np.empty((0, 2))
         self._was_valid = False
+        self._cmd_v_m_s = np.nan  # latest commanded speed (NaN: no command seen)
+        self._track_since_ns = _NO_TIME  # start of the current speed-tracking run
+        self._was_straight = False
+        self._started = False  # the current straight run has reached a steady speed
+        self._prev_v_m_s = np.nan  # wheel speed and time of the last wheel sample
+        self._prev_t_ns = 0
         self._alarm = False
         self._code = 0
+
+    def _accel_m_s2(self, wheels: GroupChunk) -> F64Array:
+        """Along-track acceleration from the wheel speeds, m/s^2 (backward difference over
+        one wheel period, state carried; 0 where it cannot be formed)."""
+        v, _ = speed_turn(wheels, self.rules)
+        t = wheels.t_ns
+        pv = np.concatenate(([self._prev_v_m_s], v))
+        pt = np.concatenate(([self._prev_t_ns], t))
+        dt_s = np.diff(pt).astype(np.float64) / NS_PER_S
+        with np.errstate(divide="ignore", invalid="ignore"):
+            acc = np.diff(pv) / dt_s
+        if t.shape[0]:
+            self._prev_v_m_s, self._prev_t_ns = float(v[-1]), int(t[-1])
+        return np.where(np.isfinite(acc) & (dt_s > 0), acc, 0.0)
+
+    def _started_runs(self, straight: BoolArray, tracking: BoolArray) -> BoolArray:
+        """Straight samples from the first one where the speed has settled to the command
+        (``tracking``) to the end of the straight run: a run starts once the start-up
+        transient is over, and a fault that changes the speed later does not end it."""
+        rid = np.cumsum(run_starts(straight, self._was_straight))  # 0: run carried over
+        hit = np.where(straight & tracking, rid, -1)
+        last_hit = np.maximum.accumulate(np.concatenate(([0 if self._started else -1], hit)))
+        started = straight & (last_hit[1:] == rid)
+        if straight.shape[0]:
+            self._was_straight = bool(straight[-1])
+            self._started = bool(started[-1])
+        return np.asarray(started, dtype=np.bool_)
+
+    def _tracking(self, batch: Batch, t_ns: I64Array) -> BoolArray:
+        """True at wheel instants where the wheel speed has followed the commanded speed
+        (within ``speed_tol`` of it) for at least ``settle_s`` (always True without a
+        command): the static model holds at constant speed only."""
+        cmd = batch[Group.CMD]
+        j = np.searchsorted(cmd.t_ns, t_ns, side="right") - 1
+        v_cmd = np.where(j >= 0, cmd.col("linear_m_s")[np.maximum(j, 0)] if len(cmd) else 0.0,
+                         self._cmd_v_m_s)
+        if len(cmd):
+            self._cmd_v_m_s = float(cmd.col("linear_m_s")[-1])
+        v_wheel, _ = speed_turn(batch[Group.WHEELS], self.rules)
+        ok = ~np.isfinite(v_cmd) | (np.abs(v_wheel - v_cmd) <= self.speed_tol * np.abs(v_cmd))
+        starts = run_starts(ok, self._track_since_ns != _NO_TIME)
+        idx = np.maximum.accumulate(np.where(starts, np.arange(t_ns.shape[0]), -1))
+        since = np.where(idx >= 0, t_ns[np.maximum(idx, 0)], self._track_since_ns)
+        since = np.where(ok, since, t_ns)
+        if t_ns.shape[0]:
+            self._track_since_ns = int(since[-1]) if ok[-1] else _NO_TIME
+        settled = ok & (t_ns - since >= self.rules.settle_ns)
+        return np.asarray(settled, dtype=np.bool_)
 
     @property
     def alarm(self) -> bool:
@@ -315,8 +395,10 @@ class PitchCurrentStatic(Detector):
         max_age = round(self.max_imu_age_s * NS_PER_S)
         angles = align_latest_before(t, imu_t, imu_ang, max_age)
         load = gravity_load_n(self._pitch_filter.update(t, angles[:, 0]), self.mass_kg)
+        load += self.inertia_kg * self._accel_m_s2(wheels)
         model = self.a_a_per_n * load + self.f_a
-        valid = flags.straight & np.isfinite(model)
+        valid = self._started_runs(flags.straight, self._tracking(batch, t))
+        valid &= np.isfinite(model)
         current = mean_current_a(wheels)
         resid = np.where(valid, current - model, np.nan)
         starts = run_starts(valid, self._was_valid)

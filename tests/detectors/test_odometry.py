@@ -70,6 +70,25 @@ def test_plain_integrator_removes_the_bias_learned_from_the_first_standing_secon
     np.testing.assert_allclose(vy[np.isfinite(vy)], 0.0, atol=1e-9)
 
 
+def test_plain_integrator_learns_its_bias_from_a_standstill_shorter_than_its_window() -> None:
+    det = OdometryDetector(bias_window_s=2.0, bias_min_s=0.5, settle_s=0.2)
+    imu = _still_imu((0.05, 0.07, -0.03), 4.0)
+    # stands still for 1 s (0.8 s settled), then a drive command; the IMU stays still
+    cmd = make_chunk(Group.CMD, np.array([T0 - 1, T0 + 1_000_000_000], dtype=np.int64),
+                     {"linear_m_s": np.array([0.0, 0.3]), "angular_rad_s": np.zeros(2)})
+    groups = {**imu, Group.CMD: cmd}
+    out = run(det, groups)
+    vy = out.residuals["vy_m_s"]
+    elapsed_s = (out.t_ns - T0) / 1e9
+    assert np.isnan(vy[elapsed_s < 0.99]).all()
+    assert np.isfinite(vy[elapsed_s > 1.01]).all()  # not blind for the rest of the log
+    np.testing.assert_allclose(vy[elapsed_s > 1.01], 0.0, atol=1e-9)
+    for seed in (1, 2):
+        assert_identical(out, run(OdometryDetector(bias_window_s=2.0, bias_min_s=0.5,
+                                                   settle_s=0.2), groups,
+                                  random_cuts(groups, seed=seed)))
+
+
 def test_plain_integrator_drifts_on_fault_free_mowing_as_the_thesis_found() -> None:
     res = simulate("fault_free_mixed", 60.0, seed=5)
     vy = run(OdometryDetector(), res.groups).residuals["vy_m_s"]
@@ -100,6 +119,19 @@ def test_kalman_odometry_finds_the_first_simulated_event_within_a_quarter_second
     delay_s = (out.t_ns[onsets[0]] - event.start_ns) / 1e9
     assert delay_s < 0.3
     assert FAULT_CODES[out.fault_code[onsets[0]]] in labels
+
+
+@pytest.mark.parametrize("scenario, label", [("collision_standing", "collision"),
+                                             ("wheel_slip_standing", "wheel_slip")])
+def test_kalman_odometry_tells_a_push_from_a_slide_by_the_acceleration_spike(
+    scenario: str, label: str
+) -> None:
+    # seed 1: a push straight from behind (no turn) and a slow slide down a steep slope
+    res = simulate(scenario, 30.0, seed=1)
+    out = run(OdometryKalmanDetector(), res.groups)
+    onsets = np.flatnonzero(out.alarm & ~np.concatenate(([False], out.alarm[:-1])))
+    first = onsets[out.t_ns[onsets] >= res.truth[0].start_ns - 100_000_000][0]
+    assert FAULT_CODES[out.fault_code[first]] == label
 
 
 @pytest.mark.parametrize("scenario", ["fault_free_mixed", "fault_free_rough"])
