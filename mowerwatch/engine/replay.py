@@ -18,11 +18,12 @@ Rules (documented in the README, tested in tests/engine/):
   ``late``.
 * **Batches** are contiguous time windows ``(t_start, t_end]`` holding every released row of
   every group; detectors must not depend on where they are cut (tested per detector).
-* **Combined decision**: alarming while any detector with ``in_combined`` alarms. Its label
-  is chosen when the episode starts — the first specific label (not ``external_force``)
-  among the alarming detectors in registry order, else ``external_force`` — and kept until
-  every detector has cleared (an ``external_force`` episode takes the first specific label
-  that appears, which splits the interval there).
+* **Combined decision**: alarming while any detector with ``in_combined`` alarms. One
+  alarming detector leads and gives the label (its own current one): at the start of an
+  episode, or when the lead clears, the first alarming detector in priority order
+  (:data:`mowerwatch.detectors.PRIORITY`) with a specific label (not ``external_force``),
+  else the first alarming one; a lead saying only ``external_force`` gives way to a
+  specific one. A label change splits the interval.
 """
 
 from __future__ import annotations
@@ -199,15 +200,26 @@ class _GroupState:
 
 
 class _Combiner:
-    """Combined decision of all detectors, evaluated at their change points only."""
+    """Combined decision of all detectors, evaluated at their change points only.
+
+    While any detector alarms, one of them *leads* and the combined label is the lead's own
+    current label (so a detector that refines its label mid-episode is followed). The lead
+    is chosen when the episode starts, or when the lead clears while others still alarm:
+    the first alarming detector in priority order with a specific label (not
+    ``external_force``), else the first alarming one. A lead that only says
+    ``external_force`` gives way to a specific one as soon as one alarms. A detector that
+    starts alarming later does not take the lead from one that still alarms.
+    """
 
     def __init__(self, names: Sequence[str]) -> None:
         self._names = list(names)
         self._codes = dict.fromkeys(self._names, 0)
+        self._lead: str | None = None
         self.code = 0
         self.tracker = IntervalTracker()
 
     def update(self, outputs: dict[str, DetectorOutput]) -> tuple[I64Array, I8Array]:
+        """Feed one batch of outputs; return the combined level's change points."""
         events: list[tuple[int, int, str, int]] = []
         for order, name in enumerate(self._names):
             out = outputs.get(name)
@@ -220,15 +232,14 @@ class _Combiner:
         events.sort()
         ts: list[int] = []
         cs: list[int] = []
-        for t, _, name, code in events:
+        for k, (t, _, name, code) in enumerate(events):
             self._codes[name] = code
+            if k + 1 < len(events) and events[k + 1][0] == t:
+                continue  # decide once all changes at this instant are in
             combined = self._decide()
             if combined != self.code:
-                if ts and ts[-1] == t:
-                    cs[-1] = combined
-                else:
-                    ts.append(t)
-                    cs.append(combined)
+                ts.append(t)
+                cs.append(combined)
                 self.code = combined
         t_arr = np.asarray(ts, dtype=np.int64)
         c_arr = np.asarray(cs, dtype=np.int8)
@@ -236,17 +247,16 @@ class _Combiner:
         return t_arr, c_arr
 
     def _decide(self) -> int:
-        """Combined code: 0 when no detector alarms; else the label chosen at the onset of
-        the episode, kept while it lasts (upgraded once from ``external_force`` to the
-        first specific label that appears)."""
-        active = [self._codes[n] for n in self._names if self._codes[n]]
+        active = [n for n in self._names if self._codes[n]]
         if not active:
+            self._lead = None
             return 0
-        specific = [c for c in active if c != _EXTERNAL]
-        fresh = specific[0] if specific else _EXTERNAL
-        if self.code and not (self.code == _EXTERNAL and fresh != _EXTERNAL):
-            return self.code
-        return fresh
+        specific = [n for n in active if self._codes[n] != _EXTERNAL]
+        lead = self._lead
+        if lead not in active or (self._codes[lead] == _EXTERNAL and specific):
+            lead = specific[0] if specific else active[0]
+        self._lead = lead
+        return self._codes[lead]
 
 
 def missing_inputs(

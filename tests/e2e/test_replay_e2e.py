@@ -67,18 +67,28 @@ def test_every_input_message_is_a_row_in_the_recording(replayed: Replayed) -> No
         assert topic["read"] == topic["decoded"] + sum(topic["rejected"].values())
 
 
+def lane_intervals(lane: list[tuple[int, str]], end_ns: int) -> list[tuple[int, int, str]]:
+    """Alarm intervals of a state lane: each non-``none`` state until the next change."""
+    out = []
+    for k, (t, state) in enumerate(lane):
+        if state != "none":
+            out.append((t, lane[k + 1][0] if k + 1 < len(lane) else end_ns, state))
+    return out
+
+
 def test_report_alarms_match_the_recordings_alarm_lane(replayed: Replayed) -> None:
     rrd, report = replayed
-    lane = rrdutil.state_changes(rrd, "/alarms")
-    onsets = [(t, s) for t, s in lane if s != "none"]
-    assert [(a["start_ns"], a["fault"]) for a in report["alarms"]] == onsets
-    clears = [t for t, s in lane if s == "none" and t > lane[0][0]]
-    ends = [a["end_ns"] for a in report["alarms"]]
-    assert clears == ends[: len(clears)]
+    end = report["input"]["end_ns"]
+
+    def as_tuples(alarms: list[dict[str, Any]]) -> list[tuple[int, int, str]]:
+        return [(a["start_ns"], a["end_ns"], a["fault"]) for a in alarms]
+
+    assert report["alarms"]
+    assert as_tuples(report["alarms"]) == lane_intervals(
+        rrdutil.state_changes(rrd, "/alarms"), end)
     for name, det in report["detectors"].items():
-        det_lane = rrdutil.state_changes(rrd, f"/detectors/{name}/alarm")
-        det_onsets = [(t, s) for t, s in det_lane if s != "none"]
-        assert [(a["start_ns"], a["fault"]) for a in det["alarms"]] == det_onsets, name
+        lane = rrdutil.state_changes(rrd, f"/detectors/{name}/alarm")
+        assert as_tuples(det["alarms"]) == lane_intervals(lane, end), name
 
 
 def test_recording_carries_truth_properties_and_passes_rerun_verify(

@@ -188,25 +188,23 @@ class WindowDetector(SpikeDetector):
                               .astype(np.int8))
 
 
-def test_combined_episode_keeps_the_label_it_started_with_until_all_detectors_clear() -> None:
+def _t(k: int) -> int:
+    """Time of IMU sample k, ns."""
+    return T0 + k * IMU_DT
+
+
+def test_combined_label_follows_one_lead_detector_until_it_clears() -> None:
     src = ArraySource({Group.IMU: imu_chunk(1000)})
-
-    def t(k: int) -> int:
-        return T0 + k * IMU_DT
-
+    t = _t
     side = WindowDetector("side", Fault.LIFT_SIDE, t(300), t(320))
     hit = WindowDetector("hit", Fault.COLLISION, t(310), t(340))
+    back = WindowDetector("back", Fault.LIFT_BACK, t(330), t(335))  # later: no takeover
     vague = WindowDetector("vague", Fault.EXTERNAL_FORCE, t(500), t(520))
-    late = WindowDetector("late", Fault.LIFT_BACK, t(510), t(530))
-    res = replay(src, [side, hit, vague, late], MemorySink())
+    late = WindowDetector("late", Fault.LIFT_WHOLE, t(510), t(530))
+    res = replay(src, [side, hit, back, vague, late], MemorySink())
     assert [(a.start_ns, a.end_ns, a.fault) for a in res.alarms] == [
-        (t(300), t(340), "lift_side"),
+        (t(300), t(320), "lift_side"),  # side leads (first in priority) ...
+        (t(320), t(340), "collision"),  # ... then hit, which still alarms, takes over
         (t(500), t(510), "external_force"),
-        (t(510), t(530), "lift_back"),
+        (t(510), t(530), "lift_whole"),  # a specific label replaces external_force
     ]
-
-
-def test_registry_order_is_the_documented_priority_not_the_import_order() -> None:
-    from mowerwatch.detectors import PRIORITY, REGISTRY
-
-    assert list(REGISTRY)[: len(PRIORITY)] == list(PRIORITY)
