@@ -101,7 +101,13 @@ def run_cli(args: Sequence[str]) -> None:
 
 
 def find_logs(folder: Path) -> list[Path]:
-    """Log files (and ROS2 bag folders) directly inside ``folder`` that have a truth sidecar."""
+    """The suite's logs: those ``suite.json`` lists when the folder has one (files left over
+    from an earlier suite in the same folder are not part of it), else every log file (or
+    ROS2 bag folder) directly inside ``folder`` that has a truth sidecar."""
+    doc_path = folder / "suite.json"
+    if doc_path.exists():
+        listed = [folder / entry["path"] for entry in json.loads(doc_path.read_text())["logs"]]
+        return sorted(p for p in listed if p.exists() and sidecar_path(p).exists())
     logs = []
     for p in sorted(folder.iterdir()):
         is_log = p.suffix in LOG_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").exists())

@@ -101,3 +101,18 @@ def test_script_uses_the_detector_setting_and_the_shared_search(script: ModuleTy
     assert script.ExactChoice is ExactChoice  # one implementation, in mowerwatch.tuning
     assert not hasattr(script, "_scaled_class") and not hasattr(script, "_threshold_scale")
     assert not hasattr(GaussianTest, "_reproduce_thesis_scaled")  # nothing patched
+
+
+def test_find_logs_takes_the_suite_listing_not_leftovers_in_the_folder(
+    script: ModuleType, tmp_path: Path
+) -> None:
+    import json
+
+    for name in ("fault_free_mixed_s100.bag", "fault_free_mixed_s0.bag"):  # s0: left over
+        (tmp_path / name).write_bytes(b"")
+        save_truth(tmp_path / (name + ".truth.json"), [])
+    (tmp_path / "suite.json").write_text(json.dumps({"logs": [
+        {"path": "fault_free_mixed_s100.bag"}]}))
+    assert [p.name for p in script.find_logs(tmp_path)] == ["fault_free_mixed_s100.bag"]
+    (tmp_path / "suite.json").unlink()
+    assert len(script.find_logs(tmp_path)) == 2
