@@ -67,6 +67,10 @@ APPLICATION_ID = "mowerwatch"
 DEFAULT_FLUSH_ROWS = 20_000
 """Buffered rows (over all entities) at which the sink sends what it holds."""
 
+DRAIN_EVERY_FLUSHES = 5
+"""Every this many buffer flushes (~100k rows) the sink waits for the SDK to write out what
+it was sent (back-pressure: flat memory however long the log)."""
+
 DEFAULT_SPAWN_PORT = 9876
 GENERAL_PROPERTY = "general"
 """Recording property that holds the keys without a dot (see :func:`property_groups`)."""
@@ -502,6 +506,7 @@ class RerunSink:
         self.recording_name = recording_name
         self.save_path = save
         self.flush_rows = flush_rows
+        self._sends_since_drain = 0
         self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
         self._rec.set_log_time_enabled(False)
         self._rec.set_log_tick_enabled(False)
@@ -742,6 +747,12 @@ class RerunSink:
                     text=[buf.texts[i] for i in order], level=[buf.levels[i] for i in order]))
                 self._texts[path] = _TextBuffer()
         self._buffered_rows = 0
+        self._sends_since_drain += 1
+        if self._sends_since_drain >= DRAIN_EVERY_FLUSHES:
+            # back-pressure: wait until the SDK has written what we sent, so its queue
+            # (and the process's memory) does not grow with the length of the log
+            self._rec.flush(timeout_sec=60.0)
+            self._sends_since_drain = 0
 
     # -- internals -----------------------------------------------------------------
 
