@@ -355,9 +355,13 @@ class OdometryDetector(Detector):
                 self._bias_rows = []
                 split = last + 1
         v = self._integrate((acc[:split] - self._bias) * dt[:split, None])
-        if split < n:
+        if self._bias_known and not known_from:
+            # the bias became known at sample split-1: integrate afresh from there, also
+            # when that was the batch's last sample (the next batch starts from zero)
             self._v_m_s = np.zeros(3)
-            v = np.concatenate((v, self._integrate((acc[split:] - self._bias) * dt[split:, None])))
+            if split < n:
+                rest = self._integrate((acc[split:] - self._bias) * dt[split:, None])
+                v = np.concatenate((v, rest))
         if not known_from:
             v[:split] = np.nan  # the thesis removes the bias measured at rest first
         v[bad] = np.nan

@@ -173,3 +173,14 @@ def test_odometry_output_does_not_depend_on_how_the_log_is_cut(
     assert np.isfinite(next(iter(whole.residuals.values()))).sum() > 200
     for seed in (1, 2):
         assert_identical(whole, run(cls(), groups, random_cuts(groups, seed=seed)))
+
+
+def test_plain_integrator_is_cut_invariant_when_its_bias_window_closes_at_a_batch_end() -> None:
+    from tests.detectors.detkit import sim_log
+
+    data = sim_log("fault_free_mixed", 40.0, 2)[0]
+    whole = run(OdometryDetector(), data)
+    first = int(np.flatnonzero(np.isfinite(whole.residuals["vy_m_s"]))[0])
+    # cut right after the sample that completes the bias window (found in CI by hypothesis)
+    cut = run(OdometryDetector(), data, [int(whole.t_ns[first - 1])])
+    assert_identical(whole, cut)
