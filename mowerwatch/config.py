@@ -9,6 +9,9 @@ which are passed as constructor settings (see :func:`split_detector_table`):
 
 - ``threshold_scale`` (float > 0, default 1.0): factor on every threshold of the detector's
   residual evaluation, as tuned by ``mowerwatch evaluate --far-per-hour X --write-config``.
+- ``evaluation`` (``"gaussian"`` or ``"cusum"``) and ``alpha`` (0 < alpha < 1): the residual
+  evaluation the scale was tuned with (``evaluate --alpha A --write-config`` writes
+  ``evaluation = "gaussian"`` and ``alpha = A``), so that ``replay --config`` runs the same.
 
 Example::
 
@@ -38,7 +41,7 @@ from typing import Any
 from mowerwatch.errors import ConfigError
 
 META_TABLE = "meta"
-SETTING_KEYS: tuple[str, ...] = ("threshold_scale",)
+SETTING_KEYS: tuple[str, ...] = ("threshold_scale", "evaluation", "alpha")
 """Keys of a detector table that are constructor settings, not calibration results."""
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -118,14 +121,25 @@ def load_config(path: Path) -> dict[str, dict[str, Any]]:
 
 def split_detector_table(
     table: Mapping[str, Any] | None, name: str = "detector"
-) -> tuple[dict[str, Any] | None, dict[str, float]]:
+) -> tuple[dict[str, Any] | None, dict[str, Any]]:
     """A detector table as (calibration, settings): the :data:`SETTING_KEYS` taken out and
     validated (``threshold_scale`` a finite number > 0, else ConfigError naming ``name``);
     calibration is None when nothing else is left."""
     if table is None:
         return None, {}
     cal = {k: v for k, v in table.items() if k not in SETTING_KEYS}
-    settings: dict[str, float] = {}
+    settings: dict[str, Any] = {}
+    if "evaluation" in table:
+        if table["evaluation"] not in ("gaussian", "cusum"):
+            raise ConfigError(
+                f"[{name}] evaluation = {table['evaluation']!r} must be \"gaussian\" or \"cusum\""
+            )
+        settings["evaluation"] = str(table["evaluation"])
+    if "alpha" in table:
+        a = table["alpha"]
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 < a < 1:
+            raise ConfigError(f"[{name}] alpha = {a!r} must be a number in (0, 1)")
+        settings["alpha"] = float(a)
     if "threshold_scale" in table:
         v = table["threshold_scale"]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (

@@ -513,14 +513,24 @@ def evaluate_paths(
 
 
 def write_tuned_config(
-    path: Path, config_path: Path | None, choices: Mapping[str, ExactChoice]
+    path: Path,
+    config_path: Path | None,
+    choices: Mapping[str, ExactChoice],
+    alpha: float | None = None,
 ) -> None:
     """Save ``config_path``'s tables (or none) with each detector's tuned ``threshold_scale``
-    as a ``mower.toml`` at ``path`` (``replay --config path`` then uses them)."""
+    as a ``mower.toml`` at ``path`` (``replay --config path`` then uses them). With
+    ``alpha``, the scales were tuned on the thesis's Gaussian test, and each table also gets
+    ``evaluation = "gaussian"`` and ``alpha``, so the replay evaluates the same way."""
     from mowerwatch.config import write_config
 
-    config = _load_config(config_path) or {}
-    write_config(path, config_with_scales(config, {n: c.scale for n, c in choices.items()}))
+    config = config_with_scales(
+        _load_config(config_path) or {}, {n: c.scale for n, c in choices.items()}
+    )
+    if alpha is not None:
+        for name in choices:
+            config[name].update({"evaluation": "gaussian", "alpha": float(alpha)})
+    write_config(path, config)
 
 
 def register(app: typer.Typer) -> None:
@@ -619,9 +629,9 @@ def register(app: typer.Typer) -> None:
                 + f"; x{c.lower:.3g} failed; ratio estimate x{c.estimate:.3g})"
             )
         if write_config_out is not None:
-            write_tuned_config(write_config_out, config, choices)
+            write_tuned_config(write_config_out, config, choices, alpha)
             typer.echo(f"tuned config written to {write_config_out}"
-                       + (" (scales hold with --alpha only)" if alpha is not None else ""))
+                       + (f" (Gaussian test, alpha {alpha:g})" if alpha is not None else ""))
         if json_out is not None:
             try:
                 json_out.write_text(json.dumps(ev.to_dict(events=events), indent=2) + "\n")

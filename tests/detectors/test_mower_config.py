@@ -60,3 +60,21 @@ def test_detector_table_returns_a_copy_or_none() -> None:
     assert table == {"gyro_x_sigma": 0.002} and table is not config["standstill"]
     assert detector_table(config, "pitch_current_static") is None
     assert detector_table(None, "standstill") is None
+
+
+def test_a_tuned_table_carries_its_evaluation_into_the_replay(tmp_path: Path) -> None:
+    from mowerwatch.config import split_detector_table
+    from mowerwatch.engine.setup import make_detectors
+    from mowerwatch.errors import ConfigError
+    from mowerwatch.signals import GROUP_FIELDS
+
+    table = {"threshold_scale": 2.5, "evaluation": "gaussian", "alpha": 0.05}
+    cal, settings = split_detector_table(table, "standstill")
+    assert cal is None and settings == table
+    available = {g: f for g, f in GROUP_FIELDS.items()}
+    (det,), _ = make_detectors(available, {"standstill": table}, ["standstill"])
+    got = det.settings()
+    assert (got["threshold_scale"], got["evaluation"], got["alpha"]) == (2.5, "gaussian", 0.05)
+    for bad in ({"evaluation": "median"}, {"alpha": 1.5}, {"alpha": True}):
+        with pytest.raises(ConfigError):
+            split_detector_table(bad, "standstill")
