@@ -20,7 +20,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from mowerwatch.signals import FAULT_CODES, Batch, BoolArray, F64Array, Group, I8Array, I64Array
+from mowerwatch.signals import Batch, BoolArray, F64Array, Group, I8Array, I64Array
 
 SettingValue = float | int | str | bool
 
@@ -131,11 +131,6 @@ def register(cls: D) -> D:
         raise ValueError(f"detector name {cls.name!r} registered twice")
     REGISTRY[cls.name] = cls
     return cls
-
-
-def fault_label(code: int) -> str:
-    """Fault label of an integer code."""
-    return FAULT_CODES[code]
 
 
 def check_choice(name: str, value: Any, allowed: tuple[Any, ...]) -> None:
