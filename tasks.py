@@ -52,8 +52,15 @@ def demo() -> None:
     ensure_env("test")
     out = ROOT / "out"
     out.mkdir(exist_ok=True)
-    _run(BIN / "mowerwatch", "replay", SAMPLE, "--save", out / "demo.rrd",
-         "--report", out / "report.json")
+    _run(
+        BIN / "mowerwatch",
+        "replay",
+        SAMPLE,
+        "--save",
+        out / "demo.rrd",
+        "--report",
+        out / "report.json",
+    )
 
 
 def test() -> None:

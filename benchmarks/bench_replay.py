@@ -61,7 +61,8 @@ def measure(mode: str, log: Path, workdir: Path) -> dict[str, float]:
     ) % (
         str(Path(__file__).parent),
         mode,
-        f"Path({str(log)!r})" if mode == "decode"
+        f"Path({str(log)!r})"
+        if mode == "decode"
         else f"Path({str(log)!r}), Path({str(workdir / (log.stem + '.rrd'))!r})",
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -85,21 +86,30 @@ def main() -> None:
         if not log.exists():
             t = time.perf_counter()
             n = write_default_log(log, minutes * 60.0)
-            print(f"wrote {log} ({n} messages, {log.stat().st_size / 2**20:.0f} MiB) "
-                  f"in {time.perf_counter() - t:.1f} s", flush=True)
+            print(
+                f"wrote {log} ({n} messages, {log.stat().st_size / 2**20:.0f} MiB) "
+                f"in {time.perf_counter() - t:.1f} s",
+                flush=True,
+            )
         logs[label] = log
     rows = {}
     for label, log in logs.items():
         for mode in ("decode", "replay"):
             rows[(label, mode)] = r = measure(mode, log, args.workdir)
-            print(f"{label:5s} {mode:6s} {r['seconds']:7.2f} s  peak RSS {r['rss_mib']:7.1f} MiB",
-                  flush=True)
+            print(
+                f"{label:5s} {mode:6s} {r['seconds']:7.2f} s  peak RSS {r['rss_mib']:7.1f} MiB",
+                flush=True,
+            )
     time_ratio = rows[("long", "replay")]["seconds"] / rows[("long", "decode")]["seconds"]
     mem_ratio = rows[("long", "replay")]["rss_mib"] / rows[("short", "replay")]["rss_mib"]
-    print(f"replay / rosbags decode time ({args.minutes_long:g} min log): {time_ratio:.2f}x "
-          f"(target <= 1.5)")
-    print(f"replay peak RSS {args.minutes_long:g} min / {args.minutes_short:g} min: "
-          f"{mem_ratio:.2f}x (target <= 1.2)")
+    print(
+        f"replay / rosbags decode time ({args.minutes_long:g} min log): {time_ratio:.2f}x "
+        f"(target <= 1.5)"
+    )
+    print(
+        f"replay peak RSS {args.minutes_long:g} min / {args.minutes_short:g} min: "
+        f"{mem_ratio:.2f}x (target <= 1.2)"
+    )
     rrd = args.workdir / (logs["long"].stem + ".rrd")
     print(f"recording size ({args.minutes_long:g} min): {rrd.stat().st_size / 2**20:.1f} MiB")
 

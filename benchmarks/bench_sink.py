@@ -29,8 +29,9 @@ from mowerwatch.sinks.rerun_sink import RerunSink
 T0_NS = 1_760_000_000_000_000_000
 RATES_HZ = {Group.IMU: 180.0, Group.WHEELS: 18.0, Group.CMD: 10.0}
 FAST = DetectorInfo("standstill", "Standstill", ("accel_dev_m_s2", "speed_dev_rad_s"), ("glr",))
-SLOW = DetectorInfo("pitch_current_static", "Static pitch-current residual", ("current_a",),
-                    ("abs_z",))
+SLOW = DetectorInfo(
+    "pitch_current_static", "Static pitch-current residual", ("current_a",), ("abs_z",)
+)
 DET_RATES_HZ = {FAST.name: 180.0, SLOW.name: 18.0}
 
 
@@ -78,8 +79,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     inputs, outputs = make_data(args.seconds, seed=0)
-    edges = T0_NS + np.round(np.arange(0.0, args.seconds + args.batch_s, args.batch_s) * 1e9
-                             ).astype(np.int64)
+    edges = T0_NS + np.round(
+        np.arange(0.0, args.seconds + args.batch_s, args.batch_s) * 1e9
+    ).astype(np.int64)
     in_cuts = {g: cut(c.t_ns, edges) for g, c in inputs.items()}
     out_cuts = {k: cut(o.t_ns, edges) for k, o in outputs.items()}
     fast = outputs[FAST.name]
@@ -95,22 +97,27 @@ def main() -> None:
                 sink.log_inputs(GroupChunk(g, chunk.t_ns[s], chunk.values[s]))
             for name, o in outputs.items():
                 s = out_cuts[name][b]
-                sink.log_detector(name, DetectorOutput(
-                    t_ns=o.t_ns[s],
-                    residuals={k: v[s] for k, v in o.residuals.items()},
-                    statistics={k: v[s] for k, v in o.statistics.items()},
-                    thresholds={k: v[s] for k, v in o.thresholds.items()},
-                    fault_code=o.fault_code[s],
-                ))
+                sink.log_detector(
+                    name,
+                    DetectorOutput(
+                        t_ns=o.t_ns[s],
+                        residuals={k: v[s] for k, v in o.residuals.items()},
+                        statistics={k: v[s] for k, v in o.statistics.items()},
+                        thresholds={k: v[s] for k, v in o.thresholds.items()},
+                        fault_code=o.fault_code[s],
+                    ),
+                )
             s = out_cuts[FAST.name][b]
             sink.log_combined(fast.t_ns[s], fast.fault_code[s])
         sink.close()
         elapsed_s = time.perf_counter() - t_start
         size_mb = out.stat().st_size / 1e6
     print(f"log length       {args.seconds:.0f} s in {len(edges) - 1} batches of {args.batch_s} s")
-    print(f"rows logged      {n_rows:,} (inputs "
-          f"{sum(len(c) for c in inputs.values()):,}, detector outputs "
-          f"{sum(len(o) for o in outputs.values()):,})")
+    print(
+        f"rows logged      {n_rows:,} (inputs "
+        f"{sum(len(c) for c in inputs.values()):,}, detector outputs "
+        f"{sum(len(o) for o in outputs.values()):,})"
+    )
     print(f"sink time        {elapsed_s:.2f} s  ({n_rows / elapsed_s:,.0f} rows/s)")
     print(f"rrd size         {size_mb:.1f} MB")
 

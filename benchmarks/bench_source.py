@@ -69,15 +69,18 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--format", choices=("ros1", "mcap"), default="ros1")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
-    ap.add_argument("--memory", action="store_true",
-                    help="also print the source's peak traced memory (slower)")
+    ap.add_argument(
+        "--memory", action="store_true", help="also print the source's peak traced memory (slower)"
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / ("bench.bag" if args.format == "ros1" else "bench")
         t0 = time.perf_counter()
         n_msgs = write_default_log(path, args.minutes * 60.0, fmt=args.format, seed=7)
-        print(f"wrote {n_msgs} messages ({args.minutes:g} min, {args.format}) "
-              f"in {time.perf_counter() - t0:.1f} s")
+        print(
+            f"wrote {n_msgs} messages ({args.minutes:g} min, {args.format}) "
+            f"in {time.perf_counter() - t0:.1f} s"
+        )
         base = min(time_baseline(path)[0] for _ in range(args.repeat))
         best = float("inf")
         rows = 0
@@ -85,8 +88,10 @@ def main() -> int:
             dt, rows = time_source(path)
             best = min(best, dt)
         print(f"(a) AnyReader read+deserialize: {base:.3f} s  ({base / n_msgs * 1e6:.2f} us/msg)")
-        print(f"(b) open_log().chunks():        {best:.3f} s  ({best / n_msgs * 1e6:.2f} us/msg, "
-              f"{rows} rows)")
+        print(
+            f"(b) open_log().chunks():        {best:.3f} s  ({best / n_msgs * 1e6:.2f} us/msg, "
+            f"{rows} rows)"
+        )
         print(f"ratio (b)/(a): {best / base:.2f}  (target <= 1.5 for the whole replay)")
         if args.memory:
             print(f"source peak traced memory: {peak_source_memory(path):.1f} MB")

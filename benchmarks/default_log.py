@@ -57,9 +57,7 @@ def write_default_log(path: Path, duration_s: float, *, fmt: str = "ros1", seed:
     n_msgs = 0
     if ros1:
         path.unlink(missing_ok=True)
-    writer = Writer1(path) if ros1 else Writer2(
-        path, version=9, storage_plugin=StoragePlugin.MCAP
-    )
+    writer = Writer1(path) if ros1 else Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
     with writer as w:
         c_imu, c_js, c_tw = (
             w.add_connection(topic, ty, typestore=ts) for topic, ty, _hz in STREAMS
@@ -85,7 +83,8 @@ def write_default_log(path: Path, duration_s: float, *, fmt: str = "ros1", seed:
                             angular_velocity=vec3(x=0.01 * nz[1], y=0.01 * nz[2], z=0.01 * nz[3]),
                             angular_velocity_covariance=cov,
                             linear_acceleration=vec3(
-                                x=0.05 * nz[4], y=0.05 * nz[5], z=9.82 + 0.05 * nz[0]),
+                                x=0.05 * nz[4], y=0.05 * nz[5], z=9.82 + 0.05 * nz[0]
+                            ),
                             linear_acceleration_covariance=cov,
                         )
                         msgs.append((t_ns, c_imu, serialize(msg, imu_t.__msgtype__)))
@@ -93,7 +92,8 @@ def write_default_log(path: Path, duration_s: float, *, fmt: str = "ros1", seed:
                         w_rad_s = 0.3 / 0.1225 if driving else 0.0
                         i_a = 0.283 if driving else 0.02
                         msg = js_t(
-                            header=hdr, name=["left_wheel", "right_wheel"],
+                            header=hdr,
+                            name=["left_wheel", "right_wheel"],
                             position=np.zeros(2),
                             velocity=np.array([w_rad_s + 0.02 * nz[0], w_rad_s + 0.02 * nz[1]]),
                             effort=np.array([i_a + 0.02 * nz[2], i_a + 0.02 * nz[3]]),

@@ -93,7 +93,10 @@ def calibrate(
     paths = [Path(p) for p in paths]
     logs = [read_log(p, profile) for p in paths]
     tables = calibrate_logs(
-        logs, names=[p.name for p in paths], mass_kg=mass_kg, detectors=detectors,
+        logs,
+        names=[p.name for p in paths],
+        mass_kg=mass_kg,
+        detectors=detectors,
         strict=strict,
     )
     meta: dict[str, Any] = {

@@ -132,7 +132,7 @@ def split_detector_table(
     if "evaluation" in table:
         if table["evaluation"] not in ("gaussian", "cusum"):
             raise ConfigError(
-                f"[{name}] evaluation = {table['evaluation']!r} must be \"gaussian\" or \"cusum\""
+                f'[{name}] evaluation = {table["evaluation"]!r} must be "gaussian" or "cusum"'
             )
         settings["evaluation"] = str(table["evaluation"])
     if "alpha" in table:
@@ -142,8 +142,10 @@ def split_detector_table(
         settings["alpha"] = float(a)
     if "threshold_scale" in table:
         v = table["threshold_scale"]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-            math.isfinite(v) and v > 0
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float))
+            or not (math.isfinite(v) and v > 0)
         ):
             raise ConfigError(f"[{name}] threshold_scale = {v!r} must be a number > 0")
         settings["threshold_scale"] = float(v)

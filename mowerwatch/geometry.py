@@ -30,12 +30,14 @@ def quat_from_rpy(roll_rad: F64Array, pitch_rad: F64Array, yaw_rad: F64Array) ->
     cr, sr = np.cos(0.5 * roll_rad), np.sin(0.5 * roll_rad)
     cp, sp = np.cos(0.5 * pitch_rad), np.sin(0.5 * pitch_rad)
     cyw, syw = np.cos(0.5 * yaw_rad), np.sin(0.5 * yaw_rad)
-    return np.column_stack([
-        cr * cp * cyw + sr * sp * syw,
-        sr * cp * cyw - cr * sp * syw,
-        cr * sp * cyw + sr * cp * syw,
-        cr * cp * syw - sr * sp * cyw,
-    ])
+    return np.column_stack(
+        [
+            cr * cp * cyw + sr * sp * syw,
+            sr * cp * cyw - cr * sp * syw,
+            cr * sp * cyw + sr * cp * syw,
+            cr * cp * syw - sr * sp * cyw,
+        ]
+    )
 
 
 def pitch_rad(quat_wxyz: F64Array) -> F64Array:

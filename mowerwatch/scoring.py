@@ -492,9 +492,7 @@ class Evaluation:
             "detectors": {n: s.to_dict() for n, s in self.detectors.items()},
         }
         if events:
-            doc["events"] = [
-                _match_dict(s, m) for s in self.scores for m in s.matches
-            ]
+            doc["events"] = [_match_dict(s, m) for s in self.scores for m in s.matches]
             doc["false_alarms"] = [
                 {
                     "log": s.log,
@@ -628,16 +626,28 @@ def table_rows(ev: Evaluation) -> list[list[str]]:
                     str(cs.false_alarms),
                     _fmt(cs.fault_free_h, ".3f"),
                     _fmt(cs.false_alarms_per_h, ".1f"),
-                    _fmt(None if cs.alarm_on_fraction is None else 100 * cs.alarm_on_fraction,
-                         ".1f"),
+                    _fmt(
+                        None if cs.alarm_on_fraction is None else 100 * cs.alarm_on_fraction, ".1f"
+                    ),
                 ]
             )
     return rows
 
 
 TABLE_HEADER: tuple[str, ...] = (
-    "detector", "case", "events", "detected", "missed", "label ok",
-    "delay med s", "delay p90 s", "delay max s", "false al.", "fault-free h", "FA/h", "on %",
+    "detector",
+    "case",
+    "events",
+    "detected",
+    "missed",
+    "label ok",
+    "delay med s",
+    "delay p90 s",
+    "delay max s",
+    "false al.",
+    "fault-free h",
+    "FA/h",
+    "on %",
 )
 
 
@@ -649,7 +659,18 @@ def evaluation_markdown(ev: Evaluation) -> str:
 
 
 RICH_HEADER: tuple[str, ...] = (
-    "case", "n", "det", "miss", "label", "med s", "p90 s", "max s", "FA", "ff h", "FA/h", "on %",
+    "case",
+    "n",
+    "det",
+    "miss",
+    "label",
+    "med s",
+    "p90 s",
+    "max s",
+    "FA",
+    "ff h",
+    "FA/h",
+    "on %",
 )
 """Short column names of the terminal table (same columns as :data:`TABLE_HEADER` minus
 the detector, which heads each block)."""

@@ -47,13 +47,22 @@ class Group(StrEnum):
 
 
 IMU_FIELDS: tuple[str, ...] = (
-    "accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2",
-    "gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s",
-    "quat_w", "quat_x", "quat_y", "quat_z",
+    "accel_x_m_s2",
+    "accel_y_m_s2",
+    "accel_z_m_s2",
+    "gyro_x_rad_s",
+    "gyro_y_rad_s",
+    "gyro_z_rad_s",
+    "quat_w",
+    "quat_x",
+    "quat_y",
+    "quat_z",
 )
 WHEEL_FIELDS: tuple[str, ...] = (
-    "speed_left_rad_s", "speed_right_rad_s",
-    "current_left_a", "current_right_a",
+    "speed_left_rad_s",
+    "speed_right_rad_s",
+    "current_left_a",
+    "current_right_a",
 )
 CMD_FIELDS: tuple[str, ...] = ("linear_m_s", "angular_rad_s")
 

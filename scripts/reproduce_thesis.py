@@ -143,8 +143,9 @@ def split_suite(logs: list[Path]) -> Suite:
     by_scenario: dict[str, list[Path]] = {}
     for p in free:
         by_scenario.setdefault(_scenario_seed(p)[0], []).append(p)
-    held = [max(ps, key=lambda p: _scenario_seed(p)[1]) for ps in by_scenario.values()
-            if len(ps) > 1]
+    held = [
+        max(ps, key=lambda p: _scenario_seed(p)[1]) for ps in by_scenario.values() if len(ps) > 1
+    ]
     calibration = [p for p in free if p not in held]
     return Suite(fault, calibration, held, not held)
 
@@ -157,8 +158,19 @@ def add_held_out(suite: Suite, out: Path, *, force: bool) -> Suite:
     duration_s = _duration_s(first)
     path = out / f"{scenario}_s{seed + 100}{first.suffix}"
     if force or not sidecar_path(path).exists():
-        run_cli(["simulate", scenario, "--duration", f"{duration_s:g}", "--seed",
-                 str(seed + 100), "--out", str(path), "--force"])
+        run_cli(
+            [
+                "simulate",
+                scenario,
+                "--duration",
+                f"{duration_s:g}",
+                "--seed",
+                str(seed + 100),
+                "--out",
+                str(path),
+                "--force",
+            ]
+        )
     return Suite(suite.fault, suite.calibration, [path], False)
 
 
@@ -183,9 +195,11 @@ def _run_one(args: tuple[Path, Path, float, dict[str, float] | None, bool]) -> L
     if scales is not None:
         from mowerwatch.detectors import REGISTRY
 
-        lacking = [n for n in scales
-                   if n in REGISTRY and "threshold_scale" not in
-                   inspect.signature(REGISTRY[n]).parameters]
+        lacking = [
+            n
+            for n in scales
+            if n in REGISTRY and "threshold_scale" not in inspect.signature(REGISTRY[n]).parameters
+        ]
         if lacking:
             raise SystemExit(f"detector {', '.join(lacking)} has no threshold_scale setting")
         config = config_with_scales(config, scales)
@@ -233,21 +247,29 @@ def tune_exact(
     ff_h = at_one.detectors[names[0]].all.fault_free_h
 
     def false_alarms_at(trial: Mapping[str, float]) -> dict[str, int]:
-        runs = replay_all(calibration, config, jobs, scales=dict(trial), keep_series=False,
-                          quiet=True)
+        runs = replay_all(
+            calibration, config, jobs, scales=dict(trial), keep_series=False, quiet=True
+        )
         ev = score_runs(runs)
         return {n: ev.detectors[n].all.false_alarms for n in names}
 
     def report(k: int, trial: Mapping[str, float], fas: Mapping[str, int]) -> None:
-        say("  round {}: {}".format(k, ", ".join(
-            f"{n} x{trial[n]:.3g} {fas[n]} FA" for n in names)))
+        say(
+            "  round {}: {}".format(k, ", ".join(f"{n} x{trial[n]:.3g} {fas[n]} FA" for n in names))
+        )
 
     try:
         out = search_threshold_scales(
-            false_alarms_at, names, TARGET_FA_PER_H, ff_h,
+            false_alarms_at,
+            names,
+            TARGET_FA_PER_H,
+            ff_h,
             at_one={n: at_one.detectors[n].all.false_alarms for n in names},
             start={n: estimates[n].scale for n in names},
-            rel_tol=rel_tol, step=step, max_rounds=max_rounds, on_round=report,
+            rel_tol=rel_tol,
+            step=step,
+            max_rounds=max_rounds,
+            on_round=report,
         )
     except TuningError as err:
         raise SystemExit(str(err)) from err
@@ -356,9 +378,9 @@ def _pick(ev: Evaluation, *needles: str) -> list[str]:
     return [d for d in ev.detectors if all(n in d for n in needles)]
 
 
-def _rate_of(ev: Evaluation, det: str, kinds: Sequence[str], mode: str = "driving") -> tuple[
-    int, int
-]:
+def _rate_of(
+    ev: Evaluation, det: str, kinds: Sequence[str], mode: str = "driving"
+) -> tuple[int, int]:
     n = k = 0
     for kind in kinds:
         cs = ev.detectors[det].cases.get(f"{kind}/{mode}")
@@ -413,8 +435,9 @@ def thesis_checks(alpha_ev: Evaluation, far_ev: Evaluation) -> list[str]:
     if fw_rates and pitch:
         best = max(fw_rates, key=lambda d: fw_rates[d][0] / fw_rates[d][1])
         top = fw_rates[best][0] / fw_rates[best][1]
-        pitch_top = max((fw_rates[d][0] / fw_rates[d][1] for d in pitch if d in fw_rates),
-                        default=0.0)
+        pitch_top = max(
+            (fw_rates[d][0] / fw_rates[d][1] for d in pitch if d in fw_rates), default=0.0
+        )
         ranking = ", ".join(f"`{d}` {_pct(*r)}" for d, r in fw_rates.items())
         verdict = "agrees" if pitch_top >= top else f"differs (`{best}` is stronger)"
         out.append(
@@ -491,7 +514,8 @@ def find_peaks(runs: dict[Path, LogRun], suite: Suite, rules: MatchRules = Match
             ratio = np.where(np.isfinite(ser.ratio), ser.ratio, np.inf)
             for e in r.truth:
                 m = (ser.t_ns >= e.start_ns - rules.tolerance_before_ns) & (
-                    ser.t_ns <= e.end_ns + rules.grace_ns)
+                    ser.t_ns <= e.end_ns + rules.grace_ns
+                )
                 peak = float(ratio[m].max()) if m.any() else 0.0
                 event.setdefault((det, f"{e.kind}/{e.mode}"), []).append(peak)
     fault_free: dict[str, tuple[float, str, float]] = {}
@@ -526,14 +550,24 @@ def peaks_markdown(peaks: Peaks, choices: dict[str, ExactChoice]) -> str:
                 cells.append("-")
                 continue
             a = np.asarray(v)
-            cells.append(f"{_peak_text(float(np.median(a)))} ({_peak_text(float(a.min()))}-"
-                         f"{_peak_text(float(a.max()))})")
+            cells.append(
+                f"{_peak_text(float(np.median(a)))} ({_peak_text(float(a.min()))}-"
+                f"{_peak_text(float(a.max()))})"
+            )
         lines.append(f"| {case} | " + " | ".join(cells) + " |")
-    lines.append("| **fault-free peak (calibration logs)** | " + " | ".join(
-        "{:.2f} (`{}` at {:.1f} s)".format(*peaks.fault_free[d])
-        if d in peaks.fault_free else "-" for d in dets) + " |")
-    lines.append("| **tuned scale** | " + " | ".join(f"x{choices[d].scale:.3g}" for d in dets)
-                 + " |")
+    lines.append(
+        "| **fault-free peak (calibration logs)** | "
+        + " | ".join(
+            "{:.2f} (`{}` at {:.1f} s)".format(*peaks.fault_free[d])
+            if d in peaks.fault_free
+            else "-"
+            for d in dets
+        )
+        + " |"
+    )
+    lines.append(
+        "| **tuned scale** | " + " | ".join(f"x{choices[d].scale:.3g}" for d in dets) + " |"
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -542,9 +576,13 @@ NOTES = REPO / "docs" / "results_notes.md"
 PLACEHOLDER = re.compile(r"\{\{([^{}]+)\}\}")
 
 
-def resolve_placeholders(text: str, evs: dict[str, Evaluation],
-                         choices: dict[str, ExactChoice], peaks: Peaks,
-                         calibration: dict[str, Any]) -> str:
+def resolve_placeholders(
+    text: str,
+    evs: dict[str, Evaluation],
+    choices: dict[str, ExactChoice],
+    peaks: Peaks,
+    calibration: dict[str, Any],
+) -> str:
     """Fill ``{{setting:detector:case:field}}`` (setting ``alpha`` or ``tuned``; case a case
     name, several joined by ``+``, or ``all``; field ``det``, ``label``, ``delay``, ``p90``,
     ``rate``, ``on``), ``{{scale:detector}}``, ``{{sigma:detector}}`` (tuned threshold in
@@ -570,9 +608,11 @@ def resolve_placeholders(text: str, evs: dict[str, Evaluation],
         if len(parts) != 4 or parts[0] not in evs or parts[1] not in evs[parts[0]].detectors:
             raise SystemExit(f"{NOTES.name}: bad placeholder {m.group(0)}")
         summary = evs[parts[0]].detectors[parts[1]]
-        rows = [summary.all] if parts[2] == "all" else [
-            summary.cases.get(c) for c in parts[2].split("+")
-        ]
+        rows = (
+            [summary.all]
+            if parts[2] == "all"
+            else [summary.cases.get(c) for c in parts[2].split("+")]
+        )
         if any(r is None for r in rows):
             raise SystemExit(f"{NOTES.name}: no case {parts[2]} in {m.group(0)}")
         cs = [r for r in rows if r is not None]
@@ -622,11 +662,28 @@ def suite_markdown(out_dir: Path, suite: Suite) -> str:
 def _git_state() -> str:
     """``commit abc1234`` (plus ``, with uncommitted changes``), or "" outside git."""
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
-                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
-                                ".", ":(exclude)docs/results.md"],
-                               cwd=REPO, capture_output=True, text=True, check=True).stdout
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ".",
+                ":(exclude)docs/results.md",
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
     except (OSError, subprocess.CalledProcessError):
         return ""
     return f"commit `{head}`" + (" with uncommitted changes" if dirty.strip() else "")
@@ -691,11 +748,16 @@ def write_results(
     if NOTES.exists():
         from mowerwatch.config import load_config
 
-        notes = resolve_placeholders(
-            re.sub(r"<!--.*?-->", "", NOTES.read_text(), flags=re.S),  # editor's comments
-            {"alpha": alpha_ev, "tuned": far_ev}, choices, peaks,
-            dict(load_config(out_dir / "mower.toml")),
-        ).strip() + "\n"
+        notes = (
+            resolve_placeholders(
+                re.sub(r"<!--.*?-->", "", NOTES.read_text(), flags=re.S),  # editor's comments
+                {"alpha": alpha_ev, "tuned": far_ev},
+                choices,
+                peaks,
+                dict(load_config(out_dir / "mower.toml")),
+            ).strip()
+            + "\n"
+        )
     git = _git_state()
     text = f"""# Results: the thesis's detectors on the simulator suite
 
@@ -716,8 +778,8 @@ ground truth): {len(suite.fault)} fault logs ({fault_h:.2f} h, {n_events} events
 
 {suite_markdown(out_dir, suite)}
 Calibration: `mowerwatch calibrate` on the calibration logs only (`{out_dir}/mower.toml`).
-Matching rule (docs/evaluation.md): event window [start - {rules['tolerance_before_s']} s,
-end + {rules['grace_s']} s], alarms closer than {rules['merge_gap_s']} s merge; false alarms are
+Matching rule (docs/evaluation.md): event window [start - {rules["tolerance_before_s"]} s,
+end + {rules["grace_s"]} s], alarms closer than {rules["merge_gap_s"]} s merge; false alarms are
 counted in fault-free time: the fault logs outside event windows plus the held-out fault-free
 logs (never the calibration logs).
 
@@ -806,7 +868,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="Suite folder (default: /tmp/...).")
     ap.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")
     ap.add_argument(
-        "--reuse", action="store_true",
+        "--reuse",
+        action="store_true",
         help="Reuse logs already in --out (default: simulate afresh, overwriting them).",
     )
     ap.add_argument("--jobs", type=int, default=2, help="Parallel replays.")
@@ -869,8 +932,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     at_one = score_runs([runs[p] for p in suite.calibration])
     choices = tune_exact(suite.calibration, config, args.jobs, estimates, at_one)
     for name, c in choices.items():
-        say(f"  {name}: x{c.scale:.3g} ({c.false_alarms} false alarms in {c.fault_free_h:.2f} h; "
-            f"estimate x{c.estimate:.3g})")
+        say(
+            f"  {name}: x{c.scale:.3g} ({c.false_alarms} false alarms in {c.fault_free_h:.2f} h; "
+            f"estimate x{c.estimate:.3g})"
+        )
     scales = {n: c.scale for n, c in choices.items()}
     timings["tune"] = time.monotonic() - t
 
@@ -878,14 +943,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     scored_paths = [*suite.fault, *suite.held_out]
     if suite.shared_fault_free:
         scored_paths += suite.calibration
-    tuned = dict(zip(scored_paths, replay_all(scored_paths, config, args.jobs, scales=scales,
-                                               keep_series=False), strict=True))
+    tuned = dict(
+        zip(
+            scored_paths,
+            replay_all(scored_paths, config, args.jobs, scales=scales, keep_series=False),
+            strict=True,
+        )
+    )
     far_settings = {
         **settings,
         "far_per_hour": TARGET_FA_PER_H,
         "threshold_scales": {n: round(s, 6) for n, s in scales.items()},
         "threshold_scaling": "re-run: detector setting threshold_scale (Gaussian thresholds "
-                             "x scale inside each detector)",
+        "x scale inside each detector)",
     }
     far_ev = score_runs([tuned[p] for p in scored_paths], settings=far_settings)
     held_ev = score_runs([tuned[p] for p in suite.held_out])
@@ -895,15 +965,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "eval_far0.1.json").write_text(json.dumps(far_ev.to_dict(), indent=1) + "\n")
     args.results.parent.mkdir(parents=True, exist_ok=True)
     write_results(
-        args.results, command=command, suite_name=suite_name, suite=suite, runs=runs,
-        alpha_ev=alpha_ev, far_ev=far_ev, held_ev=held_ev, choices=choices, timings=timings,
+        args.results,
+        command=command,
+        suite_name=suite_name,
+        suite=suite,
+        runs=runs,
+        alpha_ev=alpha_ev,
+        far_ev=far_ev,
+        held_ev=held_ev,
+        choices=choices,
+        timings=timings,
         out_dir=out,
     )
     say(f"wrote {args.results} and {out}/eval_*.json")
     if COMBINED in alpha_ev.detectors:
         a = alpha_ev.detectors[COMBINED].all
-        say(f"combined at alpha 5 %: {a.detected}/{a.n_events} events, "
-            f"{_fmt_rate(a.false_alarms_per_h)} false alarms/h")
+        say(
+            f"combined at alpha 5 %: {a.detected}/{a.n_events} events, "
+            f"{_fmt_rate(a.false_alarms_per_h)} false alarms/h"
+        )
     return 0
 
 

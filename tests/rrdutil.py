@@ -56,7 +56,8 @@ def entity_row_counts(path: Path | Recording) -> dict[str, int]:
 
 def _temporal(path: Path | Recording, entity: str, column: str) -> list[pa.RecordBatch]:
     return [
-        b for e, static, b in load(path).chunks
+        b
+        for e, static, b in load(path).chunks
         if e == entity and not static and column in b.schema.names
     ]
 
@@ -90,9 +91,7 @@ def scalar_column(
 def _strings(path: Path | Recording, entity: str, column: str) -> list[tuple[int, str]]:
     batches = _temporal(path, entity, column)
     t = _times_ns(batches)
-    vals = [
-        (v[0] if v else "") for b in batches for v in b.column(column).to_pylist()
-    ]
+    vals = [(v[0] if v else "") for b in batches for v in b.column(column).to_pylist()]
     return sorted(zip(t.tolist(), vals, strict=True), key=lambda p: p[0])
 
 
@@ -117,7 +116,7 @@ def properties(path: Path | Recording) -> dict[str, str]:
     for entity, _, batch in load(path).chunks:
         if not entity.startswith(PROPERTIES_PREFIX):
             continue
-        prop = entity[len(PROPERTIES_PREFIX):].lstrip("/")
+        prop = entity[len(PROPERTIES_PREFIX) :].lstrip("/")
         for name in batch.schema.names:
             if name.startswith("rerun.controls"):
                 continue
@@ -154,5 +153,8 @@ def verify(path: Path) -> subprocess.CompletedProcess[str]:
     """Run ``rerun rrd verify <path>``; the result's returncode is 0 when the file is valid."""
     return subprocess.run(
         [rerun_cli(), "rrd", "verify", str(path)],
-        capture_output=True, text=True, timeout=60, check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )

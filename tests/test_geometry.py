@@ -32,7 +32,8 @@ def test_world_up_leans_back_in_body_axes_when_the_nose_is_down() -> None:
     roll = np.deg2rad(-10.0)  # right side up
     up = up_in_body(quat_from_rpy(np.array([roll]), np.array([pitch]), np.array([0.7])))[0]
     np.testing.assert_allclose(
-        up, [-np.sin(pitch), np.sin(roll) * np.cos(pitch), np.cos(roll) * np.cos(pitch)],
+        up,
+        [-np.sin(pitch), np.sin(roll) * np.cos(pitch), np.cos(roll) * np.cos(pitch)],
         atol=1e-12,
     )
     at_rest = G_M_S2 * up[None, :]  # a resting IMU measures +g along world up

@@ -46,9 +46,7 @@ def register(app: typer.Typer) -> None:
     )
     @guarded
     def calibrate_cmd(
-        logs: list[Path] = typer.Argument(
-            ..., metavar="LOG", help="Fault-free logs of one mower."
-        ),
+        logs: list[Path] = typer.Argument(..., metavar="LOG", help="Fault-free logs of one mower."),
         out: Path = typer.Option(Path("mower.toml"), "--out", help="Calibration file to write."),
         profile: str | None = typer.Option(
             None, "--profile", help="Topic profile: default, openmower, auto, or a TOML file."

@@ -183,8 +183,10 @@ class _MotionProbe:
             ends = np.concatenate([t[1:], [t_end_ns]])
             stale = ends - t > CMD_MAX_HOLD_NS
             if stale.any():
-                cut = [(int(a) + CMD_MAX_HOLD_NS, int(b)) for a, b in
-                       zip(t[stale & m], ends[stale & m], strict=True)]
+                cut = [
+                    (int(a) + CMD_MAX_HOLD_NS, int(b))
+                    for a, b in zip(t[stale & m], ends[stale & m], strict=True)
+                ]
                 return _subtract(raw, cut)
             return raw
         if self.wheel_t and sum(len(t) for t in self.wheel_t):
@@ -316,7 +318,11 @@ def run_log(
     source = open_log(path, profile)
     detectors, skipped = build_detectors(source.available, config, names, settings)
     return run_source(
-        source, detectors, skipped=skipped, truth_path=path, keep_series=keep_series,
+        source,
+        detectors,
+        skipped=skipped,
+        truth_path=path,
+        keep_series=keep_series,
         require_truth=require_truth,
     )
 
@@ -367,15 +373,19 @@ def score_runs(
         per_det: dict[str, list[AlarmInterval]] = dict(r.detector_alarms)
         combined = r.combined
         if scales is not None:
-            per_det = {
-                n: scaled_alarms(s, scales.get(n, 1.0)) for n, s in r.series.items()
-            }
+            per_det = {n: scaled_alarms(s, scales.get(n, 1.0)) for n, s in r.series.items()}
             combined = [a for n, alarms in per_det.items() if _in_combined(n) for a in alarms]
         for name, alarms in [*per_det.items(), (COMBINED, combined)]:
             scores.append(
                 score_log(
-                    alarms, r.truth, r.t_start_ns, r.t_end_ns,
-                    rules=rules, driving=r.driving, log=r.log, detector=name,
+                    alarms,
+                    r.truth,
+                    r.t_start_ns,
+                    r.t_end_ns,
+                    rules=rules,
+                    driving=r.driving,
+                    log=r.log,
+                    detector=name,
                 )
             )
     return aggregate(scores, rules, settings)
@@ -408,8 +418,15 @@ def tune_scales_exact(
     must have ``keep_series``; replayed here when not given)."""
     if at_one is None:
         at_one = [
-            run_log(p, config=config, profile=profile, names=names, settings=settings,
-                    keep_series=True, require_truth=False)
+            run_log(
+                p,
+                config=config,
+                profile=profile,
+                names=names,
+                settings=settings,
+                keep_series=True,
+                require_truth=False,
+            )
             for p in paths
         ]
     estimates = tune_scales(at_one, target_per_h, rules)
@@ -422,8 +439,9 @@ def tune_scales_exact(
     def false_alarms_at(trial: Mapping[str, float]) -> dict[str, int]:
         cfg = config_with_scales(config, trial)
         runs = [
-            run_log(p, config=cfg, profile=profile, names=names, settings=settings,
-                    require_truth=False)
+            run_log(
+                p, config=cfg, profile=profile, names=names, settings=settings, require_truth=False
+            )
             for p in paths
         ]
         ev = score_runs(runs, rules)
@@ -433,7 +451,10 @@ def tune_scales_exact(
         echo(f"[tune round {k}] " + ", ".join(f"{n} x{trial[n]:.3g}: {fas[n]} FA" for n in dets))
 
     return search_threshold_scales(
-        false_alarms_at, dets, target_per_h, fault_free_h,
+        false_alarms_at,
+        dets,
+        target_per_h,
+        fault_free_h,
         at_one={n: base.detectors[n].all.false_alarms for n in dets},
         start={n: estimates[n].scale for n in dets},
         on_round=report,
@@ -472,8 +493,16 @@ def evaluate_paths(
         out: list[LogRun] = []
         for i, p in enumerate(logs, 1):
             echo(f"[{tag}{i}/{len(logs)}] replaying {p}")
-            out.append(run_log(p, config=cfg, profile=profile, names=names,
-                               settings=det_settings, keep_series=far_per_hour is not None))
+            out.append(
+                run_log(
+                    p,
+                    config=cfg,
+                    profile=profile,
+                    names=names,
+                    settings=det_settings,
+                    keep_series=far_per_hour is not None,
+                )
+            )
         return out
 
     choices: dict[str, ExactChoice] = {}
@@ -485,9 +514,17 @@ def evaluate_paths(
             at_one = []
             for i, p in enumerate(tune_paths, 1):
                 echo(f"[tune {i}/{len(tune_paths)}] replaying {p}")
-                at_one.append(run_log(p, config=config, profile=profile, names=names,
-                                      settings=det_settings, keep_series=True,
-                                      require_truth=False))
+                at_one.append(
+                    run_log(
+                        p,
+                        config=config,
+                        profile=profile,
+                        names=names,
+                        settings=det_settings,
+                        keep_series=True,
+                        require_truth=False,
+                    )
+                )
         else:
             first = replay_logs(config, "scale 1: ")
             pairs = [(p, r) for p, r in zip(logs, first, strict=True) if not r.truth]
@@ -499,13 +536,21 @@ def evaluate_paths(
             tune_paths = [p for p, _ in pairs]
             at_one = [r for _, r in pairs]
         choices = tune_scales_exact(
-            tune_paths, far_per_hour, rules, config=config, profile=profile, names=names,
-            settings=det_settings, at_one=at_one, echo=echo,
+            tune_paths,
+            far_per_hour,
+            rules,
+            config=config,
+            profile=profile,
+            names=names,
+            settings=det_settings,
+            at_one=at_one,
+            echo=echo,
         )
         settings["threshold_scales"] = {n: c.to_dict() for n, c in choices.items()}
         settings["tuned_on"] = [r.log for r in at_one]
-        runs = replay_logs(config_with_scales(config, {n: c.scale for n, c in choices.items()}),
-                           "tuned: ")
+        runs = replay_logs(
+            config_with_scales(config, {n: c.scale for n, c in choices.items()}), "tuned: "
+        )
     settings["skipped"] = {n: why for r in runs for n, why in r.skipped.items()}
     for name, why in settings["skipped"].items():
         echo(f"skipped detector {name}: {why}")
@@ -581,12 +626,16 @@ def register(app: typer.Typer) -> None:
             "score at those scales (combines with --alpha).",
         ),
         write_config_out: Path | None = typer.Option(
-            None, "--write-config", metavar="FILE",
+            None,
+            "--write-config",
+            metavar="FILE",
             help="With --far-per-hour: save --config's tables plus the tuned threshold_scale "
             "per detector as a mower.toml (for `replay --config FILE`).",
         ),
         tune_on: list[Path] = typer.Option(
-            [], "--tune-on", metavar="LOG",
+            [],
+            "--tune-on",
+            metavar="LOG",
             help="Fault-free log for --far-per-hour (repeatable).",
         ),
         merge_gap: float = typer.Option(
@@ -614,8 +663,14 @@ def register(app: typer.Typer) -> None:
             grace_ns=round(grace * NS_PER_S),
         )
         ev, choices = evaluate_paths(
-            logs, config_path=config, profile=profile, names=detector or None, alpha=alpha,
-            far_per_hour=far_per_hour, tune_on=tune_on, rules=rules,
+            logs,
+            config_path=config,
+            profile=profile,
+            names=detector or None,
+            alpha=alpha,
+            far_per_hour=far_per_hour,
+            tune_on=tune_on,
+            rules=rules,
             echo=lambda s: typer.echo(s, err=True),
         )
         console = Console(width=None if sys.stdout.isatty() else 110)
@@ -630,8 +685,10 @@ def register(app: typer.Typer) -> None:
             )
         if write_config_out is not None:
             write_tuned_config(write_config_out, config, choices, alpha)
-            typer.echo(f"tuned config written to {write_config_out}"
-                       + (f" (Gaussian test, alpha {alpha:g})" if alpha is not None else ""))
+            typer.echo(
+                f"tuned config written to {write_config_out}"
+                + (f" (Gaussian test, alpha {alpha:g})" if alpha is not None else "")
+            )
         if json_out is not None:
             try:
                 json_out.write_text(json.dumps(ev.to_dict(events=events), indent=2) + "\n")

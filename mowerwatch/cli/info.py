@@ -60,7 +60,9 @@ def register(app: typer.Typer) -> None:
     def info_cmd(
         log: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or .mcap file."),
         profile: str | None = typer.Option(
-            None, "--profile", "-p",
+            None,
+            "--profile",
+            "-p",
             help="Built-in profile (default, openmower, auto) or a .toml profile file.",
         ),
         salvage: bool = typer.Option(

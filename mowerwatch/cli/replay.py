@@ -33,8 +33,9 @@ def open_input(
     if log.startswith(SIM_PREFIX):
         from mowerwatch.sim.source import SimSource
 
-        return SimSource(log[len(SIM_PREFIX) :], duration_s=duration_s, seed=seed,
-                         realtime=realtime), None
+        return SimSource(
+            log[len(SIM_PREFIX) :], duration_s=duration_s, seed=seed, realtime=realtime
+        ), None
     from mowerwatch.sources.rosbag_source import open_log
 
     path = Path(log)
@@ -105,9 +106,12 @@ def _progress(source: Source) -> tuple[Any, Any]:
 
     t0, t1 = span
     bar = Progress(
-        "[progress.description]{task.description}", BarColumn(),
-        "[progress.percentage]{task.percentage:>3.0f}%", TimeElapsedColumn(),
-        console=Console(stderr=True), transient=True,
+        "[progress.description]{task.description}",
+        BarColumn(),
+        "[progress.percentage]{task.percentage:>3.0f}%",
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
     )
     task = bar.add_task("replay", total=max(1, t1 - t0))
     return bar, lambda t: bar.update(task, completed=max(0, t - t0))
@@ -168,7 +172,11 @@ def register(app: typer.Typer) -> None:
         if save is not None and save.suffix != ".rrd":
             raise fail(f"--save expects a .rrd file name, got {save}")
         source, path = open_input(
-            log, profile=profile, salvage=salvage, seed=seed, duration_s=duration,
+            log,
+            profile=profile,
+            salvage=salvage,
+            seed=seed,
+            duration_s=duration,
             realtime=realtime,
         )
         detectors, skipped = make_detectors(source.available, cfg, detector or None)
@@ -176,8 +184,12 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"skipped detector {name}: {why}", err=True)
         sha = file_sha256(path) if path is not None else None
         props = recording_properties(
-            input_name=path.name if path else log, sha256=sha, profile=source.profile_name,
-            detectors=detectors, skipped=skipped, config_path=config,
+            input_name=path.name if path else log,
+            sha256=sha,
+            profile=source.profile_name,
+            detectors=detectors,
+            skipped=skipped,
+            config_path=config,
         )
         sink: Sink | None = None
         if save is not None or spawn or connect is not None:
@@ -185,7 +197,9 @@ def register(app: typer.Typer) -> None:
 
             try:
                 sink = RerunSink(
-                    recording_name=path.name if path else log, save=save, spawn=spawn,
+                    recording_name=path.name if path else log,
+                    save=save,
+                    spawn=spawn,
                     connect=connect,
                 )
             except (OSError, ValueError, RuntimeError) as err:
@@ -195,8 +209,15 @@ def register(app: typer.Typer) -> None:
         kwargs: dict[str, Any] = {"batch_ns": 200_000_000} if live else {}
         if bar is not None:
             with bar:
-                result = replay(source, detectors, sink, properties=props, skipped=skipped,
-                                progress=tick, **kwargs)
+                result = replay(
+                    source,
+                    detectors,
+                    sink,
+                    properties=props,
+                    skipped=skipped,
+                    progress=tick,
+                    **kwargs,
+                )
         else:
             result = replay(source, detectors, sink, properties=props, skipped=skipped, **kwargs)
         saved = []
@@ -204,8 +225,12 @@ def register(app: typer.Typer) -> None:
             saved.append(f"recording saved to {save} (open with: {_rerun_command()} {save})")
         if report is not None:
             counts = getattr(source, "message_counts", None)
-            write_report(report, build_report(result, input_path=path, sha256=sha,
-                                              message_counts=counts, recording=save))
+            write_report(
+                report,
+                build_report(
+                    result, input_path=path, sha256=sha, message_counts=counts, recording=save
+                ),
+            )
             saved.append(f"report written to {report}")
         if sink is None:
             saved.append("no recording written (use --save FILE.rrd, --spawn or --connect URL)")

@@ -40,16 +40,23 @@ def simulate_cmd(
     duration: float = typer.Option(30.0, "--duration", "-d", help="Simulated seconds."),
     seed: int = typer.Option(0, "--seed", "-s", help="Random seed (same seed, same log)."),
     out: Path = typer.Option(
-        None, "--out", "-o", help="Output file (.bag/.mcap), or folder with --suite.",
+        None,
+        "--out",
+        "-o",
+        help="Output file (.bag/.mcap), or folder with --suite.",
         show_default=False,
     ),
     fmt: str = typer.Option(
-        None, "--format", "-f", help="bag (ROS1) or mcap (ROS2); default from the suffix.",
+        None,
+        "--format",
+        "-f",
+        help="bag (ROS1) or mcap (ROS2); default from the suffix.",
         show_default=False,
     ),
     mass: float = typer.Option(None, "--mass", help="Mower mass, kg (9-13; default 11)."),
     terrain: str = typer.Option(
-        None, "--terrain",
+        None,
+        "--terrain",
         help="Lawn preset: flat, gentle, slopes, rough, mixed (default: the scenario's).",
         show_default=False,
     ),
@@ -60,11 +67,14 @@ def simulate_cmd(
         1.0, "--terrain-scale", help="Multiply bump heights and grass-load fluctuation."
     ),
     suite: str = typer.Option(
-        None, "--suite", help="Write a whole suite (smoke, quick, thesis) into --out.",
+        None,
+        "--suite",
+        help="Write a whole suite (smoke, quick, thesis) into --out.",
         show_default=False,
     ),
     compress: str = typer.Option(
-        None, "--compress",
+        None,
+        "--compress",
         help="Chunk compression for .bag output: lz4 or bz2 (suites: lz4 by default).",
         show_default=False,
     ),
@@ -99,8 +109,13 @@ def simulate_cmd(
             typer.echo(f"[{i}/{n}] {getattr(summary, 'path', '')}", err=True)
 
         suite_path = write_suite(
-            suite, out, fmt=fmt or "bag", overwrite=force, compression=compress or "lz4",
-            progress=progress, **overrides,
+            suite,
+            out,
+            fmt=fmt or "bag",
+            overwrite=force,
+            compression=compress or "lz4",
+            progress=progress,
+            **overrides,
         )
         typer.echo(f"wrote {suite_path} in {time.monotonic() - t0:.1f} s")
         return
@@ -110,8 +125,15 @@ def simulate_cmd(
         raise SimulationError("--out FILE is required (e.g. --out run.bag)")
     t0 = time.monotonic()
     summary = write_log(
-        out, scenario, duration, seed, fmt=fmt, terrain=terrain, overwrite=force,
-        compression=compress, **overrides,
+        out,
+        scenario,
+        duration,
+        seed,
+        fmt=fmt,
+        terrain=terrain,
+        overwrite=force,
+        compression=compress,
+        **overrides,
     )
     wall = time.monotonic() - t0
     n_msgs = sum(summary.messages.values())

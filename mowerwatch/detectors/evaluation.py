@@ -358,8 +358,13 @@ class Cusum:
             raise ValueError("sample_rate_hz and false_alarms_per_hour must be > 0")
         arl = sample_rate_hz * 3600.0 / false_alarms_per_hour
         h = cusum_threshold_for_arl(arl, drift_sigma)
-        return cls(sigma=sigma, mean=mean, drift_sigma=drift_sigma, threshold_sigma=h,
-                   threshold_scale=threshold_scale)
+        return cls(
+            sigma=sigma,
+            mean=mean,
+            drift_sigma=drift_sigma,
+            threshold_sigma=h,
+            threshold_scale=threshold_scale,
+        )
 
     @property
     def threshold(self) -> float:
@@ -417,13 +422,20 @@ def make_evaluator(
     if kind == "gaussian":
         if alpha is None:
             return GaussianTest.for_false_alarm_rate(
-                sigma, sample_rate_hz, false_alarms_per_hour, mean=mean,
+                sigma,
+                sample_rate_hz,
+                false_alarms_per_hour,
+                mean=mean,
                 threshold_scale=threshold_scale,
             )
         return GaussianTest(mean=mean, sigma=sigma, alpha=alpha, threshold_scale=threshold_scale)
     if kind == "cusum":
         return Cusum.for_false_alarm_rate(
-            sigma, sample_rate_hz, false_alarms_per_hour, mean=mean, drift_sigma=drift_sigma,
+            sigma,
+            sample_rate_hz,
+            false_alarms_per_hour,
+            mean=mean,
+            drift_sigma=drift_sigma,
             threshold_scale=threshold_scale,
         )
     raise ValueError(f"evaluation={kind!r} is not allowed; choose one of {EVALUATIONS}")

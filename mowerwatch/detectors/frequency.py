@@ -91,9 +91,7 @@ def _dft_rows(window: int, rate_hz: float, hf_low_hz: float) -> tuple[F64Array, 
     return rows
 
 
-def hf_log_energy(
-    current_a: F64Array, window: int, rate_hz: float, hf_low_hz: float
-) -> F64Array:
+def hf_log_energy(current_a: F64Array, window: int, rate_hz: float, hf_low_hz: float) -> F64Array:
     """ln of the band periodogram energy of each full window ending at each sample.
 
     ``current_a``: (n,) samples; returns (n - window + 1,) values, A^2 under the log. The
@@ -176,10 +174,14 @@ class FrequencyDetector(Detector):
                 self.means[k] = float(cal.get(f"{k}_mean_ln_a2", DEFAULT_MEAN_LN_A2))
                 self.sigmas[k] = float(cal.get(f"{k}_sigma_ln", DEFAULT_SIGMA_LN))
                 self.scales[k] = effective_sigma(
-                    evaluation, self.sigmas[k],
+                    evaluation,
+                    self.sigmas[k],
                     float(cal.get(f"{k}_sigma_long_run_ln", DEFAULT_LONG_RUN_FACTOR * n)),
                     float(cal.get(f"{k}_peak_drop_ln", DEFAULT_PEAK_DROP_LN)),
-                    tail_margin, self.alpha, self.false_alarms_per_hour, self.wheel_rate_hz,
+                    tail_margin,
+                    self.alpha,
+                    self.false_alarms_per_hour,
+                    self.wheel_rate_hz,
                 )
         self._motion = MotionState(SegmentRules(settle_s=self.settle_s))
         self._depth = max(self._windows) - 1
@@ -210,8 +212,13 @@ class FrequencyDetector(Detector):
         self._run = 0
         zero = dict.fromkeys(self.means, 0.0)
         self._tests: dict[str, Evaluator] = channel_evaluators(
-            self.evaluation, zero, self.scales, self.alpha, self.false_alarms_per_hour,
-            self.wheel_rate_hz, self.threshold_scale,
+            self.evaluation,
+            zero,
+            self.scales,
+            self.alpha,
+            self.false_alarms_per_hour,
+            self.wheel_rate_hz,
+            self.threshold_scale,
         )
         self._alarm = False
 
@@ -232,8 +239,9 @@ class FrequencyDetector(Detector):
         out: dict[str, F64Array] = {}
         for j, w in enumerate(WHEELS):
             for n in self._windows:
-                e = hf_log_energy(allc[self._depth - n + 1 :, j], n, self.wheel_rate_hz,
-                                  self.hf_low_hz)
+                e = hf_log_energy(
+                    allc[self._depth - n + 1 :, j], n, self.wheel_rate_hz, self.hf_low_hz
+                )
                 out[_key(w, n)] = np.where(run >= n + need, e, np.nan) if m else np.empty(0)
         if m:
             self._run = int(run[-1])
@@ -263,12 +271,14 @@ class FrequencyDetector(Detector):
             both, fault_code(Fault.LIFT_WHOLE), np.where(one, fault_code(Fault.LIFT_SIDE), 0)
         ).astype(np.int8)
         self._alarm = bool(codes[-1] > 0)
-        return DetectorOutput(t_ns=t_w.copy(), residuals=residuals, statistics=stats,
-                              thresholds=thr, fault_code=codes)
+        return DetectorOutput(
+            t_ns=t_w.copy(), residuals=residuals, statistics=stats, thresholds=thr, fault_code=codes
+        )
 
     @classmethod
-    def fit(cls, data: CalibrationData, *, windows: str = "10,20,30",
-            hf_low_hz: float = 0.5) -> dict[str, Any]:
+    def fit(
+        cls, data: CalibrationData, *, windows: str = "10,20,30", hf_low_hz: float = 0.5
+    ) -> dict[str, Any]:
         """Fault-free mean and spread of ``ln E_hf`` per wheel and window while driving."""
         vals: dict[str, list[F64Array]] = {}
         runs: dict[str, list[F64Array]] = {}
@@ -282,8 +292,7 @@ class FrequencyDetector(Detector):
                 runs.setdefault(k, []).extend(
                     r for r in np.split(v, edges) if r.size and np.isfinite(r[0])
                 )
-        out: dict[str, Any] = {"windows": windows, "hf_low_hz": hf_low_hz,
-                               "hf_low_hz_unit": "Hz"}
+        out: dict[str, Any] = {"windows": windows, "hf_low_hz": hf_low_hz, "hf_low_hz_unit": "Hz"}
         n_min = None
         for k, parts in vals.items():
             v = np.concatenate(parts) if parts else np.empty(0)

@@ -141,7 +141,7 @@ class AttitudeHistory:
         self._pitch = p[-self.n :].copy()
         self._roll = r[-self.n :].copy()
         m = pitch_rad.shape[0]
-        return p[self.n :] - p[: m], r[self.n :] - r[: m]
+        return p[self.n :] - p[:m], r[self.n :] - r[:m]
 
 
 def tilt_label(d_pitch_rad: float, d_roll_rad: float, tilt_rad: float) -> Fault | None:
@@ -190,8 +190,12 @@ def channel_evaluators(
     every threshold times ``threshold_scale``."""
     return {
         k: make_evaluator(
-            kind, sigma=sigmas[k], sample_rate_hz=rate_hz, mean=means[k],
-            alpha=alpha if alpha > 0 else None, false_alarms_per_hour=false_alarms_per_hour,
+            kind,
+            sigma=sigmas[k],
+            sample_rate_hz=rate_hz,
+            mean=means[k],
+            alpha=alpha if alpha > 0 else None,
+            false_alarms_per_hour=false_alarms_per_hour,
             threshold_scale=threshold_scale,
         )
         for k in sigmas
@@ -300,8 +304,13 @@ class OdometryDetector(Detector):
         self._bias_time_ns = 0
         self._was_standing = False
         self._tests = channel_evaluators(
-            self.evaluation, self.mean_m_s, self.sigma_m_s, self.alpha,
-            self.false_alarms_per_hour, self.nominal_rate_hz, self.threshold_scale,
+            self.evaluation,
+            self.mean_m_s,
+            self.sigma_m_s,
+            self.alpha,
+            self.false_alarms_per_hour,
+            self.nominal_rate_hz,
+            self.threshold_scale,
         )
         self._latch = FaultLatch()
         self._alarm = False
@@ -391,8 +400,9 @@ class OdometryDetector(Detector):
 
         codes = self._latch.apply(alarm, onset)
         self._alarm = bool(codes[-1] > 0)
-        return DetectorOutput(t_ns=t.copy(), residuals=residuals, statistics=stats,
-                              thresholds=thr, fault_code=codes)
+        return DetectorOutput(
+            t_ns=t.copy(), residuals=residuals, statistics=stats, thresholds=thr, fault_code=codes
+        )
 
     @classmethod
     def fit(
@@ -482,12 +492,20 @@ DEFAULT_KF_PEAK: dict[str, tuple[float, float]] = {
 CHANNEL_UNITS: dict[str, str] = {"vx": "m/s", "vy": "m/s", "dz": "m", "yaw_rate": "rad/s"}
 
 
-def kf_label(ratios: dict[str, float], d_pitch_rad: float, d_roll_rad: float,
-             tilt_rad: float, *, impact: bool = False) -> Fault:
+def kf_label(
+    ratios: dict[str, float],
+    d_pitch_rad: float,
+    d_roll_rad: float,
+    tilt_rad: float,
+    *,
+    impact: bool = False,
+) -> Fault:
     """Fault label of an ``odometry_kf`` alarm onset from the channels' statistic/threshold
     ratios and the attitude change (see the module docstring for the rules)."""
-    if np.isfinite(d_roll_rad) and abs(d_roll_rad) > tilt_rad and abs(d_roll_rad) > abs(
-        d_pitch_rad
+    if (
+        np.isfinite(d_roll_rad)
+        and abs(d_roll_rad) > tilt_rad
+        and abs(d_roll_rad) > abs(d_pitch_rad)
     ):
         return Fault.LIFT_SIDE
     top = max(ratios, key=lambda c: ratios[c])
@@ -547,9 +565,11 @@ class OdometryKalmanDetector(Detector):
         self.impact_accel_m_s2 = float(impact_accel_m_s2)
         if not (accumulate_tau_s > 0 and tail_margin >= 0):
             raise ValueError("accumulate_tau_s must be > 0 and tail_margin >= 0")
-        for nm, val in (("accel_noise_m_s2", accel_noise_m_s2),
-                        ("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s),
-                        ("lateral_sigma_m_s", lateral_sigma_m_s)):
+        for nm, val in (
+            ("accel_noise_m_s2", accel_noise_m_s2),
+            ("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s),
+            ("lateral_sigma_m_s", lateral_sigma_m_s),
+        ):
             if not val > 0:
                 raise ValueError(f"{nm} must be > 0, got {val!r}")
         cal = dict(calibration) if calibration else {}
@@ -582,19 +602,29 @@ class OdometryKalmanDetector(Detector):
             for c in self.CHANNELS
         }
         self.sigmas = {
-            c: np.array([float(cal.get(f"{c}_{m}_sigma", DEFAULT_KF_SIGMA[c][i]))
-                         for i, m in enumerate(MODES)])
+            c: np.array(
+                [
+                    float(cal.get(f"{c}_{m}_sigma", DEFAULT_KF_SIGMA[c][i]))
+                    for i, m in enumerate(MODES)
+                ]
+            )
             for c in self.CHANNELS
         }
         self.peaks = {
-            c: np.array([float(cal.get(f"{c}_{m}_peak", DEFAULT_KF_PEAK[c][i]))
-                         for i, m in enumerate(MODES)])
+            c: np.array(
+                [
+                    float(cal.get(f"{c}_{m}_peak", DEFAULT_KF_PEAK[c][i]))
+                    for i, m in enumerate(MODES)
+                ]
+            )
             for c in self.CHANNELS
         }
         self._motion = MotionState()
         self._debounce = Debounce(round(self.min_alarm_s * NS_PER_S))
         probe = make_evaluator(
-            evaluation, sigma=1.0, sample_rate_hz=self.wheel_rate_hz,
+            evaluation,
+            sigma=1.0,
+            sample_rate_hz=self.wheel_rate_hz,
             alpha=self.alpha if self.alpha > 0 else None,
             false_alarms_per_hour=self.false_alarms_per_hour,
         )
@@ -603,7 +633,8 @@ class OdometryKalmanDetector(Detector):
         use_tail = self.alpha == 0 and self.tail_margin > 0 and probe.threshold > 0
         self.scale = {
             c: np.maximum(self.sigmas[c], self.tail_margin * self.peaks[c] / probe.threshold)
-            if use_tail else self.sigmas[c].copy()
+            if use_tail
+            else self.sigmas[c].copy()
             for c in self.CHANNELS
         }
         if self.shared_scale:
@@ -662,8 +693,13 @@ class OdometryKalmanDetector(Detector):
         self._acc_v = np.zeros(3)  # leaky sums of the innovations, m/s
         self._acc_dz_m = 0.0  # leaky sum of the vertical one times the wheel period, m
         self._tests = channel_evaluators(
-            self.evaluation, dict.fromkeys(self.CHANNELS, 0.0), dict.fromkeys(self.CHANNELS, 1.0),
-            self.alpha, self.false_alarms_per_hour, self.wheel_rate_hz, self.threshold_scale,
+            self.evaluation,
+            dict.fromkeys(self.CHANNELS, 0.0),
+            dict.fromkeys(self.CHANNELS, 1.0),
+            self.alpha,
+            self.false_alarms_per_hour,
+            self.wheel_rate_hz,
+            self.threshold_scale,
         )
         self._latch = FaultLatch()
         self._alarm = False
@@ -723,9 +759,12 @@ class OdometryKalmanDetector(Detector):
         gyro = imu.cols(*GYRO_COLS)
         ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
         rows = np.column_stack(
-            (np.where(ok[:, None], acc, 0.0) * dt[:, None],
-             np.where(ok[:, None], gyro, 0.0) * dt[:, None], np.where(ok, dt, 0.0),
-             np.where(ok, np.hypot(acc[:, 0], acc[:, 1]), 0.0))  # |a| along the ground
+            (
+                np.where(ok[:, None], acc, 0.0) * dt[:, None],
+                np.where(ok[:, None], gyro, 0.0) * dt[:, None],
+                np.where(ok, dt, 0.0),
+                np.where(ok, np.hypot(acc[:, 0], acc[:, 1]), 0.0),
+            )  # |a| along the ground
         )
         m = len(wheels)
         self.seg_peak_m_s2 = np.zeros(m)
@@ -843,8 +882,9 @@ class OdometryKalmanDetector(Detector):
 
         codes = self._latch.apply(alarm, onset)
         self._alarm = bool(codes[-1] > 0)
-        return DetectorOutput(t_ns=t_w, residuals=residuals, statistics=stats,
-                              thresholds=thr, fault_code=codes)
+        return DetectorOutput(
+            t_ns=t_w, residuals=residuals, statistics=stats, thresholds=thr, fault_code=codes
+        )
 
     @classmethod
     def fit(

@@ -202,9 +202,12 @@ class PitchCurrentStatic(Detector):
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
         self.threshold_scale = check_threshold_scale(threshold_scale)
-        for key, val in (("false_alarms_per_hour", false_alarms_per_hour),
-                         ("sample_rate_hz", sample_rate_hz), ("label_window_s", label_window_s),
-                         ("max_imu_age_s", max_imu_age_s)):
+        for key, val in (
+            ("false_alarms_per_hour", false_alarms_per_hour),
+            ("sample_rate_hz", sample_rate_hz),
+            ("label_window_s", label_window_s),
+            ("max_imu_age_s", max_imu_age_s),
+        ):
             if not val > 0:
                 raise ValueError(f"{key}={val!r} must be > 0")
         if not 0.0 < alpha < 1.0:
@@ -249,7 +252,10 @@ class PitchCurrentStatic(Detector):
         if calibration is not None and ("a" not in cal or "f" not in cal):
             raise ConfigError(f"[{self.name}] calibration table lacks 'a' or 'f'")
         self.mass_kg = float(
-            mass_kg if mass_kg is not None else cal_mass if cal_mass is not None
+            mass_kg
+            if mass_kg is not None
+            else cal_mass
+            if cal_mass is not None
             else DEFAULT_MASS_KG
         )
         if not (self.mass_kg > 0 and self.residual_sigma_a > 0):
@@ -258,8 +264,8 @@ class PitchCurrentStatic(Detector):
         if not self.inertia_kg >= 0:
             raise ConfigError(f"[{self.name}] inertia_kg must be >= 0")
         # The CUSUM sums samples: it needs the long-run sigma of an autocorrelated residual.
-        sigma = self.residual_sigma_a if evaluation == "gaussian" else (
-            self.residual_sigma_long_run_a
+        sigma = (
+            self.residual_sigma_a if evaluation == "gaussian" else (self.residual_sigma_long_run_a)
         )
         self._evaluator: Evaluator = make_evaluator(
             evaluation,
@@ -356,8 +362,9 @@ class PitchCurrentStatic(Detector):
         command): the static model holds at constant speed only."""
         cmd = batch[Group.CMD]
         j = np.searchsorted(cmd.t_ns, t_ns, side="right") - 1
-        v_cmd = np.where(j >= 0, cmd.col("linear_m_s")[np.maximum(j, 0)] if len(cmd) else 0.0,
-                         self._cmd_v_m_s)
+        v_cmd = np.where(
+            j >= 0, cmd.col("linear_m_s")[np.maximum(j, 0)] if len(cmd) else 0.0, self._cmd_v_m_s
+        )
         if len(cmd):
             self._cmd_v_m_s = float(cmd.col("linear_m_s")[-1])
         v_wheel, _ = speed_turn(batch[Group.WHEELS], self.rules)
@@ -585,4 +592,3 @@ def _sandwich_cov(h: F64Array, resid: F64Array, run_lengths: list[int], lag: int
             g = seg[k:].T @ seg[:-k]
             meat += w * (g + g.T)
     return np.asarray(hth_inv @ meat @ hth_inv, dtype=np.float64)
-

@@ -89,8 +89,14 @@ GRID_NK: tuple[int, ...] = (0, 1, 2, 3, 5)
 
 
 def effective_sigma(
-    evaluation: str, sigma: float, sigma_long_run: float, peak: float, tail_margin: float,
-    alpha: float, false_alarms_per_hour: float, rate_hz: float,
+    evaluation: str,
+    sigma: float,
+    sigma_long_run: float,
+    peak: float,
+    tail_margin: float,
+    alpha: float,
+    false_alarms_per_hour: float,
+    rate_hz: float,
 ) -> float:
     """The spread a residual is standardised with before its test.
 
@@ -104,8 +110,9 @@ def effective_sigma(
         return max(sigma, sigma_long_run)
     if alpha > 0 or tail_margin <= 0:
         return sigma
-    probe = make_evaluator(evaluation, sigma=1.0, sample_rate_hz=rate_hz,
-                           false_alarms_per_hour=false_alarms_per_hour)
+    probe = make_evaluator(
+        evaluation, sigma=1.0, sample_rate_hz=rate_hz, false_alarms_per_hour=false_alarms_per_hour
+    )
     return max(sigma, tail_margin * peak / probe.threshold)
 
 
@@ -204,8 +211,13 @@ class PitchCurrentArxDetector(Detector):
             cal.get("residual_sigma_long_run_a", self.residual_sigma_a)
         )
         self.scale_a = effective_sigma(
-            evaluation, self.residual_sigma_a, self.residual_sigma_long_run_a,
-            self.residual_peak_a, self.tail_margin, self.alpha, self.false_alarms_per_hour,
+            evaluation,
+            self.residual_sigma_a,
+            self.residual_sigma_long_run_a,
+            self.residual_peak_a,
+            self.tail_margin,
+            self.alpha,
+            self.false_alarms_per_hour,
             self.wheel_rate_hz,
         )
         self._lags = max(self.na, self.nk + self.nb - 1)
@@ -248,9 +260,13 @@ class PitchCurrentArxDetector(Detector):
         self._run = 0
         self._last_quat = np.full((1, 4), np.nan)
         self._test = channel_evaluators(
-            self.evaluation, {"current": self.residual_mean_a},
-            {"current": self.scale_a}, self.alpha, self.false_alarms_per_hour,
-            self.wheel_rate_hz, self.threshold_scale,
+            self.evaluation,
+            {"current": self.residual_mean_a},
+            {"current": self.scale_a},
+            self.alpha,
+            self.false_alarms_per_hour,
+            self.wheel_rate_hz,
+            self.threshold_scale,
         )["current"]
         self._latch = FaultLatch()
         self._alarm = False
@@ -270,8 +286,11 @@ class PitchCurrentArxDetector(Detector):
         t_w = wheels.t_ns
         quat = imu.cols(*QUAT_FIELDS)
         idx = np.searchsorted(imu.t_ns, t_w, side="left") - 1
-        q_at = np.where((idx >= 0)[:, None], quat[np.maximum(idx, 0)] if len(imu) else
-                        self._last_quat, self._last_quat)
+        q_at = np.where(
+            (idx >= 0)[:, None],
+            quat[np.maximum(idx, 0)] if len(imu) else self._last_quat,
+            self._last_quat,
+        )
         if len(imu):
             self._last_quat = quat[-1:]
         pitch, _ = pitch_roll_rad(q_at) if len(q_at) else (np.empty(0), np.empty(0))
@@ -326,8 +345,10 @@ class PitchCurrentArxDetector(Detector):
         codes = self._latch.apply(ev.alarm, onset)
         self._alarm = bool(codes[-1] > 0)
         return DetectorOutput(
-            t_ns=t_w.copy(), residuals={"current_a": res},
-            statistics={"current": ev.statistic}, thresholds={"current": ev.threshold},
+            t_ns=t_w.copy(),
+            residuals={"current_a": res},
+            statistics={"current": ev.statistic},
+            thresholds={"current": ev.threshold},
             fault_code=codes,
         )
 
@@ -377,8 +398,9 @@ class PitchCurrentArxDetector(Detector):
                 "quaternion)"
             )
 
-        def stack(parts: list[tuple[F64Array, F64Array, I64Array]], na: int, nb: int,
-                  nk: int) -> tuple[F64Array, F64Array]:
+        def stack(
+            parts: list[tuple[F64Array, F64Array, I64Array]], na: int, nb: int, nk: int
+        ) -> tuple[F64Array, F64Array]:
             hs = [arx_regressors(i, u, r, na, nb, nk) for i, u, r in parts if r.size]
             ys = [i[r] for i, _, r in parts if r.size]
             return np.concatenate(hs), np.concatenate(ys)
@@ -426,24 +448,37 @@ class PitchCurrentArxDetector(Detector):
         grad[na : na + nb] = 1.0 / den
         gain_se = float(np.sqrt(grad @ cov @ grad))
         return {
-            "na": na, "nb": nb, "nk": nk,
-            "a": [float(v) for v in theta[:na]], "a_unit": "1",
+            "na": na,
+            "nb": nb,
+            "nk": nk,
+            "a": [float(v) for v in theta[:na]],
+            "a_unit": "1",
             "a_stderr": [float(v) for v in se[:na]],
-            "b_a_per_n": [float(v) for v in theta[na : na + nb]], "b_a_per_n_unit": "A/N",
+            "b_a_per_n": [float(v) for v in theta[na : na + nb]],
+            "b_a_per_n_unit": "A/N",
             "b_a_per_n_stderr": [float(v) for v in se[na : na + nb]],
-            "c_a": float(theta[-1]), "c_a_unit": "A", "c_a_stderr": float(se[-1]),
-            "static_gain_a_per_n": gain, "static_gain_a_per_n_unit": "A/N",
+            "c_a": float(theta[-1]),
+            "c_a_unit": "A",
+            "c_a_stderr": float(se[-1]),
+            "static_gain_a_per_n": gain,
+            "static_gain_a_per_n_unit": "A/N",
             "static_gain_a_per_n_stderr": gain_se,
-            "mass_kg": float(mass), "mass_kg_unit": "kg",
-            "residual_sigma_a": sigma, "residual_sigma_a_unit": "A",
-            "residual_mean_a": 0.0, "residual_mean_a_unit": "A",
-            "residual_peak_a": float(np.max(np.abs(resid))), "residual_peak_a_unit": "A",
-            "residual_sigma_long_run_a": long_run, "residual_sigma_long_run_a_unit": "A",
+            "mass_kg": float(mass),
+            "mass_kg_unit": "kg",
+            "residual_sigma_a": sigma,
+            "residual_sigma_a_unit": "A",
+            "residual_mean_a": 0.0,
+            "residual_mean_a_unit": "A",
+            "residual_peak_a": float(np.max(np.abs(resid))),
+            "residual_peak_a_unit": "A",
+            "residual_sigma_long_run_a": long_run,
+            "residual_sigma_long_run_a_unit": "A",
             "residual_sigma": sigma,
             "current_diff_mean_a": float(np.mean(diff_all)),
             "current_diff_mean_a_unit": "A",
             "current_diff_sigma_a": max(float(np.std(diff_all)), 1e-3),
             "current_diff_sigma_a_unit": "A",
-            "validation_rms_a": rms, "validation_rms_a_unit": "A",
+            "validation_rms_a": rms,
+            "validation_rms_a_unit": "A",
             "n_samples": int(y.size),
         }

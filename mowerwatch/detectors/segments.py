@@ -62,8 +62,13 @@ class SegmentRules:
     track_width_m: float = TRACK_WIDTH_M
 
     def __post_init__(self) -> None:
-        for name in ("settle_s", "cmd_timeout_s", "drive_eps_m_s", "drive_eps_rad_s",
-                     "straight_max_turn_rad_s"):
+        for name in (
+            "settle_s",
+            "cmd_timeout_s",
+            "drive_eps_m_s",
+            "drive_eps_rad_s",
+            "straight_max_turn_rad_s",
+        ):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0")
         if not self.straight_min_m_s > self.drive_eps_m_s:
@@ -181,8 +186,8 @@ class MotionState:
         ld_ns = np.where(ld_idx >= 0, ts[np.maximum(ld_idx, 0)] if n_s else 0, self._ld_ns)
         nxt_i = ld_idx + 1
         has_nxt = (ld_idx >= 0) & (nxt_i <= idx)
-        carried_next = self._ld_next_ns if self._ld_next_ns != _NONE else (
-            int(ts[0]) if n_s else _NONE
+        carried_next = (
+            self._ld_next_ns if self._ld_next_ns != _NONE else (int(ts[0]) if n_s else _NONE)
         )
         ld_next = np.where(
             ld_idx >= 0,
@@ -256,8 +261,7 @@ def motion_flags(
     if q.shape[0]:
         all_t.append(int(q[0]))
     t_end = max(
-        [int(c.t_ns[-1]) for c in data.values() if len(c)] + ([int(q[-1])] if len(q) else [])
-        or [0]
+        [int(c.t_ns[-1]) for c in data.values() if len(c)] + ([int(q[-1])] if len(q) else []) or [0]
     )
     t0 = (min(all_t) if all_t else 0) - 1
     groups = {g: data.get(g) or GroupChunk.empty(g) for g in Group}

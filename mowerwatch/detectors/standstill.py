@@ -105,7 +105,15 @@ from mowerwatch.signals import (
 from mowerwatch.signals import fault_code as code_of
 
 IMU_CHANNELS: tuple[str, ...] = (
-    "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z", "accel_norm", "pitch", "roll",
+    "gyro_x",
+    "gyro_y",
+    "gyro_z",
+    "accel_x",
+    "accel_y",
+    "accel_z",
+    "accel_norm",
+    "pitch",
+    "roll",
 )
 WHEEL_CHANNELS: tuple[str, ...] = ("wheel_left", "wheel_right")
 CHANNELS: tuple[str, ...] = IMU_CHANNELS + WHEEL_CHANNELS
@@ -113,16 +121,32 @@ REARM_CHANNELS: tuple[str, ...] = ("gyro_x", "gyro_y", "gyro_z")
 """Channels whose quiet for ``rearm_s`` ends a disturbance (the mower is still again)."""
 
 CHANNEL_UNITS: dict[str, str] = {
-    "gyro_x": "rad_s", "gyro_y": "rad_s", "gyro_z": "rad_s",
-    "accel_x": "m_s2", "accel_y": "m_s2", "accel_z": "m_s2", "accel_norm": "m_s2",
-    "pitch": "rad", "roll": "rad", "wheel_left": "rad_s", "wheel_right": "rad_s",
+    "gyro_x": "rad_s",
+    "gyro_y": "rad_s",
+    "gyro_z": "rad_s",
+    "accel_x": "m_s2",
+    "accel_y": "m_s2",
+    "accel_z": "m_s2",
+    "accel_norm": "m_s2",
+    "pitch": "rad",
+    "roll": "rad",
+    "wheel_left": "rad_s",
+    "wheel_right": "rad_s",
 }
 """Unit suffix of each channel's residual key (``<channel>_<unit>``)."""
 
 SIGMA_FLOOR: dict[str, float] = {
-    "gyro_x": 2e-4, "gyro_y": 2e-4, "gyro_z": 2e-4,
-    "accel_x": 3e-3, "accel_y": 3e-3, "accel_z": 3e-3, "accel_norm": 3e-3,
-    "pitch": 0.003, "roll": 0.003, "wheel_left": 0.05, "wheel_right": 0.05,
+    "gyro_x": 2e-4,
+    "gyro_y": 2e-4,
+    "gyro_z": 2e-4,
+    "accel_x": 3e-3,
+    "accel_y": 3e-3,
+    "accel_z": 3e-3,
+    "accel_norm": 3e-3,
+    "pitch": 0.003,
+    "roll": 0.003,
+    "wheel_left": 0.05,
+    "wheel_right": 0.05,
 }
 """Smallest noise sigma ever used per channel (quantised signals at rest can have zero
 spread; a zero sigma would alarm on the first LSB). Pitch/roll: 0.003 rad (0.17 deg), since
@@ -132,7 +156,11 @@ sample (2 pi / 2048 ticks * 18 Hz = 0.055 rad/s), so an isolated tick of dither 
 stays far below the threshold."""
 
 MIN_DRIFT_SIGMA: dict[str, float] = {
-    "gyro_x": 2.0, "gyro_y": 2.0, "gyro_z": 2.0, "pitch": 3.0, "roll": 3.0,
+    "gyro_x": 2.0,
+    "gyro_y": 2.0,
+    "gyro_z": 2.0,
+    "pitch": 3.0,
+    "roll": 3.0,
 }
 """Least CUSUM drift (sigmas) per channel. Gyro: a lift turns the body at hundreds of
 sigmas, while a mower settling after a disturbance creeps at about one sigma for many
@@ -160,9 +188,17 @@ REST_TIMEOUT_S = 15.0
 otherwise still is accepted as before (the rate bias itself may have shifted)."""
 
 SIGMA_PRIOR: dict[str, float] = {
-    "gyro_x": 0.005, "gyro_y": 0.005, "gyro_z": 0.005,
-    "accel_x": 0.05, "accel_y": 0.05, "accel_z": 0.05, "accel_norm": 0.05,
-    "pitch": 0.005, "roll": 0.005, "wheel_left": 0.1, "wheel_right": 0.1,
+    "gyro_x": 0.005,
+    "gyro_y": 0.005,
+    "gyro_z": 0.005,
+    "accel_x": 0.05,
+    "accel_y": 0.05,
+    "accel_z": 0.05,
+    "accel_norm": 0.05,
+    "pitch": 0.005,
+    "roll": 0.005,
+    "wheel_left": 0.1,
+    "wheel_right": 0.1,
 }
 """Generous typical rest noise, used only to reject a first reference window that holds a
 force (spread > reject_factor * prior) when no calibration is given."""
@@ -243,7 +279,8 @@ class _ChannelGroup:
     def sigma_in_force(self) -> F64Array:
         learned = (
             np.median(np.vstack(self.window_sigmas), axis=0)
-            if self.window_sigmas else np.full(len(self.names), np.nan)
+            if self.window_sigmas
+            else np.full(len(self.names), np.nan)
         )
         learned = learned * LEARNED_SIGMA_MARGIN
         s = np.where(np.isfinite(self.cal_sigma), self.cal_sigma, learned)
@@ -359,8 +396,11 @@ class _ChannelGroup:
             disturbed[: first_dist[0]] = False
             self.disturbed_since_ns = int(t_ns[first_dist[0]])
         # last time of motion (or of the disturbance's start), carried across batches
-        act = np.where(motion | (np.arange(n) == (first_dist[0] if first_dist.size else -1)),
-                       t_ns, np.iinfo(np.int64).min)
+        act = np.where(
+            motion | (np.arange(n) == (first_dist[0] if first_dist.size else -1)),
+            t_ns,
+            np.iinfo(np.int64).min,
+        )
         last_act = np.maximum.accumulate(np.concatenate(([self.last_motion_ns], act)))[1:]
         last_act = np.maximum(last_act, self.disturbed_since_ns)
         fire = np.flatnonzero(disturbed & (t_ns - last_act >= self.rearm_ns))
@@ -378,15 +418,17 @@ class Standstill(Detector):
     title: ClassVar[str] = "Standstill: any change of IMU or wheel signals while not driving"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: (
-            "accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2",
-            "gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s",
+            "accel_x_m_s2",
+            "accel_y_m_s2",
+            "accel_z_m_s2",
+            "gyro_x_rad_s",
+            "gyro_y_rad_s",
+            "gyro_z_rad_s",
         ),
     }
     thesis_ref: ClassVar[str] = "Norin 2017 §3.1, §5.2"
 
-    residual_names: ClassVar[tuple[str, ...]] = tuple(
-        f"{c}_{CHANNEL_UNITS[c]}" for c in CHANNELS
-    )
+    residual_names: ClassVar[tuple[str, ...]] = tuple(f"{c}_{CHANNEL_UNITS[c]}" for c in CHANNELS)
     statistic_names: ClassVar[tuple[str, ...]] = CHANNELS
 
     def __init__(
@@ -410,10 +452,14 @@ class Standstill(Detector):
     ) -> None:
         check_choice("evaluation", evaluation, EVALUATIONS)
         self.threshold_scale = check_threshold_scale(threshold_scale)
-        for key, val in (("false_alarms_per_hour", false_alarms_per_hour),
-                         ("learn_s", learn_s), ("reject_factor", reject_factor),
-                         ("rearm_s", rearm_s),
-                         ("imu_rate_hz", imu_rate_hz), ("wheel_rate_hz", wheel_rate_hz)):
+        for key, val in (
+            ("false_alarms_per_hour", false_alarms_per_hour),
+            ("learn_s", learn_s),
+            ("reject_factor", reject_factor),
+            ("rearm_s", rearm_s),
+            ("imu_rate_hz", imu_rate_hz),
+            ("wheel_rate_hz", wheel_rate_hz),
+        ):
             if not val > 0:
                 raise ValueError(f"{key}={val!r} must be > 0")
         if not 0.0 < alpha < 1.0:
@@ -444,9 +490,7 @@ class Standstill(Detector):
                 except (TypeError, ValueError) as err:
                     raise ConfigError(f"[{self.name}] {key} is not a number") from err
         self._imu = _ChannelGroup(self, IMU_CHANNELS, self.imu_rate_hz, zero_reference=False)
-        self._wheels = _ChannelGroup(
-            self, WHEEL_CHANNELS, self.wheel_rate_hz, zero_reference=True
-        )
+        self._wheels = _ChannelGroup(self, WHEEL_CHANNELS, self.wheel_rate_hz, zero_reference=True)
         self._debounce = Debounce(round(self.min_alarm_s * NS_PER_S))
         self._hold = Hold(round(self.hold_s * NS_PER_S))
         self.reset()
@@ -511,7 +555,8 @@ class Standstill(Detector):
         sides = np.zeros((n, len(CHANNELS)))  # held side of each channel's alarm
         col = 0
         for group, idx, resid, ev in (
-            (self._imu, ii, r_imu, e_imu), (self._wheels, wi, r_wh, e_wh)
+            (self._imu, ii, r_imu, e_imu),
+            (self._wheels, wi, r_wh, e_wh),
         ):
             held = _hold_levels(n, idx, ev.alarm, group.last_alarm, standing)
             held_stat = _hold_levels_f(n, idx, ev.statistic, group.last_stat, standing)
@@ -551,7 +596,10 @@ class Standstill(Detector):
         if n:
             self._alarm = bool(alarm[-1])
         return DetectorOutput(
-            t_ns=t, residuals=residuals, statistics=statistics, thresholds=thresholds,
+            t_ns=t,
+            residuals=residuals,
+            statistics=statistics,
+            thresholds=thresholds,
             fault_code=codes,
         )
 
@@ -567,8 +615,10 @@ class Standstill(Detector):
         ends = np.flatnonzero(d == -1)
         for lo, hi in zip(starts, ends, strict=True):  # a few alarm episodes per batch
             continuing = lo == 0 and self._alarm and self._code
-            code, locked = (self._code, self._code_strong) if continuing else (
-                int(instant[lo]), bool(strong[lo])
+            code, locked = (
+                (self._code, self._code_strong)
+                if continuing
+                else (int(instant[lo]), bool(strong[lo]))
             )
             pos = lo
             if not locked:

@@ -170,7 +170,7 @@ class _GroupState:
         prev = np.concatenate([[self.last_t if self.last_t is not None else t_ok[0]], t_ok[:-1]])
         dt = t_ok - prev
         if self.period_ns is None:
-            self._period_probe.extend(int(x) for x in dt[dt > 0][: _PERIOD_SAMPLES])
+            self._period_probe.extend(int(x) for x in dt[dt > 0][:_PERIOD_SAMPLES])
             if len(self._period_probe) >= _PERIOD_SAMPLES:
                 self.period_ns = int(np.median(self._period_probe))
                 self.counts.nominal_period_s = self.period_ns * 1e-9
@@ -354,10 +354,7 @@ def replay(
             sink.log_combined(t_c, c_c)
             sink.log_events(
                 [int(t) for t in t_c],
-                [
-                    f"ALARM {FAULT_CODES[int(c)]}" if c else "alarm cleared"
-                    for c in c_c
-                ],
+                [f"ALARM {FAULT_CODES[int(c)]}" if c else "alarm cleared" for c in c_c],
                 ["WARN" if c else "INFO" for c in c_c],
             )
 

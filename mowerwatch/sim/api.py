@@ -121,6 +121,15 @@ def simulate(
     }
     truth = [e for c in parts for e in c.truth]
     return SimResult(
-        scenario, seed, duration_s, groups, log_ns, truth, states, wheel_states, plan, params,
+        scenario,
+        seed,
+        duration_s,
+        groups,
+        log_ns,
+        truth,
+        states,
+        wheel_states,
+        plan,
+        params,
         t0_ns,
     )

@@ -70,21 +70,36 @@ CHUNK_PERIODS = 180
 CMD_RATE_HZ = 10.0
 """Rate of the commanded-velocity messages (geometry_msgs/Twist), Hz."""
 
-TRANSPORT_DELAY_NS: dict[Group, int] = {Group.IMU: 700_000, Group.WHEELS: 1_200_000,
-                                        Group.CMD: 300_000}
+TRANSPORT_DELAY_NS: dict[Group, int] = {
+    Group.IMU: 700_000,
+    Group.WHEELS: 1_200_000,
+    Group.CMD: 300_000,
+}
 """Fixed delay from sample stamp to log (receive) time per group, ns (plus <0.2 ms jitter)."""
 
 STATE_FIELDS: tuple[str, ...] = (
-    "x_m", "y_m", "z_m", "yaw_rad", "pitch_rad", "roll_rad",
-    "speed_m_s", "lateral_speed_m_s", "yaw_rate_rad_s",
-    "ground_pitch_rad", "ground_roll_rad",
+    "x_m",
+    "y_m",
+    "z_m",
+    "yaw_rad",
+    "pitch_rad",
+    "roll_rad",
+    "speed_m_s",
+    "lateral_speed_m_s",
+    "yaw_rate_rad_s",
+    "ground_pitch_rad",
+    "ground_roll_rad",
 )
 """True states recorded at the IMU times."""
 
 WHEEL_STATE_FIELDS: tuple[str, ...] = (
-    "true_speed_left_rad_s", "true_speed_right_rad_s",
-    "current_cmd_left_a", "current_cmd_right_a",
-    "contact_left", "contact_right", "contact_casters",
+    "true_speed_left_rad_s",
+    "true_speed_right_rad_s",
+    "current_cmd_left_a",
+    "current_cmd_right_a",
+    "contact_left",
+    "contact_right",
+    "contact_casters",
     "gravity_load_n",
 )
 """True wheel-side states recorded at the wheel times. ``gravity_load_n`` is the thesis's
@@ -191,8 +206,16 @@ class Simulator:
         height = self.terrain.height_at
         h = [
             height(x + cy * bx - sy * by, y + sy * bx + cy * by)
-            for bx, by in ((0.0, hd), (0.0, -hd), (lb, cs), (lb, -cs),
-                           (dlt, hd), (dlt, -hd), (lb + dlt, cs), (lb + dlt, -cs))
+            for bx, by in (
+                (0.0, hd),
+                (0.0, -hd),
+                (lb, cs),
+                (lb, -cs),
+                (dlt, hd),
+                (dlt, -hd),
+                (lb + dlt, cs),
+                (lb + dlt, -cs),
+            )
         ]
         wf = p.caster_weight_fraction
         z0 = (1.0 - wf) * 0.5 * (h[0] + h[1]) + wf * 0.5 * (h[2] + h[3])
@@ -224,9 +247,7 @@ class Simulator:
         wheel_t = self.t0_ns + (np.arange(k0, k0 + n, dtype=np.int64) * 1_000_000_000) // round(
             self.p.control_rate_hz
         )
-        wheel_v = np.column_stack(
-            [phys["meas_l"], phys["meas_r"], phys["cur_l"], phys["cur_r"]]
-        )
+        wheel_v = np.column_stack([phys["meas_l"], phys["meas_r"], phys["cur_l"], phys["cur_r"]])
         # commanded velocity messages whose stamps fall in this chunk
         t_lo = k0 / self.p.control_rate_hz
         t_hi = (k0 + n) / self.p.control_rate_hz
@@ -247,14 +268,16 @@ class Simulator:
             g: c.t_ns + TRANSPORT_DELAY_NS[g] + self._rng_log.integers(0, 200_000, len(c))
             for g, c in groups.items()
         }
-        truth = [
-            ev.truth(self.t0_ns) for ev in self.plan.events if t_lo <= ev.start_s < t_hi
-        ]
+        truth = [ev.truth(self.t0_ns) for ev in self.plan.events if t_lo <= ev.start_s < t_hi]
         wheel_states = {
-            "true_speed_left_rad_s": phys["wl"], "true_speed_right_rad_s": phys["wr"],
-            "current_cmd_left_a": phys["il"], "current_cmd_right_a": phys["ir"],
-            "contact_left": phys["cl"], "contact_right": phys["cr"],
-            "contact_casters": phys["cc"], "gravity_load_n": phys["fgx_thesis"],
+            "true_speed_left_rad_s": phys["wl"],
+            "true_speed_right_rad_s": phys["wr"],
+            "current_cmd_left_a": phys["il"],
+            "current_cmd_right_a": phys["ir"],
+            "contact_left": phys["cl"],
+            "contact_right": phys["cr"],
+            "contact_casters": phys["cc"],
+            "gravity_load_n": phys["fgx_thesis"],
         }
         return SimChunk(groups, log_ns, truth, states, wheel_states)
 
@@ -269,8 +292,12 @@ class Simulator:
         r = p.wheel_radius_m
         hd = 0.5 * p.track_width_m
         jw = p.reflected_inertia_kg_m2
-        kt, tc, bw, ws = (p.torque_constant_nm_a, p.coulomb_friction_nm,
-                          p.viscous_damping_nm_s_rad, p.friction_smoothing_rad_s)
+        kt, tc, bw, ws = (
+            p.torque_constant_nm_a,
+            p.coulomb_friction_nm,
+            p.viscous_damping_nm_s_rad,
+            p.friction_smoothing_rad_s,
+        )
         inv_k = 1.0 / (r * r / jw + inv_m + hd * hd / izz)
         r_j, hd_i = r / jw, hd / izz
         crr = p.rolling_resistance_coeff
@@ -300,8 +327,23 @@ class Simulator:
         vs = [0.0] * n_imu
         vys = [0.0] * n_imu
         wzs = [0.0] * n_imu
-        out = {k: [0.0] * n for k in ("meas_l", "meas_r", "cur_l", "cur_r", "wl", "wr", "il",
-                                      "ir", "cl", "cr", "cc", "fgx_thesis")}
+        out = {
+            k: [0.0] * n
+            for k in (
+                "meas_l",
+                "meas_r",
+                "cur_l",
+                "cur_r",
+                "wl",
+                "wr",
+                "il",
+                "ir",
+                "cl",
+                "cr",
+                "cc",
+                "fgx_thesis",
+            )
+        }
         x, y, yaw, v, vy, wz, wl, wr = s.x, s.y, s.yaw, s.v, s.vy, s.wz, s.wl, s.wr
         ang_l, ang_r, il, ir = s.ang_l, s.ang_r, s.il, s.ir
         idx = 0
@@ -451,8 +493,12 @@ class Simulator:
         s.ang_l, s.ang_r, s.il, s.ir = ang_l, ang_r, il, ir
         res = {k: np.asarray(val, dtype=np.float64) for k, val in out.items()}
         res.update(
-            x=np.asarray(xs), y=np.asarray(ys), yaw=np.asarray(yaws), v=np.asarray(vs),
-            vy=np.asarray(vys), wz=np.asarray(wzs),
+            x=np.asarray(xs),
+            y=np.asarray(ys),
+            yaw=np.asarray(yaws),
+            v=np.asarray(vs),
+            vy=np.asarray(vys),
+            wz=np.asarray(wzs),
         )
         return res
 
@@ -473,7 +519,14 @@ class Simulator:
         return 0.2 + 0.35 * math.cos(direction_rad), 0.3 * math.sin(direction_rad)
 
     def _obstacle(
-        self, ev: SimEvent, t: float, x: float, y: float, yaw: float, v: float, vy: float,
+        self,
+        ev: SimEvent,
+        t: float,
+        x: float,
+        y: float,
+        yaw: float,
+        v: float,
+        vy: float,
         wz: float,
     ) -> tuple[float, float, float]:
         """Obstacle force (body x N, body y N) and yaw moment (N*m) at time ``t``."""
@@ -559,17 +612,21 @@ class Simulator:
         r12 = sps * sth * cph - cps * sph
         r22 = cth * cph
         ax, ay, az = acc_w[:, 0], acc_w[:, 1], acc_w[:, 2]
-        f_b = np.column_stack([
-            r00 * ax + r10 * ay + r20 * az,
-            r01 * ax + r11 * ay + r21 * az,
-            r02 * ax + r12 * ay + r22 * az,
-        ])
+        f_b = np.column_stack(
+            [
+                r00 * ax + r10 * ay + r20 * az,
+                r01 * ax + r11 * ay + r21 * az,
+                r02 * ax + r12 * ay + r22 * az,
+            ]
+        )
         dphi, dth, dpsi = rates[:, 0], rates[:, 1], rates[:, 2]
-        gyro = np.column_stack([
-            dphi - dpsi * sth,
-            dth * cph + dpsi * sph * cth,
-            -dth * sph + dpsi * cph * cth,
-        ])
+        gyro = np.column_stack(
+            [
+                dphi - dpsi * sth,
+                dth * cph + dpsi * sph * cth,
+                -dth * sph + dpsi * cph * cth,
+            ]
+        )
         # ---- sensor errors
         ns = p.noise_scale
         rng = self._rng_imu
@@ -582,12 +639,14 @@ class Simulator:
         vib_g = p.blade_vibration_gyro_rad_s * amp
         cph_b, sph_b = np.cos(phase), np.sin(phase)
         accel = (
-            f_b + self._accel_bias
+            f_b
+            + self._accel_bias
             + rng.standard_normal((n_imu, 3)) * (p.accel_noise_m_s2 * ns)
             + np.column_stack([vib_a * cph_b, vib_a * sph_b, 0.4 * vib_a * np.cos(phase + 0.7)])
         )
         gyro_m = (
-            gyro + self._gyro_bias
+            gyro
+            + self._gyro_bias
             + rng.standard_normal((n_imu, 3)) * (p.gyro_noise_rad_s * ns)
             + np.column_stack([vib_g * sph_b, vib_g * cph_b, 0.2 * vib_g * sph_b])
         )
@@ -600,9 +659,17 @@ class Simulator:
         )
         values = np.column_stack([accel, gyro_m, quat])
         states = {
-            "x_m": xw, "y_m": yw, "z_m": z, "yaw_rad": yaw, "pitch_rad": pitch, "roll_rad": roll,
-            "speed_m_s": phys["v"], "lateral_speed_m_s": phys["vy"], "yaw_rate_rad_s": phys["wz"],
-            "ground_pitch_rad": ground_pitch, "ground_roll_rad": ground_roll,
+            "x_m": xw,
+            "y_m": yw,
+            "z_m": z,
+            "yaw_rad": yaw,
+            "pitch_rad": pitch,
+            "roll_rad": roll,
+            "speed_m_s": phys["v"],
+            "lateral_speed_m_s": phys["vy"],
+            "yaw_rate_rad_s": phys["wz"],
+            "ground_pitch_rad": ground_pitch,
+            "ground_roll_rad": ground_roll,
         }
         return t_ns, values, states
 
@@ -630,10 +697,12 @@ class Simulator:
             # (gravity direction + time constant x gyro rate offset, from the first 0.5 s)
             head = slice(0, max(1, round(0.5 * p.imu_rate_hz)))
             tau = p.attitude_filter_s
-            self._att_prev = np.array([
-                np.median(roll_acc[head]) + tau * np.median(roll_rate[head]),
-                np.median(pitch_acc[head]) + tau * np.median(pitch_rate[head]),
-            ])
+            self._att_prev = np.array(
+                [
+                    np.median(roll_acc[head]) + tau * np.median(roll_rate[head]),
+                    np.median(pitch_acc[head]) + tau * np.median(pitch_rate[head]),
+                ]
+            )
         out = []
         for col, (rate, meas) in enumerate(((roll_rate, roll_acc), (pitch_rate, pitch_acc))):
             u = alpha * rate * dt + (1.0 - alpha) * meas

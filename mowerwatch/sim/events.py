@@ -74,12 +74,18 @@ class SimEvent:
         """How the event was acted out (for sidecar metadata; not part of the truth)."""
         d: dict[str, object] = {"kind": self.kind.value, "start_s": round(self.start_s, 4)}
         if self.handling:
-            d.update(handling=self.handling, rise_s=round(self.rise_s, 3),
-                     fall_s=round(self.fall_s, 3), carry_speed_m_s=round(self.carry_speed_m_s, 3))
+            d.update(
+                handling=self.handling,
+                rise_s=round(self.rise_s, 3),
+                fall_s=round(self.fall_s, 3),
+                carry_speed_m_s=round(self.carry_speed_m_s, 3),
+            )
         if self.kind == Fault.COLLISION:
-            d.update(direction_deg=round(math.degrees(self.direction_rad), 1),
-                     obstacle_speed_m_s=round(self.obstacle_speed_m_s, 3),
-                     contact_s=round(self.contact_s, 3))
+            d.update(
+                direction_deg=round(math.degrees(self.direction_rad), 1),
+                obstacle_speed_m_s=round(self.obstacle_speed_m_s, 3),
+                contact_s=round(self.contact_s, 3),
+            )
         return d
 
     # ---------------------------------------------------------------- lift profile

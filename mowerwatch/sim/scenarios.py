@@ -109,8 +109,11 @@ def _draw_event(
         if handling == "carried":
             if kind in (Fault.LIFT_FRONT, Fault.LIFT_SIDE):
                 # a driven wheel is still on the ground: the person walks along with it
-                carry = CRUISE_SPEED_M_S * float(u(0.85, 1.15)) if mode == "driving" else float(
-                    u(0.2, 0.5))
+                carry = (
+                    CRUISE_SPEED_M_S * float(u(0.85, 1.15))
+                    if mode == "driving"
+                    else float(u(0.2, 0.5))
+                )
             else:
                 carry = float(u(0.3, 0.9))
         if kind == Fault.LIFT_WHOLE:
@@ -122,8 +125,18 @@ def _draw_event(
             size, unit = float(u(6.0, 35.0 if kind == Fault.LIFT_FRONT else 28.0)), "deg"
         side = str(rng.choice(["left", "right"])) if kind == Fault.LIFT_SIDE else ""
         return SimEvent(
-            kind, mode, start_s, start_s + rise + hold + fall, size, unit, side=side,
-            handling=handling, rise_s=rise, fall_s=fall, carry_speed_m_s=carry, wobble=wobble,
+            kind,
+            mode,
+            start_s,
+            start_s + rise + hold + fall,
+            size,
+            unit,
+            side=side,
+            handling=handling,
+            rise_s=rise,
+            fall_s=fall,
+            carry_speed_m_s=carry,
+            wobble=wobble,
         )
     if kind == Fault.COLLISION:
         if mode == "driving":
@@ -132,27 +145,49 @@ def _draw_event(
             contact = float(u(0.1, 0.3))
             size = CRUISE_SPEED_M_S * math.cos(direction) + obstacle
             return SimEvent(
-                kind, mode, start_s, start_s + float(u(0.8, 3.0)), size, "m_s",
-                direction_rad=direction, obstacle_speed_m_s=obstacle, contact_s=contact,
+                kind,
+                mode,
+                start_s,
+                start_s + float(u(0.8, 3.0)),
+                size,
+                "m_s",
+                direction_rad=direction,
+                obstacle_speed_m_s=obstacle,
+                contact_s=contact,
             )
         speed = float(u(0.3, 1.2))
         contact = float(u(0.06, 0.2))
         return SimEvent(
-            kind, mode, start_s, start_s + contact, speed, "m_s",
-            direction_rad=float(u(-math.pi, math.pi)), obstacle_speed_m_s=speed,
+            kind,
+            mode,
+            start_s,
+            start_s + contact,
+            speed,
+            "m_s",
+            direction_rad=float(u(-math.pi, math.pi)),
+            obstacle_speed_m_s=speed,
             contact_s=contact,
         )
     # wheel slip
     if mode == "driving":
         side = "" if rng.random() < 0.7 else str(rng.choice(["left", "right"]))
         return SimEvent(
-            kind, mode, start_s, start_s + float(u(1.5, 5.0)), float(u(0.03, 0.2)), "ratio",
+            kind,
+            mode,
+            start_s,
+            start_s + float(u(1.5, 5.0)),
+            float(u(0.03, 0.2)),
+            "ratio",
             side=side,
         )
     # standing: the grip drops just below what holds the mower on its slope, so it slides
     hold_ratio = math.tan(math.radians(max(slope_deg, 5.0))) / 0.8
     return SimEvent(
-        kind, mode, start_s, start_s + float(u(0.8, 2.0)), hold_ratio * float(u(0.3, 0.7)),
+        kind,
+        mode,
+        start_s,
+        start_s + float(u(0.8, 2.0)),
+        hold_ratio * float(u(0.3, 0.7)),
         "ratio",
     )
 
@@ -260,7 +295,12 @@ def _mowing_cmd(
 
 
 def _fault_free(
-    name: str, terrain_default: str, *, leg_s: tuple[float, float], p_stand: float, p_arc: float,
+    name: str,
+    terrain_default: str,
+    *,
+    leg_s: tuple[float, float],
+    p_stand: float,
+    p_arc: float,
     standing_only: bool = False,
 ) -> PlanBuilder:
     def build(duration_s: float, rng: np.random.Generator, terrain: str | None) -> Plan:
@@ -296,22 +336,43 @@ for _kind in FAULT_CASES:
             _fault_builder(_kind, _mode),
         )
 
-_register("fault_free_flat", "mowing on flat grass: straight legs and turns",
-          _fault_free("fault_free_flat", "flat", leg_s=(15, 40), p_stand=0.0, p_arc=0.2))
-_register("fault_free_slopes", "mowing across hills up to about 20 deg (pitch and cross slope)",
-          _fault_free("fault_free_slopes", "slopes", leg_s=(20, 60), p_stand=0.0, p_arc=0.2))
-_register("fault_free_rough", "mowing rough grass with many roots and tussocks",
-          _fault_free("fault_free_rough", "rough", leg_s=(15, 40), p_stand=0.0, p_arc=0.2))
-_register("fault_free_bumps", "straight driving over roots and tussocks on gentle ground",
-          _fault_free("fault_free_bumps", "rough", leg_s=(40, 90), p_stand=0.0, p_arc=0.0))
-_register("fault_free_standing", "standing still the whole time",
-          _fault_free("fault_free_standing", "flat", leg_s=(1, 1), p_stand=1.0, p_arc=0.0,
-                      standing_only=True))
-_register("fault_free_turns", "short legs with many turns on the spot and arcs",
-          _fault_free("fault_free_turns", "gentle", leg_s=(3, 10), p_stand=0.05, p_arc=0.4))
-_register("fault_free_mixed",
-          "a realistic mix: straight legs, turns, slopes, bumps and standing periods",
-          _fault_free("fault_free_mixed", "mixed", leg_s=(10, 45), p_stand=0.15, p_arc=0.25))
+_register(
+    "fault_free_flat",
+    "mowing on flat grass: straight legs and turns",
+    _fault_free("fault_free_flat", "flat", leg_s=(15, 40), p_stand=0.0, p_arc=0.2),
+)
+_register(
+    "fault_free_slopes",
+    "mowing across hills up to about 20 deg (pitch and cross slope)",
+    _fault_free("fault_free_slopes", "slopes", leg_s=(20, 60), p_stand=0.0, p_arc=0.2),
+)
+_register(
+    "fault_free_rough",
+    "mowing rough grass with many roots and tussocks",
+    _fault_free("fault_free_rough", "rough", leg_s=(15, 40), p_stand=0.0, p_arc=0.2),
+)
+_register(
+    "fault_free_bumps",
+    "straight driving over roots and tussocks on gentle ground",
+    _fault_free("fault_free_bumps", "rough", leg_s=(40, 90), p_stand=0.0, p_arc=0.0),
+)
+_register(
+    "fault_free_standing",
+    "standing still the whole time",
+    _fault_free(
+        "fault_free_standing", "flat", leg_s=(1, 1), p_stand=1.0, p_arc=0.0, standing_only=True
+    ),
+)
+_register(
+    "fault_free_turns",
+    "short legs with many turns on the spot and arcs",
+    _fault_free("fault_free_turns", "gentle", leg_s=(3, 10), p_stand=0.05, p_arc=0.4),
+)
+_register(
+    "fault_free_mixed",
+    "a realistic mix: straight legs, turns, slopes, bumps and standing periods",
+    _fault_free("fault_free_mixed", "mixed", leg_s=(10, 45), p_stand=0.15, p_arc=0.25),
+)
 
 
 def scenario_names() -> list[str]:

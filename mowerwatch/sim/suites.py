@@ -116,17 +116,26 @@ def write_suite(
         path = out_dir / entry.file_name(fmt)
         comp = compression if fmt == "bag" else None
         summary = write_log(
-            path, entry.scenario, entry.duration_s, entry.seed, fmt=fmt,
-            terrain=entry.terrain, overwrite=overwrite, compression=comp, **overrides,
+            path,
+            entry.scenario,
+            entry.duration_s,
+            entry.seed,
+            fmt=fmt,
+            terrain=entry.terrain,
+            overwrite=overwrite,
+            compression=comp,
+            **overrides,
         )
-        logs.append({
-            "path": path.name,
-            "scenario": entry.scenario,
-            "seed": entry.seed,
-            "duration_s": entry.duration_s,
-            "fault_free_s": round(summary.fault_free_s, 3),
-            "events": [asdict(e) for e in summary.truth],
-        })
+        logs.append(
+            {
+                "path": path.name,
+                "scenario": entry.scenario,
+                "seed": entry.seed,
+                "duration_s": entry.duration_s,
+                "fault_free_s": round(summary.fault_free_s, 3),
+                "events": [asdict(e) for e in summary.truth],
+            }
+        )
         if progress is not None:
             progress(i + 1, len(entries), summary)
     doc = {

@@ -74,9 +74,7 @@ TERRAINS: dict[str, TerrainSpec] = {
     "flat": TerrainSpec(slope_max_deg=0.5, bump_density=0.0, bump_height_m=0.0),
     "gentle": TerrainSpec(slope_max_deg=6.0, bump_density=0.04, bump_height_m=0.03),
     "slopes": TerrainSpec(slope_max_deg=20.0, hill_wavelength_m=45.0, bump_density=0.02),
-    "rough": TerrainSpec(
-        slope_max_deg=5.0, bump_density=0.35, bump_height_m=0.06, grass_scale=1.8
-    ),
+    "rough": TerrainSpec(slope_max_deg=5.0, bump_density=0.35, bump_height_m=0.06, grass_scale=1.8),
     "mixed": TerrainSpec(
         slope_max_deg=15.0, bump_density=0.12, bump_height_m=0.05, grass_scale=1.3
     ),
@@ -130,8 +128,13 @@ class Terrain:
         self._fixed_grad = math.tan(math.radians(spec.fixed_slope_deg))
         self._seed_u64 = np.uint64(int(rng.integers(0, 2**63)))
         self._waves = list(
-            zip(self._kx.tolist(), self._ky.tolist(), self._amp.tolist(), self._phase.tolist(),
-                strict=True)
+            zip(
+                self._kx.tolist(),
+                self._ky.tolist(),
+                self._amp.tolist(),
+                self._phase.tolist(),
+                strict=True,
+            )
         )
         self._cells: dict[tuple[int, int], tuple[float, ...] | None] = {}
 
@@ -158,8 +161,12 @@ class Terrain:
         if not p["present"][0]:
             return None
         return (
-            float(p["is_root"][0]), float(p["cx"][0]), float(p["cy"][0]),
-            float(p["height"][0]), float(p["radius"][0]), float(p["cos_a"][0]),
+            float(p["is_root"][0]),
+            float(p["cx"][0]),
+            float(p["cy"][0]),
+            float(p["height"][0]),
+            float(p["radius"][0]),
+            float(p["cos_a"][0]),
             float(p["sin_a"][0]),
         )
 

@@ -84,16 +84,22 @@ def _imu_dtype(ros2: bool) -> np.dtype[Any]:
     f8 = "<f8"
     if ros2:  # CDR: 4-byte encapsulation, stamp, string with NUL, pad to 8
         fields: list[tuple[Any, ...]] = [
-            ("encap", "<u4"), ("sec", "<i4"), ("nsec", "<u4"), ("slen", "<u4"),
-            ("frame", "S9"), ("pad", "S3"),
+            ("encap", "<u4"),
+            ("sec", "<i4"),
+            ("nsec", "<u4"),
+            ("slen", "<u4"),
+            ("frame", "S9"),
+            ("pad", "S3"),
         ]
     else:  # ROS1: seq, stamp, string without NUL, no alignment
-        fields = [("seq", "<u4"), ("sec", "<u4"), ("nsec", "<u4"), ("slen", "<u4"),
-                  ("frame", "S8")]
+        fields = [("seq", "<u4"), ("sec", "<u4"), ("nsec", "<u4"), ("slen", "<u4"), ("frame", "S8")]
     fields += [
-        ("orientation", f8, (4,)), ("orientation_cov", f8, (9,)),
-        ("angular_velocity", f8, (3,)), ("angular_velocity_cov", f8, (9,)),
-        ("linear_acceleration", f8, (3,)), ("linear_acceleration_cov", f8, (9,)),
+        ("orientation", f8, (4,)),
+        ("orientation_cov", f8, (9,)),
+        ("angular_velocity", f8, (3,)),
+        ("angular_velocity_cov", f8, (9,)),
+        ("linear_acceleration", f8, (3,)),
+        ("linear_acceleration_cov", f8, (9,)),
     ]
     return np.dtype(fields)
 
@@ -123,7 +129,7 @@ def imu_messages(
     rec["linear_acceleration_cov"] = eye * (params.accel_noise_m_s2 * ns) ** 2
     raw = rec.tobytes()
     size = rec.dtype.itemsize
-    return [raw[i * size:(i + 1) * size] for i in range(n)]
+    return [raw[i * size : (i + 1) * size] for i in range(n)]
 
 
 class _Serialisers:
@@ -206,10 +212,12 @@ class _BagSink:
             WHEELS_TOPIC: self.writer.add_connection(
                 WHEELS_TOPIC, "sensor_msgs/msg/JointState", typestore=st
             ),
-            CMD_TOPIC: self.writer.add_connection(CMD_TOPIC, "geometry_msgs/msg/Twist",
-                                                  typestore=st),
-            TRUTH_TOPIC: self.writer.add_connection(TRUTH_TOPIC, "std_msgs/msg/String",
-                                                    typestore=st),
+            CMD_TOPIC: self.writer.add_connection(
+                CMD_TOPIC, "geometry_msgs/msg/Twist", typestore=st
+            ),
+            TRUTH_TOPIC: self.writer.add_connection(
+                TRUTH_TOPIC, "std_msgs/msg/String", typestore=st
+            ),
         }
 
     def write(self, topic: str, log_ns: int, data: bytes) -> None:
@@ -238,11 +246,14 @@ def chunk_messages(
     imu = chunk.groups[Group.IMU]
     imu_bytes = imu_messages(imu.t_ns, imu.values, params, ros2=ser.ros2, seq0=seqs[IMU_TOPIC])
     seqs[IMU_TOPIC] += len(imu)
-    out += [(int(t), 3, IMU_TOPIC, b) for t, b in zip(chunk.log_ns[Group.IMU].tolist(),
-                                                       imu_bytes, strict=True)]
+    out += [
+        (int(t), 3, IMU_TOPIC, b)
+        for t, b in zip(chunk.log_ns[Group.IMU].tolist(), imu_bytes, strict=True)
+    ]
     wh = chunk.groups[Group.WHEELS]
-    for t, lt, row in zip(wh.t_ns.tolist(), chunk.log_ns[Group.WHEELS].tolist(), wh.values,
-                          strict=True):
+    for t, lt, row in zip(
+        wh.t_ns.tolist(), chunk.log_ns[Group.WHEELS].tolist(), wh.values, strict=True
+    ):
         out.append((lt, 2, WHEELS_TOPIC, ser.joint_state(t, row, seqs[WHEELS_TOPIC])))
         seqs[WHEELS_TOPIC] += 1
     cmd = chunk.groups[Group.CMD]
@@ -320,9 +331,15 @@ def write_log(
     summary.messages = counts
     summary.fault_free_s = plan.fault_free_s()
     meta = {
-        "scenario": scenario, "seed": seed, "duration_s": duration_s, "format": fmt,
-        "terrain": terrain or "", "t0_ns": t0_ns, "fault_free_s": round(summary.fault_free_s, 3),
-        "mass_kg": params.mass_kg, "noise_scale": params.noise_scale,
+        "scenario": scenario,
+        "seed": seed,
+        "duration_s": duration_s,
+        "format": fmt,
+        "terrain": terrain or "",
+        "t0_ns": t0_ns,
+        "fault_free_s": round(summary.fault_free_s, 3),
+        "mass_kg": params.mass_kg,
+        "noise_scale": params.noise_scale,
         "terrain_scale": params.terrain_scale,
         "event_details": [ev.details() for ev in plan.events],
     }

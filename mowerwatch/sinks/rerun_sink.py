@@ -125,37 +125,60 @@ class SignalEntity:
 
 SIGNAL_ENTITIES: tuple[SignalEntity, ...] = (
     SignalEntity(
-        Group.IMU, f"{SIGNALS_ROOT}/imu/accel",
+        Group.IMU,
+        f"{SIGNALS_ROOT}/imu/accel",
         ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2"),
-        ("x m/s²", "y m/s²", "z m/s²"), (_RED, _GREEN, _BLUE), "IMU specific force",
+        ("x m/s²", "y m/s²", "z m/s²"),
+        (_RED, _GREEN, _BLUE),
+        "IMU specific force",
     ),
     SignalEntity(
-        Group.IMU, f"{SIGNALS_ROOT}/imu/gyro",
+        Group.IMU,
+        f"{SIGNALS_ROOT}/imu/gyro",
         ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s"),
-        ("x rad/s", "y rad/s", "z rad/s"), (_RED, _GREEN, _BLUE), "IMU angular rate",
+        ("x rad/s", "y rad/s", "z rad/s"),
+        (_RED, _GREEN, _BLUE),
+        "IMU angular rate",
     ),
     SignalEntity(
-        Group.IMU, f"{SIGNALS_ROOT}/imu/quat",
+        Group.IMU,
+        f"{SIGNALS_ROOT}/imu/quat",
         ("quat_w", "quat_x", "quat_y", "quat_z"),
-        ("w", "x", "y", "z"), (_GREY, _RED, _GREEN, _BLUE), "IMU orientation quaternion",
+        ("w", "x", "y", "z"),
+        (_GREY, _RED, _GREEN, _BLUE),
+        "IMU orientation quaternion",
     ),
     SignalEntity(
-        Group.WHEELS, f"{SIGNALS_ROOT}/wheels/speed",
+        Group.WHEELS,
+        f"{SIGNALS_ROOT}/wheels/speed",
         ("speed_left_rad_s", "speed_right_rad_s"),
-        ("left rad/s", "right rad/s"), (_LEFT, _RIGHT), "Wheel angular speed",
+        ("left rad/s", "right rad/s"),
+        (_LEFT, _RIGHT),
+        "Wheel angular speed",
     ),
     SignalEntity(
-        Group.WHEELS, f"{SIGNALS_ROOT}/wheels/current",
+        Group.WHEELS,
+        f"{SIGNALS_ROOT}/wheels/current",
         ("current_left_a", "current_right_a"),
-        ("left A", "right A"), (_LEFT, _RIGHT), "Motor current",
+        ("left A", "right A"),
+        (_LEFT, _RIGHT),
+        "Motor current",
     ),
     SignalEntity(
-        Group.CMD, f"{SIGNALS_ROOT}/cmd/linear", ("linear_m_s",),
-        ("linear m/s",), (_PURPLE,), "Commanded linear speed",
+        Group.CMD,
+        f"{SIGNALS_ROOT}/cmd/linear",
+        ("linear_m_s",),
+        ("linear m/s",),
+        (_PURPLE,),
+        "Commanded linear speed",
     ),
     SignalEntity(
-        Group.CMD, f"{SIGNALS_ROOT}/cmd/angular", ("angular_rad_s",),
-        ("angular rad/s",), (_ORANGE,), "Commanded turn rate",
+        Group.CMD,
+        f"{SIGNALS_ROOT}/cmd/angular",
+        ("angular_rad_s",),
+        ("angular rad/s",),
+        (_ORANGE,),
+        "Commanded turn rate",
     ),
 )
 """Every input entity, in display order. Every field of :data:`GROUP_FIELDS` is in one."""
@@ -260,7 +283,9 @@ def build_blueprint(
     n_det = len(detectors)
     lanes: list[rrb.View] = [
         rrb.StateTimelineView(
-            name="Alarms and ground truth", origin="/", contents=[ALARMS_PATH, TRUTH_PATH],
+            name="Alarms and ground truth",
+            origin="/",
+            contents=[ALARMS_PATH, TRUTH_PATH],
             time_view=_time_axis(),
         )
     ]
@@ -268,8 +293,10 @@ def build_blueprint(
     if detectors:
         lanes.append(
             rrb.StateTimelineView(
-                name="Detector alarms", origin=DETECTORS_ROOT,
-                contents=[alarm_path(d.name) for d in detectors], time_view=_time_axis(),
+                name="Detector alarms",
+                origin=DETECTORS_ROOT,
+                contents=[alarm_path(d.name) for d in detectors],
+                time_view=_time_axis(),
             )
         )
         lane_shares.append(1.0 + 1.2 * n_det)
@@ -518,7 +545,9 @@ class RerunSink:
         if spawn:
             try:
                 rr.spawn(
-                    port=spawn_port, connect=False, executable_path=_viewer_executable(),
+                    port=spawn_port,
+                    connect=False,
+                    executable_path=_viewer_executable(),
                     recording=self._rec,
                 )
             except Exception as err:  # rerun raises plain exceptions
@@ -599,15 +628,20 @@ class RerunSink:
             rec.log(alarm_path(d.name), fault_config, static=True)
             for i, r in enumerate(d.residuals):
                 color = (_BLUE, _GREEN, _PURPLE, _ORANGE)[i % 4]
-                rec.log(residual_path(d.name, r), rr.SeriesLines(names=[r], colors=[color]),
-                        static=True)
+                rec.log(
+                    residual_path(d.name, r), rr.SeriesLines(names=[r], colors=[color]), static=True
+                )
             for s in d.statistics:
-                rec.log(statistic_path(d.name, s), rr.SeriesLines(names=[s], colors=[_BLUE]),
-                        static=True)
+                rec.log(
+                    statistic_path(d.name, s),
+                    rr.SeriesLines(names=[s], colors=[_BLUE]),
+                    static=True,
+                )
                 rec.log(
                     threshold_path(d.name, s),
-                    rr.SeriesLines(names=[f"threshold of {s}"], colors=[_RED],
-                                   interpolation_mode="StepAfter"),
+                    rr.SeriesLines(
+                        names=[f"threshold of {s}"], colors=[_RED], interpolation_mode="StepAfter"
+                    ),
                     static=True,
                 )
         rec.send_blueprint(build_blueprint(groups, detectors), make_active=True, make_default=True)
@@ -647,9 +681,7 @@ class RerunSink:
         if n == 0:
             return
         text = f"{Group(issues.group).value}: {_ISSUE_TEXT.get(issues.kind, issues.kind)}"
-        self._text(issues_path(issues.group)).add(
-            issues.t_ns.tolist(), [text] * n, ["WARN"] * n
-        )
+        self._text(issues_path(issues.group)).add(issues.t_ns.tolist(), [text] * n, ["WARN"] * n)
         self._add_rows(n)
 
     def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
@@ -733,8 +765,9 @@ class RerunSink:
             t, states = lane.take()
             if states:
                 order = np.argsort(t, kind="stable")
-                self._send(lane.path, t[order], rr.StateChange.columns(
-                    state=[states[i] for i in order]))
+                self._send(
+                    lane.path, t[order], rr.StateChange.columns(state=[states[i] for i in order])
+                )
         for path, buf in self._texts.items():
             if len(buf):
                 t = np.asarray(buf.t_ns, dtype=np.int64)
@@ -743,8 +776,13 @@ class RerunSink:
                     # shown at its first sample, not decades earlier on the time axis
                     t = np.maximum(t, self._first_t_ns)
                 order = np.argsort(t, kind="stable")
-                self._send(path, t[order], rr.TextLog.columns(
-                    text=[buf.texts[i] for i in order], level=[buf.levels[i] for i in order]))
+                self._send(
+                    path,
+                    t[order],
+                    rr.TextLog.columns(
+                        text=[buf.texts[i] for i in order], level=[buf.levels[i] for i in order]
+                    ),
+                )
                 self._texts[path] = _TextBuffer()
         self._buffered_rows = 0
         self._sends_since_drain += 1

@@ -41,9 +41,7 @@ class ArraySource:
                 for g, c in self._data.items()
             }
         self.available = dict(available)
-        self.group_topics: dict[Group, tuple[str, ...]] = {
-            g: (f"/{g.value}",) for g in self._data
-        }
+        self.group_topics: dict[Group, tuple[str, ...]] = {g: (f"/{g.value}",) for g in self._data}
         self.truth = list(truth or [])
 
     def chunks(self) -> Iterator[RawChunk]:
@@ -53,8 +51,9 @@ class ArraySource:
             return
         t_lo = min(int(c.t_ns.min()) for c in self._data.values())
         t_hi = max(int(c.t_ns.max()) for c in self._data.values())
-        densest = max(len(c) / max(1, int(c.t_ns.max()) - int(c.t_ns.min()) + 1)
-                      for c in self._data.values())
+        densest = max(
+            len(c) / max(1, int(c.t_ns.max()) - int(c.t_ns.min()) + 1) for c in self._data.values()
+        )
         window = max(1, int(self._chunk_rows / densest))
         edges = [*range(t_lo, t_hi + 1, window), t_hi + 1]
         for lo, hi in itertools.pairwise(edges):

@@ -107,8 +107,9 @@ class TopicDecoder:
         self._scale = np.array([fm.scale for fm in fields])
         self._offset = np.array([fm.offset for fm in fields])
         names = [fm.signal for fm in fields]
-        self._rules = [(r.equals, [names.index(s) for s in r.signals])
-                       for r in spec.unavailable_when]
+        self._rules = [
+            (r.equals, [names.index(s) for s in r.signals]) for r in spec.unavailable_when
+        ]
         self._fast_idx: list[int] | None = None
         layout = imu_layout(fielddefs or {}) if self.msgtype == IMU_TYPE else None
         self._header_seq = bool(layout)
@@ -135,11 +136,21 @@ class TopicDecoder:
         """True when this topic uses the byte-level Imu decoder."""
         return self._fast_idx is not None
 
-    def _slow(self, raws: Sequence[bytes], rows: Sequence[int], out: F64Array,
-              stamp_ns: I64Array, ok: np.ndarray) -> None:
+    def _slow(
+        self,
+        raws: Sequence[bytes],
+        rows: Sequence[int],
+        out: F64Array,
+        stamp_ns: I64Array,
+        ok: np.ndarray,
+    ) -> None:
         """Deserialize ``rows`` one by one into ``out``/``stamp_ns``; ok[row] False on reject."""
-        deser, msgtype, getters, rej = self._deserialize, self.msgtype, self._getters, \
-            self.stats.rejected
+        deser, msgtype, getters, rej = (
+            self._deserialize,
+            self.msgtype,
+            self._getters,
+            self.stats.rejected,
+        )
         for i in rows:
             try:
                 msg = deser(raws[i], msgtype)
@@ -241,7 +252,7 @@ class GroupAssembler:
         rows = np.arange(n)
         for b in blocks:
             m = b.t_ns.shape[0]
-            pos = inverse[start:start + m]  # increasing: stable sort keeps a topic's order
+            pos = inverse[start : start + m]  # increasing: stable sort keeps a topic's order
             start += m
             latest = np.searchsorted(pos, rows, side="right") - 1
             cols = list(b.cols)
@@ -251,4 +262,3 @@ class GroupAssembler:
             values[:, cols] = sub
             self._carry[cols] = b.values[-1]
         return t[order], log[order], values
-

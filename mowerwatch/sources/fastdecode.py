@@ -43,8 +43,10 @@ def _block_index() -> dict[str, int]:
         for k in range(9):
             idx[f"{name}[{k}]"] = pos + k
     pos = 13
-    for vec, cov in (("angular_velocity", "angular_velocity_covariance"),
-                     ("linear_acceleration", "linear_acceleration_covariance")):
+    for vec, cov in (
+        ("angular_velocity", "angular_velocity_covariance"),
+        ("linear_acceleration", "linear_acceleration_covariance"),
+    ):
         for k, axis in enumerate("xyz"):
             idx[f"{vec}.{axis}"] = pos + k
         pos += 3
@@ -63,9 +65,15 @@ def imu_fast_path_supported(paths: Sequence[str]) -> bool:
     return all(p.replace(" ", "") in IMU_PATH_INDEX for p in paths)
 
 
-IMU_FIELD_NAMES = ("header", "orientation", "orientation_covariance", "angular_velocity",
-                   "angular_velocity_covariance", "linear_acceleration",
-                   "linear_acceleration_covariance")
+IMU_FIELD_NAMES = (
+    "header",
+    "orientation",
+    "orientation_covariance",
+    "angular_velocity",
+    "angular_velocity_covariance",
+    "linear_acceleration",
+    "linear_acceleration_covariance",
+)
 
 
 def imu_layout(fielddefs: dict[str, Any]) -> bool | None:
@@ -88,8 +96,9 @@ def imu_layout(fielddefs: dict[str, Any]) -> bool | None:
     return None
 
 
-def decode_imu(raws: Sequence[bytes], cdr: bool, header_seq: bool = True
-               ) -> tuple[BoolArray, I64Array, F64Array]:
+def decode_imu(
+    raws: Sequence[bytes], cdr: bool, header_seq: bool = True
+) -> tuple[BoolArray, I64Array, F64Array]:
     """Decode Imu messages from bytes (``header_seq``: ROS1 header starts with ``seq``).
 
     Returns ``ok`` (n,) bool -- False where the layout did not fit (decode those another way),
@@ -106,8 +115,7 @@ def decode_imu(raws: Sequence[bytes], cdr: bool, header_seq: bool = True
     if bool((lengths == first).all()):
         groups: list[tuple[int, np.ndarray | None]] = [(first, None)]
     else:
-        groups = [(int(length), np.flatnonzero(lengths == length))
-                  for length in np.unique(lengths)]
+        groups = [(int(length), np.flatnonzero(lengths == length)) for length in np.unique(lengths)]
     for length, rows in groups:
         head = length - _IMU_BLOCK_BYTES - (4 if cdr else 0)
         skip = 4 if (header_seq and not cdr) else 0
@@ -115,19 +123,23 @@ def decode_imu(raws: Sequence[bytes], cdr: bool, header_seq: bool = True
             continue
         buf = b"".join(raws) if rows is None else b"".join([raws[i] for i in rows])
         if cdr:
-            dt = np.dtype({
-                "names": ["encap", "sec", "nsec", "slen", "d"],
-                "formats": [">u2", "<i4", "<u4", "<u4", ("<f8", (IMU_BLOCK,))],
-                "offsets": [0, 4, 8, 12, 4 + head],
-                "itemsize": length,
-            })
+            dt = np.dtype(
+                {
+                    "names": ["encap", "sec", "nsec", "slen", "d"],
+                    "formats": [">u2", "<i4", "<u4", "<u4", ("<f8", (IMU_BLOCK,))],
+                    "offsets": [0, 4, 8, 12, 4 + head],
+                    "itemsize": length,
+                }
+            )
         else:
-            dt = np.dtype({
-                "names": ["sec", "nsec", "slen", "d"],
-                "formats": ["<u4", "<u4", "<u4", ("<f8", (IMU_BLOCK,))],
-                "offsets": [skip, skip + 4, skip + 8, head],
-                "itemsize": length,
-            })
+            dt = np.dtype(
+                {
+                    "names": ["sec", "nsec", "slen", "d"],
+                    "formats": ["<u4", "<u4", "<u4", ("<f8", (IMU_BLOCK,))],
+                    "offsets": [skip, skip + 4, skip + 8, head],
+                    "itemsize": length,
+                }
+            )
         rec = np.frombuffer(buf, dtype=dt)
         slen = rec["slen"].astype(np.int64)
         if cdr:

@@ -274,8 +274,9 @@ NO_ORIENTATION = UnavailableRule(
 """REP-145: ``orientation_covariance[0] == -1`` means the IMU gives no orientation."""
 
 
-def imu_topic(topics: Sequence[str], *, with_orientation: bool = True, required: bool = True,
-              note: str = "") -> TopicMap:
+def imu_topic(
+    topics: Sequence[str], *, with_orientation: bool = True, required: bool = True, note: str = ""
+) -> TopicMap:
     """A TopicMap for a sensor_msgs/Imu topic."""
     return TopicMap(
         Group.IMU,
@@ -288,8 +289,9 @@ def imu_topic(topics: Sequence[str], *, with_orientation: bool = True, required:
     )
 
 
-def joint_state_topic(topic: str, left: str, right: str, *, with_effort: bool,
-                      required: bool = True, note: str = "") -> TopicMap:
+def joint_state_topic(
+    topic: str, left: str, right: str, *, with_effort: bool, required: bool = True, note: str = ""
+) -> TopicMap:
     """JointState wheel joints looked up by name: velocity (rad/s), effort as current (A)."""
     fields = [
         FieldMap("speed_left_rad_s", f"velocity[{left}]"),
@@ -300,8 +302,9 @@ def joint_state_topic(topic: str, left: str, right: str, *, with_effort: bool,
             FieldMap("current_left_a", f"effort[{left}]"),
             FieldMap("current_right_a", f"effort[{right}]"),
         ]
-    return TopicMap(Group.WHEELS, (topic,), JOINT_STATE_TYPE, tuple(fields), required=required,
-                    note=note)
+    return TopicMap(
+        Group.WHEELS, (topic,), JOINT_STATE_TYPE, tuple(fields), required=required, note=note
+    )
 
 
 def twist_fields(msgtype: str, group: Group) -> tuple[FieldMap, ...]:
@@ -320,8 +323,13 @@ def default_profile() -> Profile:
         topics=(
             imu_topic(["/imu/data"]),
             joint_state_topic("/wheels/state", "left_wheel", "right_wheel", with_effort=True),
-            TopicMap(Group.CMD, ("/cmd_vel",), TWIST_TYPE, twist_fields(TWIST_TYPE, Group.CMD),
-                     required=False),
+            TopicMap(
+                Group.CMD,
+                ("/cmd_vel",),
+                TWIST_TYPE,
+                twist_fields(TWIST_TYPE, Group.CMD),
+                required=False,
+            ),
         ),
     )
 
@@ -350,14 +358,31 @@ def openmower_profile(
         "ESCStatus (rpm -> rad/s, current A), cmd_vel Twist",
         topics=(
             imu_topic(["ll/imu/data_raw"], with_orientation=False),
-            TopicMap(Group.WHEELS, ("ll/diff_drive/left_esc_status",), ESC_STATUS_TYPE,
-                     (FieldMap("speed_left_rad_s", "rpm", scale=k),
-                      FieldMap("current_left_a", "current"))),
-            TopicMap(Group.WHEELS, ("ll/diff_drive/right_esc_status",), ESC_STATUS_TYPE,
-                     (FieldMap("speed_right_rad_s", "rpm", scale=k * right_sign),
-                      FieldMap("current_right_a", "current"))),
-            TopicMap(Group.CMD, ("cmd_vel", "ll/cmd_vel"), TWIST_TYPE,
-                     twist_fields(TWIST_TYPE, Group.CMD), required=False),
+            TopicMap(
+                Group.WHEELS,
+                ("ll/diff_drive/left_esc_status",),
+                ESC_STATUS_TYPE,
+                (
+                    FieldMap("speed_left_rad_s", "rpm", scale=k),
+                    FieldMap("current_left_a", "current"),
+                ),
+            ),
+            TopicMap(
+                Group.WHEELS,
+                ("ll/diff_drive/right_esc_status",),
+                ESC_STATUS_TYPE,
+                (
+                    FieldMap("speed_right_rad_s", "rpm", scale=k * right_sign),
+                    FieldMap("current_right_a", "current"),
+                ),
+            ),
+            TopicMap(
+                Group.CMD,
+                ("cmd_vel", "ll/cmd_vel"),
+                TWIST_TYPE,
+                twist_fields(TWIST_TYPE, Group.CMD),
+                required=False,
+            ),
         ),
     )
 
@@ -393,8 +418,16 @@ def profile_from_dict(doc: Mapping[str, Any], source: str) -> Profile:
         topics: list[TopicMap] = []
         for i, ent in enumerate(entries):
             where = f"[[topics]] #{i + 1}"
-            unknown = set(ent) - {"group", "topic", "type", "required", "fields",
-                                  "unavailable_when", "use_header_stamp", "note"}
+            unknown = set(ent) - {
+                "group",
+                "topic",
+                "type",
+                "required",
+                "fields",
+                "unavailable_when",
+                "use_header_stamp",
+                "note",
+            }
             if unknown:
                 raise ProfileError(f"{where}: unknown keys {sorted(unknown)}")
             try:
@@ -408,25 +441,36 @@ def profile_from_dict(doc: Mapping[str, Any], source: str) -> Profile:
                 if isinstance(spec, str):
                     fields.append(FieldMap(sig, spec))
                 elif isinstance(spec, dict):
-                    fields.append(FieldMap(sig, str(spec["path"]), float(spec.get("scale", 1.0)),
-                                           float(spec.get("offset", 0.0))))
+                    fields.append(
+                        FieldMap(
+                            sig,
+                            str(spec["path"]),
+                            float(spec.get("scale", 1.0)),
+                            float(spec.get("offset", 0.0)),
+                        )
+                    )
                 else:
                     raise ProfileError(f"{where}: field {sig} must be a path or a table")
             rules = tuple(
-                UnavailableRule(str(r["path"]), float(r["equals"]),
-                                _as_tuple(r["fields"], f"{where} unavailable_when.fields"))
+                UnavailableRule(
+                    str(r["path"]),
+                    float(r["equals"]),
+                    _as_tuple(r["fields"], f"{where} unavailable_when.fields"),
+                )
                 for r in ent.get("unavailable_when", [])
             )
-            topics.append(TopicMap(
-                group=group,
-                topics=_as_tuple(ent["topic"], f"{where} topic"),
-                msgtype=normalize_msgtype(str(ent["type"])),
-                fields=tuple(fields),
-                required=bool(ent.get("required", True)),
-                unavailable_when=rules,
-                use_header_stamp=bool(ent.get("use_header_stamp", True)),
-                note=str(ent.get("note", "")),
-            ))
+            topics.append(
+                TopicMap(
+                    group=group,
+                    topics=_as_tuple(ent["topic"], f"{where} topic"),
+                    msgtype=normalize_msgtype(str(ent["type"])),
+                    fields=tuple(fields),
+                    required=bool(ent.get("required", True)),
+                    unavailable_when=rules,
+                    use_header_stamp=bool(ent.get("use_header_stamp", True)),
+                    note=str(ent.get("note", "")),
+                )
+            )
         return Profile(
             name=name,
             description=str(doc.get("description", "")),
@@ -490,8 +534,9 @@ def resolve(profile: Profile, log_topics: Mapping[str, str]) -> ProfileMatch:
     out = ProfileMatch(profile)
     problems: list[str] = []
     for tm in profile.topics:
-        found = next((by_norm[normalize_topic(t)] for t in tm.topics
-                      if normalize_topic(t) in by_norm), None)
+        found = next(
+            (by_norm[normalize_topic(t)] for t in tm.topics if normalize_topic(t) in by_norm), None
+        )
         if found is None:
             if tm.required:
                 problems.append(f"{' or '.join(tm.topics)} ({tm.msgtype}) missing")
@@ -546,8 +591,12 @@ def auto_profile(
     wheels: TopicMap | None = None
     for t, ty in sorted(types.items()):
         if ty == JOINT_STATE_TYPE and (joints := wheel_joints((joint_names or {}).get(t, ()))):
-            wheels = joint_state_topic(t, *joints, with_effort=False,
-                                       note="auto: JointState velocity; effort not assumed current")
+            wheels = joint_state_topic(
+                t,
+                *joints,
+                with_effort=False,
+                note="auto: JointState velocity; effort not assumed current",
+            )
             break
     twists = [t for t, ty in types.items() if ty in (TWIST_TYPE, TWIST_STAMPED_TYPE)]
     cmd = best([t for t in twists if "cmd" in t.lower()])
@@ -556,22 +605,33 @@ def auto_profile(
         motion = odom or best([t for t in twists if "cmd" not in t.lower()])
         if motion:
             wheels = TopicMap(
-                Group.WHEELS, (motion,), types[motion], twist_fields(types[motion], Group.WHEELS),
+                Group.WHEELS,
+                (motion,),
+                types[motion],
+                twist_fields(types[motion], Group.WHEELS),
                 note=f"auto: wheel speeds derived from {types[motion].split('/')[-1]} body "
                 "speed and yaw rate; currents unavailable",
             )
     if wheels:
         entries.append(wheels)
     if cmd:
-        entries.append(TopicMap(Group.CMD, (cmd,), types[cmd], twist_fields(types[cmd], Group.CMD),
-                                note="auto: command twist"))
+        entries.append(
+            TopicMap(
+                Group.CMD,
+                (cmd,),
+                types[cmd],
+                twist_fields(types[cmd], Group.CMD),
+                note="auto: command twist",
+            )
+        )
     if imu is None and wheels is None:
         raise ProfileError(
             "auto-detection found no sensor_msgs/Imu, JointState, Odometry or Twist topic. "
             f"The log has: {_describe_topics(log_topics)}"
         )
-    return Profile(name=AUTO, description="detected from message types", topics=tuple(entries),
-                   source="auto")
+    return Profile(
+        name=AUTO, description="detected from message types", topics=tuple(entries), source="auto"
+    )
 
 
 def wheel_joints(names: Sequence[str]) -> tuple[str, str] | None:

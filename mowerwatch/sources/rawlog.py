@@ -48,8 +48,17 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 READ_ERRORS: tuple[type[BaseException], ...] = (
-    AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, OSError,
-    struct.error, ValueError, KeyError, EOFError, AssertionError,
+    AnyReaderError,
+    Reader1Error,
+    Reader2Error,
+    SerdeError,
+    TypesysError,
+    OSError,
+    struct.error,
+    ValueError,
+    KeyError,
+    EOFError,
+    AssertionError,
 )
 """What rosbags (and the file system) may raise while reading a damaged log."""
 
@@ -208,8 +217,10 @@ def _damaged_message(path: Path, err: Exception, scan: RawLog) -> str:
         scan.close()
     where = scan.damage.describe() if scan.damage else f"{count} readable messages"
     why = str(err).removeprefix(f"cannot read {path}: ")
-    return (f"{path} is truncated or corrupt ({why}); readable part: {where}; "
-            "use --salvage to replay what is readable")
+    return (
+        f"{path} is truncated or corrupt ({why}); readable part: {where}; "
+        "use --salvage to replay what is readable"
+    )
 
 
 def _wrap(path: Path, err: BaseException) -> LogReadError:
@@ -238,8 +249,9 @@ class AnyRaw:
         self.cdr = bool(self._reader.is2)
         self.typestore = self._reader.typestore
         self._by_id: dict[int, Any] = {c.id: c for c in self._reader.connections}
-        self.connections = [ConnInfo(c.id, c.topic, c.msgtype, int(c.msgcount))
-                            for c in self._reader.connections]
+        self.connections = [
+            ConnInfo(c.id, c.topic, c.msgtype, int(c.msgcount)) for c in self._reader.connections
+        ]
         count = sum(c.count for c in self.connections)
         self.start_ns = int(self._reader.start_time) if count else 0
         self.end_ns = int(self._reader.end_time) - 1 if count else 0
@@ -296,7 +308,7 @@ def _ros1_fields(header: bytes) -> dict[str, bytes]:
     while pos + 4 <= len(header):
         (flen,) = struct.unpack_from("<I", header, pos)
         pos += 4
-        item = header[pos:pos + flen]
+        item = header[pos : pos + flen]
         if len(item) < flen:
             raise ValueError("header field cut short")
         pos += flen
@@ -360,14 +372,14 @@ class _SequentialScan:
         if self.damage and not salvage:
             raise LogReadError(f"{path} is truncated or corrupt: {self.damage.describe()}")
         self.damage = None
-        self.connections = [ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0))
-                            for c in state.conns.values()]
+        self.connections = [
+            ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0)) for c in state.conns.values()
+        ]
         self.typestore = typestore_from_defs(list(state.defs.values()))
         self.start_ns = t_lo if counts else 0
         self.end_ns = t_hi if counts else 0
 
-    def _walk(self, state: _ScanState, want: set[int] | None
-              ) -> Iterator[tuple[int, int, bytes]]:
+    def _walk(self, state: _ScanState, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         """(connection id, log time ns, serialized bytes) in file order, only ``want`` (all
         if None), filling ``state`` with the connections met."""
         raise NotImplementedError
@@ -393,8 +405,7 @@ class Ros1Scan(_SequentialScan):
     kind = "ros1"
     cdr = False
 
-    def _walk(self, state: _ScanState, want: set[int] | None
-              ) -> Iterator[tuple[int, int, bytes]]:
+    def _walk(self, state: _ScanState, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         count = 0
         last_topic = ""
         last_ns: int | None = None
@@ -541,9 +552,14 @@ class Ros1Stream:
                     s1, n1 = struct.unpack("<II", f["end_time"])
                     (n,) = struct.unpack("<I", f["count"])
                     pairs = struct.unpack(f"<{2 * n}I", data[: 8 * n])
-                    infos.append(_ChunkInfo(pos, s0 * 1_000_000_000 + n0,
-                                            s1 * 1_000_000_000 + n1,
-                                            dict(zip(pairs[::2], pairs[1::2], strict=True))))
+                    infos.append(
+                        _ChunkInfo(
+                            pos,
+                            s0 * 1_000_000_000 + n0,
+                            s1 * 1_000_000_000 + n1,
+                            dict(zip(pairs[::2], pairs[1::2], strict=True)),
+                        )
+                    )
                 conns = state.conns
                 defs = list(state.defs.values())
         except (_Cut, ValueError, KeyError, struct.error) as err:
@@ -556,8 +572,9 @@ class Ros1Stream:
         for info in infos:
             for cid, n in info.counts.items():
                 counts[cid] = counts.get(cid, 0) + n
-        self.connections = [ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0))
-                            for c in conns.values()]
+        self.connections = [
+            ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0)) for c in conns.values()
+        ]
         self._objs = {c.id: c for c in self.connections}
         self.typestore = typestore_from_defs(defs)
         self.start_ns = min((c.start_ns for c in infos), default=0)
@@ -581,8 +598,9 @@ class Ros1Stream:
                 for t_ns, obj, data in out:
                     yield obj, t_ns, data
                 if broken:
-                    raise ValueError(f"unreadable record in the chunk at byte {info.pos} "
-                                     f"({broken})")
+                    raise ValueError(
+                        f"unreadable record in the chunk at byte {info.pos} ({broken})"
+                    )
 
     def conn_object(self, conn_id: int) -> Any:
         """The ConnInfo of ``conn_id``."""
@@ -596,8 +614,9 @@ def _first(item: tuple[int, Any, bytes]) -> int:
     return item[0]
 
 
-def _parse_ros1_chunk(buf: bytes, conn_ids: set[int], objs: dict[int, Any]
-                      ) -> tuple[list[tuple[int, Any, bytes]], str]:
+def _parse_ros1_chunk(
+    buf: bytes, conn_ids: set[int], objs: dict[int, Any]
+) -> tuple[list[tuple[int, Any, bytes]], str]:
     """Message records of one decompressed chunk: ``[(log_ns, conn object, bytes)]`` for
     ``conn_ids``, plus a reason when a record could not be parsed (the ones before it are
     returned)."""
@@ -615,7 +634,7 @@ def _parse_ros1_chunk(buf: bytes, conn_ids: set[int], objs: dict[int, Any]
             while p < hend:
                 (flen,) = unpack_from("<I", buf, p)
                 name_end = buf.index(b"=", p + 4, p + 4 + flen)
-                name = buf[p + 4:name_end]
+                name = buf[p + 4 : name_end]
                 if name == b"op":
                     op = buf[name_end + 1]
                 elif name == b"conn":
@@ -628,7 +647,7 @@ def _parse_ros1_chunk(buf: bytes, conn_ids: set[int], objs: dict[int, Any]
             if hend + 4 + dlen > end:
                 return out, f"record at chunk offset {pos} runs past the chunk"
             if op == 2 and cid in conn_ids:
-                out.append((t_ns, objs[cid], buf[hend + 4:hend + 4 + dlen]))
+                out.append((t_ns, objs[cid], buf[hend + 4 : hend + 4 + dlen]))
             pos = hend + 4 + dlen
     except (struct.error, ValueError, KeyError, IndexError):
         return out, f"record at chunk offset {pos} does not parse"
@@ -644,7 +663,7 @@ def _mcap_str(buf: memoryview, pos: int) -> tuple[str, int]:
     pos += 4
     if pos + n > len(buf):
         raise _Cut("string runs past its record")
-    return bytes(buf[pos:pos + n]).decode(), pos + n
+    return bytes(buf[pos : pos + n]).decode(), pos + n
 
 
 class McapScan(_SequentialScan):
@@ -653,8 +672,7 @@ class McapScan(_SequentialScan):
     kind = "ros2-mcap"
     cdr = True
 
-    def _walk(self, state: _ScanState, want: set[int] | None
-              ) -> Iterator[tuple[int, int, bytes]]:
+    def _walk(self, state: _ScanState, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         schemas: dict[int, tuple[str, str, str]] = {}
         count = 0
         last_topic = ""
@@ -685,7 +703,7 @@ class McapScan(_SequentialScan):
                             name, p = _mcap_str(rec, 2)
                             enc, p = _mcap_str(rec, p)
                             (dlen,) = struct.unpack_from("<I", rec, p)
-                            text = bytes(rec[p + 4:p + 4 + dlen]).decode()
+                            text = bytes(rec[p + 4 : p + 4 + dlen]).decode()
                             schemas[sid] = ("idl" if enc == "ros2idl" else "msg", text, name)
                         elif rop == 0x04:
                             cid, sid = struct.unpack_from("<HH", rec, 0)
@@ -716,7 +734,7 @@ def _mcap_chunk_records(mv: memoryview, cut: bool) -> list[tuple[int, memoryview
         raise _Cut("chunk header cut short")
     comp, pos = _mcap_str(mv, 28)
     (csize,) = struct.unpack_from("<Q", mv, pos)
-    data: bytes | memoryview = mv[pos + 8:pos + 8 + csize]
+    data: bytes | memoryview = mv[pos + 8 : pos + 8 + csize]
     if cut and comp:
         raise _Cut(f"compressed ({comp}) chunk cut short")
     if comp == "zstd":
@@ -737,10 +755,8 @@ def _mcap_chunk_records(mv: memoryview, cut: bool) -> list[tuple[int, memoryview
         (size,) = struct.unpack_from("<Q", buf, p + 1)
         if p + 9 + size > len(buf):
             break
-        out.append((op, buf[p + 9:p + 9 + size]))
+        out.append((op, buf[p + 9 : p + 9 + size]))
         p += 9 + size
     if p != len(buf) and not cut:
         raise _Cut("chunk record cut short")
     return out
-
-

@@ -114,8 +114,11 @@ class LogSource:
     def __post_init__(self) -> None:
         self.name = self.path.name
         self.profile_name = self.mapping.profile.name
-        deser = (self.raw.typestore.deserialize_cdr if self.raw.cdr
-                 else self.raw.typestore.deserialize_ros1)
+        deser = (
+            self.raw.typestore.deserialize_cdr
+            if self.raw.cdr
+            else self.raw.typestore.deserialize_ros1
+        )
         self._deser = deser
         self._decoders: dict[int, TopicDecoder] = {}
         self._topic_decoders: list[TopicDecoder] = []
@@ -126,8 +129,9 @@ class LogSource:
             spec = rt.spec
             st = TopicStats(rt.topic, rt.msgtype, spec.group.value)
             self._stats[rt.topic] = st
-            dec = TopicDecoder(rt, self.mapping.profile, deser, self.raw.cdr, st,
-                               self.raw.typestore.fielddefs)
+            dec = TopicDecoder(
+                rt, self.mapping.profile, deser, self.raw.cdr, st, self.raw.typestore.fielddefs
+            )
             self._topic_decoders.append(dec)
             for cid in self.topic_conns[rt.topic]:
                 self._decoders[cid] = dec
@@ -228,8 +232,13 @@ class LogSource:
                         pending = 0
                         yield from self._flush(bufs, assemblers, log_ns)
             except READ_ERRORS as err:
-                brk = BreakInfo(str(err).splitlines()[0] if str(err) else type(err).__name__,
-                                None, count + pending, getattr(conn, "topic", ""), log_ns)
+                brk = BreakInfo(
+                    str(err).splitlines()[0] if str(err) else type(err).__name__,
+                    None,
+                    count + pending,
+                    getattr(conn, "topic", ""),
+                    log_ns,
+                )
                 if not self.salvage:
                     raise LogReadError(
                         f"{self.path} is corrupt: {brk.describe()}; "
@@ -248,8 +257,12 @@ class LogSource:
 
     # -- internals ----------------------------------------------------------------------------
 
-    def _flush(self, bufs: list[tuple[TopicDecoder, list[int], list[bytes]]],
-               assemblers: dict[Group, GroupAssembler], upto_ns: int) -> Iterator[RawChunk]:
+    def _flush(
+        self,
+        bufs: list[tuple[TopicDecoder, list[int], list[bytes]]],
+        assemblers: dict[Group, GroupAssembler],
+        upto_ns: int,
+    ) -> Iterator[RawChunk]:
         """Decode every buffer; one chunk per non-empty group, the last one carrying the
         promise ``read_upto_ns`` (every message with log time < ``upto_ns`` has been read)."""
         blocks: dict[Group, list[Any]] = {g: [] for g in GROUP_FIELDS}
@@ -304,8 +317,13 @@ def _rule_hits(msg: Any, path: str, equals: float) -> bool:
         return False
 
 
-def open_log(path: Path, profile: str | Path | Profile | None = None, *,
-             salvage: bool = False, chunk_messages: int = CHUNK_MESSAGES) -> LogSource:
+def open_log(
+    path: Path,
+    profile: str | Path | Profile | None = None,
+    *,
+    salvage: bool = False,
+    chunk_messages: int = CHUNK_MESSAGES,
+) -> LogSource:
     """Open a log file as a Source.
 
     ``profile``: a built-in name (``default``, ``openmower``, ``auto``), a TOML file, a Profile,
@@ -319,8 +337,9 @@ def open_log(path: Path, profile: str | Path | Profile | None = None, *,
     raw = open_raw(path, salvage=salvage)
     try:
         mapping, topic_conns = resolve_profile(raw, profile)
-        return LogSource(path, raw, mapping, topic_conns, salvage=salvage,
-                         chunk_messages=chunk_messages)
+        return LogSource(
+            path, raw, mapping, topic_conns, salvage=salvage, chunk_messages=chunk_messages
+        )
     except BaseException:
         raw.close()
         raise
@@ -374,8 +393,9 @@ class LogInfo:
         return (self.end_ns - self.start_ns) / 1e9
 
 
-def log_info(path: Path, profile: str | Path | Profile | None = None, *,
-             salvage: bool = False) -> LogInfo:
+def log_info(
+    path: Path, profile: str | Path | Profile | None = None, *, salvage: bool = False
+) -> LogInfo:
     """Topics, types, counts, rates, duration, and the signals the profile finds.
 
     Reads every message's log time (no decoding) to get per-topic rates. A profile that does
@@ -401,7 +421,8 @@ def log_info(path: Path, profile: str | Path | Profile | None = None, *,
         except READ_ERRORS as err:
             if not salvage:
                 raise LogReadError(
-                    f"{path} is corrupt: {err}; use --salvage to list what is readable") from err
+                    f"{path} is corrupt: {err}; use --salvage to list what is readable"
+                ) from err
             warnings.append(f"stopped reading: {err}")
         if raw.damage is not None:
             warnings.append(f"damaged log: {raw.damage.describe()}")
@@ -414,9 +435,15 @@ def log_info(path: Path, profile: str | Path | Profile | None = None, *,
         for topic, ids in sorted(by_topic.items()):
             firsts = [first[i] for i in ids if i in first]
             lasts = [last[i] for i in ids if i in last]
-            topics.append(TopicInfo(topic, types[topic], sum(counts[i] for i in ids),
-                                    min(firsts) if firsts else None,
-                                    max(lasts) if lasts else None))
+            topics.append(
+                TopicInfo(
+                    topic,
+                    types[topic],
+                    sum(counts[i] for i in ids),
+                    min(firsts) if firsts else None,
+                    max(lasts) if lasts else None,
+                )
+            )
         all_first = [t.first_ns for t in topics if t.first_ns is not None]
         all_last = [t.last_ns for t in topics if t.last_ns is not None]
         start_ns = min(all_first) if all_first else 0
@@ -425,22 +452,56 @@ def log_info(path: Path, profile: str | Path | Profile | None = None, *,
         try:
             src = LogSource(path, raw, *resolve_profile(raw, profile), salvage=salvage)
         except ProfileError as err:
-            return LogInfo(path, raw.kind, start_ns, end_ns, topics, str(profile or "auto"),
-                           "", dict(empty), dict(empty),
-                           {g: GROUP_FIELDS[g] for g in GROUP_FIELDS}, dict(empty), [],
-                           profile_error=str(err), warnings=warnings)
+            return LogInfo(
+                path,
+                raw.kind,
+                start_ns,
+                end_ns,
+                topics,
+                str(profile or "auto"),
+                "",
+                dict(empty),
+                dict(empty),
+                {g: GROUP_FIELDS[g] for g in GROUP_FIELDS},
+                dict(empty),
+                [],
+                profile_error=str(err),
+                warnings=warnings,
+            )
         prof = src.mapping.profile
-        missing = {g: tuple(f for f in GROUP_FIELDS[g] if f not in src.available[g])
-                   for g in GROUP_FIELDS}
+        missing = {
+            g: tuple(f for f in GROUP_FIELDS[g] if f not in src.available[g]) for g in GROUP_FIELDS
+        }
         notes = [f"{rt.topic}: {rt.spec.note}" for rt in src.mapping.resolved if rt.spec.note]
-        notes += [f"optional topic not found: {' or '.join(tm.topics)} ({tm.msgtype})"
-                  for tm in src.mapping.missing_optional]
-        return LogInfo(path, raw.kind, start_ns, end_ns, topics, prof.name, prof.source,
-                       src.group_topics, src.available, missing, src.derived, notes,
-                       warnings=warnings)
+        notes += [
+            f"optional topic not found: {' or '.join(tm.topics)} ({tm.msgtype})"
+            for tm in src.mapping.missing_optional
+        ]
+        return LogInfo(
+            path,
+            raw.kind,
+            start_ns,
+            end_ns,
+            topics,
+            prof.name,
+            prof.source,
+            src.group_topics,
+            src.available,
+            missing,
+            src.derived,
+            notes,
+            warnings=warnings,
+        )
     finally:
         raw.close()
 
 
-__all__ = ["CHUNK_MESSAGES", "LogInfo", "LogSource", "TopicInfo", "log_info", "open_log",
-           "resolve_profile"]
+__all__ = [
+    "CHUNK_MESSAGES",
+    "LogInfo",
+    "LogSource",
+    "TopicInfo",
+    "log_info",
+    "open_log",
+    "resolve_profile",
+]

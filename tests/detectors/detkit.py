@@ -95,7 +95,8 @@ def false_onsets(
         else:
             episodes.append(iv)
     return [
-        ep for ep in episodes
+        ep
+        for ep in episodes
         if not any(e.start_ns - NS // 10 <= ep.start_ns <= e.end_ns + grace_ns for e in events)
     ]
 

@@ -71,8 +71,10 @@ def main() -> None:
                     lo, hi = e.start_ns - NS // 10, e.end_ns + NS
                     label_n += any(iv.fault == kind for iv in ivs if lo <= iv.start_ns <= hi)
             d = np.array(delays) if delays else np.array([np.nan])
-            print(f"  {kind:12s} {hit_n:>4d}/{n:<4d} {label_n:>4d}/{n:<4d} "
-                  f"{np.median(d):>11.2f} s {np.max(d):>5.2f} s")
+            print(
+                f"  {kind:12s} {hit_n:>4d}/{n:<4d} {label_n:>4d}/{n:<4d} "
+                f"{np.median(d):>11.2f} s {np.max(d):>5.2f} s"
+            )
         total, hours = 0, 0.0
         for terrain in FAULT_FREE:
             fa = 0

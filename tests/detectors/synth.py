@@ -114,23 +114,35 @@ def make_log(
         else:
             raise ValueError(f"unknown synthetic fault {fault!r}")
 
-    f_body = np.column_stack((
-        -G_M_S2 * np.sin(pitch),
-        G_M_S2 * np.sin(roll) * np.cos(pitch),
-        G_M_S2 * np.cos(roll) * np.cos(pitch),
-    ))
+    f_body = np.column_stack(
+        (
+            -G_M_S2 * np.sin(pitch),
+            G_M_S2 * np.sin(roll) * np.cos(pitch),
+            G_M_S2 * np.cos(roll) * np.cos(pitch),
+        )
+    )
     acc = f_body + extra_acc + rng.normal(0.0, 0.03, (n, 3)) + np.array([0.02, -0.03, 0.05])
     rates = np.column_stack((np.gradient(roll, t), np.gradient(pitch, t), np.zeros(n)))
     gyro = rates + rng.normal(0.0, 0.002, (n, 3)) + np.array([0.003, -0.002, 0.004])
     q_noisy = quat_from_rpy(
         roll + rng.normal(0.0, 0.002, n), pitch + rng.normal(0.0, 0.002, n), np.zeros(n)
     )
-    imu = make_chunk(Group.IMU, t_ns, {
-        "accel_x_m_s2": acc[:, 0], "accel_y_m_s2": acc[:, 1], "accel_z_m_s2": acc[:, 2],
-        "gyro_x_rad_s": gyro[:, 0], "gyro_y_rad_s": gyro[:, 1], "gyro_z_rad_s": gyro[:, 2],
-        "quat_w": q_noisy[:, 0], "quat_x": q_noisy[:, 1],
-        "quat_y": q_noisy[:, 2], "quat_z": q_noisy[:, 3],
-    })
+    imu = make_chunk(
+        Group.IMU,
+        t_ns,
+        {
+            "accel_x_m_s2": acc[:, 0],
+            "accel_y_m_s2": acc[:, 1],
+            "accel_z_m_s2": acc[:, 2],
+            "gyro_x_rad_s": gyro[:, 0],
+            "gyro_y_rad_s": gyro[:, 1],
+            "gyro_z_rad_s": gyro[:, 2],
+            "quat_w": q_noisy[:, 0],
+            "quat_x": q_noisy[:, 1],
+            "quat_y": q_noisy[:, 2],
+            "quat_z": q_noisy[:, 3],
+        },
+    )
 
     w = k[::WHEEL_EVERY]
     m = w.shape[0]
@@ -146,10 +158,16 @@ def make_log(
     i_r = mean_i + noise[:, 1]
     spd = np.where(drv, speed_m_s / WHEEL_RADIUS_M, 0.0) + wheel_extra[w]
     spd_noise = np.where(drv[:, None], rng.normal(0.0, 0.01, (m, 2)), 0.0)
-    wheels = make_chunk(Group.WHEELS, t_ns[w], {
-        "speed_left_rad_s": spd + spd_noise[:, 0], "speed_right_rad_s": spd + spd_noise[:, 1],
-        "current_left_a": i_l, "current_right_a": i_r,
-    })
+    wheels = make_chunk(
+        Group.WHEELS,
+        t_ns[w],
+        {
+            "speed_left_rad_s": spd + spd_noise[:, 0],
+            "speed_right_rad_s": spd + spd_noise[:, 1],
+            "current_left_a": i_l,
+            "current_right_a": i_r,
+        },
+    )
     out = {Group.IMU: imu, Group.WHEELS: wheels}
     if with_cmd:
         c_ns = np.arange(int(duration_s * CMD_HZ)) * (NS // CMD_HZ)
@@ -157,9 +175,13 @@ def make_log(
         c_drive = np.zeros(c_ns.shape[0], dtype=bool)
         for t0, t1 in drive:
             c_drive |= (ct >= t0) & (ct < t1)
-        out[Group.CMD] = make_chunk(Group.CMD, c_ns, {
-            "linear_m_s": np.where(c_drive, speed_m_s, 0.0),
-            "angular_rad_s": np.zeros(c_ns.shape[0]),
-        })
+        out[Group.CMD] = make_chunk(
+            Group.CMD,
+            c_ns,
+            {
+                "linear_m_s": np.where(c_drive, speed_m_s, 0.0),
+                "angular_rad_s": np.zeros(c_ns.shape[0]),
+            },
+        )
     truth = SynthTruth(a_a_per_n, f_a, mass_kg, current_sigma_a, fault, fault_t_s, fault_len_s)
     return out, truth

@@ -74,8 +74,10 @@ def make_log(
     arx = arx or ArxTruth()
     t_imu = np.arange(0.0, duration_s, 1.0 / IMU_HZ)
     drive = _smooth_step(t_imu, stand_s, 0.5)
-    lifted = np.zeros_like(t_imu) if fault is None else _window(
-        t_imu, fault_t_s, fault_t_s + fault_s, 0.4
+    lifted = (
+        np.zeros_like(t_imu)
+        if fault is None
+        else _window(t_imu, fault_t_s, fault_t_s + fault_s, 0.4)
     )
     # attitude: rolling ground (pitch), plus the fault's tilt
     phase = rng.uniform(0, 2 * np.pi)
@@ -98,12 +100,14 @@ def make_log(
     vx = 0.3 * drive * (1.0 - held)
     vz = np.gradient(lift_z, t_imu)
     v_body = np.column_stack((vx, np.zeros_like(vx), vz))
-    omega = np.column_stack((np.gradient(roll, t_imu), np.gradient(pitch, t_imu),
-                             np.zeros_like(vx)))
+    omega = np.column_stack(
+        (np.gradient(roll, t_imu), np.gradient(pitch, t_imu), np.zeros_like(vx))
+    )
     a_body = np.gradient(v_body, t_imu, axis=0) + np.cross(omega, v_body)
     quat = quat_from_rpy(roll, pitch, np.zeros_like(roll))
-    up = np.column_stack((-np.sin(pitch), np.sin(roll) * np.cos(pitch),
-                          np.cos(roll) * np.cos(pitch)))
+    up = np.column_stack(
+        (-np.sin(pitch), np.sin(roll) * np.cos(pitch), np.cos(roll) * np.cos(pitch))
+    )
     vib = 0.15 + 0.25 * drive * (1.0 - 0.8 * held)
     accel = a_body + G_M_S2 * up + vib[:, None] * rng.standard_normal((t_imu.size, 3))
     accel += np.array([0.03, -0.02, 0.05])  # accelerometer bias
@@ -112,11 +116,22 @@ def make_log(
     def to_ns(t_s: F64Array) -> npt.NDArray[np.int64]:
         return (t0_ns + np.round(t_s * 1e9)).astype(np.int64)
 
-    imu = make_chunk(Group.IMU, to_ns(t_imu), {
-        "accel_x_m_s2": accel[:, 0], "accel_y_m_s2": accel[:, 1], "accel_z_m_s2": accel[:, 2],
-        "gyro_x_rad_s": gyro[:, 0], "gyro_y_rad_s": gyro[:, 1], "gyro_z_rad_s": gyro[:, 2],
-        "quat_w": quat[:, 0], "quat_x": quat[:, 1], "quat_y": quat[:, 2], "quat_z": quat[:, 3],
-    })
+    imu = make_chunk(
+        Group.IMU,
+        to_ns(t_imu),
+        {
+            "accel_x_m_s2": accel[:, 0],
+            "accel_y_m_s2": accel[:, 1],
+            "accel_z_m_s2": accel[:, 2],
+            "gyro_x_rad_s": gyro[:, 0],
+            "gyro_y_rad_s": gyro[:, 1],
+            "gyro_z_rad_s": gyro[:, 2],
+            "quat_w": quat[:, 0],
+            "quat_x": quat[:, 1],
+            "quat_y": quat[:, 2],
+            "quat_z": quat[:, 3],
+        },
+    )
     # wheels at 18 Hz: the PID holds the commanded speed, lifted or not
     t_w = np.arange(0.5 / IMU_HZ, duration_s, 1.0 / WHEEL_HZ)
     drive_w = _smooth_step(t_w, stand_s, 0.5)
@@ -139,18 +154,25 @@ def make_log(
     for j in range(2):
         if off[j]:
             cur[:, j] = (1 - lift_w) * cur[:, j] + lift_w * free_a[:, j] * drive_w
-    wheels = make_chunk(Group.WHEELS, to_ns(t_w), {
-        "speed_left_rad_s": speeds[:, 0], "speed_right_rad_s": speeds[:, 1],
-        "current_left_a": cur[:, 0], "current_right_a": cur[:, 1],
-    })
+    wheels = make_chunk(
+        Group.WHEELS,
+        to_ns(t_w),
+        {
+            "speed_left_rad_s": speeds[:, 0],
+            "speed_right_rad_s": speeds[:, 1],
+            "current_left_a": cur[:, 0],
+            "current_right_a": cur[:, 1],
+        },
+    )
     t_c = np.arange(0.0, duration_s, 1.0 / CMD_HZ)
     lin = np.where(t_c >= stand_s, 0.3, 0.0)
     cmd = make_chunk(Group.CMD, to_ns(t_c), {"linear_m_s": lin, "angular_rad_s": 0.0 * lin})
     chunks = {Group.IMU: imu, Group.WHEELS: wheels, Group.CMD: cmd}
     if fault is None:
         return SynthLog(chunks, None, None)
-    return SynthLog(chunks, int(to_ns(np.array([fault_t_s]))[0]),
-                    int(to_ns(np.array([fault_t_s + fault_s]))[0]))
+    return SynthLog(
+        chunks, int(to_ns(np.array([fault_t_s]))[0]), int(to_ns(np.array([fault_t_s + fault_s]))[0])
+    )
 
 
 def first_alarm_s(out: DetectorOutput, t0_ns: int) -> float | None:

@@ -70,8 +70,9 @@ def sim_cal() -> dict[str, object]:
     return _sim_calibration()
 
 
-@pytest.mark.parametrize("scenario", ["lift_whole_driving", "lift_back_driving",
-                                      "collision_driving"])
+@pytest.mark.parametrize(
+    "scenario", ["lift_whole_driving", "lift_back_driving", "collision_driving"]
+)
 def test_arx_finds_the_first_simulated_event_while_driving(
     scenario: str, sim_cal: dict[str, object]
 ) -> None:

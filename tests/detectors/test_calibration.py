@@ -28,9 +28,7 @@ def test_calibrate_logs_fits_every_detector_that_has_a_fit() -> None:
 def test_a_log_without_driving_names_the_detector_the_log_and_what_is_missing() -> None:
     standing_only = make_log(30.0, seed=1, drive=())[0]
     with pytest.raises(CalibrationError) as err:
-        calibrate_logs(
-            [standing_only], names=["yard.bag"], detectors=["pitch_current_static"]
-        )
+        calibrate_logs([standing_only], names=["yard.bag"], detectors=["pitch_current_static"])
     msg = str(err.value)
     assert "pitch_current_static" in msg and "yard.bag" in msg
     assert "no driving-straight segment of >= 5 s" in msg

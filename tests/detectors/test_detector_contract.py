@@ -36,24 +36,45 @@ def _constant_log(driving: bool, seconds: float = 20.0) -> dict[Group, GroupChun
     n = int(seconds * 180)
     t = np.arange(n, dtype=np.int64) * NS // 180
     ones, zeros = np.ones(n), np.zeros(n)
-    imu = make_chunk(Group.IMU, t, {
-        "accel_x_m_s2": zeros, "accel_y_m_s2": zeros, "accel_z_m_s2": ones * G_M_S2,
-        "gyro_x_rad_s": zeros, "gyro_y_rad_s": zeros, "gyro_z_rad_s": zeros,
-        "quat_w": ones, "quat_x": zeros, "quat_y": zeros, "quat_z": zeros,
-    })
+    imu = make_chunk(
+        Group.IMU,
+        t,
+        {
+            "accel_x_m_s2": zeros,
+            "accel_y_m_s2": zeros,
+            "accel_z_m_s2": ones * G_M_S2,
+            "gyro_x_rad_s": zeros,
+            "gyro_y_rad_s": zeros,
+            "gyro_z_rad_s": zeros,
+            "quat_w": ones,
+            "quat_x": zeros,
+            "quat_y": zeros,
+            "quat_z": zeros,
+        },
+    )
     wt = t[::10]
     m = wt.shape[0]
     spd = np.full(m, 2.449 if driving else 0.0)
     cur = np.full(m, 0.2827 if driving else 0.0)
-    wheels = make_chunk(Group.WHEELS, wt, {
-        "speed_left_rad_s": spd, "speed_right_rad_s": spd,
-        "current_left_a": cur, "current_right_a": cur,
-    })
+    wheels = make_chunk(
+        Group.WHEELS,
+        wt,
+        {
+            "speed_left_rad_s": spd,
+            "speed_right_rad_s": spd,
+            "current_left_a": cur,
+            "current_right_a": cur,
+        },
+    )
     ct = t[::18]
-    cmd = make_chunk(Group.CMD, ct, {
-        "linear_m_s": np.full(ct.shape[0], 0.3 if driving else 0.0),
-        "angular_rad_s": np.zeros(ct.shape[0]),
-    })
+    cmd = make_chunk(
+        Group.CMD,
+        ct,
+        {
+            "linear_m_s": np.full(ct.shape[0], 0.3 if driving else 0.0),
+            "angular_rad_s": np.zeros(ct.shape[0]),
+        },
+    )
     return {Group.IMU: imu, Group.WHEELS: wheels, Group.CMD: cmd}
 
 

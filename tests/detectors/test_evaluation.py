@@ -160,8 +160,18 @@ def test_hold_bridges_short_gaps_and_ends_after_the_hold_time() -> None:
     h = Hold(hold_ns=100)
     t = np.arange(0, 500, 50, dtype=np.int64)
     raw = np.array([0, 1, 0, 0, 1, 0, 0, 0, 0, 0], dtype=bool)
-    assert h.update(t, raw).tolist() == [False, True, True, True, True, True, True, False,
-                                          False, False]
+    assert h.update(t, raw).tolist() == [
+        False,
+        True,
+        True,
+        True,
+        True,
+        True,
+        True,
+        False,
+        False,
+        False,
+    ]
 
 
 @settings(max_examples=40, deadline=None)

@@ -51,8 +51,7 @@ def test_fit_gives_each_wheel_and_window_its_spread(synth_cal: dict[str, object]
         assert synth_cal[f"{wheel}_w30_mean_ln_a2_unit"] == "ln(A^2)"
 
 
-@pytest.mark.parametrize("fault, label", [("lift_side", "lift_side"),
-                                          ("lift_whole", "lift_whole")])
+@pytest.mark.parametrize("fault, label", [("lift_side", "lift_side"), ("lift_whole", "lift_whole")])
 def test_frequency_finds_a_flat_current_on_the_lifted_wheels(
     fault: str, label: str, synth_cal: dict[str, object]
 ) -> None:

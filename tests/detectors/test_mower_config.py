@@ -16,9 +16,18 @@ def test_tables_round_trip_through_tomllib(tmp_path: Path) -> None:
     doc = {
         "meta": {"tool": "mowerwatch", "inputs": ["a b.bag", 'q"uote\\.mcap'], "n": 3},
         "pitch_current_static": {
-            "a": 0.0131, "a_unit": "A/N", "a_stderr": 1.234e-05, "tiny": 5e-324,
-            "big": 1e300, "flag": True, "neg": -2.5, "whole": 2.0, "nan_ok": math.nan,
-            "inf_ok": math.inf, "name with space": "x\ny", "sub": {"k": 1},
+            "a": 0.0131,
+            "a_unit": "A/N",
+            "a_stderr": 1.234e-05,
+            "tiny": 5e-324,
+            "big": 1e300,
+            "flag": True,
+            "neg": -2.5,
+            "whole": 2.0,
+            "nan_ok": math.nan,
+            "inf_ok": math.inf,
+            "name with space": "x\ny",
+            "sub": {"k": 1},
         },
     }
     path = tmp_path / "mower.toml"

@@ -32,15 +32,18 @@ def test_gravity_free_accel_is_zero_for_a_mower_resting_nose_down() -> None:
     assert r[0] == pytest.approx(0.0)
 
 
-def _still_imu(
-    accel_extra: tuple[float, float, float], seconds: float
-) -> dict[Group, GroupChunk]:
+def _still_imu(accel_extra: tuple[float, float, float], seconds: float) -> dict[Group, GroupChunk]:
     n = int(seconds * 180)
     t = T0 + np.arange(n, dtype=np.int64) * 5_555_556
-    cols = {"quat_w": np.ones(n), "quat_x": np.zeros(n), "quat_y": np.zeros(n),
-            "quat_z": np.zeros(n), "accel_x_m_s2": np.full(n, accel_extra[0]),
-            "accel_y_m_s2": np.full(n, accel_extra[1]),
-            "accel_z_m_s2": np.full(n, G_M_S2 + accel_extra[2])}
+    cols = {
+        "quat_w": np.ones(n),
+        "quat_x": np.zeros(n),
+        "quat_y": np.zeros(n),
+        "quat_z": np.zeros(n),
+        "accel_x_m_s2": np.full(n, accel_extra[0]),
+        "accel_y_m_s2": np.full(n, accel_extra[1]),
+        "accel_z_m_s2": np.full(n, G_M_S2 + accel_extra[2]),
+    }
     return {Group.IMU: make_chunk(Group.IMU, t, cols)}
 
 
@@ -62,8 +65,11 @@ def test_leaky_integrator_settles_at_acceleration_times_time_constant() -> None:
 def test_plain_integrator_removes_the_bias_learned_from_the_first_standing_seconds() -> None:
     det = OdometryDetector(bias_window_s=1.0, settle_s=0.2)
     imu = _still_imu((0.05, 0.07, -0.03), 4.0)
-    cmd = make_chunk(Group.CMD, np.array([T0 - 1], dtype=np.int64),
-                     {"linear_m_s": np.zeros(1), "angular_rad_s": np.zeros(1)})
+    cmd = make_chunk(
+        Group.CMD,
+        np.array([T0 - 1], dtype=np.int64),
+        {"linear_m_s": np.zeros(1), "angular_rad_s": np.zeros(1)},
+    )
     out = run(det, {**imu, Group.CMD: cmd})
     vy = out.residuals["vy_m_s"]
     assert np.isnan(vy[:100]).all()  # no bias yet: no residual
@@ -74,8 +80,11 @@ def test_plain_integrator_learns_its_bias_from_a_standstill_shorter_than_its_win
     det = OdometryDetector(bias_window_s=2.0, bias_min_s=0.5, settle_s=0.2)
     imu = _still_imu((0.05, 0.07, -0.03), 4.0)
     # stands still for 1 s (0.8 s settled), then a drive command; the IMU stays still
-    cmd = make_chunk(Group.CMD, np.array([T0 - 1, T0 + 1_000_000_000], dtype=np.int64),
-                     {"linear_m_s": np.array([0.0, 0.3]), "angular_rad_s": np.zeros(2)})
+    cmd = make_chunk(
+        Group.CMD,
+        np.array([T0 - 1, T0 + 1_000_000_000], dtype=np.int64),
+        {"linear_m_s": np.array([0.0, 0.3]), "angular_rad_s": np.zeros(2)},
+    )
     groups = {**imu, Group.CMD: cmd}
     out = run(det, groups)
     vy = out.residuals["vy_m_s"]
@@ -84,9 +93,14 @@ def test_plain_integrator_learns_its_bias_from_a_standstill_shorter_than_its_win
     assert np.isfinite(vy[elapsed_s > 1.01]).all()  # not blind for the rest of the log
     np.testing.assert_allclose(vy[elapsed_s > 1.01], 0.0, atol=1e-9)
     for seed in (1, 2):
-        assert_identical(out, run(OdometryDetector(bias_window_s=2.0, bias_min_s=0.5,
-                                                   settle_s=0.2), groups,
-                                  random_cuts(groups, seed=seed)))
+        assert_identical(
+            out,
+            run(
+                OdometryDetector(bias_window_s=2.0, bias_min_s=0.5, settle_s=0.2),
+                groups,
+                random_cuts(groups, seed=seed),
+            ),
+        )
 
 
 def test_plain_integrator_drifts_on_fault_free_mowing_as_the_thesis_found() -> None:
@@ -121,8 +135,9 @@ def test_kalman_odometry_finds_the_first_simulated_event_within_a_quarter_second
     assert FAULT_CODES[out.fault_code[onsets[0]]] in labels
 
 
-@pytest.mark.parametrize("scenario, label", [("collision_standing", "collision"),
-                                             ("wheel_slip_standing", "wheel_slip")])
+@pytest.mark.parametrize(
+    "scenario, label", [("collision_standing", "collision"), ("wheel_slip_standing", "wheel_slip")]
+)
 def test_kalman_odometry_tells_a_push_from_a_slide_by_the_acceleration_spike(
     scenario: str, label: str
 ) -> None:

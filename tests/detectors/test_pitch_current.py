@@ -91,8 +91,9 @@ def test_gaussian_evaluation_follows_the_thesis_threshold() -> None:
 
 def test_fit_recovers_a_and_f_within_three_standard_errors() -> None:
     logs = [
-        make_log(60.0, seed=s, drive=((2.0, 58.0),), a_a_per_n=0.015, f_a=0.25,
-                 current_sigma_a=0.03)[0]
+        make_log(
+            60.0, seed=s, drive=((2.0, 58.0),), a_a_per_n=0.015, f_a=0.25, current_sigma_a=0.03
+        )[0]
         for s in (10, 11)
     ]
     table = PitchCurrentStatic.fit(CalibrationData(logs, mass_kg=11.0), pitch_filter_s=0.0)

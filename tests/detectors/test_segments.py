@@ -20,9 +20,14 @@ NS = 1_000_000_000
 
 def _cmd(times_s: list[float], v: list[float], w: list[float] | None = None) -> GroupChunk:
     t = (np.array(times_s) * NS).astype(np.int64)
-    return make_chunk(Group.CMD, t, {
-        "linear_m_s": np.array(v), "angular_rad_s": np.array(w or [0.0] * len(v)),
-    })
+    return make_chunk(
+        Group.CMD,
+        t,
+        {
+            "linear_m_s": np.array(v),
+            "angular_rad_s": np.array(w or [0.0] * len(v)),
+        },
+    )
 
 
 def _query(t0_s: float, t1_s: float, hz: float = 10.0) -> np.ndarray:
@@ -102,10 +107,14 @@ def test_flags_do_not_depend_on_batching(seed: int, cuts: list[float], with_cmd:
     rng = np.random.default_rng(seed)
     cmd_t = np.sort(rng.choice(np.arange(1, 300), 60, replace=False)).astype(np.int64) * NS // 10
     drive = rng.random(60) < 0.6
-    cmd = make_chunk(Group.CMD, cmd_t, {
-        "linear_m_s": np.where(drive, 0.3, 0.0),
-        "angular_rad_s": np.where(rng.random(60) < 0.3, 0.4, 0.0),
-    })
+    cmd = make_chunk(
+        Group.CMD,
+        cmd_t,
+        {
+            "linear_m_s": np.where(drive, 0.3, 0.0),
+            "angular_rad_s": np.where(rng.random(60) < 0.3, 0.4, 0.0),
+        },
+    )
     wt = np.arange(0, 30 * 18, dtype=np.int64) * NS // 18
     ws = np.where(rng.random(wt.shape[0]) < 0.5, 2.0, 0.0)
     wheels = make_chunk(Group.WHEELS, wt, {"speed_left_rad_s": ws, "speed_right_rad_s": ws})

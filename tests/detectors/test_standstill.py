@@ -167,7 +167,8 @@ def _with_creep(data: dict[Group, GroupChunk], start_s: float) -> dict[Group, Gr
 
 # the thesis reproduction's tuned test: |z| > 5.25 sigma per channel (docs/results.md, sec. 2)
 TUNED_GAUSSIAN: dict[str, Any] = {
-    "evaluation": "gaussian", "alpha": len(CHANNELS) * 2 * float(norm.sf(5.25)),
+    "evaluation": "gaussian",
+    "alpha": len(CHANNELS) * 2 * float(norm.sf(5.25)),
 }
 
 
@@ -184,9 +185,9 @@ def test_a_standing_event_followed_by_a_slow_wheel_creep_raises_no_later_alarm(
     table = Standstill.fit(CalibrationData([make_log(seed=s)[0] for s in (3, 4)]))
     for seed in range(4):
         data, _ = make_log(duration_s=60.0, seed=seed, fault=fault, fault_t_s=30.0)
-        found = onsets_s(run(Standstill(calibration=table, **settings), _with_creep(
-            data, creep_from_s
-        )), 0)
+        found = onsets_s(
+            run(Standstill(calibration=table, **settings), _with_creep(data, creep_from_s)), 0
+        )
         assert found and found[0][1] == fault and 30.0 <= found[0][0] < 30.15
         later = [(t_s, label) for t_s, label in found if t_s > 33.0]  # event end + 1 s
         assert later == [], f"seed {seed}: alarms after the event {later}"

@@ -57,9 +57,7 @@ def test_threshold_scale_one_is_bit_identical_to_the_default(name: str) -> None:
 
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
-def test_a_threshold_scale_that_is_not_a_positive_number_is_refused(
-    name: str, bad: float
-) -> None:
+def test_a_threshold_scale_that_is_not_a_positive_number_is_refused(name: str, bad: float) -> None:
     with pytest.raises(ValueError, match="threshold_scale"):
         cls: Any = REGISTRY[name]
         cls(threshold_scale=bad)

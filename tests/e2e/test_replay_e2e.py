@@ -84,8 +84,7 @@ def test_report_alarms_match_the_recordings_alarm_lane(replayed: Replayed) -> No
         return [(a["start_ns"], a["end_ns"], a["fault"]) for a in alarms]
 
     assert report["alarms"]
-    assert as_tuples(report["alarms"]) == lane_intervals(
-        rrdutil.state_changes(rrd, "/alarms"), end)
+    assert as_tuples(report["alarms"]) == lane_intervals(rrdutil.state_changes(rrd, "/alarms"), end)
     for name, det in report["detectors"].items():
         lane = rrdutil.state_changes(rrd, f"/detectors/{name}/alarm")
         assert as_tuples(det["alarms"]) == lane_intervals(lane, end), name
@@ -108,8 +107,11 @@ def test_recording_carries_truth_properties_and_passes_rerun_verify(
 def test_the_seeded_front_lift_is_flagged_while_it_happens(replayed: Replayed) -> None:
     _, report = replayed
     event = report["truth"][0]
-    hits = [a for a in report["alarms"]
-            if a["start_ns"] < event["end_ns"] and a["end_ns"] > event["start_ns"]]
+    hits = [
+        a
+        for a in report["alarms"]
+        if a["start_ns"] < event["end_ns"] and a["end_ns"] > event["start_ns"]
+    ]
     assert hits, report["alarms"]
     assert hits[0]["start_ns"] - event["start_ns"] < 1_000_000_000
 
@@ -120,21 +122,28 @@ def test_ros2_mcap_with_a_custom_message_type_replays_without_registration(tmp_p
     msgs = []
     for k in range(900):  # 5 s of 180 Hz IMU
         t = bagutil.T0_NS + k * 5_555_556
-        msgs.append(bagutil.Msg("ll/imu/data_raw", t,
-                                c.imu(t, (0.0, 0.0, 9.82), (0.0, 0.0, 0.0), (1, 0, 0, 0),
-                                      orientation=False)))
+        msgs.append(
+            bagutil.Msg(
+                "ll/imu/data_raw",
+                t,
+                c.imu(t, (0.0, 0.0, 9.82), (0.0, 0.0, 0.0), (1, 0, 0, 0), orientation=False),
+            )
+        )
     for j in range(90):  # 18 Hz ESC status per side
         t = bagutil.T0_NS + j * 55_555_556 + 3
         msgs.append(bagutil.Msg("ll/diff_drive/left_esc_status", t, c.esc(300, 0.28)))
         msgs.append(bagutil.Msg("ll/diff_drive/right_esc_status", t + 1, c.esc(300, 0.29)))
     msgs.sort(key=lambda m: m.log_ns)
-    topics = {"ll/imu/data_raw": bagutil.IMU_T,
-              "ll/diff_drive/left_esc_status": bagutil.ESC_TYPE,
-              "ll/diff_drive/right_esc_status": bagutil.ESC_TYPE}
+    topics = {
+        "ll/imu/data_raw": bagutil.IMU_T,
+        "ll/diff_drive/left_esc_status": bagutil.ESC_TYPE,
+        "ll/diff_drive/right_esc_status": bagutil.ESC_TYPE,
+    }
     log = bagutil.write_log(tmp_path / "om", "mcap", topics, msgs, store)
     rrd, report = tmp_path / "om.rrd", tmp_path / "om.json"
-    code, _stdout, stderr = run("replay", str(log), "--profile", "openmower",
-                               "--save", str(rrd), "--report", str(report))
+    code, _stdout, stderr = run(
+        "replay", str(log), "--profile", "openmower", "--save", str(rrd), "--report", str(report)
+    )
     assert code == 0, stderr
     rep = json.loads(report.read_text())
     rows = rrdutil.entity_row_counts(rrd)
@@ -150,8 +159,11 @@ def test_a_robot_bag_without_currents_replays_and_names_what_is_missing(tmp_path
     msgs = []
     for k in range(200):  # 40 Hz IMU, 5 s
         t = bagutil.T0_NS + k * 25_000_000
-        msgs.append(bagutil.Msg("/mobile_base/imu", t,
-                                c.imu(t, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0), (1, 0, 0, 0))))
+        msgs.append(
+            bagutil.Msg(
+                "/mobile_base/imu", t, c.imu(t, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0), (1, 0, 0, 0))
+            )
+        )
     for j in range(100):  # 20 Hz odometry
         t = bagutil.T0_NS + j * 50_000_000 + 1
         msgs.append(bagutil.Msg("/odom", t, c.odometry(t, 0.4, 0.0)))
@@ -178,9 +190,15 @@ def test_a_truncated_bag_is_one_error_line_and_salvage_replays_the_rest(
     lines = [x for x in stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith("ERROR: "), stderr
     assert "Traceback" not in stderr + stdout
-    code, stdout, stderr = run("replay", str(broken), "--salvage",
-                               "--save", str(tmp_path / "b.rrd"),
-                               "--report", str(tmp_path / "b.json"))
+    code, stdout, stderr = run(
+        "replay",
+        str(broken),
+        "--salvage",
+        "--save",
+        str(tmp_path / "b.rrd"),
+        "--report",
+        str(tmp_path / "b.json"),
+    )
     assert code == 0, stderr
     rep = json.loads((tmp_path / "b.json").read_text())
     assert rep["warnings"]
@@ -212,8 +230,9 @@ def test_a_mapping_that_fails_names_the_topics_the_log_has(tmp_path: Path) -> No
     store = bagutil.typestore("ros1", custom=False)
     c = bagutil.Classes(store)
     msgs = [bagutil.Msg("/chatter", bagutil.T0_NS + i, c.string("hi")) for i in range(3)]
-    log = bagutil.write_log(tmp_path / "chatter.bag", "ros1",
-                            {"/chatter": "std_msgs/msg/String"}, msgs, store)
+    log = bagutil.write_log(
+        tmp_path / "chatter.bag", "ros1", {"/chatter": "std_msgs/msg/String"}, msgs, store
+    )
     code, _, stderr = run("replay", str(log), "--profile", "default")
     assert code != 0
     assert "/chatter" in stderr and stderr.startswith("ERROR: ")

@@ -184,8 +184,9 @@ class WindowDetector(SpikeDetector):
     def update(self, batch: Batch) -> DetectorOutput:
         t = batch[Group.IMU].t_ns
         on = (t >= self.on_ns) & (t < self.off_ns)
-        return DetectorOutput(t_ns=t, fault_code=np.where(on, fault_code(self.label), 0)
-                              .astype(np.int8))
+        return DetectorOutput(
+            t_ns=t, fault_code=np.where(on, fault_code(self.label), 0).astype(np.int8)
+        )
 
 
 def _t(k: int) -> int:

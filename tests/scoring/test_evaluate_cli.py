@@ -42,9 +42,7 @@ def test_log_without_truth_gives_one_error_line_naming_the_file(
     assert "Traceback" not in result.output
 
 
-def test_evaluate_writes_json_with_the_documented_schema(
-    app: typer.Typer, tmp_path: Path
-) -> None:
+def test_evaluate_writes_json_with_the_documented_schema(app: typer.Typer, tmp_path: Path) -> None:
     bag = _bag(tmp_path)
     event = TruthEvent("lift_front", "driving", T0_NS + 1_000_000_000, T0_NS + 1_500_000_000)
     save_truth(tmp_path / "drive.bag.truth.json", [event])
@@ -81,8 +79,17 @@ def test_far_per_hour_tunes_on_a_fault_free_log_and_reports_scales(
     out = tmp_path / "eval.json"
     result = CliRunner().invoke(
         app,
-        ["evaluate", str(bag), "--far-per-hour", "0.1", "--tune-on", str(quiet),
-         "--json", str(out), "--no-events"],
+        [
+            "evaluate",
+            str(bag),
+            "--far-per-hour",
+            "0.1",
+            "--tune-on",
+            str(quiet),
+            "--json",
+            str(out),
+            "--no-events",
+        ],
     )
     assert result.exit_code == 0, result.output
     doc = json.loads(out.read_text())
@@ -103,8 +110,19 @@ def test_far_per_hour_writes_the_rerun_scales_to_json_and_a_tuned_config(
     out, toml = tmp_path / "eval.json", tmp_path / "tuned.toml"
     result = CliRunner().invoke(
         app,
-        ["evaluate", str(bag), "--far-per-hour", "0.1", "--tune-on", str(quiet),
-         "--json", str(out), "--no-events", "--write-config", str(toml)],
+        [
+            "evaluate",
+            str(bag),
+            "--far-per-hour",
+            "0.1",
+            "--tune-on",
+            str(quiet),
+            "--json",
+            str(out),
+            "--no-events",
+            "--write-config",
+            str(toml),
+        ],
     )
     assert result.exit_code == 0, result.output
     scales = json.loads(out.read_text())["settings"]["threshold_scales"]

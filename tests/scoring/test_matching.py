@@ -185,11 +185,18 @@ def test_aggregation_pools_logs_and_keeps_lift_side_sides() -> None:
     a = score_log(
         [al(10.2, 11.0, "lift_side")],
         [ev("lift_side", 10.0, 12.0, side="left"), ev("lift_side", 30.0, 32.0, side="right")],
-        0, 60 * S, log="a", detector="d",
+        0,
+        60 * S,
+        log="a",
+        detector="d",
     )
     b = score_log(
-        [al(5.6, 6.0, "lift_side")], [ev("lift_side", 5.0, 7.0, side="right")],
-        0, 60 * S, log="b", detector="d",
+        [al(5.6, 6.0, "lift_side")],
+        [ev("lift_side", 5.0, 7.0, side="right")],
+        0,
+        60 * S,
+        log="b",
+        detector="d",
     )
     cs = aggregate([a, b]).detectors["d"].cases["lift_side/driving"]
     assert (cs.n_events, cs.detected, cs.missed) == (3, 2, 1)
@@ -207,17 +214,16 @@ def test_delay_percentiles() -> None:
 
 
 def test_json_form_is_serialisable_and_has_the_documented_fields() -> None:
-    score = score_log([al(20.2, 21.0)], [ev("lift_front", 20.0, 22.0)], 0, 60 * S,
-                      log="x.bag", detector="d")
+    score = score_log(
+        [al(20.2, 21.0)], [ev("lift_front", 20.0, 22.0)], 0, 60 * S, log="x.bag", detector="d"
+    )
     doc = json.loads(json.dumps(aggregate([score], MatchRules()).to_dict()))
     assert doc["schema"] == "mowerwatch.evaluation" and doc["schema_version"] == 1
     assert doc["rules"] == {"merge_gap_s": 0.5, "tolerance_before_s": 0.1, "grace_s": 1.0}
     row = doc["detectors"]["d"]["cases"]["lift_front/driving"]
     assert row["detected"] == 1 and row["delay_median_s"] == pytest.approx(0.2)
     assert doc["events"][0]["delay_s"] == pytest.approx(0.2)
-    assert "| d | lift_front/driving | 1 | 1 | 0 | 1 |" in evaluation_markdown(
-        aggregate([score])
-    )
+    assert "| d | lift_front/driving | 1 | 1 | 0 | 1 |" in evaluation_markdown(aggregate([score]))
 
 
 def test_driving_spans_follow_the_held_level() -> None:

@@ -57,15 +57,20 @@ def test_checks_say_back_lifts_are_lost_first_when_they_are(script: ModuleType) 
 
 
 def test_suite_split_keeps_fault_free_logs_apart(script: ModuleType, tmp_path: Path) -> None:
-    names = ["lift_back_driving_s0.bag", "fault_free_mixed_s0.bag", "fault_free_mixed_s1.bag",
-             "fault_free_slopes_s0.bag"]
+    names = [
+        "lift_back_driving_s0.bag",
+        "fault_free_mixed_s0.bag",
+        "fault_free_mixed_s1.bag",
+        "fault_free_slopes_s0.bag",
+    ]
     for name in names:
         (tmp_path / name).write_bytes(b"")
         save_truth(tmp_path / f"{name}.truth.json", _events() if "lift" in name else [])
     suite = script.split_suite(script.find_logs(tmp_path))
     assert [p.name for p in suite.fault] == ["lift_back_driving_s0.bag"]
     assert [p.name for p in suite.calibration] == [
-        "fault_free_mixed_s0.bag", "fault_free_slopes_s0.bag"
+        "fault_free_mixed_s0.bag",
+        "fault_free_slopes_s0.bag",
     ]
     assert [p.name for p in suite.held_out] == ["fault_free_mixed_s1.bag"]
     assert not suite.shared_fault_free
@@ -73,25 +78,46 @@ def test_suite_split_keeps_fault_free_logs_apart(script: ModuleType, tmp_path: P
 
 def test_placeholders_fill_the_note_from_the_run(script: ModuleType) -> None:
     alarms = [AlarmInterval(10 * S + S // 4, 11 * S, "lift_front")]
-    ev = aggregate([score_log(alarms, _events(), 0, 3600 * S, driving=[(0, 3600 * S)], log="a",
-                              detector="pitch_current_static")])
-    peaks = script.Peaks({("pitch_current_static", "lift_back/driving"): [0.0, 3.5, 4.5]},
-                         {"pitch_current_static": (6.25, "rough.bag", 1248.8)})
+    ev = aggregate(
+        [
+            score_log(
+                alarms,
+                _events(),
+                0,
+                3600 * S,
+                driving=[(0, 3600 * S)],
+                log="a",
+                detector="pitch_current_static",
+            )
+        ]
+    )
+    peaks = script.Peaks(
+        {("pitch_current_static", "lift_back/driving"): [0.0, 3.5, 4.5]},
+        {"pitch_current_static": (6.25, "rough.bag", 1248.8)},
+    )
     choice = script.ExactChoice(6.25, 6.08, 0, 2.17, 6.25, 5)
-    text = ("{{tuned:pitch_current_static:lift_front/driving+lift_back/driving:det}} "
-            "{{tuned:pitch_current_static:lift_front/driving:delay}} "
-            "{{peak:pitch_current_static:lift_back/driving}} {{scale:pitch_current_static}} "
-            "{{ffpeak:pitch_current_static}} {{cal:pitch_current_static:a}}")
-    out = script.resolve_placeholders(text, {"tuned": ev}, {"pitch_current_static": choice},
-                                      peaks, {"pitch_current_static": {"a": 0.012972}})
+    text = (
+        "{{tuned:pitch_current_static:lift_front/driving+lift_back/driving:det}} "
+        "{{tuned:pitch_current_static:lift_front/driving:delay}} "
+        "{{peak:pitch_current_static:lift_back/driving}} {{scale:pitch_current_static}} "
+        "{{ffpeak:pitch_current_static}} {{cal:pitch_current_static:a}}"
+    )
+    out = script.resolve_placeholders(
+        text,
+        {"tuned": ev},
+        {"pitch_current_static": choice},
+        peaks,
+        {"pitch_current_static": {"a": 0.012972}},
+    )
     assert out == "1/2 0.25 s 3.50 x6.25 6.25 (`rough.bag` at 1249 s) 0.01297"
 
 
 def test_unknown_placeholder_stops_the_script(script: ModuleType) -> None:
     ev = aggregate([score_log([], _events(), 0, 60 * S, log="a", detector="frequency")])
     with pytest.raises(SystemExit, match="bad placeholder"):
-        script.resolve_placeholders("{{tuned:nosuch:all:det}}", {"tuned": ev}, {},
-                                    script.Peaks({}, {}), {})
+        script.resolve_placeholders(
+            "{{tuned:nosuch:all:det}}", {"tuned": ev}, {}, script.Peaks({}, {}), {}
+        )
 
 
 def test_script_uses_the_detector_setting_and_the_shared_search(script: ModuleType) -> None:
@@ -111,8 +137,9 @@ def test_find_logs_takes_the_suite_listing_not_leftovers_in_the_folder(
     for name in ("fault_free_mixed_s100.bag", "fault_free_mixed_s0.bag"):  # s0: left over
         (tmp_path / name).write_bytes(b"")
         save_truth(tmp_path / (name + ".truth.json"), [])
-    (tmp_path / "suite.json").write_text(json.dumps({"logs": [
-        {"path": "fault_free_mixed_s100.bag"}]}))
+    (tmp_path / "suite.json").write_text(
+        json.dumps({"logs": [{"path": "fault_free_mixed_s100.bag"}]})
+    )
     assert [p.name for p in script.find_logs(tmp_path)] == ["fault_free_mixed_s100.bag"]
     (tmp_path / "suite.json").unlink()
     assert len(script.find_logs(tmp_path)) == 2

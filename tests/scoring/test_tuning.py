@@ -55,8 +55,11 @@ class HeldSpike(Detector):
         if level.shape[0]:
             self._alarm = bool(level[-1])
         return DetectorOutput(
-            t_ns=w.t_ns, residuals={"current_a": stat}, statistics={"current": stat},
-            thresholds={"current": thr}, fault_code=np.where(level, 1, 0).astype(np.int8),
+            t_ns=w.t_ns,
+            residuals={"current_a": stat},
+            statistics={"current": stat},
+            thresholds={"current": thr},
+            fault_code=np.where(level, 1, 0).astype(np.int8),
         )
 
     @property
@@ -72,10 +75,16 @@ def _log(hours: float = 1.01) -> dict[Group, GroupChunk]:
         start = int((k + 1) * 600 * RATE_HZ)
         x[start : start + 3 * int(RATE_HZ) : int(RATE_HZ)] = peak
     zeros = np.zeros(n)
-    wheels = make_chunk(Group.WHEELS, t, {
-        "speed_left_rad_s": zeros, "speed_right_rad_s": zeros,
-        "current_left_a": x, "current_right_a": zeros,
-    })
+    wheels = make_chunk(
+        Group.WHEELS,
+        t,
+        {
+            "speed_left_rad_s": zeros,
+            "speed_right_rad_s": zeros,
+            "current_left_a": x,
+            "current_right_a": zeros,
+        },
+    )
     return {Group.WHEELS: wheels}
 
 
@@ -84,8 +93,9 @@ def _false_alarms(out: DetectorOutput, t_end_ns: int) -> tuple[int, float]:
     return len(sc.false_alarms), sc.fault_free_ns / (3600 * NS_PER_S)
 
 
-def test_exact_search_finds_the_scale_of_a_holding_detector_where_the_ratio_method_is_wrong(
-) -> None:
+def test_exact_search_finds_the_scale_of_a_holding_detector_where_the_ratio_method_is_wrong() -> (
+    None
+):
     data = _log()
     t_end = int(data[Group.WHEELS].t_ns[-1]) + 1
     target_per_h = 2.0  # two of the five clusters may alarm
@@ -94,8 +104,15 @@ def test_exact_search_finds_the_scale_of_a_holding_detector_where_the_ratio_meth
     assert fa1 == 5  # the hold makes each cluster one alarm
 
     ratio = tune_threshold_scale(
-        [RatioSeries(at_one.t_ns, at_one.statistics["current"] / at_one.thresholds["current"],
-                     at_one.fault_code, T0_NS, t_end)],
+        [
+            RatioSeries(
+                at_one.t_ns,
+                at_one.statistics["current"] / at_one.thresholds["current"],
+                at_one.fault_code,
+                T0_NS,
+                t_end,
+            )
+        ],
         target_per_h,
     )
     # rescaled, each spike is its own alarm (3 per cluster): all five clusters must go
@@ -108,8 +125,12 @@ def test_exact_search_finds_the_scale_of_a_holding_detector_where_the_ratio_meth
         return {"held_spike": _false_alarms(run(HeldSpike(trial["held_spike"]), data), t_end)[0]}
 
     choice = search_threshold_scales(
-        false_alarms_at, ["held_spike"], target_per_h, ff_h,
-        at_one={"held_spike": fa1}, start={"held_spike": ratio.scale},
+        false_alarms_at,
+        ["held_spike"],
+        target_per_h,
+        ff_h,
+        at_one={"held_spike": fa1},
+        start={"held_spike": ratio.scale},
     )["held_spike"]
     # re-run: a cluster alarms once while its peak exceeds the scale -> scale 4 keeps 2
     assert 4.0 <= choice.scale <= 4.0 * 1.03 and choice.lower < 4.0
@@ -134,7 +155,8 @@ def test_a_detector_quiet_at_scale_one_keeps_scale_one() -> None:
 
 def test_config_with_scales_sets_the_key_and_keeps_the_calibration() -> None:
     cfg: dict[str, dict[str, Any]] = {
-        "meta": {"tool": "mowerwatch"}, "pitch_current_static": {"a": 0.013, "f": 0.28}
+        "meta": {"tool": "mowerwatch"},
+        "pitch_current_static": {"a": 0.013, "f": 0.28},
     }
     out = config_with_scales(cfg, {"pitch_current_static": 1.5, "standstill": 2.0})
     assert out["pitch_current_static"] == {"a": 0.013, "f": 0.28, "threshold_scale": 1.5}

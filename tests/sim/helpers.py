@@ -39,4 +39,3 @@ def mean_current_a(res: SimResult) -> F64Array:
     """Mean of the two measured motor currents, A."""
     w = res.groups[Group.WHEELS]
     return np.asarray(0.5 * (w.col("current_left_a") + w.col("current_right_a")))
-

@@ -142,8 +142,9 @@ def test_standing_wheel_slip_slides_the_mower_down_its_slope_with_wheels_still()
     sliding = window(t, ev.start_s + 0.5, ev.end_s)
     assert np.abs(res.states["speed_m_s"][sliding]).max() > 0.05
     t_w = res.t_s(Group.WHEELS)
-    wheels = res.groups[Group.WHEELS].col("speed_left_rad_s")[window(t_w, ev.start_s + 0.5,
-                                                                      ev.end_s)]
+    wheels = res.groups[Group.WHEELS].col("speed_left_rad_s")[
+        window(t_w, ev.start_s + 0.5, ev.end_s)
+    ]
     body_as_wheel = np.abs(res.states["speed_m_s"][sliding]).max() / 0.1225
     assert np.abs(wheels).mean() < 0.5 * body_as_wheel
 

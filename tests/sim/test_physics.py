@@ -129,8 +129,8 @@ def test_bump_pitches_nose_up_first_then_nose_down_one_wheelbase_later() -> None
     nose_up = [i for i in nose_up if driving[i] and i + lag + 300 < len(detrended)]
     assert len(nose_up) >= 4
     # ... then the rear wheels climb it one wheelbase later: nose down
-    later = np.mean([detrended[i + lag - 30:i + lag + 30].max() for i in nose_up])
-    control = np.mean([detrended[i + lag + 200:i + lag + 260].max() for i in nose_up])
+    later = np.mean([detrended[i + lag - 30 : i + lag + 30].max() for i in nose_up])
+    control = np.mean([detrended[i + lag + 200 : i + lag + 260].max() for i in nose_up])
     assert later > 0.8
     assert later > control + 0.8
 

@@ -146,8 +146,9 @@ def test_realtime_sim_source_waits_for_the_log_clock() -> None:
         slept.append(dt)
         now[0] += dt
 
-    src = SimSource("fault_free_flat", 3.0, seed=1, realtime=True, clock=lambda: now[0],
-                    sleep=sleep)
+    src = SimSource(
+        "fault_free_flat", 3.0, seed=1, realtime=True, clock=lambda: now[0], sleep=sleep
+    )
     n = sum(len(c) for c in src.chunks())
     assert n == 3 * (180 + 18 + 10)
     assert sum(slept) == pytest.approx(3.0, abs=0.1)
@@ -159,15 +160,29 @@ def test_cli_lists_scenarios_writes_a_log_and_reports_bad_input(tmp_path: Path) 
     listing = runner.invoke(app, ["simulate", "--list"])
     assert listing.exit_code == 0 and "lift_front_driving" in listing.output
     out = tmp_path / "x.bag"
-    ok = runner.invoke(app, ["simulate", "lift_front_standing", "--duration", "20",
-                             "--seed", "1", "--out", str(out), "--mass", "12"])
+    ok = runner.invoke(
+        app,
+        [
+            "simulate",
+            "lift_front_standing",
+            "--duration",
+            "20",
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+            "--mass",
+            "12",
+        ],
+    )
     assert ok.exit_code == 0, ok.output
     assert out.exists() and sidecar_path(out).exists()
     assert load_truth(sidecar_path(out))[0].kind == "lift_front"
     bad = runner.invoke(app, ["simulate", "lift_nothing", "--out", str(tmp_path / "y.bag")])
     assert bad.exit_code == 2 and "ERROR: unknown scenario" in bad.output
-    heavy = runner.invoke(app, ["simulate", "fault_free_flat", "--out", str(tmp_path / "z.bag"),
-                                "--mass", "30"])
+    heavy = runner.invoke(
+        app, ["simulate", "fault_free_flat", "--out", str(tmp_path / "z.bag"), "--mass", "30"]
+    )
     assert heavy.exit_code == 2 and "ERROR:" in heavy.output
 
 

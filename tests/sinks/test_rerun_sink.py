@@ -77,15 +77,17 @@ PROPS = {
 }
 
 
-def imu_chunk(start: int, n: int, rng: np.random.Generator, *, fields: tuple[str, ...] = IMU_FIELDS
-              ) -> GroupChunk:
+def imu_chunk(
+    start: int, n: int, rng: np.random.Generator, *, fields: tuple[str, ...] = IMU_FIELDS
+) -> GroupChunk:
     t = T0_NS + (start + np.arange(n, dtype=np.int64)) * IMU_DT_NS
     cols = {f: rng.normal(size=n) for f in fields}
     return make_chunk(Group.IMU, t, cols)
 
 
-def wheel_chunk(start: int, n: int, rng: np.random.Generator,
-                *, fields: tuple[str, ...] = WHEEL_FIELDS) -> GroupChunk:
+def wheel_chunk(
+    start: int, n: int, rng: np.random.Generator, *, fields: tuple[str, ...] = WHEEL_FIELDS
+) -> GroupChunk:
     t = T0_NS + (start + np.arange(n, dtype=np.int64)) * WHEEL_DT_NS
     return make_chunk(Group.WHEELS, t, {f: rng.normal(size=n) for f in fields})
 
@@ -95,8 +97,9 @@ def cmd_chunk(start: int, n: int) -> GroupChunk:
     return make_chunk(Group.CMD, t, {"linear_m_s": np.full(n, 0.3), "angular_rad_s": np.zeros(n)})
 
 
-def detector_output(start: int, codes: list[int] | np.ndarray, info: DetectorInfo
-                    ) -> DetectorOutput:
+def detector_output(
+    start: int, codes: list[int] | np.ndarray, info: DetectorInfo
+) -> DetectorOutput:
     n = len(codes)
     t = T0_NS + (start + np.arange(n, dtype=np.int64)) * WHEEL_DT_NS
     ramp = (start + np.arange(n)).astype(np.float64)
@@ -147,8 +150,14 @@ def replay(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, ob
         ["WARN", "INFO"],
     )
     truth = [
-        TruthEvent("lift_front", "standing", T0_NS + 2 * 10**9, T0_NS + 4 * 10**9,
-                   size=12.0, size_unit="deg"),
+        TruthEvent(
+            "lift_front",
+            "standing",
+            T0_NS + 2 * 10**9,
+            T0_NS + 4 * 10**9,
+            size=12.0,
+            size_unit="deg",
+        ),
         TruthEvent("collision", "driving", T0_NS + 6 * 10**9, T0_NS + 7 * 10**9),
     ]
     sink.log_truth(truth)
@@ -241,8 +250,7 @@ def test_alarm_lane_holds_only_transitions_across_batch_edges(
 ) -> None:
     path, _ = replay
     t = [T0_NS + k * WHEEL_DT_NS for k in (0, 50, 90, 110, 115)]
-    expected = list(zip(t, ["none", "lift_front", "none", "lift_front", "collision"],
-                        strict=True))
+    expected = list(zip(t, ["none", "lift_front", "none", "lift_front", "collision"], strict=True))
     assert rrdutil.state_changes(path, alarm_path("standstill")) == expected
     assert rrdutil.state_changes(path, ALARMS_PATH) == expected
     assert rrdutil.state_changes(path, alarm_path("pitch_current_static")) == [(T0_NS, "none")]
@@ -255,8 +263,10 @@ def test_truth_is_a_state_lane_and_one_text_line_per_event(
     s = 10**9
     assert rrdutil.state_changes(path, TRUTH_PATH) == [
         (T0_NS, "none"),  # the lane starts with the log's first sample
-        (T0_NS + 2 * s, "lift_front"), (T0_NS + 4 * s, "none"),
-        (T0_NS + 6 * s, "collision"), (T0_NS + 7 * s, "none"),
+        (T0_NS + 2 * s, "lift_front"),
+        (T0_NS + 4 * s, "none"),
+        (T0_NS + 6 * s, "collision"),
+        (T0_NS + 7 * s, "none"),
     ]
     lines = rrdutil.text_log(path, TRUTH_LOG_PATH)
     assert [t for t, _, _ in lines] == [T0_NS + 2 * s, T0_NS + 6 * s]
@@ -267,7 +277,8 @@ def test_overlapping_truth_events_show_both_kinds() -> None:
     a = TruthEvent("lift_front", "standing", 0, 10)
     b = TruthEvent("collision", "standing", 5, 20)
     assert truth_transitions([a, b]) == (
-        [0, 5, 10, 20], ["lift_front", "collision+lift_front", "collision", "none"]
+        [0, 5, 10, 20],
+        ["lift_front", "collision+lift_front", "collision", "none"],
     )
 
 
@@ -277,7 +288,8 @@ def test_events_and_stream_issues_are_text_logs_with_levels(
     path, _ = replay
     events = rrdutil.text_log(path, EVENTS_PATH)
     assert [(lv, tx) for _, lv, tx in events] == [
-        ("WARN", "standstill: alarm lift_front"), ("INFO", "standstill: alarm cleared")
+        ("WARN", "standstill: alarm lift_front"),
+        ("INFO", "standstill: alarm cleared"),
     ]
     issues = rrdutil.text_log(path, issues_path(Group.IMU))
     assert [t for t, _, _ in issues] == [T0_NS + 5, T0_NS + 9]
@@ -324,7 +336,9 @@ def test_unavailable_fields_are_not_logged(tmp_path: Path) -> None:
         sink.log_inputs(wheel_chunk(0, 30, rng, fields=wheel_fields))
     counts = rrdutil.entity_row_counts(path)
     assert counts == {
-        "/signals/imu/accel": 300, "/signals/imu/gyro": 300, "/signals/wheels/speed": 30
+        "/signals/imu/accel": 300,
+        "/signals/imu/gyro": 300,
+        "/signals/wheels/speed": 30,
     }
     names = rrdutil.blueprint_view_names(path)
     assert "Motor current" not in names and "IMU orientation quaternion" not in names
@@ -373,7 +387,8 @@ def test_connect_streams_the_recording_to_a_running_rerun_server(tmp_path: Path)
     received = tmp_path / "received.rrd"
     server = subprocess.Popen(
         [rrdutil.rerun_cli(), "--port", str(port), "--save", str(received)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     try:
         deadline = time.monotonic() + 15
@@ -382,8 +397,9 @@ def test_connect_streams_the_recording_to_a_running_rerun_server(tmp_path: Path)
                 if s.connect_ex(("127.0.0.1", port)) == 0:
                     break
             time.sleep(0.1)
-        with RerunSink(recording_name="live", connect=f"rerun+http://127.0.0.1:{port}/proxy"
-                       ) as sink:
+        with RerunSink(
+            recording_name="live", connect=f"rerun+http://127.0.0.1:{port}/proxy"
+        ) as sink:
             sink.begin({"profile": "default"}, {Group.CMD: CMD_FIELDS}, [])
             sink.log_inputs(cmd_chunk(0, 250))
         counts: dict[str, int] = {}
@@ -405,8 +421,9 @@ def test_connect_streams_the_recording_to_a_running_rerun_server(tmp_path: Path)
 
 def test_unreachable_viewer_is_reported_after_the_file_is_finished(tmp_path: Path) -> None:
     path = tmp_path / "kept.rrd"
-    sink = RerunSink(recording_name="x", save=path,
-                     connect=f"rerun+http://127.0.0.1:{_free_port()}/proxy")
+    sink = RerunSink(
+        recording_name="x", save=path, connect=f"rerun+http://127.0.0.1:{_free_port()}/proxy"
+    )
     sink.begin({}, {Group.CMD: CMD_FIELDS}, [])
     sink.log_inputs(cmd_chunk(0, 40))
     with pytest.raises(MowerwatchError, match="could not stream to the Rerun viewer"):
@@ -419,8 +436,9 @@ def test_events_stamped_before_the_log_are_shown_at_its_first_sample(tmp_path: P
     path = tmp_path / "skipped.rrd"
     with RerunSink(recording_name="x", save=path) as sink:
         sink.begin({}, {Group.CMD: CMD_FIELDS}, [])
-        sink.log_events([0], ["detector pitch_current_static skipped: no wheels.current_left_a"],
-                        ["WARN"])
+        sink.log_events(
+            [0], ["detector pitch_current_static skipped: no wheels.current_left_a"], ["WARN"]
+        )
         sink.log_inputs(cmd_chunk(0, 10))
     assert [t for t, _, _ in rrdutil.text_log(path, EVENTS_PATH)] == [T0_NS]
 

@@ -60,12 +60,20 @@ class Classes:
         """A std_msgs/Header with the given stamp (``seq`` 0 where the store has it)."""
         names = [n for n, _ in self.store.fielddefs["std_msgs/msg/Header"][1]]
         seq = {"seq": 0} if "seq" in names else {}
-        return self.Header(**seq, stamp=self.Time(sec=stamp_ns // 10**9,
-                                                  nanosec=stamp_ns % 10**9), frame_id=frame)
+        return self.Header(
+            **seq, stamp=self.Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id=frame
+        )
 
-    def imu(self, stamp_ns: int, accel: tuple[float, float, float],
-            gyro: tuple[float, float, float], quat_wxyz: tuple[float, float, float, float],
-            *, orientation: bool = True, frame: str = "imu_link") -> Any:
+    def imu(
+        self,
+        stamp_ns: int,
+        accel: tuple[float, float, float],
+        gyro: tuple[float, float, float],
+        quat_wxyz: tuple[float, float, float, float],
+        *,
+        orientation: bool = True,
+        frame: str = "imu_link",
+    ) -> Any:
         """sensor_msgs/Imu (orientation_covariance[0] = -1 when not ``orientation``)."""
         cov = np.zeros(9)
         if not orientation:
@@ -81,24 +89,30 @@ class Classes:
             linear_acceleration_covariance=np.zeros(9),
         )
 
-    def joints(self, stamp_ns: int, names: list[str], velocity: list[float],
-               effort: list[float]) -> Any:
+    def joints(
+        self, stamp_ns: int, names: list[str], velocity: list[float], effort: list[float]
+    ) -> Any:
         """sensor_msgs/JointState."""
         return self.store.types["sensor_msgs/msg/JointState"](
-            header=self.header(stamp_ns), name=names,
-            position=np.zeros(len(names)), velocity=np.array(velocity, dtype=np.float64),
+            header=self.header(stamp_ns),
+            name=names,
+            position=np.zeros(len(names)),
+            velocity=np.array(velocity, dtype=np.float64),
             effort=np.array(effort, dtype=np.float64),
         )
 
     def twist(self, linear_x: float, angular_z: float) -> Any:
         """geometry_msgs/Twist."""
-        return self.Twist(linear=self.Vector3(x=linear_x, y=0.0, z=0.0),
-                          angular=self.Vector3(x=0.0, y=0.0, z=angular_z))
+        return self.Twist(
+            linear=self.Vector3(x=linear_x, y=0.0, z=0.0),
+            angular=self.Vector3(x=0.0, y=0.0, z=angular_z),
+        )
 
     def twist_stamped(self, stamp_ns: int, linear_x: float, angular_z: float) -> Any:
         """geometry_msgs/TwistStamped."""
         return self.store.types["geometry_msgs/msg/TwistStamped"](
-            header=self.header(stamp_ns), twist=self.twist(linear_x, angular_z))
+            header=self.header(stamp_ns), twist=self.twist(linear_x, angular_z)
+        )
 
     def odometry(self, stamp_ns: int, v_m_s: float, yaw_rate_rad_s: float) -> Any:
         """nav_msgs/Odometry with body speed and yaw rate."""
@@ -106,25 +120,40 @@ class Classes:
         pose = t["geometry_msgs/msg/PoseWithCovariance"](
             pose=t["geometry_msgs/msg/Pose"](
                 position=t["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
-                orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-            covariance=np.zeros(36))
+                orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+            covariance=np.zeros(36),
+        )
         twist = t["geometry_msgs/msg/TwistWithCovariance"](
-            twist=self.twist(v_m_s, yaw_rate_rad_s), covariance=np.zeros(36))
-        return t["nav_msgs/msg/Odometry"](header=self.header(stamp_ns, "odom"),
-                                          child_frame_id="base_link", pose=pose, twist=twist)
+            twist=self.twist(v_m_s, yaw_rate_rad_s), covariance=np.zeros(36)
+        )
+        return t["nav_msgs/msg/Odometry"](
+            header=self.header(stamp_ns, "odom"), child_frame_id="base_link", pose=pose, twist=twist
+        )
 
     def esc(self, rpm: int, current_a: float, status: int = 0) -> Any:
         """mower_msgs/ESCStatus (needs the custom typestore)."""
-        return self.store.types[ESC_TYPE](status=status, current=current_a, tacho=0, rpm=rpm,
-                                         temperature_motor=30.0, temperature_pcb=30.0)
+        return self.store.types[ESC_TYPE](
+            status=status,
+            current=current_a,
+            tacho=0,
+            rpm=rpm,
+            temperature_motor=30.0,
+            temperature_pcb=30.0,
+        )
 
     def string(self, data: str) -> Any:
         """std_msgs/String."""
         return self.store.types["std_msgs/msg/String"](data=data)
 
 
-def write_log(path: Path, kind: str, topics: dict[str, str], messages: Iterable[Msg],
-              store: Typestore | None = None) -> Path:
+def write_log(
+    path: Path,
+    kind: str,
+    topics: dict[str, str],
+    messages: Iterable[Msg],
+    store: Typestore | None = None,
+) -> Path:
     """Write messages (in the given order) to ``path``.
 
     ``kind``: ``ros1`` (a .bag file), ``mcap`` / ``sqlite3`` (a ROS2 bag folder), ``mcap-file``
@@ -136,8 +165,7 @@ def write_log(path: Path, kind: str, topics: dict[str, str], messages: Iterable[
         with Writer1(path) as w1:
             conns = {t: w1.add_connection(t, ty, typestore=store) for t, ty in topics.items()}
             for m in messages:
-                w1.write(conns[m.topic], m.log_ns,
-                         store.serialize_ros1(m.msg, topics[m.topic]))
+                w1.write(conns[m.topic], m.log_ns, store.serialize_ros1(m.msg, topics[m.topic]))
         return path
     folder = path.with_suffix("") if kind == "mcap-file" else path
     plugin = StoragePlugin.SQLITE3 if kind == "sqlite3" else StoragePlugin.MCAP
@@ -158,9 +186,15 @@ TWIST_T = "geometry_msgs/msg/Twist"
 T0_NS = 1_700_000_000_000_000_000
 
 
-def default_messages(seconds: float, *, imu_hz: float = 180.0, wheel_hz: float = 18.0,
-                     cmd_hz: float = 10.0, store: Typestore | None = None,
-                     swapped_joints: bool = False) -> list[Msg]:
+def default_messages(
+    seconds: float,
+    *,
+    imu_hz: float = 180.0,
+    wheel_hz: float = 18.0,
+    cmd_hz: float = 10.0,
+    store: Typestore | None = None,
+    swapped_joints: bool = False,
+) -> list[Msg]:
     """A default-profile log: a mower driving at 0.3 m/s with known, time-dependent values.
 
     IMU: accel = (0.01*k, 0.0, 9.82), gyro z = 0.001*k (k = message index), quaternion
@@ -171,8 +205,18 @@ def default_messages(seconds: float, *, imu_hz: float = 180.0, wheel_hz: float =
     out: list[Msg] = []
     for k in range(int(seconds * imu_hz)):
         t = T0_NS + int(k * 1e9 / imu_hz)
-        out.append(Msg("/imu/data", t, c.imu(t - 1_000_000, (0.01 * k, 0.0, 9.82),
-                                             (0.0, 0.0, 0.001 * k), (1.0, 0.0, 0.0, 0.0))))
+        out.append(
+            Msg(
+                "/imu/data",
+                t,
+                c.imu(
+                    t - 1_000_000,
+                    (0.01 * k, 0.0, 9.82),
+                    (0.0, 0.0, 0.001 * k),
+                    (1.0, 0.0, 0.0, 0.0),
+                ),
+            )
+        )
     for j in range(int(seconds * wheel_hz)):
         t = T0_NS + int(j * 1e9 / wheel_hz) + 7
         names = ["left_wheel", "right_wheel"]

@@ -24,18 +24,29 @@ def imu_bytes(store_name: Stores, cdr: bool, n: int, seed: int) -> list[bytes]:
     out = []
     for i in range(n):
         vals = rng.normal(size=10)
-        msg = c.imu(int(rng.integers(0, 2**40)), tuple(vals[:3]), tuple(vals[3:6]),
-                    tuple(vals[6:10]), frame="f" * int(rng.integers(0, 9)),
-                    orientation=bool(i % 3))
+        msg = c.imu(
+            int(rng.integers(0, 2**40)),
+            tuple(vals[:3]),
+            tuple(vals[3:6]),
+            tuple(vals[6:10]),
+            frame="f" * int(rng.integers(0, 9)),
+            orientation=bool(i % 3),
+        )
         msg.linear_acceleration_covariance[4] = vals[0] * 7
-        out.append(bytes(store.serialize_cdr(msg, "sensor_msgs/msg/Imu") if cdr
-                         else store.serialize_ros1(msg, "sensor_msgs/msg/Imu")))
+        out.append(
+            bytes(
+                store.serialize_cdr(msg, "sensor_msgs/msg/Imu")
+                if cdr
+                else store.serialize_ros1(msg, "sensor_msgs/msg/Imu")
+            )
+        )
     return out
 
 
-@pytest.mark.parametrize(("store_name", "cdr"), [(Stores.LATEST, True),
-                                                 (Stores.ROS1_NOETIC, False),
-                                                 (Stores.LATEST, False)])
+@pytest.mark.parametrize(
+    ("store_name", "cdr"),
+    [(Stores.LATEST, True), (Stores.ROS1_NOETIC, False), (Stores.LATEST, False)],
+)
 def test_fast_imu_decode_matches_rosbags_deserialize(store_name: Stores, cdr: bool) -> None:
     store = get_typestore(store_name)
     raws = imu_bytes(store_name, cdr, 200, seed=3)
@@ -54,8 +65,9 @@ def test_fast_imu_decode_matches_rosbags_deserialize(store_name: Stores, cdr: bo
         np.testing.assert_array_equal(block[i, 28:37], msg.linear_acceleration_covariance)
 
 
-@pytest.mark.parametrize(("store_name", "cdr"), [(Stores.LATEST, True),
-                                                 (Stores.ROS1_NOETIC, False)])
+@pytest.mark.parametrize(
+    ("store_name", "cdr"), [(Stores.LATEST, True), (Stores.ROS1_NOETIC, False)]
+)
 def test_fast_and_slow_decoder_paths_give_identical_rows(store_name: Stores, cdr: bool) -> None:
     store = get_typestore(store_name)
     raws = imu_bytes(store_name, cdr, 300, seed=5)

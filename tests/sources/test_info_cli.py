@@ -29,8 +29,7 @@ def app() -> typer.Typer:
 def log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     store = typestore("ros1")
     path = tmp_path_factory.mktemp("info") / "run.bag"
-    return write_log(path, "ros1", DEFAULT_TOPICS, default_messages(2.0, store=store),
-                     store=store)
+    return write_log(path, "ros1", DEFAULT_TOPICS, default_messages(2.0, store=store), store=store)
 
 
 def run(app: typer.Typer, *args: str) -> tuple[int, str, str]:
@@ -51,8 +50,10 @@ def test_info_lists_topics_rates_duration_and_found_signals(app: typer.Typer, lo
 
 def test_info_with_auto_profile_shows_missing_currents(app: typer.Typer, tmp_path: Path) -> None:
     store = typestore("mcap")
-    topics = {"/imu/data": DEFAULT_TOPICS["/imu/data"], "/joint_states": DEFAULT_TOPICS[
-        "/wheels/state"]}
+    topics = {
+        "/imu/data": DEFAULT_TOPICS["/imu/data"],
+        "/joint_states": DEFAULT_TOPICS["/wheels/state"],
+    }
     msgs = [m for m in default_messages(0.5, store=store) if m.topic != "/cmd_vel"]
     for m in msgs:
         if m.topic == "/wheels/state":
@@ -66,13 +67,17 @@ def test_info_with_auto_profile_shows_missing_currents(app: typer.Typer, tmp_pat
 
 
 @pytest.mark.parametrize("case", ["missing", "text", "profile", "misfit"])
-def test_bad_input_gives_one_error_line_and_nonzero_exit(app: typer.Typer, log: Path,
-                                                         tmp_path: Path, case: str) -> None:
+def test_bad_input_gives_one_error_line_and_nonzero_exit(
+    app: typer.Typer, log: Path, tmp_path: Path, case: str
+) -> None:
     text_bag = tmp_path / "t.bag"
     text_bag.write_text("not a bag\n")
-    args = {"missing": [str(tmp_path / "nope.bag")], "text": [str(text_bag)],
-            "profile": [str(log), "--profile", "nosuch"],
-            "misfit": [str(log), "--profile", "openmower"]}[case]
+    args = {
+        "missing": [str(tmp_path / "nope.bag")],
+        "text": [str(text_bag)],
+        "profile": [str(log), "--profile", "nosuch"],
+        "misfit": [str(log), "--profile", "openmower"],
+    }[case]
     code, _, err = run(app, *args)
     assert code == 2
     lines = err.strip().splitlines()
@@ -82,6 +87,9 @@ def test_bad_input_gives_one_error_line_and_nonzero_exit(app: typer.Typer, log: 
 
 def test_log_info_counts_every_topic(log: Path) -> None:
     info = log_info(log)
-    assert {t.topic: t.count for t in info.topics} == {"/imu/data": 360, "/wheels/state": 36,
-                                                      "/cmd_vel": 20}
+    assert {t.topic: t.count for t in info.topics} == {
+        "/imu/data": 360,
+        "/wheels/state": 36,
+        "/cmd_vel": 20,
+    }
     assert info.profile_error == ""

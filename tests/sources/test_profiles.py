@@ -45,8 +45,10 @@ def test_documented_example_profile_loads_with_its_conversions() -> None:
 
 def test_profile_file_errors_are_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
-    bad.write_text('[[topics]]\ngroup = "imu"\ntopic = "/i"\ntype = "sensor_msgs/Imu"\n'
-                   '[topics.fields]\nspeed_left_rad_s = "x"\n')
+    bad.write_text(
+        '[[topics]]\ngroup = "imu"\ntopic = "/i"\ntype = "sensor_msgs/Imu"\n'
+        '[topics.fields]\nspeed_left_rad_s = "x"\n'
+    )
     with pytest.raises(ProfileError) as err:
         get_profile(bad)
     assert "not a field of group imu" in str(err.value) and "\n" not in str(err.value)
@@ -58,9 +60,11 @@ def test_profile_file_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_topics_match_with_or_without_leading_slash() -> None:
-    log = {"/ll/imu/data_raw": "sensor_msgs/msg/Imu",
-           "ll/diff_drive/left_esc_status": "mower_msgs/msg/ESCStatus",
-           "/ll/diff_drive/right_esc_status": "mower_msgs/msg/ESCStatus"}
+    log = {
+        "/ll/imu/data_raw": "sensor_msgs/msg/Imu",
+        "ll/diff_drive/left_esc_status": "mower_msgs/msg/ESCStatus",
+        "/ll/diff_drive/right_esc_status": "mower_msgs/msg/ESCStatus",
+    }
     prof = builtin_match(log)
     assert prof is not None and prof.name == "openmower"
     mapping = resolve(prof, log)
@@ -78,16 +82,23 @@ def test_wrong_type_on_a_required_topic_fails_and_names_the_logs_topics() -> Non
 
 
 def test_auto_detection_picks_imu_wheel_joints_and_command() -> None:
-    log = {"/a/imu": "sensor_msgs/msg/Imu", "/b/imu": "sensor_msgs/msg/Imu",
-           "/joint_states": "sensor_msgs/msg/JointState", "/nav/cmd_vel": "geometry_msgs/Twist",
-           "/odom": "nav_msgs/msg/Odometry"}
-    prof = auto_profile(log, {"/a/imu": 10, "/b/imu": 500},
-                        {"/joint_states": ["arm", "wheel_left", "wheel_right"]})
+    log = {
+        "/a/imu": "sensor_msgs/msg/Imu",
+        "/b/imu": "sensor_msgs/msg/Imu",
+        "/joint_states": "sensor_msgs/msg/JointState",
+        "/nav/cmd_vel": "geometry_msgs/Twist",
+        "/odom": "nav_msgs/msg/Odometry",
+    }
+    prof = auto_profile(
+        log, {"/a/imu": 10, "/b/imu": 500}, {"/joint_states": ["arm", "wheel_left", "wheel_right"]}
+    )
     by_group = {tm.group: tm for tm in prof.topics}
     assert by_group[Group.IMU].topics == ("/b/imu",)
     assert by_group[Group.WHEELS].topics == ("/joint_states",)
-    assert [f.path for f in by_group[Group.WHEELS].fields] == ["velocity[wheel_left]",
-                                                              "velocity[wheel_right]"]
+    assert [f.path for f in by_group[Group.WHEELS].fields] == [
+        "velocity[wheel_left]",
+        "velocity[wheel_right]",
+    ]
     assert by_group[Group.CMD].msgtype == "geometry_msgs/msg/Twist"
     # without usable joint names, odometry gives derived wheel speeds
     prof2 = auto_profile(log, None, {"/joint_states": ["a", "b"]})
@@ -102,8 +113,9 @@ def test_auto_detection_with_nothing_usable_names_the_topics() -> None:
 
 
 def test_a_signal_mapped_twice_is_rejected() -> None:
-    tm = TopicMap(Group.CMD, ("/a",), "geometry_msgs/msg/Twist",
-                  (FieldMap("linear_m_s", "linear.x"),))
+    tm = TopicMap(
+        Group.CMD, ("/a",), "geometry_msgs/msg/Twist", (FieldMap("linear_m_s", "linear.x"),)
+    )
     with pytest.raises(ProfileError, match="mapped twice"):
         Profile("twice", "", (tm, tm))
 

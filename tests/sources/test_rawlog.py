@@ -12,8 +12,13 @@ from mowerwatch.sources.rawlog import AnyRaw, Ros1Stream, open_raw
 from tests.sources.bagutil import DEFAULT_TOPICS, default_messages, typestore
 
 
-def write_ros1(path: Path, seconds: float, *, shuffle_seed: int | None = None,
-               compression: Writer1.CompressionFormat | None = None) -> Path:
+def write_ros1(
+    path: Path,
+    seconds: float,
+    *,
+    shuffle_seed: int | None = None,
+    compression: Writer1.CompressionFormat | None = None,
+) -> Path:
     """A default log in small chunks (2 kB), optionally written in shuffled time order."""
     store = typestore("ros1")
     msgs = default_messages(seconds, store=store)
@@ -43,9 +48,11 @@ def test_streaming_reader_matches_anyreader_message_for_message(tmp_path: Path) 
         assert isinstance(raw, Ros1Stream) and raw.ordered
         ours = [(c.topic, t, bytes(d)) for c, t, d in raw.messages({c.id for c in raw.connections})]
         assert ours == rosbags_messages(path)
-        assert {c.topic: c.count for c in raw.connections} == {"/imu/data": 540,
-                                                               "/wheels/state": 54,
-                                                               "/cmd_vel": 30}
+        assert {c.topic: c.count for c in raw.connections} == {
+            "/imu/data": 540,
+            "/wheels/state": 54,
+            "/cmd_vel": 30,
+        }
 
 
 def test_bag_with_chunks_overlapping_in_time_is_left_to_rosbags(tmp_path: Path) -> None:

@@ -30,8 +30,12 @@ from tests.sources.bagutil import (
     write_log,
 )
 
-KINDS = [("ros1", "log.bag"), ("mcap", "log_mcap"), ("sqlite3", "log_sqlite"),
-         ("mcap-file", "log.mcap")]
+KINDS = [
+    ("ros1", "log.bag"),
+    ("mcap", "log_mcap"),
+    ("sqlite3", "log_sqlite"),
+    ("mcap-file", "log.mcap"),
+]
 
 
 def collect(src: LogSource) -> dict[Group, RawChunk]:
@@ -40,8 +44,12 @@ def collect(src: LogSource) -> dict[Group, RawChunk]:
     for chunk in src.chunks():
         parts.setdefault(chunk.group, []).append(chunk)
     return {
-        g: RawChunk(g, np.concatenate([c.t_ns for c in cs]), np.concatenate([c.log_ns for c in cs]),
-                    np.concatenate([c.values for c in cs]))
+        g: RawChunk(
+            g,
+            np.concatenate([c.t_ns for c in cs]),
+            np.concatenate([c.log_ns for c in cs]),
+            np.concatenate([c.values for c in cs]),
+        )
         for g, cs in parts.items()
     }
 
@@ -50,16 +58,21 @@ def col(chunk: RawChunk, name: str) -> np.ndarray:
     return chunk.values[:, GROUP_FIELDS[chunk.group].index(name)]
 
 
-def write_default(tmp_path: Path, kind: str, name: str, seconds: float = 2.0,
-                  **kw: bool) -> Path:
+def write_default(tmp_path: Path, kind: str, name: str, seconds: float = 2.0, **kw: bool) -> Path:
     store = typestore(kind)
-    return write_log(tmp_path / name, kind, DEFAULT_TOPICS,
-                     default_messages(seconds, store=store, **kw), store=store)
+    return write_log(
+        tmp_path / name,
+        kind,
+        DEFAULT_TOPICS,
+        default_messages(seconds, store=store, **kw),
+        store=store,
+    )
 
 
 @pytest.mark.parametrize(("kind", "name"), KINDS)
-def test_default_log_decodes_to_si_values_in_every_format(tmp_path: Path, kind: str,
-                                                          name: str) -> None:
+def test_default_log_decodes_to_si_values_in_every_format(
+    tmp_path: Path, kind: str, name: str
+) -> None:
     src = open_log(write_default(tmp_path, kind, name))
     data = collect(src)
     assert src.profile_name == "default"
@@ -102,14 +115,22 @@ def test_zero_header_stamp_falls_back_to_log_time_and_bad_rows_are_rejected(
     c = Classes(store)
     msgs = [
         Msg("/imu/data", T0_NS, c.imu(0, (0.0, 0.0, 9.8), (0, 0, 0), (1, 0, 0, 0))),
-        Msg("/imu/data", T0_NS + 10, c.imu(T0_NS + 5, (float("nan"), 0.0, 9.8), (0, 0, 0),
-                                           (1, 0, 0, 0))),
-        Msg("/imu/data", T0_NS + 20, c.imu(T0_NS + 15, (0.0, 0.0, 9.8), (0, 0, 0),
-                                           (1, 0, 0, 0))),
-        Msg("/wheels/state", T0_NS + 30, c.joints(0, ["left_wheel", "right_wheel"],
-                                                  [1.0, 1.0], [0.5, 0.5])),
-        Msg("/wheels/state", T0_NS + 40, c.joints(0, ["left_wheel", "castor"],
-                                                  [1.0, 1.0], [0.5, 0.5])),
+        Msg(
+            "/imu/data",
+            T0_NS + 10,
+            c.imu(T0_NS + 5, (float("nan"), 0.0, 9.8), (0, 0, 0), (1, 0, 0, 0)),
+        ),
+        Msg("/imu/data", T0_NS + 20, c.imu(T0_NS + 15, (0.0, 0.0, 9.8), (0, 0, 0), (1, 0, 0, 0))),
+        Msg(
+            "/wheels/state",
+            T0_NS + 30,
+            c.joints(0, ["left_wheel", "right_wheel"], [1.0, 1.0], [0.5, 0.5]),
+        ),
+        Msg(
+            "/wheels/state",
+            T0_NS + 40,
+            c.joints(0, ["left_wheel", "castor"], [1.0, 1.0], [0.5, 0.5]),
+        ),
     ]
     src = open_log(write_log(tmp_path / "z.bag", "ros1", DEFAULT_TOPICS, msgs, store=store))
     data = collect(src)
@@ -124,10 +145,21 @@ def test_zero_header_stamp_falls_back_to_log_time_and_bad_rows_are_rejected(
 def test_imu_without_orientation_gives_nan_quaternion_not_available(tmp_path: Path) -> None:
     store = typestore("mcap")
     c = Classes(store)
-    msgs = [Msg("/imu/data", T0_NS + i, c.imu(T0_NS + i, (0, 0, 9.8), (0, 0, 0), (1, 0, 0, 0),
-                                              orientation=False)) for i in range(5)]
-    msgs.append(Msg("/wheels/state", T0_NS + 9,
-                    c.joints(T0_NS, ["left_wheel", "right_wheel"], [0, 0], [0, 0])))
+    msgs = [
+        Msg(
+            "/imu/data",
+            T0_NS + i,
+            c.imu(T0_NS + i, (0, 0, 9.8), (0, 0, 0), (1, 0, 0, 0), orientation=False),
+        )
+        for i in range(5)
+    ]
+    msgs.append(
+        Msg(
+            "/wheels/state",
+            T0_NS + 9,
+            c.joints(T0_NS, ["left_wheel", "right_wheel"], [0, 0], [0, 0]),
+        )
+    )
     src = open_log(write_log(tmp_path / "o", "mcap", DEFAULT_TOPICS, msgs, store=store))
     assert "quat_w" not in src.available[Group.IMU]
     assert "accel_z_m_s2" in src.available[Group.IMU]
@@ -146,8 +178,9 @@ OPENMOWER_TOPICS = {
 
 
 @pytest.mark.parametrize(("kind", "name"), [("ros1", "om.bag"), ("mcap", "om")])
-def test_openmower_custom_esc_type_decodes_and_sides_are_held(tmp_path: Path, kind: str,
-                                                              name: str) -> None:
+def test_openmower_custom_esc_type_decodes_and_sides_are_held(
+    tmp_path: Path, kind: str, name: str
+) -> None:
     store = typestore(kind)  # the writer knows ESCStatus; the reader only the log's own defs
     c = Classes(store)
     msgs = [
@@ -162,8 +195,9 @@ def test_openmower_custom_esc_type_decodes_and_sides_are_held(tmp_path: Path, ki
     wheels = collect(src)[Group.WHEELS]
     rad_s = 2 * math.pi / 60
     np.testing.assert_array_equal(wheels.t_ns, [T0_NS + 10, T0_NS + 20, T0_NS + 30])
-    np.testing.assert_allclose(col(wheels, "speed_left_rad_s"), [60 * rad_s, 60 * rad_s,
-                                                                 120 * rad_s])
+    np.testing.assert_allclose(
+        col(wheels, "speed_left_rad_s"), [60 * rad_s, 60 * rad_s, 120 * rad_s]
+    )
     right = col(wheels, "speed_right_rad_s")
     assert np.isnan(right[0])
     np.testing.assert_allclose(right[1:], -30 * rad_s)
@@ -178,11 +212,18 @@ def test_generic_robot_bag_with_imu_and_odometry_derives_wheel_speeds(tmp_path: 
     store = typestore("ros1")
     c = Classes(store)
     topics = {"/base/imu": IMU_T, "/odom": "nav_msgs/msg/Odometry", "/cmd_vel": TWIST_T}
-    msgs = [Msg("/base/imu", T0_NS + i * 25_000_000,
-                c.imu(T0_NS + i * 25_000_000, (0.1, 0, 9.8), (0, 0, 0.2), (1, 0, 0, 0)))
-            for i in range(80)]  # 40 Hz for 2 s
-    msgs += [Msg("/odom", T0_NS + i * 50_000_000 + 1, c.odometry(T0_NS + i * 50_000_000 + 1,
-                                                                  0.5, 0.2)) for i in range(40)]
+    msgs = [
+        Msg(
+            "/base/imu",
+            T0_NS + i * 25_000_000,
+            c.imu(T0_NS + i * 25_000_000, (0.1, 0, 9.8), (0, 0, 0.2), (1, 0, 0, 0)),
+        )
+        for i in range(80)
+    ]  # 40 Hz for 2 s
+    msgs += [
+        Msg("/odom", T0_NS + i * 50_000_000 + 1, c.odometry(T0_NS + i * 50_000_000 + 1, 0.5, 0.2))
+        for i in range(40)
+    ]
     msgs += [Msg("/cmd_vel", T0_NS + i * 100_000_000 + 2, c.twist(0.5, 0.2)) for i in range(20)]
     msgs.sort(key=lambda m: m.log_ns)
     src = open_log(write_log(tmp_path / "robot.bag", "ros1", topics, msgs, store=store))
@@ -194,8 +235,9 @@ def test_generic_robot_bag_with_imu_and_odometry_derives_wheel_speeds(tmp_path: 
     wheels = data[Group.WHEELS]
     half = TRACK_WIDTH_M / 2
     np.testing.assert_allclose(col(wheels, "speed_left_rad_s"), (0.5 - 0.2 * half) / WHEEL_RADIUS_M)
-    np.testing.assert_allclose(col(wheels, "speed_right_rad_s"),
-                               (0.5 + 0.2 * half) / WHEEL_RADIUS_M)
+    np.testing.assert_allclose(
+        col(wheels, "speed_right_rad_s"), (0.5 + 0.2 * half) / WHEEL_RADIUS_M
+    )
     assert np.isnan(col(wheels, "current_left_a")).all()
     assert len(data[Group.IMU]) == 80
     np.testing.assert_allclose(col(data[Group.CMD], "angular_rad_s"), 0.2)
@@ -284,10 +326,17 @@ def test_user_toml_profile_maps_renamed_topics_with_scale(tmp_path: Path) -> Non
     store = typestore("mcap")
     c = Classes(store)
     topics = {"/sensors/imu": IMU_T, "/drive/joints": JS_T}
-    msgs = [Msg("/sensors/imu", T0_NS + i, c.imu(T0_NS + i, (0, 0, 1.0), (0, 0, 0),
-                                                 (1, 0, 0, 0))) for i in range(3)]
-    msgs.append(Msg("/drive/joints", T0_NS + 5,
-                    c.joints(T0_NS + 5, ["wl", "wr"], [10.0, 20.0], [100.0, 200.0])))
+    msgs = [
+        Msg("/sensors/imu", T0_NS + i, c.imu(T0_NS + i, (0, 0, 1.0), (0, 0, 0), (1, 0, 0, 0)))
+        for i in range(3)
+    ]
+    msgs.append(
+        Msg(
+            "/drive/joints",
+            T0_NS + 5,
+            c.joints(T0_NS + 5, ["wl", "wr"], [10.0, 20.0], [100.0, 200.0]),
+        )
+    )
     log = write_log(tmp_path / "user", "mcap", topics, msgs, store=store)
     prof = tmp_path / "my.toml"
     prof.write_text(
@@ -313,7 +362,7 @@ def test_corrupt_record_mid_file_names_where_and_salvage_keeps_the_part_before(
     path = write_default(tmp_path, "ros1", "mid.bag", seconds=20.0)
     data = bytearray(path.read_bytes())
     at = data.find(b"op=\x02", len(data) // 3)  # a message record header inside a chunk
-    data[at - 30:at + 30] = b"\xff" * 60
+    data[at - 30 : at + 30] = b"\xff" * 60
     path.write_bytes(bytes(data))
     with pytest.raises(LogReadError) as err:
         collect(open_log(path))
