@@ -4,16 +4,21 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mowerwatch import __version__
 from mowerwatch.config import split_detector_table
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector
-from mowerwatch.engine.replay import missing_inputs
+from mowerwatch.engine.replay import ReplayResult, missing_inputs, replay
 from mowerwatch.errors import ConfigError
 from mowerwatch.signals import Group
+
+if TYPE_CHECKING:
+    from mowerwatch.sinks.base import Sink
+    from mowerwatch.sources.rosbag_source import LogSource
 
 
 def make_detectors(
@@ -76,3 +81,65 @@ def recording_properties(
     for name, why in skipped.items():
         props[f"detector.{name}.skipped"] = why
     return props
+
+
+# ---------------------------------------------------------------------------------------------
+# A replay of a log file, assembled as ``mowerwatch replay`` does it (for apps such as clip)
+
+
+@dataclass
+class LogReplay:
+    """Everything a replay of one log file needs, built by :func:`prepare_log_replay`:
+    the opened source, the detectors with their calibration, the skipped ones, the log's
+    sha256 and the recording properties. :meth:`run` replays it once."""
+
+    path: Path
+    source: LogSource
+    detectors: list[Detector]
+    skipped: dict[str, str]
+    sha256: str
+    properties: dict[str, str]
+
+    def run(self, sink: Sink | None = None, **kwargs: Any) -> ReplayResult:
+        """Replay the source through the detectors into ``sink`` (see
+        :func:`mowerwatch.engine.replay.replay` for ``kwargs``)."""
+        return replay(
+            self.source,
+            self.detectors,
+            sink,
+            properties=self.properties,
+            skipped=self.skipped,
+            **kwargs,
+        )
+
+
+def prepare_log_replay(
+    path: Path,
+    *,
+    profile: str | Path | None = None,
+    config: Mapping[str, Any] | None = None,
+    config_path: Path | None = None,
+    names: Sequence[str] | None = None,
+    salvage: bool = False,
+) -> LogReplay:
+    """Open ``path`` with ``profile`` and build its detectors from ``config`` (the steps of
+    ``mowerwatch replay LOG``). Raises LogReadError / ProfileError / ConfigError."""
+    from mowerwatch.engine.replay import file_sha256
+    from mowerwatch.sources.rosbag_source import open_log
+
+    source = open_log(Path(path), profile, salvage=salvage)
+    try:
+        detectors, skipped = make_detectors(source.available, config, names)
+    except BaseException:
+        source.raw.close()
+        raise
+    sha = file_sha256(Path(path))
+    props = recording_properties(
+        input_name=Path(path).name,
+        sha256=sha,
+        profile=source.profile_name,
+        detectors=detectors,
+        skipped=skipped,
+        config_path=config_path,
+    )
+    return LogReplay(Path(path), source, detectors, skipped, sha, props)

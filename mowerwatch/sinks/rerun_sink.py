@@ -39,10 +39,13 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+import rerun.blueprint.components as rrbc
+import rerun.encodings as rre
 
 from mowerwatch.detectors.base import DetectorOutput
 from mowerwatch.errors import MowerwatchError
@@ -832,3 +835,73 @@ class RerunSink:
         for s, v in out.thresholds.items():
             keep = step_points(v)
             self._send_scalars(threshold_path(name, s), t[keep], v[keep])
+
+
+# --------------------------------------------------------------------------- focus (clips)
+
+
+@dataclass(frozen=True)
+class TimeFocus:
+    """What a recording should open on: the plots' visible span and the time panel's
+    selection, both ``(start_ns, end_ns)`` in the log's clock."""
+
+    view_ns: tuple[int, int]
+    selection_ns: tuple[int, int]
+
+
+def focus_blueprint(blueprint: rrb.Blueprint, focus: TimeFocus) -> rrb.Blueprint:
+    """``blueprint`` with every plot's time axis set to ``focus.view_ns`` and the time
+    panel expanded with ``focus.selection_ns`` selected (Rerun 0.41 has no blueprint field
+    for the time cursor; a time selection and visible ranges are what it allows)."""
+    view_range = rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.absolute(nanos=int(focus.view_ns[0])),
+        end=rrb.TimeRangeBoundary.absolute(nanos=int(focus.view_ns[1])),
+    )
+    axis = rrb.TimeAxis(link="LinkToGlobal", view_range=view_range)
+
+    def visit(part: rrb.Container | rrb.View) -> None:
+        if isinstance(part, rrb.View):
+            if "TimeAxis" in part.properties or part.class_identifier == "StateTimeline":
+                part.properties["TimeAxis"] = axis  # time-series and state-timeline views
+            return
+        for child in part.contents:
+            if isinstance(child, (rrb.Container, rrb.View)):
+                visit(child)
+
+    root = getattr(blueprint, "root_container", None)
+    if root is not None:
+        visit(root)
+    blueprint.time_panel = rrb.TimePanel(
+        timeline=TIMELINE,
+        state="expanded",
+        play_state="paused",
+        time_selection=rrbc.AbsoluteTimeRange(
+            min=rre.TimeInt(nanos=int(focus.selection_ns[0])),
+            max=rre.TimeInt(nanos=int(focus.selection_ns[1])),
+        ),
+    )
+    return blueprint
+
+
+class FocusedRerunSink(RerunSink):
+    """A :class:`RerunSink` whose recording opens on one span of time (``focus``): the
+    default blueprint with :func:`focus_blueprint` applied is sent after the plain one and
+    made active and default."""
+
+    def __init__(self, *, focus: TimeFocus, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.focus = focus
+
+    def begin(
+        self,
+        properties: dict[str, str],
+        groups: dict[Group, tuple[str, ...]],
+        detectors: list[DetectorInfo],
+    ) -> None:
+        """As :meth:`RerunSink.begin`, then the focused blueprint."""
+        super().begin(properties, groups, detectors)
+        self._rec.send_blueprint(
+            focus_blueprint(build_blueprint(groups, detectors), self.focus),
+            make_active=True,
+            make_default=True,
+        )

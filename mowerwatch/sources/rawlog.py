@@ -99,10 +99,14 @@ class RawLog(Protocol):
 
     path: Path
     kind: str
-    """``ros1``, ``ros2-sqlite3``, ``ros2-mcap``."""
+    """``ros1``, ``ros2-sqlite3``, ``ros2-mcap``, ``ros1-mcap`` (an MCAP file of ROS1 messages)."""
     cdr: bool
     """True for ROS2 (CDR) serialization, False for ROS1."""
     connections: list[ConnInfo]
+    definitions: dict[int, tuple[str, str, str]]
+    """Connection id -> (format ``msg``/``idl``/``""``, definition text as stored in the log,
+    msgtype): the log's own message definitions, for writing its messages elsewhere as they
+    are (``mowerwatch clip``)."""
     typestore: Typestore
     start_ns: int
     end_ns: int
@@ -182,6 +186,8 @@ def open_raw(path: Path, *, salvage: bool = False) -> RawLog:
         return Ros1Scan(path, salvage=salvage)
     if kind == "ros2-mcap" and not path.is_dir() and path.suffix != ".mcap":
         return McapScan(path, salvage=salvage)  # rosbags picks MCAP by suffix too
+    if kind == "ros2-mcap" and not path.is_dir() and _mcap_profile(path) == "ros1":
+        return McapScan(path, salvage=salvage)  # ROS1 messages in MCAP: rosbags reads ROS2 only
     try:
         if kind == "ros1":
             stream = Ros1Stream(path)
@@ -200,6 +206,19 @@ def open_raw(path: Path, *, salvage: bool = False) -> RawLog:
                 return mscan
             raise LogReadError(_damaged_message(path, err, mscan)) from err
         raise
+
+
+def _mcap_profile(path: Path) -> str:
+    """The profile named in an MCAP file's header record (``ros1``, ``ros2``, ...), or ``""``."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(8 + 9 + 4 + 64)
+    except OSError:
+        return ""
+    if len(head) < 21 or head[8] != 0x01:
+        return ""
+    (n,) = struct.unpack_from("<I", head, 17)
+    return head[21 : 21 + n].decode(errors="replace") if 21 + n <= len(head) else ""
 
 
 def _is_damage(err: LogReadError) -> bool:
@@ -252,6 +271,11 @@ class AnyRaw:
         self.connections = [
             ConnInfo(c.id, c.topic, c.msgtype, int(c.msgcount)) for c in self._reader.connections
         ]
+        fmts = {"MSG": "msg", "IDL": "idl"}
+        self.definitions = {
+            c.id: (fmts.get(c.msgdef.format.name, ""), c.msgdef.data, c.msgtype)
+            for c in self._reader.connections
+        }
         count = sum(c.count for c in self.connections)
         self.start_ns = int(self._reader.start_time) if count else 0
         self.end_ns = int(self._reader.end_time) - 1 if count else 0
@@ -348,6 +372,8 @@ def _read_record(buf: BinaryIO) -> tuple[dict[str, bytes], bytes] | None:
 class _ScanState:
     conns: dict[int, ConnInfo] = field(default_factory=dict)
     defs: dict[int, tuple[str, str, str]] = field(default_factory=dict)
+    cdr: bool | None = None
+    """MCAP only: False when the channels hold ROS1 messages (encoding ``ros1``)."""
 
 
 class _SequentialScan:
@@ -376,6 +402,10 @@ class _SequentialScan:
             ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0)) for c in state.conns.values()
         ]
         self.typestore = typestore_from_defs(list(state.defs.values()))
+        self.definitions = dict(state.defs)
+        if state.cdr is not None:  # an MCAP file says per channel how it is serialized
+            self.cdr = state.cdr
+            self.kind = "ros2-mcap" if state.cdr else "ros1-mcap"
         self.start_ns = t_lo if counts else 0
         self.end_ns = t_hi if counts else 0
 
@@ -562,6 +592,7 @@ class Ros1Stream:
                     )
                 conns = state.conns
                 defs = list(state.defs.values())
+                self.definitions = dict(state.defs)
         except (_Cut, ValueError, KeyError, struct.error) as err:
             raise LogReadError(f"cannot read {path}: {err}") from err
         except OSError as err:
@@ -707,11 +738,19 @@ class McapScan(_SequentialScan):
                             schemas[sid] = ("idl" if enc == "ros2idl" else "msg", text, name)
                         elif rop == 0x04:
                             cid, sid = struct.unpack_from("<HH", rec, 0)
-                            topic, _p = _mcap_str(rec, 4)
+                            topic, p = _mcap_str(rec, 4)
+                            encoding, _p = _mcap_str(rec, p)
                             sch = schemas.get(sid, ("msg", "", ""))
                             if cid not in state.conns:
-                                state.conns[cid] = ConnInfo(cid, topic, sch[2], 0)
-                                state.defs[cid] = sch
+                                msgtype = sch[2]
+                                if encoding == "ros1":  # ROS1 names: pkg/Type
+                                    state.cdr = False
+                                    if msgtype.count("/") == 1:
+                                        msgtype = msgtype.replace("/", "/msg/", 1)
+                                elif state.cdr is None:
+                                    state.cdr = True
+                                state.conns[cid] = ConnInfo(cid, topic, msgtype, 0)
+                                state.defs[cid] = (sch[0], sch[1], msgtype)
                         elif rop == 0x05:
                             cid, _seq, log_ns = struct.unpack_from("<HIQ", rec, 0)
                             count += 1
