@@ -153,6 +153,9 @@ class ClipResult:
     messages: dict[str, int]
     left_out: dict[str, int]
     files: dict[str, int] = field(default_factory=dict)
+    """File name -> bytes, in the bundle."""
+    bundle_bytes: int = 0
+    """Size of what was written: the folder's files, or the .zip."""
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -635,6 +638,7 @@ def make_clip(req: ClipRequest) -> ClipResult:
     profile_file = Path(profile_arg) if profile_arg.endswith(".toml") else None
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+    _chmod_default(tmp)
     try:
         result = _build(
             req,
@@ -658,7 +662,17 @@ def make_clip(req: ClipRequest) -> ClipResult:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     result.out = final
+    result.bundle_bytes = final.stat().st_size if req.zip else sum(result.files.values())
     return result
+
+
+def _chmod_default(path: Path) -> None:
+    """Give a folder from mkdtemp (mode 0700) the mode a plain mkdir would have."""
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    path.chmod(0o777 & ~mask)
 
 
 def _build(
