@@ -37,7 +37,7 @@ import platform
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import metadata
@@ -473,7 +473,8 @@ def _onset_index(t_ns: I64Array, onset: int) -> int:
 
 
 def compare_alarms(
-    original: _Original,
+    combined: Sequence[AlarmInterval],
+    per_detector: Mapping[str, Sequence[AlarmInterval]],
     clip_result: ReplayResult,
     mem: MemorySink,
     window_ns: tuple[int, int],
@@ -488,10 +489,10 @@ def compare_alarms(
         else np.empty(0, dtype=np.int64)
     )
     out: list[Reproduction] = []
-    lists: list[tuple[str | None, list[AlarmInterval], list[AlarmInterval], I64Array]] = [
-        (None, original.combined, clip_result.alarms, t_comb)
+    lists: list[tuple[str | None, Sequence[AlarmInterval], list[AlarmInterval], I64Array]] = [
+        (None, combined, clip_result.alarms, t_comb)
     ]
-    for name, alarms in original.per_detector.items():
+    for name, alarms in per_detector.items():
         if name in outs:
             lists.append((name, alarms, clip_result.detector_alarms.get(name, []), outs[name].t_ns))
     for det, orig_alarms, clip_alarms, t_eval in lists:
@@ -761,7 +762,7 @@ def _build(
             props,
             focus,
         )
-        reps = compare_alarms(original, clip_res, mem, window)
+        reps = compare_alarms(original.combined, original.per_detector, clip_res, mem, window)
         target_ok = moment.alarm is None or any(r.ok for r in reps if _same_target(r, moment))
         at_start = start <= original.t_start_ns
         if target_ok or at_start or not req.extend_warmup or tries >= MAX_WARMUP_TRIES:
