@@ -24,3 +24,8 @@ class CalibrationError(MowerwatchError):
 
 class SimulationError(MowerwatchError):
     """A simulator scenario or parameter is invalid."""
+
+
+class OutputError(MowerwatchError):
+    """An output path is refused (it is an input, a directory, taken by another process) or
+    cannot be written (full disk, read-only, permission)."""

@@ -5,17 +5,19 @@ from __future__ import annotations
 import shutil
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from mowerwatch.cli import fail, guarded
 from mowerwatch.engine.replay import ReplayResult, file_sha256, replay
-from mowerwatch.engine.setup import make_detectors, recording_properties
+from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
 from mowerwatch.errors import MowerwatchError
-from mowerwatch.sinks.base import Sink
 from mowerwatch.sinks.report import build_report, write_report
 from mowerwatch.sources.base import Source
+
+if TYPE_CHECKING:
+    from mowerwatch.sinks.rerun_sink import RerunSink
 
 SIM_PREFIX = "sim:"
 
@@ -171,6 +173,10 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(config)
         if save is not None and save.suffix != ".rrd":
             raise fail(f"--save expects a .rrd file name, got {save}")
+        from mowerwatch.outputs import check_outputs
+
+        inputs = [Path(log)] + ([config] if config is not None else [])
+        check_outputs(inputs, {"--save": save, "--report": report})
         source, path = open_input(
             log,
             profile=profile,
@@ -191,7 +197,7 @@ def register(app: typer.Typer) -> None:
             skipped=skipped,
             config_path=config,
         )
-        sink: Sink | None = None
+        sink: RerunSink | None = None
         if save is not None or spawn or connect is not None:
             from mowerwatch.sinks.rerun_sink import RerunSink
 
@@ -201,25 +207,33 @@ def register(app: typer.Typer) -> None:
                     save=save,
                     spawn=spawn,
                     connect=connect,
+                    recording_id=recording_id(props),
                 )
             except (OSError, ValueError, RuntimeError) as err:
                 raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
         bar, tick = _progress(source)
         live = realtime or spawn or connect is not None
         kwargs: dict[str, Any] = {"batch_ns": 200_000_000} if live else {}
-        if bar is not None:
-            with bar:
+        try:
+            if bar is not None:
+                with bar:
+                    result = replay(
+                        source,
+                        detectors,
+                        sink,
+                        properties=props,
+                        skipped=skipped,
+                        progress=tick,
+                        **kwargs,
+                    )
+            else:
                 result = replay(
-                    source,
-                    detectors,
-                    sink,
-                    properties=props,
-                    skipped=skipped,
-                    progress=tick,
-                    **kwargs,
+                    source, detectors, sink, properties=props, skipped=skipped, **kwargs
                 )
-        else:
-            result = replay(source, detectors, sink, properties=props, skipped=skipped, **kwargs)
+        except BaseException:
+            if sink is not None:
+                sink.abort()  # an existing recording at --save stays as it was
+            raise
         saved = []
         if save is not None:
             saved.append(f"recording saved to {save} (open with: {_rerun_command()} {save})")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -76,3 +77,15 @@ def recording_properties(
     for name, why in skipped.items():
         props[f"detector.{name}.skipped"] = why
     return props
+
+
+RECORDING_ID_NAMESPACE = uuid.UUID("6d6f7765-7277-6174-6368-2e7265636f72")
+"""uuid5 namespace of recording ids (fixed: the same run gives the same id)."""
+
+
+def recording_id(properties: Mapping[str, str]) -> str:
+    """A recording id that is a function of the run: tool version, input sha256, profile,
+    config and every setting (all in ``properties``). Two replays of one log with the same
+    settings get the same id, so their recordings can be compared."""
+    text = "\n".join(f"{k}={properties[k]}" for k in sorted(properties))
+    return str(uuid.uuid5(RECORDING_ID_NAMESPACE, text))

@@ -12,6 +12,7 @@ from typing import Any
 
 from mowerwatch import __version__
 from mowerwatch.engine.replay import ReplayResult
+from mowerwatch.outputs import atomic_write_text
 
 REPORT_SCHEMA = "mowerwatch.report/1"
 
@@ -77,5 +78,6 @@ def build_report(
 
 
 def write_report(path: Path, report: dict[str, Any]) -> None:
-    """Write a report as indented JSON."""
-    path.write_text(json.dumps(report, indent=2) + "\n")
+    """Write a report as indented JSON, whole or not at all (the old file survives a
+    failure, e.g. a full disk: :class:`~mowerwatch.errors.OutputError`)."""
+    atomic_write_text(path, json.dumps(report, indent=2) + "\n")

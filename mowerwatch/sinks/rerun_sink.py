@@ -39,13 +39,17 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
 from mowerwatch.detectors.base import DetectorOutput
 from mowerwatch.errors import MowerwatchError
+from mowerwatch.outputs import AtomicOutput
 from mowerwatch.signals import (
     FAULT_CODES,
     GROUP_FIELDS,
@@ -524,6 +528,7 @@ class RerunSink:
         connect: str | None = None,
         flush_rows: int = DEFAULT_FLUSH_ROWS,
         spawn_port: int = DEFAULT_SPAWN_PORT,
+        recording_id: str | None = None,
     ) -> None:
         if save is None and not spawn and connect is None:
             raise ValueError("RerunSink needs at least one of save=, spawn=True, connect=")
@@ -534,13 +539,19 @@ class RerunSink:
         self.save_path = save
         self.flush_rows = flush_rows
         self._sends_since_drain = 0
-        self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+        # send_properties=False: no wall-clock start time; close() sends the log's own
+        self._rec = rr.RecordingStream(
+            application_id,
+            recording_id=recording_id or str(uuid.uuid4()),
+            send_properties=False,
+        )
         self._rec.set_log_time_enabled(False)
         self._rec.set_log_tick_enabled(False)
         sinks: list[rr.FileSink | rr.GrpcSink] = []
+        self._output: AtomicOutput | None = None
         if save is not None:
-            save.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(save)))
+            self._output = AtomicOutput(save)
+            sinks.append(rr.FileSink(str(self._output.open())))
         urls: list[str] = []
         if spawn:
             try:
@@ -726,6 +737,7 @@ class RerunSink:
         if self._first_t_ns is not None:  # state lanes start with the log
             for lane in self._lanes.values():
                 lane.start_at(self._first_t_ns)
+            self._rec.send_recording_start_time_nanos(self._first_t_ns)
         self.flush()
         failure: RuntimeError | None = None
         try:
@@ -734,9 +746,23 @@ class RerunSink:
             failure = err
         finally:
             self._rec.disconnect()  # finishes the .rrd (footer) either way
+        if self._output is not None:
+            self._output.commit()  # OutputError (e.g. disk full): the old file is kept
         if failure is not None:
             saved = f"; {self.save_path} is complete" if self.save_path is not None else ""
             raise MowerwatchError(f"could not stream to the Rerun viewer: {failure}{saved}")
+
+    def abort(self) -> None:
+        """Stop without keeping the recording: the ``.rrd`` at ``save`` (if any) keeps what
+        it held before this run. Streams to a viewer are disconnected."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._rec.disconnect()
+        finally:
+            if self._output is not None:
+                self._output.abort()
 
     # -- extras --------------------------------------------------------------------
 
@@ -832,3 +858,93 @@ class RerunSink:
         for s, v in out.thresholds.items():
             keep = step_points(v)
             self._send_scalars(threshold_path(name, s), t[keep], v[keep])
+
+
+# -- reading recordings back ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RecordedColumn:
+    """One component column of one entity, as stored in an ``.rrd``.
+
+    ``t_ns``: the ``log_time`` of each row (ns, log clock), sorted (stable); None for static
+    data (then one row: the last value written, as the viewer shows it). ``lengths``: the
+    number of values of each row. ``values``: every row's values, flattened, as float64 when
+    the component is numeric, else as Python objects (strings, structs).
+    """
+
+    t_ns: I64Array | None
+    lengths: npt.NDArray[np.int64]
+    values: npt.NDArray[Any]
+
+
+def read_recording(path: Path) -> dict[tuple[str, str], RecordedColumn]:
+    """Every (entity path, component) column of the first recording of ``path``.
+
+    Row ids (random per run) are left out; nothing else is. Raises MowerwatchError when the
+    file is not a readable recording.
+    """
+    from rerun.chunk import RrdReader
+
+    try:
+        reader = RrdReader(path)
+        chunks = [(c.entity_path, c.is_static, c.to_record_batch()) for c in reader.stream()]
+    except Exception as err:  # rerun raises plain exceptions on bad files
+        raise MowerwatchError(f"{path}: not a readable Rerun recording ({err})") from None
+    temporal: dict[tuple[str, str], list[tuple[Any, Any]]] = {}
+    static: dict[tuple[str, str], Any] = {}
+    for entity, is_static, batch in chunks:
+        names = batch.schema.names
+        times = None
+        if not is_static:
+            if TIMELINE not in names:
+                continue
+            times = batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
+        for name in names:
+            if name == TIMELINE or name.startswith("rerun.controls"):
+                continue
+            col = batch.column(name)
+            if is_static:
+                static[(entity, name)] = col.slice(col.__len__() - 1)
+            else:
+                temporal.setdefault((entity, name), []).append((times, col))
+    out: dict[tuple[str, str], RecordedColumn] = {}
+    for key, arr in static.items():
+        out[key] = _column(None, [arr])
+    for key, parts in temporal.items():
+        t = np.concatenate([np.asarray(p[0], dtype=np.int64) for p in parts])
+        out[key] = _column(t, [p[1] for p in parts])
+    return out
+
+
+def _column(t_ns: I64Array | None, arrays: list[Any]) -> RecordedColumn:
+    """Flatten list-typed Arrow columns into (lengths, values), rows sorted by time."""
+    rows: list[Any] = []
+    for arr in arrays:
+        rows.extend(arr.to_pylist())
+    lengths = np.asarray(
+        [len(r) if isinstance(r, list) else (0 if r is None else 1) for r in rows],
+        dtype=np.int64,
+    )
+    flat: list[Any] = []
+    for r in rows:
+        if isinstance(r, list):
+            flat.extend(r)
+        elif r is not None:
+            flat.append(r)
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat)
+    values: npt.NDArray[Any]
+    if numeric:
+        values = np.asarray(flat, dtype=np.float64)
+    else:  # one object per value, whatever it is (np.asarray would nest lists)
+        values = np.empty(len(flat), dtype=object)
+        values[:] = flat
+    if t_ns is not None and t_ns.shape[0] > 1:
+        order = np.argsort(t_ns, kind="stable")
+        if not np.array_equal(order, np.arange(order.shape[0])):
+            starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+            index = np.concatenate(
+                [np.arange(starts[i], starts[i] + lengths[i]) for i in order] or [np.empty(0, int)]
+            ).astype(np.int64)
+            values, lengths, t_ns = values[index], lengths[order], t_ns[order]
+    return RecordedColumn(t_ns, lengths, values)

@@ -1,0 +1,70 @@
+"""End to end: a failed replay keeps the old recording, inputs survive any output path, and
+two replays of one log give recordings that `mowerwatch diff` calls equal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from mowerwatch.cli import get_app
+from mowerwatch.sim.writer import write_log as write_sim_log
+
+runner = CliRunner()
+
+
+def run(*args: str) -> tuple[int, str, str]:
+    result = runner.invoke(get_app(), list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+@pytest.fixture(scope="module")
+def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("sim") / "lift_side_driving.bag"
+    write_sim_log(path, "lift_side_driving", 12.0, seed=3)
+    return path
+
+
+def test_a_failed_replay_leaves_the_existing_recording_as_it_was(
+    sim_bag: Path, tmp_path: Path
+) -> None:
+    good = tmp_path / "good.rrd"
+    code, _, stderr = run("replay", str(sim_bag), "--save", str(good))
+    assert code == 0, stderr
+    before = good.read_bytes()
+    broken = tmp_path / "broken.bag"
+    data = sim_bag.read_bytes()
+    broken.write_bytes(data[: len(data) * 2 // 3])
+    code, _, stderr = run("replay", str(broken), "--save", str(good))
+    assert code == 2 and stderr.startswith("ERROR: "), stderr
+    assert good.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.bag", "good.rrd"]
+
+
+@pytest.mark.parametrize("option", ["--report", "--save"])
+def test_the_input_log_survives_being_named_as_an_output(
+    sim_bag: Path, tmp_path: Path, option: str
+) -> None:
+    log = tmp_path / ("in.rrd" if option == "--save" else "in.bag")
+    log.write_bytes(sim_bag.read_bytes())
+    code, _, stderr = run("replay", str(log), option, str(log))
+    assert code == 2 and "is the input" in stderr, stderr
+    assert log.read_bytes() == sim_bag.read_bytes()
+
+
+def test_two_replays_of_one_log_are_equal_recordings_and_another_log_is_not(
+    sim_bag: Path, tmp_path: Path
+) -> None:
+    a, b, c = tmp_path / "a.rrd", tmp_path / "b.rrd", tmp_path / "c.rrd"
+    for out in (a, b):
+        assert run("replay", str(sim_bag), "--save", str(out))[0] == 0
+    other = tmp_path / "other.bag"
+    write_sim_log(other, "lift_side_driving", 12.0, seed=4)
+    assert run("replay", str(other), "--save", str(c))[0] == 0
+    code, stdout, _ = run("diff", str(a), str(b))
+    assert code == 0 and stdout.startswith("equal:"), stdout
+    code, stdout, _ = run("diff", str(a), str(c), "--most", "1000")
+    assert code == 1 and "/signals/imu/accel" in stdout, stdout
+    code, _, stderr = run("diff", str(a), str(sim_bag))
+    assert code == 2 and stderr.startswith("ERROR: "), stderr
