@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mowerwatch import __version__
-from mowerwatch.engine.replay import ReplayResult
+from mowerwatch.results import ReplayResult
 
 REPORT_SCHEMA = "mowerwatch.report/1"
 
