@@ -1,14 +1,16 @@
-"""The streaming ROS1 reader yields what rosbags' AnyReader yields, with flat memory."""
+"""The ROS1 readers (streaming and sequential scan) yield what rosbags' AnyReader yields."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer as Writer1
 
-from mowerwatch.sources.rawlog import AnyRaw, Ros1Stream, open_raw
+from mowerwatch.sources.rawlog import AnyRaw, Ros1Scan, Ros1Stream, open_raw
+from mowerwatch.sources.ros1 import decompress_chunk
 from tests.sources.bagutil import DEFAULT_TOPICS, default_messages, typestore
 
 
@@ -62,3 +64,21 @@ def test_bag_with_chunks_overlapping_in_time_is_left_to_rosbags(tmp_path: Path) 
     assert isinstance(raw, AnyRaw)
     times = [t for _c, t, _d in raw.messages({c.id for c in raw.connections})]
     assert times == sorted(times) and len(times) == 416
+
+
+def test_sequential_scanner_reads_compressed_chunks_like_the_streaming_reader(
+    tmp_path: Path,
+) -> None:
+    for comp in (None, Writer1.CompressionFormat.BZ2, Writer1.CompressionFormat.LZ4):
+        path = write_ros1(tmp_path / f"scan{comp}.bag", 2.0, compression=comp)
+        scan = Ros1Scan(path, salvage=False)
+        ours = [
+            (c.topic, t, bytes(d)) for c, t, d in scan.messages({c.id for c in scan.connections})
+        ]
+        assert scan.damage is None
+        assert ours == rosbags_messages(path)
+
+
+def test_unknown_chunk_compression_is_named() -> None:
+    with pytest.raises(ValueError, match="'zip' is not supported"):
+        decompress_chunk(b"zip", b"")

@@ -1,0 +1,142 @@
+"""MCAP files read record by record, without the summary or index (for damaged files).
+
+Intact MCAP files are read by rosbags' AnyReader (:mod:`~mowerwatch.sources.rosbag2`);
+:class:`McapScan` walks the records from the start and stops at the first one that does not
+parse, reporting where. A chunk is read with :func:`decompress_chunk` and
+:func:`parse_chunk`.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+
+from mowerwatch.sources.rawbase import (
+    SCAN_ERRORS,
+    BreakInfo,
+    ConnInfo,
+    RecordCut,
+    ScanState,
+    SequentialScan,
+)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+OP_FOOTER = 0x02
+OP_SCHEMA = 0x03
+OP_CHANNEL = 0x04
+OP_MESSAGE = 0x05
+OP_CHUNK = 0x06
+OP_DATA_END = 0x0F
+
+
+def _string(buf: memoryview, pos: int) -> tuple[str, int]:
+    """A length-prefixed string at ``pos`` and the position after it."""
+    (n,) = struct.unpack_from("<I", buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise RecordCut("string runs past its record")
+    return bytes(buf[pos : pos + n]).decode(), pos + n
+
+
+def decompress_chunk(compression: str, data: memoryview) -> bytes | memoryview:
+    """The records of a chunk from its ``compression`` field ("", zstd, lz4) and data."""
+    if not compression:
+        return data
+    if compression == "zstd":
+        from backports import zstd  # comes with rosbags
+
+        out: bytes = zstd.decompress(bytes(data))
+        return out
+    if compression == "lz4":
+        import lz4.frame  # comes with rosbags
+
+        lz4_out: bytes = lz4.frame.decompress(bytes(data))
+        return lz4_out
+    raise RecordCut(f"unsupported chunk compression {compression!r}")
+
+
+def parse_chunk(mv: memoryview, cut: bool) -> list[tuple[int, memoryview]]:
+    """The (op, body) records inside a chunk record; of a cut, uncompressed chunk the
+    complete ones (RecordCut for a cut, compressed one)."""
+    if len(mv) < 32:
+        raise RecordCut("chunk header cut short")
+    comp, pos = _string(mv, 28)
+    (csize,) = struct.unpack_from("<Q", mv, pos)
+    if cut and comp:
+        raise RecordCut(f"compressed ({comp}) chunk cut short")
+    buf = memoryview(decompress_chunk(comp, mv[pos + 8 : pos + 8 + csize]))
+    out: list[tuple[int, memoryview]] = []
+    p = 0
+    while p + 9 <= len(buf):
+        op = buf[p]
+        (size,) = struct.unpack_from("<Q", buf, p + 1)
+        if p + 9 + size > len(buf):
+            break
+        out.append((op, buf[p + 9 : p + 9 + size]))
+        p += 9 + size
+    if p != len(buf) and not cut:
+        raise RecordCut("chunk record cut short")
+    return out
+
+
+class McapScan(SequentialScan):
+    """Sequential reader of an MCAP file that needs no summary/index (damaged files)."""
+
+    kind = "ros2-mcap"
+    cdr = True
+
+    def _walk(self, state: ScanState, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        schemas: dict[int, tuple[str, str, str]] = {}
+        count = 0
+        last_topic = ""
+        last_ns: int | None = None
+        offset = 0
+        try:
+            with self.path.open("rb") as fh:
+                if fh.read(8) != MCAP_MAGIC:
+                    raise RecordCut("file magic is invalid")
+                while True:
+                    offset = fh.tell()
+                    head = fh.read(9)
+                    if not head:
+                        break
+                    if len(head) < 9:
+                        raise RecordCut("record header cut short")
+                    op, size = head[0], struct.unpack_from("<Q", head, 1)[0]
+                    body = fh.read(size)
+                    cut = len(body) < size
+                    if cut and op != OP_CHUNK:
+                        raise RecordCut(f"record cut short ({len(body)} of {size} bytes)")
+                    records: list[tuple[int, memoryview]] = [(op, memoryview(body))]
+                    if op == OP_CHUNK:
+                        records = parse_chunk(memoryview(body), cut)
+                    for rop, rec in records:
+                        if rop == OP_SCHEMA:
+                            (sid,) = struct.unpack_from("<H", rec, 0)
+                            name, p = _string(rec, 2)
+                            enc, p = _string(rec, p)
+                            (dlen,) = struct.unpack_from("<I", rec, p)
+                            text = bytes(rec[p + 4 : p + 4 + dlen]).decode()
+                            schemas[sid] = ("idl" if enc == "ros2idl" else "msg", text, name)
+                        elif rop == OP_CHANNEL:
+                            cid, sid = struct.unpack_from("<HH", rec, 0)
+                            topic, _p = _string(rec, 4)
+                            sch = schemas.get(sid, ("msg", "", ""))
+                            if cid not in state.conns:
+                                state.conns[cid] = ConnInfo(cid, topic, sch[2], 0)
+                                state.defs[cid] = sch
+                        elif rop == OP_MESSAGE:
+                            cid, _seq, log_ns = struct.unpack_from("<HIQ", rec, 0)
+                            count += 1
+                            last_ns = log_ns
+                            info = state.conns.get(cid)
+                            last_topic = info.topic if info else ""
+                            if want is None or cid in want:
+                                yield cid, log_ns, bytes(rec[22:])
+                        elif rop in (OP_DATA_END, OP_FOOTER):  # nothing more to read
+                            return
+                    if cut:
+                        raise RecordCut(f"chunk cut short ({len(body)} of {size} bytes)")
+        except SCAN_ERRORS as err:
+            self.damage = BreakInfo(f"{err}", offset, count, last_topic, last_ns)
