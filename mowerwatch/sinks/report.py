@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from mowerwatch import __version__
-from mowerwatch.engine.replay import ReplayResult
 from mowerwatch.outputs import atomic_write_text
+from mowerwatch.results import ReplayResult
 
 REPORT_SCHEMA = "mowerwatch.report/1"
 
