@@ -50,7 +50,7 @@ from mowerwatch import __version__
 from mowerwatch.alarms import AlarmInterval
 from mowerwatch.detectors.base import Detector, DetectorOutput
 from mowerwatch.engine.replay import ReplayResult
-from mowerwatch.engine.setup import LogReplay, prepare_log_replay
+from mowerwatch.engine.setup import LogReplay, prepare_log_replay, recording_id
 from mowerwatch.errors import MowerwatchError
 from mowerwatch.signals import Group, GroupChunk, I8Array, I64Array
 from mowerwatch.sinks.base import DetectorInfo, StreamIssues
@@ -554,7 +554,14 @@ def _replay_clip(
         from mowerwatch.sinks.rerun_sink import FocusedRerunSink
 
         try:
-            sinks.append(FocusedRerunSink(recording_name=CLIP_RRD, save=rrd, focus=focus))
+            sinks.append(
+                FocusedRerunSink(
+                    recording_name=CLIP_RRD,
+                    save=rrd,
+                    focus=focus,
+                    recording_id=recording_id(prep.properties),
+                )
+            )
         except (OSError, ValueError, RuntimeError) as err:
             raise ClipError(f"cannot write {rrd}: {err}") from err
     result = prep.run(_Tee(*sinks))
