@@ -66,3 +66,5 @@ class ReplayResult:
     warnings: list[str]
     truth: list[TruthEvent]
     n_batches: int = 0
+    interrupted: str | None = None
+    """The signal that stopped the replay early (``"SIGTERM"``), None when it ran to the end."""

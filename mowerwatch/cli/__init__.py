@@ -7,6 +7,7 @@ stderr and exit code 2; nothing else is caught here, so a bug still shows its tr
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from functools import wraps
 from typing import ParamSpec, TypeVar
@@ -43,12 +44,15 @@ def guarded(func: Callable[P, R]) -> Callable[P, R]:
 
     @wraps(func)
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
+        from mowerwatch.stopping import StopRequest
+
         try:
-            return func(*args, **kwargs)
+            with StopRequest():  # SIGINT/SIGTERM: a stop request the command may honour
+                return func(*args, **kwargs)
         except MowerwatchError as err:
             raise fail(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
-        except KeyboardInterrupt:
-            raise fail("interrupted", 130) from None
+        except KeyboardInterrupt as err:
+            raise fail("interrupted", getattr(err, "exit_code", 130)) from None
 
     return wrapper
 
@@ -94,7 +98,11 @@ _register_all = get_app  # older name, used by some tests
 
 def main() -> None:
     """Console-script entry point."""
-    get_app()(prog_name="mowerwatch")  # typer exits the process itself
+    try:
+        get_app()(prog_name="mowerwatch")  # typer exits the process itself
+    except KeyboardInterrupt:  # Ctrl-C before a command took over its signals
+        sys.stderr.write("ERROR: interrupted\n")
+        sys.exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

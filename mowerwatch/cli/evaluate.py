@@ -130,6 +130,9 @@ class _SeriesSink:
     def log_truth(self, events: list[TruthEvent]) -> None:
         pass
 
+    def log_properties(self, properties: dict[str, str]) -> None:
+        pass
+
     def close(self) -> None:
         pass
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import sys
 from pathlib import Path
@@ -166,6 +167,9 @@ def register(app: typer.Typer) -> None:
             False, "--realtime", help="Feed sim:SCENARIO at wall-clock pace (live view)."
         ),
     ) -> None:
+        from mowerwatch.stopping import current_stop
+
+        stop = current_stop().defer()  # SIGINT/SIGTERM: finish what was read, then exit
         cfg: dict[str, Any] | None = None
         if config is not None:
             from mowerwatch.config import load_config
@@ -215,20 +219,16 @@ def register(app: typer.Typer) -> None:
         live = realtime or spawn or connect is not None
         kwargs: dict[str, Any] = {"batch_ns": 200_000_000} if live else {}
         try:
-            if bar is not None:
-                with bar:
-                    result = replay(
-                        source,
-                        detectors,
-                        sink,
-                        properties=props,
-                        skipped=skipped,
-                        progress=tick,
-                        **kwargs,
-                    )
-            else:
+            with bar if bar is not None else contextlib.nullcontext():
                 result = replay(
-                    source, detectors, sink, properties=props, skipped=skipped, **kwargs
+                    source,
+                    detectors,
+                    sink,
+                    properties=props,
+                    skipped=skipped,
+                    progress=tick if bar is not None else None,
+                    stop=stop,
+                    **kwargs,
                 )
         except BaseException:
             if sink is not None:
@@ -250,3 +250,6 @@ def register(app: typer.Typer) -> None:
             saved.append("no recording written (use --save FILE.rrd, --spawn or --connect URL)")
         for line in summarize(result, saved):
             typer.echo(line)
+        if result.interrupted is not None:
+            typer.echo(f"interrupted by {result.interrupted}", err=True)
+            raise typer.Exit(stop.exit_code)

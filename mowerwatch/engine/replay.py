@@ -49,6 +49,7 @@ def replay(
     batch_rows: int = 16_384,
     progress: Callable[[int], None] | None = None,
     on_batch: Callable[[Batch], None] | None = None,
+    stop: Callable[[], str | None] | None = None,
 ) -> ReplayResult:
     """Replay a source through detectors into a sink; return counts and alarm intervals.
 
@@ -57,6 +58,9 @@ def replay(
     advanced by ``batch_ns`` of log time or ``batch_rows`` rows are buffered (small values
     give a live viewer fresher data; results do not depend on them). ``progress`` is called
     with the newest sample time, ns; ``on_batch`` with every batch before the detectors.
+    ``stop`` is asked after every chunk read; when it returns a reason (e.g. ``"SIGTERM"``)
+    the replay ends there as if the log ended: what was read is processed, open alarms are
+    closed at the last sample, and the result is marked ``interrupted``.
     """
     skipped = dict(skipped or {})
     merger = Merger(
@@ -74,6 +78,7 @@ def replay(
             on_batch(batch)
         stepper.step(batch)
 
+    interrupted: str | None = None
     for chunk in source.chunks():
         issues, batch = merger.push(chunk)
         stepper.log_issues(issues)
@@ -81,6 +86,8 @@ def replay(
             step(batch)
             if progress is not None:
                 progress(batch.t_end_ns)
+        if stop is not None and (interrupted := stop()) is not None:
+            break
     last = merger.finish()
     if last is not None:
         step(last)
@@ -89,8 +96,15 @@ def replay(
         progress(t_end)
 
     warnings = list(source.warnings())
+    if interrupted is not None:
+        warnings.append(
+            f"interrupted by {interrupted}: the log was replayed only up to its sample at "
+            f"{t_end} ns"
+        )
     truth = list(source.truth)
-    detector_alarms, alarms = stepper.finish(t_start, t_end, warnings, truth)
+    detector_alarms, alarms = stepper.finish(
+        t_start, t_end, warnings, truth, {"interrupted": interrupted or ""}
+    )
     return ReplayResult(
         source_name=source.name,
         profile_name=source.profile_name,
@@ -105,6 +119,7 @@ def replay(
         warnings=warnings,
         truth=truth,
         n_batches=merger.n_batches,
+        interrupted=interrupted,
     )
 
 

@@ -184,8 +184,10 @@ class Stepper:
         t_end_ns: int | None,
         warnings: Sequence[str],
         truth: Sequence[TruthEvent],
+        final_properties: Mapping[str, str] | None = None,
     ) -> tuple[dict[str, list[AlarmInterval]], list[AlarmInterval]]:
-        """Close open alarms at ``t_end_ns``, log warnings and truth, close the sink.
+        """Close open alarms at ``t_end_ns``, log warnings, truth and the properties known
+        only at the end (``final_properties``, e.g. ``interrupted``), close the sink.
 
         Returns the alarm intervals per detector and combined.
         """
@@ -197,5 +199,7 @@ class Stepper:
                 self.sink.log_events([t0] * len(warnings), list(warnings), ["WARN"] * len(warnings))
             if truth:
                 self.sink.log_truth(list(truth))
+            if final_properties:
+                self.sink.log_properties(dict(final_properties))
             self.sink.close()
         return detector_alarms, alarms

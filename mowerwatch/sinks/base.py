@@ -70,6 +70,11 @@ class Sink(Protocol):
         """Ground truth, shown next to the flags."""
         ...
 
+    def log_properties(self, properties: dict[str, str]) -> None:
+        """Properties known only at the end of a run (e.g. ``interrupted``), added to the
+        recording's general properties."""
+        ...
+
     def close(self) -> None:
         """Flush and finish (writes the .rrd, waits for the viewer connection)."""
         ...

@@ -23,6 +23,7 @@ class MemorySink:
     issues: list[StreamIssues] = field(default_factory=list)
     events: list[tuple[int, str, str]] = field(default_factory=list)
     truth: list[TruthEvent] = field(default_factory=list)
+    final_properties: dict[str, str] = field(default_factory=dict)
     closed: bool = False
 
     def begin(
@@ -50,6 +51,9 @@ class MemorySink:
 
     def log_truth(self, events: list[TruthEvent]) -> None:
         self.truth.extend(events)
+
+    def log_properties(self, properties: dict[str, str]) -> None:
+        self.final_properties.update(properties)
 
     def close(self) -> None:
         self.closed = True

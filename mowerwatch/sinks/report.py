@@ -73,6 +73,7 @@ def build_report(
         "alarms": [a.to_dict() for a in result.alarms],
         "truth": [asdict(e) for e in result.truth],
         "warnings": list(result.warnings),
+        "interrupted": result.interrupted,
         "recording": str(recording) if recording is not None else None,
     }
 

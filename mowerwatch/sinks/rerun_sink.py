@@ -752,6 +752,13 @@ class RerunSink:
             saved = f"; {self.save_path} is complete" if self.save_path is not None else ""
             raise MowerwatchError(f"could not stream to the Rerun viewer: {failure}{saved}")
 
+    def log_properties(self, properties: dict[str, str]) -> None:
+        """Add ``properties`` (known only at the end of the run) to the general ones."""
+        bundle = rr.AnyValues()
+        for key, value in properties.items():
+            bundle = bundle.with_component_from_data(key, [value], drop_untyped_nones=False)
+        self._rec.send_property(GENERAL_PROPERTY, bundle)
+
     def abort(self) -> None:
         """Stop without keeping the recording: the ``.rrd`` at ``save`` (if any) keeps what
         it held before this run. Streams to a viewer are disconnected."""
