@@ -42,18 +42,18 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from mowerwatch import __version__
 from mowerwatch.alarms import AlarmInterval
-from mowerwatch.detectors.base import Detector, DetectorOutput
+from mowerwatch.detectors.base import Detector
 from mowerwatch.engine.replay import ReplayResult
 from mowerwatch.engine.setup import LogReplay, prepare_log_replay, recording_id
 from mowerwatch.errors import MowerwatchError
-from mowerwatch.signals import Group, GroupChunk, I8Array, I64Array
-from mowerwatch.sinks.base import DetectorInfo, StreamIssues
+from mowerwatch.signals import I64Array
+from mowerwatch.sinks.base import Sink
 from mowerwatch.sinks.memory import MemorySink
 from mowerwatch.truth import TRUTH_TOPIC, TruthEvent
 
@@ -273,47 +273,20 @@ def _same_target(r: Reproduction, m: Moment) -> bool:
 
 
 class _Tee:
-    """A sink that forwards every call to several sinks."""
+    """Forwards every call of the Sink protocol to several sinks, in order (whatever the
+    protocol's methods are: it grows as the engine learns to say more)."""
 
     def __init__(self, *sinks: Any) -> None:
-        self.sinks = sinks
+        self._sinks = sinks
 
-    def begin(
-        self,
-        properties: dict[str, str],
-        groups: dict[Group, tuple[str, ...]],
-        detectors: list[DetectorInfo],
-    ) -> None:
-        for s in self.sinks:
-            s.begin(properties, groups, detectors)
+    def __getattr__(self, name: str) -> Any:
+        methods = [getattr(s, name) for s in self._sinks]
 
-    def log_inputs(self, chunk: GroupChunk) -> None:
-        for s in self.sinks:
-            s.log_inputs(chunk)
+        def fan_out(*args: Any, **kwargs: Any) -> None:
+            for method in methods:
+                method(*args, **kwargs)
 
-    def log_detector(self, name: str, out: DetectorOutput) -> None:
-        for s in self.sinks:
-            s.log_detector(name, out)
-
-    def log_combined(self, t_ns: I64Array, fault_code: I8Array) -> None:
-        for s in self.sinks:
-            s.log_combined(t_ns, fault_code)
-
-    def log_issues(self, issues: StreamIssues) -> None:
-        for s in self.sinks:
-            s.log_issues(issues)
-
-    def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
-        for s in self.sinks:
-            s.log_events(t_ns, texts, levels)
-
-    def log_truth(self, events: list[TruthEvent]) -> None:
-        for s in self.sinks:
-            s.log_truth(events)
-
-    def close(self) -> None:
-        for s in self.sinks:
-            s.close()
+        return fan_out
 
 
 # --------------------------------------------------------------------------- original
@@ -564,7 +537,7 @@ def _replay_clip(
             )
         except (OSError, ValueError, RuntimeError) as err:
             raise ClipError(f"cannot write {rrd}: {err}") from err
-    result = prep.run(_Tee(*sinks))
+    result = prep.run(cast("Sink", _Tee(*sinks)))
     return prep, result, mem
 
 
