@@ -508,6 +508,18 @@ def _check_out(final: Path, force: bool) -> None:
         raise ClipError(f"output folder {final.parent} does not exist")
 
 
+def _check_not_input(final: Path, inputs: Sequence[Path | None]) -> None:
+    """Refuse an output that is, or (a folder) holds, one of the inputs: ``--force`` would
+    delete it."""
+    target = final.resolve()
+    for src in inputs:
+        if src is None or not Path(src).exists():
+            continue
+        path = Path(src).resolve()
+        if path == target or target in path.parents:
+            raise ClipError(f"output {final} holds the input {src}; refusing to replace it")
+
+
 def _replay_clip(
     path: Path,
     profile: str,
@@ -563,6 +575,8 @@ def make_clip(req: ClipRequest) -> ClipResult:
             log = Path(str((doc.get("input") or {}).get("path", "")))
     if log is None:
         raise ClipError("give the LOG to clip (or --report report.json)")
+    profile_path = Path(req.profile) if req.profile and req.profile.endswith(".toml") else None
+    _check_not_input(final, [log, req.config, req.report, profile_path])
     profile = req.profile
     if profile is None and doc is not None:
         profile = str((doc.get("input") or {}).get("profile") or "") or None

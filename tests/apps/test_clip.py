@@ -345,6 +345,16 @@ def test_existing_non_empty_output_is_refused_unless_force(small_log: Path, tmp_
     assert [p.name for p in tmp_path.iterdir()] == ["b"]
 
 
+def test_an_output_holding_the_input_is_refused_even_with_force(tmp_path: Path) -> None:
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    log = folder / "small.bag"
+    write_log(log, "lift_front_driving", 6.0, seed=1)
+    code, _, stderr = run("clip", str(log), "--at", "3", "--out", str(folder), "--force")
+    assert code == 2 and "holds the input" in stderr
+    assert log.exists()
+
+
 def test_time_is_seconds_iso_or_ns() -> None:
     t0 = 1_700_000_000_000_000_000
     assert parse_time("83.5", t0) == t0 + 83_500_000_000
