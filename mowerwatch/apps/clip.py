@@ -584,6 +584,14 @@ def make_clip(req: ClipRequest) -> ClipResult:
     prep = prepare_log_replay(
         log, profile=profile, config=cfg, config_path=req.config, names=names or None
     )
+    all_topics = {c.topic for c in prep.source.raw.connections}
+    unknown = [t for t in req.include_topics if t not in all_topics]
+    if unknown:
+        prep.source.raw.close()
+        raise ClipError(
+            f"--include-topic {', '.join(unknown)}: not in {log}; its topics: "
+            + ", ".join(sorted(all_topics))
+        )
     if doc is not None:
         assert req.report is not None
         where = str(req.report)
@@ -620,19 +628,15 @@ def make_clip(req: ClipRequest) -> ClipResult:
     truth_topics = {
         c.topic for c in prep.source.raw.connections if c.topic.rstrip("/") == TRUTH_TOPIC
     }
-    all_topics = {c.topic for c in prep.source.raw.connections}
-    unknown = [t for t in req.include_topics if t not in all_topics]
-    if unknown:
-        raise ClipError(
-            f"--include-topic {', '.join(unknown)}: not in {log}; its topics: "
-            + ", ".join(sorted(all_topics))
-        )
     topics |= truth_topics | set(req.include_topics)
     profile_name = original.profile or prep.source.profile_name
     profile_arg = req.profile if req.profile is not None else profile_name
     profile_file = Path(profile_arg) if profile_arg.endswith(".toml") else None
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+    except OSError as err:
+        raise ClipError(f"cannot write in {final.parent}: {err.strerror or err}") from err
     _chmod_default(tmp)
     try:
         result = _build(
@@ -653,6 +657,9 @@ def make_clip(req: ClipRequest) -> ClipResult:
             names,
         )
         _install(tmp, final, req.zip)
+    except OSError as err:  # a full disk, a folder we may not replace
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise ClipError(f"cannot write the bundle {final}: {err.strerror or err}") from err
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
