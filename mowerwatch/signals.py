@@ -66,6 +66,21 @@ WHEEL_FIELDS: tuple[str, ...] = (
 )
 CMD_FIELDS: tuple[str, ...] = ("linear_m_s", "angular_rad_s")
 
+SAMPLE_LIMITS: dict[str, float] = {
+    **{f"accel_{a}_m_s2": 16 * 9.80665 for a in "xyz"},  # 16 g, the usual MEMS full scale
+    **{f"gyro_{a}_rad_s": 35.0 for a in "xyz"},  # ~2000 deg/s
+    **{f"quat_{a}": 1.0 + 1e-6 for a in "wxyz"},  # a unit quaternion's components
+    "speed_left_rad_s": 500.0,
+    "speed_right_rad_s": 500.0,
+    "current_left_a": 50.0,
+    "current_right_a": 50.0,
+    "linear_m_s": 20.0,
+    "angular_rad_s": 35.0,
+}
+"""Largest physically possible magnitude of each field (SI units). A sample with a field
+beyond it (or infinite) cannot come from a working sensor and is rejected as
+``out_of_range`` by the engine's order checks; NaN means "not available" and passes."""
+
 GROUP_FIELDS: dict[Group, tuple[str, ...]] = {
     Group.IMU: IMU_FIELDS,
     Group.WHEELS: WHEEL_FIELDS,

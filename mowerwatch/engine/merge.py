@@ -15,7 +15,9 @@ Rules (documented in the README, tested in tests/engine/):
   which the source has delivered everything. A silent group (e.g. a command topic that only
   publishes while driving) thus holds the others back by at most ``max_lag_ns``; sample
   stamps are assumed to lag their log time by less than that. A row that arrives at or
-  before an already released watermark is rejected as ``late``.
+  before an already released watermark is rejected as ``late``. A row with a field beyond
+  its physical limit (:data:`~mowerwatch.signals.SAMPLE_LIMITS`, e.g. 16 g, 35 rad/s, 50 A)
+  is rejected as ``out_of_range``; it does not advance the group's time.
 * **Batches** are contiguous time windows ``(t_start, t_end]`` holding every released row of
   every group; detectors must not depend on where they are cut (tested per detector).
 """
@@ -27,7 +29,16 @@ from collections.abc import Collection, Mapping
 import numpy as np
 
 from mowerwatch.results import StreamCounts
-from mowerwatch.signals import GROUP_FIELDS, Batch, BoolArray, F64Array, Group, GroupChunk, I64Array
+from mowerwatch.signals import (
+    GROUP_FIELDS,
+    SAMPLE_LIMITS,
+    Batch,
+    BoolArray,
+    F64Array,
+    Group,
+    GroupChunk,
+    I64Array,
+)
 from mowerwatch.sinks.base import StreamIssues
 from mowerwatch.sources.base import RawChunk
 
@@ -40,6 +51,11 @@ _PERIOD_SAMPLES = 32
 _REJECT_KINDS = ("duplicate", "out_of_order", "late")
 
 
+def _limit_row(group: Group, limits: Mapping[str, float]) -> F64Array:
+    """Per-column magnitude limits of a group (inf where a field has none)."""
+    return np.asarray([limits.get(f, np.inf) for f in GROUP_FIELDS[group]], dtype=np.float64)
+
+
 class GroupStream:
     """One group's order checks, gap detection and release buffer.
 
@@ -49,8 +65,14 @@ class GroupStream:
     :meth:`release`.
     """
 
-    def __init__(self, group: Group, topics: tuple[str, ...]) -> None:
+    def __init__(
+        self,
+        group: Group,
+        topics: tuple[str, ...],
+        limits: Mapping[str, float] = SAMPLE_LIMITS,
+    ) -> None:
         self.group = group
+        self._limits = _limit_row(group, limits)
         self.counts = StreamCounts(group.value, topics)
         self.first_t: int | None = None
         """First accepted sample time, ns (None until one is accepted)."""
@@ -80,6 +102,11 @@ class GroupStream:
         if n == 0:
             return []
         ok, issues = self._check_order(t, released_ns)
+        bad = ok & (np.abs(chunk.values) > self._limits).any(axis=1)  # inf too; NaN passes
+        if bad.any():
+            ok &= ~bad
+            self.counts.rejected["out_of_range"] += int(bad.sum())
+            issues.append(StreamIssues(self.group, "out_of_range", t[bad]))
         t_ok = t[ok]
         if t_ok.shape[0]:
             gaps = self._gaps(t_ok)

@@ -450,6 +450,7 @@ _ISSUE_TEXT = {
     "duplicate": "duplicate sample rejected",
     "late": "late sample rejected (older than the merge watermark)",
     "gap": "gap before this sample",
+    "out_of_range": "sample beyond the sensor's physical range rejected",
 }
 
 

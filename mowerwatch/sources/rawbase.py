@@ -41,8 +41,15 @@ READ_ERRORS: tuple[type[BaseException], ...] = (
     KeyError,
     EOFError,
     AssertionError,
+    IndexError,
+    TypeError,
+    OverflowError,
+    MemoryError,
 )
-"""What rosbags (and the file system) may raise while reading a damaged log."""
+"""What rosbags (and the file system) may raise while reading a damaged log. Corrupt length
+fields reach rosbags' MCAP reader as huge reads or seeks: ``OverflowError`` (beyond the
+platform's offsets) and ``MemoryError`` (an allocation the machine cannot make) are caught
+here, at the boundary, and become one ``LogReadError`` line like any other damage."""
 
 
 @dataclass(frozen=True)

@@ -253,10 +253,39 @@ class LogSource:
                 )
             yield from self._flush(bufs, assemblers, log_ns + 1)
             self._read_truth(truth_raw)
+            self._account_for_index()
         finally:
             self.raw.close()
 
     # -- internals ----------------------------------------------------------------------------
+
+    def _account_for_index(self) -> None:
+        """Compare what was read per topic with what the log's own index promised.
+
+        A reader can lose messages without raising (rosbags' MCAP chunk reader drops records
+        of an unknown channel or out-of-range time and stops a chunk at garbage; a damaged
+        ROS1 record can be skipped). Every promised message that did not arrive is counted
+        as read and rejected as ``lost_in_chunk``, with a warning, so that nothing is lost
+        silently. More messages than promised (a stale index) is a warning only.
+        """
+        promised = self.message_counts
+        for topic, st in self._stats.items():
+            if st.group == "":  # unmapped: counted from the index itself
+                continue
+            want = promised.get(topic, 0)
+            if st.read < want:
+                lost = want - st.read
+                st.read += lost
+                st.rejected["lost_in_chunk"] += lost
+                self._warnings.append(
+                    f"{self.name}: {topic}: the log's index lists {want} messages but only "
+                    f"{want - lost} could be read; {lost} counted as rejected (lost_in_chunk)"
+                )
+            elif st.read > want and not self.salvage:
+                self._warnings.append(
+                    f"{self.name}: {topic}: {st.read} messages read, more than the {want} "
+                    "the log's index lists (a stale index)"
+                )
 
     def _flush(
         self,

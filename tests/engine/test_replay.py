@@ -209,3 +209,18 @@ def test_combined_label_follows_one_lead_detector_until_it_clears() -> None:
         (t(500), t(510), "external_force"),
         (t(510), t(530), "lift_whole"),  # a specific label replaces external_force
     ]
+
+
+def test_replay_rejects_physically_impossible_samples_as_out_of_range() -> None:
+    c = imu_chunk(400)
+    v = c.values.copy()
+    v[100, 0] = 1e30  # accel x: beyond 16 g
+    v[200, 4] = np.inf  # gyro y
+    v[300, 0] = -200.0  # -20 g
+    src = ArraySource({Group.IMU: GroupChunk(Group.IMU, c.t_ns, v)})
+    sink = MemorySink()
+    res = replay(src, [], sink)
+    counts = res.streams[Group.IMU]
+    assert counts.rejected == {"out_of_range": 3}
+    assert counts.accepted == 397 == sink.rows(Group.IMU)
+    assert [i.kind for i in sink.issues] == ["out_of_range"]

@@ -1,0 +1,52 @@
+"""Fuzzing: a corrupted log replays with every message accounted for, or is one ERROR line
+and exit 2 -- never a traceback, never a silent loss (long runs: scripts/fuzz_logs.py)."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tests.fuzzing import check_replay, corrupt, make_base_logs
+
+
+@pytest.fixture(scope="module")
+def base_logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    return make_base_logs(tmp_path_factory.mktemp("fuzzbase"))
+
+
+@settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(seed=st.integers(0, 2**32 - 1), which=st.integers(0, 1))
+def test_a_corrupted_log_is_replayed_and_accounted_for_or_refused_in_one_line(
+    base_logs: list[Path], tmp_path_factory: pytest.TempPathFactory, seed: int, which: int
+) -> None:
+    src = base_logs[which]
+    data, how = corrupt(src.read_bytes(), random.Random(seed))
+    folder = tmp_path_factory.mktemp("fuzz")
+    path = folder / f"case{src.suffix}"
+    path.write_bytes(data)
+    problem = check_replay(path, folder / "report.json")
+    assert problem is None, f"{src.name}, {how}: {problem}"
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"\x89MCAP0\r\n",
+        b"\x89MCAP0\r\n" + b"\x00" * 40,
+        b"#ROSBAG V2.0\n",
+        b"#ROSBAG V2.0\n" + b"\xff" * 64,
+    ],
+)
+def test_a_file_holding_only_a_magic_is_one_error_line(tmp_path: Path, content: bytes) -> None:
+    suffix = ".mcap" if content.startswith(b"\x89MCAP") else ".bag"
+    path = tmp_path / f"m{suffix}"
+    path.write_bytes(content)
+    assert check_replay(path, tmp_path / "r.json") is None
