@@ -70,7 +70,9 @@ def save_truth(path: Path, events: list[TruthEvent], meta: dict[str, Any] | None
         "meta": meta or {},
         "events": [asdict(e) for e in events],
     }
-    path.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    from mowerwatch.outputs import atomic_write_text
+
+    atomic_write_text(path, json.dumps(doc, indent=2, sort_keys=True) + "\n")
 
 
 def load_truth(path: Path) -> list[TruthEvent]:

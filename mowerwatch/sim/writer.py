@@ -22,6 +22,7 @@ rosbags' own serialiser. The same arguments give a byte-identical file.
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -188,11 +189,15 @@ class _BagSink:
         self.path = path
         self.fmt = fmt
         self._tmpdir: Path | None = None
+        self._partial: Path | None = None
         self.writer: Any
         if fmt == "bag":
             from rosbags.rosbag1 import Writer as Writer1
 
-            self.writer = Writer1(path)
+            # written beside the target and renamed when complete: a failure keeps the old
+            self._partial = path.with_name(f".{path.name}.partial.bag")
+            self._partial.unlink(missing_ok=True)  # a stale one of a killed run
+            self.writer = Writer1(self._partial)
             if compression is not None:
                 self.writer.set_compression(Writer1.CompressionFormat[compression.upper()])
         else:
@@ -225,17 +230,21 @@ class _BagSink:
 
     def close(self) -> None:
         self.writer.close()
+        if self._partial is not None:
+            os.replace(self._partial, self.path)
         if self._tmpdir is not None:
             inner = self._tmpdir / _INNER / f"{_INNER}.mcap"
-            shutil.move(str(inner), str(self.path))
+            os.replace(inner, self.path)  # same folder: an atomic rename
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def abort(self) -> None:
+        """Remove what was written; a file that was at ``path`` before stays as it was."""
         with contextlib.suppress(Exception):  # best-effort cleanup of a failed write
             self.writer.close()
+        if self._partial is not None:
+            self._partial.unlink(missing_ok=True)
         if self._tmpdir is not None:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
-        self.path.unlink(missing_ok=True)
 
 
 def chunk_messages(
@@ -294,14 +303,15 @@ def write_log(
     plan, params, chunks = simulate_chunks(
         scenario, duration_s, seed, terrain=terrain, t0_ns=t0_ns, **overrides
     )
-    if path.exists():
-        if not overwrite:
-            raise SimulationError(f"{path} exists already (use --force to overwrite)")
-        path.unlink()
+    if path.exists() and not overwrite:
+        raise SimulationError(f"{path} exists already (use --force to overwrite)")
     if not path.parent.is_dir():
         raise SimulationError(f"output folder {path.parent} does not exist")
     ser = _Serialisers(ros2=(fmt == "mcap"))
-    sink = _BagSink(path, fmt, ser, compression)
+    try:
+        sink = _BagSink(path, fmt, ser, compression)
+    except OSError as err:
+        raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
     summary = WriteSummary(path, fmt, scenario, seed, duration_s)
     counts = dict.fromkeys((IMU_TOPIC, WHEELS_TOPIC, CMD_TOPIC, TRUTH_TOPIC), 0)
     seqs = dict.fromkeys((IMU_TOPIC, WHEELS_TOPIC), 0)
@@ -325,6 +335,9 @@ def write_log(
             sink.write(topic, log_ns, data)
             counts[topic] += 1
         sink.close()
+    except OSError as err:  # a full disk, a read-only folder: the old file is kept
+        sink.abort()
+        raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
     except BaseException:
         sink.abort()
         raise

@@ -33,6 +33,7 @@ Logging is columnar only (``send_columns``): rows are buffered and sent in batch
 
 from __future__ import annotations
 
+import os
 import sys
 import uuid
 from collections.abc import Iterable, Mapping, Sequence
@@ -44,11 +45,16 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
+
+# Rerun's Rust logger writes coloured lines to the terminal; mowerwatch reports failures
+# itself (one ERROR line). RUST_LOG set by the user still wins.
+os.environ.setdefault("RUST_LOG", "off")
+
 import rerun as rr
 import rerun.blueprint as rrb
 
 from mowerwatch.detectors.base import DetectorOutput
-from mowerwatch.errors import MowerwatchError
+from mowerwatch.errors import MowerwatchError, OutputError
 from mowerwatch.outputs import AtomicOutput
 from mowerwatch.signals import (
     FAULT_CODES,
@@ -502,6 +508,26 @@ def step_points(values: F64Array) -> BoolArray:
     return keep
 
 
+RRD_FOOTER_MAGIC = b"RRF2FOOT"
+"""The last record of a finished ``.rrd`` (Rerun 0.41's file format): the magic and a u32
+version. A file without it was cut short (killed writer, full disk)."""
+
+
+def rrd_is_complete(path: Path) -> bool:
+    """Whether ``path`` ends with a finished ``.rrd`` footer (cheap: reads 12 bytes)."""
+    try:
+        with path.open("rb") as fh:
+            fh.seek(0, 2)
+            size = fh.tell()
+            if size < 24:
+                return False
+            fh.seek(size - 12)
+            tail = fh.read(12)
+    except OSError:
+        return False
+    return tail[:8] == RRD_FOOTER_MAGIC
+
+
 def _viewer_executable() -> str | None:
     """The ``rerun`` viewer installed next to the running Python (a venv that is not
     activated has it off ``PATH``), else None to let Rerun search ``PATH``."""
@@ -743,11 +769,18 @@ class RerunSink:
         failure: RuntimeError | None = None
         try:
             self._rec.flush(timeout_sec=60.0 if self._streaming else 1e38)
-        except RuntimeError as err:  # a viewer that never answered
+        except RuntimeError as err:  # a viewer that never answered, or the file writer died
             failure = err
         finally:
             self._rec.disconnect()  # finishes the .rrd (footer) either way
         if self._output is not None:
+            if not rrd_is_complete(self._output.partial):
+                self._output.abort()  # the old file at the target stays as it was
+                why = f" ({failure})" if failure is not None else ""
+                raise OutputError(
+                    f"cannot write {self.save_path}: the recording could not be written "
+                    f"completely (disk full?){why}; the previous file, if any, is kept"
+                )
             self._output.commit()  # OutputError (e.g. disk full): the old file is kept
         if failure is not None:
             saved = f"; {self.save_path} is complete" if self.save_path is not None else ""
