@@ -201,6 +201,12 @@ def test_clip_mcap_keeps_ros1_bytes_definitions_zstd_and_metadata(
             n += 1
         assert n > 0
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    from mowerwatch.sources.rawlog import open_raw
+
+    raw = open_raw(bundle / "clip.mcap")  # ROS1 messages in MCAP: our reader, not rosbags'
+    assert (raw.kind, raw.cdr) == ("ros1-mcap", False)
+    assert {c.msgtype for c in raw.connections} >= {"sensor_msgs/msg/Imu"}
+    raw.close()
     info = meta[METADATA_NAME]
     assert info["source_file"] == "field.bag"
     assert len(info["source_sha256"]) == 64
@@ -271,23 +277,33 @@ def test_include_topic_keeps_the_gps_and_zip_gives_one_file(gps_log: Path, tmp_p
     assert GPS_TOPIC in {c.topic for c in summary.channels.values()}
 
 
-def test_clip_from_a_report_needs_no_second_replay_and_checks_the_log(
+def test_clip_from_a_report_needs_no_second_replay_and_checks_log_and_config(
     gps_log: Path, tmp_path: Path
 ) -> None:
+    cfg = tmp_path / "mower.toml"
+    cfg.write_text("# tuned\n[odometry_kf]\nthreshold_scale = 0.9\n")
     rep = tmp_path / "report.json"
-    code, _, stderr = run("replay", str(gps_log), "--report", str(rep))
+    code, _, stderr = run("replay", str(gps_log), "--config", str(cfg), "--report", str(rep))
     assert code == 0, stderr
     code, stdout, stderr = run(
-        "clip", "--report", str(rep), "--alarm", "odometry_kf:1", "--before", "3",
-        "--after", "1", "--out", str(tmp_path / "b"),
+        "clip", "--report", str(rep), "--config", str(cfg), "--alarm", "odometry_kf:1",
+        "--before", "3", "--after", "1", "--out", str(tmp_path / "b"),
     )  # fmt: skip
     assert code == 0, stderr
     assert "reproduces it" in stdout
-    other = tmp_path / "other.bag"
-    write_log(other, "lift_front_driving", 12.0, seed=9)
+    assert (tmp_path / "b" / "config.toml").read_bytes() == cfg.read_bytes()
+    clip_report = json.loads((tmp_path / "b" / "report.json").read_text())
+    assert clip_report["detectors"]["odometry_kf"]["settings"]["threshold_scale"] == 0.9
     code, _, stderr = run(
-        "clip", str(other), "--report", str(rep), "--alarm", "1", "--out", str(tmp_path / "c")
-    )
+        "clip", "--report", str(rep), "--alarm", "1", "--out", str(tmp_path / "c")
+    )  # the replay ran with mower.toml, this clip without it
+    assert code == 2 and "other settings" in stderr and "--config" in stderr
+    other = tmp_path / "other.bag"
+    write_log(other, "lift_front_driving", 6.0, seed=9)
+    code, _, stderr = run(
+        "clip", str(other), "--report", str(rep), "--config", str(cfg), "--alarm", "1",
+        "--out", str(tmp_path / "c"),
+    )  # fmt: skip
     assert code == 2
     assert stderr.startswith("ERROR: ") and "sha256" in stderr
     assert not (tmp_path / "c").exists()
