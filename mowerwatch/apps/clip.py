@@ -55,7 +55,7 @@ from mowerwatch.errors import MowerwatchError
 from mowerwatch.signals import I64Array
 from mowerwatch.sinks.base import Sink
 from mowerwatch.sinks.memory import MemorySink
-from mowerwatch.truth import TRUTH_TOPIC, TruthEvent
+from mowerwatch.truth import TRUTH_TOPIC, TruthEvent, save_truth, sidecar_path
 
 DEFAULT_BEFORE_S = 20.0
 DEFAULT_AFTER_S = 10.0
@@ -753,6 +753,13 @@ def _build(
             "command_line": req.command_line,
         }
         written, left_out = write_clip_mcap(log, mcap_path, topics, start, window[1], meta)
+        if original.truth and not any(t.rstrip("/") == TRUTH_TOPIC for t in written):
+            # ground truth from the source's sidecar file: the clip gets its own
+            save_truth(
+                sidecar_path(mcap_path),
+                [e for e in original.truth if e.end_ns >= start and e.start_ns <= window[1]],
+                {"source_file": log.name, "source_sha256": prep.sha256},
+            )
         props = {**base_props, "clip.warmup_s": f"{warmup:g}", "clip.start_ns": str(start)}
         clip_prep, clip_res, mem = _replay_clip(
             mcap_path,

@@ -9,6 +9,7 @@ declared warm-up before it. Bad input is one ERROR line, exit 2, and no bundle.
 from __future__ import annotations
 
 import json
+import shutil
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ from mowerwatch.engine.replay import ReplayResult
 from mowerwatch.engine.setup import prepare_log_replay
 from mowerwatch.sim.writer import write_log
 from mowerwatch.sinks.memory import MemorySink
+from mowerwatch.truth import sidecar_path
 from tests import rrdutil
 
 runner = CliRunner()
@@ -307,6 +309,26 @@ def test_clip_from_a_report_needs_no_second_replay_and_checks_log_and_config(
     assert code == 2
     assert stderr.startswith("ERROR: ") and "sha256" in stderr
     assert not (tmp_path / "c").exists()
+
+
+def test_truth_from_a_sidecar_goes_to_the_clips_sidecar(small_log: Path, tmp_path: Path) -> None:
+    log = tmp_path / "no_topic.bag"
+    with Reader(small_log) as rd, Writer(log) as wr:
+        conns = {
+            c.id: wr.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in rd.connections
+            if c.topic != "/mowerwatch/truth"
+        }
+        for c, t, data in rd.messages():
+            if c.id in conns:
+                wr.write(conns[c.id], t, data)
+    shutil.copyfile(sidecar_path(small_log), sidecar_path(log))
+    code, _, stderr = run("clip", str(log), "--alarm", "1", "--out", str(tmp_path / "b"))
+    assert code == 0, stderr
+    clip = tmp_path / "b" / "clip.mcap"
+    assert sidecar_path(clip).exists()
+    result = prepare_log_replay(clip).run()
+    assert [e.kind for e in result.truth] == ["lift_front"]
 
 
 # --------------------------------------------------------------------------- bad input
