@@ -18,6 +18,7 @@ from mowerwatch.sources.rawbase import (
     RecordCut,
     ScanState,
     SequentialScan,
+    read_at_most,
 )
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -104,7 +105,7 @@ class McapScan(SequentialScan):
                     if len(head) < 9:
                         raise RecordCut("record header cut short")
                     op, size = head[0], struct.unpack_from("<Q", head, 1)[0]
-                    body = fh.read(size)
+                    body = read_at_most(fh, size)
                     cut = len(body) < size
                     if cut and op != OP_CHUNK:
                         raise RecordCut(f"record cut short ({len(body)} of {size} bytes)")

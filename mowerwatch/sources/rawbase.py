@@ -52,6 +52,17 @@ platform's offsets) and ``MemoryError`` (an allocation the machine cannot make) 
 here, at the boundary, and become one ``LogReadError`` line like any other damage."""
 
 
+def read_at_most(fh: Any, size: int) -> bytes:
+    """``fh.read(size)``, but never asking for more than the file has left: a corrupt length
+    field (up to 2**64) would otherwise make Python allocate it first (MemoryError) or fail
+    to seek (OverflowError). The caller sees a short read and reports the record cut."""
+    pos = fh.tell()
+    end = fh.seek(0, 2)
+    fh.seek(pos)
+    data: bytes = fh.read(max(0, min(size, end - pos)))
+    return data
+
+
 @dataclass(frozen=True)
 class ConnInfo:
     """One connection (a topic may have several, e.g. several ROS1 publishers)."""

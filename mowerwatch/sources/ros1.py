@@ -29,6 +29,7 @@ from mowerwatch.sources.rawbase import (
     RecordCut,
     ScanState,
     SequentialScan,
+    read_at_most,
     typestore_from_defs,
 )
 
@@ -129,14 +130,14 @@ def _read_record(buf: BinaryIO) -> tuple[dict[str, bytes], bytes] | None:
     if len(head) < 4:
         raise RecordCut("record header length cut short")
     (hlen,) = struct.unpack("<I", head)
-    header = buf.read(hlen)
+    header = read_at_most(buf, hlen)
     if len(header) < hlen:
         raise RecordCut("record header cut short")
     dlen_b = buf.read(4)
     if len(dlen_b) < 4:
         raise RecordCut("record data length cut short")
     (dlen,) = struct.unpack("<I", dlen_b)
-    data = buf.read(dlen)
+    data = read_at_most(buf, dlen)
     fields = _header_fields(header)
     if len(data) < dlen:
         if fields.get("op") == b"\x05" and fields.get("compression", b"none") == b"none":
