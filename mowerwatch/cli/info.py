@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from mowerwatch.cli import guarded
 from mowerwatch.errors import ProfileError
-from mowerwatch.signals import GROUP_FIELDS
-from mowerwatch.sources.rosbag_source import LogInfo, log_info
+
+if TYPE_CHECKING:  # imported when the command runs (keeps --help fast)
+    from mowerwatch.sources.rosbag_source import LogInfo
 
 HELP = """List a log's topics (type, message count, rate in Hz), its duration, and which
 signals the chosen profile maps (and which are missing).
@@ -23,6 +25,8 @@ Example: mowerwatch info field_run.bag --profile openmower
 
 def format_info(info: LogInfo) -> str:
     """The human-readable report printed by ``mowerwatch info``."""
+    from mowerwatch.signals import GROUP_FIELDS
+
     lines = [
         f"log:      {info.path} ({info.kind})",
         f"duration: {info.duration_s:.3f} s  (log time {info.start_ns} .. {info.end_ns} ns)",
@@ -69,6 +73,8 @@ def register(app: typer.Typer) -> None:
             False, "--salvage", help="List the readable part of a truncated/corrupt log."
         ),
     ) -> None:
+        from mowerwatch.sources.rosbag_source import log_info
+
         info = log_info(log, profile, salvage=salvage)
         typer.echo(format_info(info))
         if info.profile_error:

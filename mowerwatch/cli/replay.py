@@ -1,21 +1,25 @@
-"""``mowerwatch replay``: the main job."""
+"""``mowerwatch replay``: the main job.
+
+Module level stays light (see :mod:`mowerwatch.cli`): the engine, detectors, sources and
+sinks are imported inside the command function.
+"""
 
 from __future__ import annotations
 
 import shutil
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from mowerwatch.cli import fail, guarded
-from mowerwatch.engine.replay import ReplayResult, file_sha256, replay
-from mowerwatch.engine.setup import make_detectors, recording_properties
 from mowerwatch.errors import MowerwatchError
-from mowerwatch.sinks.base import Sink
-from mowerwatch.sinks.report import build_report, write_report
-from mowerwatch.sources.base import Source
+
+if TYPE_CHECKING:
+    from mowerwatch.engine.replay import ReplayResult
+    from mowerwatch.sinks.base import Sink
+    from mowerwatch.sources.base import Source
 
 SIM_PREFIX = "sim:"
 
@@ -164,6 +168,10 @@ def register(app: typer.Typer) -> None:
             False, "--realtime", help="Feed sim:SCENARIO at wall-clock pace (live view)."
         ),
     ) -> None:
+        from mowerwatch.engine.replay import file_sha256, replay
+        from mowerwatch.engine.setup import make_detectors, recording_properties
+        from mowerwatch.sinks.report import build_report, write_report
+
         cfg: dict[str, Any] | None = None
         if config is not None:
             from mowerwatch.config import load_config
