@@ -1,0 +1,90 @@
+"""``mowerwatch --help``, ``--version`` and every ``<command> --help`` import nothing heavy.
+
+The start-up time itself is measured by ``benchmarks/bench_startup.py``; this test checks the
+cause, the import graph, which does not depend on the machine's load: it runs the CLI's entry
+point in a fresh interpreter and lists the modules that interpreter ended up importing.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from mowerwatch.cli import COMMANDS
+
+#: Packages that cost a start-up 0.05-2 s each and that no ``--help`` needs.
+HEAVY = (
+    "numpy",
+    "scipy",
+    "rerun",
+    "rerun_bindings",
+    "pyarrow",
+    "rosbags",
+    "pydantic",
+    "rich",
+    "mowerwatch.detectors",
+    "mowerwatch.engine",
+    "mowerwatch.sources",
+    "mowerwatch.sinks",
+    "mowerwatch.sim",
+)
+
+_PROBE = """
+import json, sys
+sys.argv = ["mowerwatch", *json.loads(sys.argv[1])]
+from mowerwatch.cli import main
+try:
+    main()
+except SystemExit as stop:
+    code = stop.code
+else:
+    code = 0
+sys.stdout.flush()
+sys.stderr.write("\\n" + json.dumps({"code": code, "modules": sorted(sys.modules)}) + "\\n")
+"""
+
+
+def imported_by(*args: str) -> tuple[int, set[str]]:
+    """Exit code and the set of modules imported by ``mowerwatch ARGS`` in a fresh Python."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROBE, json.dumps(list(args))],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    last = proc.stderr.strip().splitlines()[-1]
+    report = json.loads(last)
+    return int(report["code"] or 0), set(report["modules"])
+
+
+def heavy_in(modules: set[str]) -> list[str]:
+    """The modules of ``modules`` that belong to one of :data:`HEAVY`."""
+    return sorted(m for m in modules if any(m == h or m.startswith(h + ".") for h in HEAVY))
+
+
+@pytest.mark.parametrize(
+    "args",
+    [("--help",), ("--version",), *[(name, "--help") for name in COMMANDS]],
+    ids=lambda args: " ".join(args),
+)
+def test_help_and_version_import_no_heavy_module(args: tuple[str, ...]) -> None:
+    code, modules = imported_by(*args)
+    assert code == 0
+    heavy = heavy_in(modules)
+    assert not heavy, f"{len(heavy)} heavy modules, e.g. {heavy[:5]}"
+
+
+def test_root_help_imports_no_command_module() -> None:
+    _, modules = imported_by("--help")
+    assert sorted(m for m in modules if m.startswith("mowerwatch.cli.")) == []
+
+
+def test_the_probe_sees_a_heavy_import_when_a_command_runs() -> None:
+    """The check above can fail: running a command does import the detectors' libraries."""
+    code, modules = imported_by("simulate", "--list")
+    assert code == 0
+    assert "numpy" in heavy_in(modules)
