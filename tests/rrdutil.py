@@ -19,6 +19,7 @@ import pyarrow as pa
 from rerun.chunk import RrdReader
 
 from mowerwatch.sinks.rerun_sink import GENERAL_PROPERTY, TIMELINE
+from tests.processes import run_group
 
 PROPERTIES_PREFIX = "/__properties"
 
@@ -151,10 +152,4 @@ def rerun_cli() -> str:
 
 def verify(path: Path) -> subprocess.CompletedProcess[str]:
     """Run ``rerun rrd verify <path>``; the result's returncode is 0 when the file is valid."""
-    return subprocess.run(
-        [rerun_cli(), "rrd", "verify", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    return run_group([rerun_cli(), "rrd", "verify", str(path)], timeout_s=60)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -381,40 +382,37 @@ def _free_port() -> int:
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
-def test_connect_streams_the_recording_to_a_running_rerun_server(tmp_path: Path) -> None:
-    """A headless ``rerun --save`` server stands in for a viewer."""
+def test_connect_streams_the_recording_to_a_running_rerun_server(
+    tmp_path: Path, start_process: Callable[..., subprocess.Popen[bytes]]
+) -> None:
+    """A headless ``rerun --save`` server stands in for a viewer. ``rerun`` is a wrapper that
+    runs the viewer binary as its child: ``start_process`` ends both when the test ends."""
     port = _free_port()
     received = tmp_path / "received.rrd"
-    server = subprocess.Popen(
+    start_process(
         [rrdutil.rerun_cli(), "--port", str(port), "--save", str(received)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    try:
-        deadline = time.monotonic() + 15
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            time.sleep(0.1)
-        with RerunSink(
-            recording_name="live", connect=f"rerun+http://127.0.0.1:{port}/proxy"
-        ) as sink:
-            sink.begin({"profile": "default"}, {Group.CMD: CMD_FIELDS}, [])
-            sink.log_inputs(cmd_chunk(0, 250))
-        counts: dict[str, int] = {}
-        while time.monotonic() < deadline:
-            if received.exists() and received.stat().st_size:
-                try:
-                    counts = rrdutil.entity_row_counts(received)
-                except Exception:  # partially written; read again
-                    counts = {}
-                if counts.get("/signals/cmd/linear") == 250:
-                    break
-            time.sleep(0.2)
-    finally:
-        server.terminate()
-        server.wait(timeout=10)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        time.sleep(0.1)
+    with RerunSink(recording_name="live", connect=f"rerun+http://127.0.0.1:{port}/proxy") as sink:
+        sink.begin({"profile": "default"}, {Group.CMD: CMD_FIELDS}, [])
+        sink.log_inputs(cmd_chunk(0, 250))
+    counts: dict[str, int] = {}
+    while time.monotonic() < deadline:
+        if received.exists() and received.stat().st_size:
+            try:
+                counts = rrdutil.entity_row_counts(received)
+            except Exception:  # partially written; read again
+                counts = {}
+            if counts.get("/signals/cmd/linear") == 250:
+                break
+        time.sleep(0.2)
     assert counts.get("/signals/cmd/linear") == 250
     assert rrdutil.properties(received)["profile"] == "default"
 
