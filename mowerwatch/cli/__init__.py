@@ -40,6 +40,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("simulate", "Simulate the thesis mower and write a log with ground truth."),
     "calibrate": ("calibrate", "Fit every detector's parameters from fault-free logs."),
     "evaluate": ("evaluate", "Score every detector against the ground truth of labelled logs."),
+    "diff": ("diff", "Compare two recordings (.rrd) column by column on the log clock."),
 }
 
 

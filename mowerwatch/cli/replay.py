@@ -18,7 +18,7 @@ from mowerwatch.errors import MowerwatchError
 
 if TYPE_CHECKING:
     from mowerwatch.engine.replay import ReplayResult
-    from mowerwatch.sinks.base import Sink
+    from mowerwatch.sinks.rerun_sink import RerunSink
     from mowerwatch.sources.base import Source
 
 SIM_PREFIX = "sim:"
@@ -169,7 +169,7 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         from mowerwatch.engine.replay import file_sha256, replay
-        from mowerwatch.engine.setup import make_detectors, recording_properties
+        from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
         from mowerwatch.sinks.report import build_report, write_report
 
         cfg: dict[str, Any] | None = None
@@ -179,6 +179,10 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(config)
         if save is not None and save.suffix != ".rrd":
             raise fail(f"--save expects a .rrd file name, got {save}")
+        from mowerwatch.outputs import check_outputs
+
+        inputs = [Path(log)] + ([config] if config is not None else [])
+        check_outputs(inputs, {"--save": save, "--report": report})
         source, path = open_input(
             log,
             profile=profile,
@@ -199,7 +203,7 @@ def register(app: typer.Typer) -> None:
             skipped=skipped,
             config_path=config,
         )
-        sink: Sink | None = None
+        sink: RerunSink | None = None
         if save is not None or spawn or connect is not None:
             from mowerwatch.sinks.rerun_sink import RerunSink
 
@@ -209,25 +213,33 @@ def register(app: typer.Typer) -> None:
                     save=save,
                     spawn=spawn,
                     connect=connect,
+                    recording_id=recording_id(props),
                 )
             except (OSError, ValueError, RuntimeError) as err:
                 raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
         bar, tick = _progress(source)
         live = realtime or spawn or connect is not None
         kwargs: dict[str, Any] = {"batch_ns": 200_000_000} if live else {}
-        if bar is not None:
-            with bar:
+        try:
+            if bar is not None:
+                with bar:
+                    result = replay(
+                        source,
+                        detectors,
+                        sink,
+                        properties=props,
+                        skipped=skipped,
+                        progress=tick,
+                        **kwargs,
+                    )
+            else:
                 result = replay(
-                    source,
-                    detectors,
-                    sink,
-                    properties=props,
-                    skipped=skipped,
-                    progress=tick,
-                    **kwargs,
+                    source, detectors, sink, properties=props, skipped=skipped, **kwargs
                 )
-        else:
-            result = replay(source, detectors, sink, properties=props, skipped=skipped, **kwargs)
+        except BaseException:
+            if sink is not None:
+                sink.abort()  # an existing recording at --save stays as it was
+            raise
         saved = []
         if save is not None:
             saved.append(f"recording saved to {save} (open with: {_rerun_command()} {save})")
