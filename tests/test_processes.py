@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import psutil
+import pytest
 
 from tests.processes import (
     SESSION_TAG,
@@ -83,6 +84,7 @@ def test_an_orphan_is_found_by_its_session_tag_and_ended() -> None:
     assert tagged_processes(token) == []
 
 
+@pytest.mark.slow
 def test_a_session_that_leaves_a_process_running_fails(tmp_path: Path) -> None:
     (tmp_path / "test_leak.py").write_text(
         "import subprocess\n\n"

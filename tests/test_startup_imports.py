@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -83,8 +84,9 @@ def test_root_help_imports_no_command_module() -> None:
     assert sorted(m for m in modules if m.startswith("mowerwatch.cli.")) == []
 
 
-def test_the_probe_sees_a_heavy_import_when_a_command_runs() -> None:
-    """The check above can fail: running a command does import the detectors' libraries."""
-    code, modules = imported_by("simulate", "--list")
-    assert code == 0
-    assert "numpy" in heavy_in(modules)
+def test_the_probe_sees_the_heavy_imports_of_a_command_that_runs(tmp_path: Path) -> None:
+    """The check above can fail: running a command does import what it needs."""
+    code, modules = imported_by("info", str(tmp_path / "missing.bag"))
+    assert code == 2  # ERROR: no such log
+    heavy = {m.split(".")[0] for m in heavy_in(modules)}
+    assert {"numpy", "rosbags"} <= heavy

@@ -36,6 +36,7 @@ def test_regressors_hold_negated_past_currents_delayed_inputs_and_a_constant() -
     np.testing.assert_array_equal(phi, [[-5.0, -4.0, 105.0, 104.0, 1.0]])
 
 
+@pytest.mark.slow
 def test_fit_recovers_a_known_arx_model_within_its_standard_errors() -> None:
     truth = ArxTruth()  # na = 2, nb = 2, nk = 1
     logs = [make_log(seed=s, duration_s=150.0, ground_a=0.0, arx=truth).chunks for s in (1, 2)]
@@ -70,6 +71,7 @@ def sim_cal() -> dict[str, object]:
     return _sim_calibration()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "scenario", ["lift_whole_driving", "lift_back_driving", "collision_driving"]
 )
@@ -86,6 +88,7 @@ def test_arx_finds_the_first_simulated_event_while_driving(
     assert label == ("collision" if scenario.startswith("collision") else scenario[:-8])
 
 
+@pytest.mark.slow
 def test_arx_steady_state_gain_matches_the_static_pitch_current_fit(
     sim_cal: dict[str, object],
 ) -> None:

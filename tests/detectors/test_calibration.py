@@ -15,6 +15,7 @@ from mowerwatch.errors import CalibrationError
 from tests.detectors.synth import make_log
 
 
+@pytest.mark.slow
 def test_calibrate_logs_fits_every_detector_that_has_a_fit() -> None:
     from mowerwatch.detectors import REGISTRY
 

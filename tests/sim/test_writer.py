@@ -186,6 +186,7 @@ def test_cli_lists_scenarios_writes_a_log_and_reports_bad_input(tmp_path: Path) 
     assert heavy.exit_code == 2 and "ERROR:" in heavy.output
 
 
+@pytest.mark.slow
 def test_smoke_suite_writes_every_case_and_one_truth_file(tmp_path: Path) -> None:
     suite_path = write_suite("smoke", tmp_path, compression="lz4")
     doc = json.loads(suite_path.read_text())

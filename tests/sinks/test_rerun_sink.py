@@ -417,6 +417,7 @@ def test_connect_streams_the_recording_to_a_running_rerun_server(
     assert rrdutil.properties(received)["profile"] == "default"
 
 
+@pytest.mark.slow
 def test_unreachable_viewer_is_reported_after_the_file_is_finished(tmp_path: Path) -> None:
     path = tmp_path / "kept.rrd"
     sink = RerunSink(
