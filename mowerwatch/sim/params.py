@@ -139,11 +139,6 @@ class MowerParams:
         roll_n = self.rolling_resistance_coeff * self.calibration_mass_kg * G_M_S2
         return max(0.0, f0_n - motor_n - roll_n)
 
-    @property
-    def slope_sensitivity_a_n(self) -> float:
-        """Model value of the thesis's ``a``: d(mean current)/d(gravity load), A/N."""
-        return self.wheel_radius_m / (2.0 * self.torque_constant_nm_a)
-
     def with_overrides(self, **overrides: Any) -> MowerParams:
         """A copy with some fields replaced; raises SimulationError on unknown names."""
         names = set(self.__dataclass_fields__)
@@ -154,16 +149,6 @@ class MowerParams:
                 f"unknown simulator parameter(s) {', '.join(bad)}; known: {known}"
             )
         return replace(self, **overrides)
-
-
-def expected_flat_current_a(p: MowerParams) -> float:
-    """Steady mean current at cruise on flat grass predicted by the force balance, A."""
-    force_n = (
-        2.0 * p.free_spin_torque_nm / p.wheel_radius_m
-        + p.rolling_resistance_coeff * p.mass_kg * G_M_S2
-        + p.grass_drag_n
-    )
-    return force_n * p.slope_sensitivity_a_n
 
 
 def gravity_load_n(p: MowerParams, pitch_rad: float) -> float:
