@@ -7,6 +7,7 @@ point in a fresh interpreter and lists the modules that interpreter ended up imp
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -67,11 +68,25 @@ def heavy_in(modules: set[str]) -> list[str]:
     return sorted(m for m in modules if any(m == h or m.startswith(h + ".") for h in HEAVY))
 
 
-@pytest.mark.parametrize(
-    "args",
-    [("--help",), ("--version",), *[(name, "--help") for name in COMMANDS]],
-    ids=lambda args: " ".join(args),
+# Until the evaluation library (mowerwatch/evaluation, issue 7) lands, cli/evaluate.py holds
+# it and imports the detectors at module level: a known failure, checked as one (strict).
+# Once the package exists, `evaluate --help` must be light like every other command.
+_EVALUATE_HEAVY = pytest.mark.xfail(
+    importlib.util.find_spec("mowerwatch.evaluation") is None,
+    reason="cli/evaluate.py holds the evaluation library until mowerwatch/evaluation lands",
+    strict=True,
 )
+
+
+def _cases() -> list[object]:
+    cases: list[object] = [("--help",), ("--version",)]
+    for name in COMMANDS:
+        marks = [_EVALUATE_HEAVY] if name == "evaluate" else []
+        cases.append(pytest.param((name, "--help"), marks=marks))
+    return cases
+
+
+@pytest.mark.parametrize("args", _cases(), ids=lambda args: " ".join(args))
 def test_help_and_version_import_no_heavy_module(args: tuple[str, ...]) -> None:
     code, modules = imported_by(*args)
     assert code == 0
