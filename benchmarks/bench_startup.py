@@ -5,14 +5,17 @@
 
 Every case runs ``--runs`` times as a fresh process, the cases taking turns (round robin) so
 that a load change on the machine hits them all alike; the median wall time of each is
-printed, with its margin over the floor and over ``import scipy.signal`` (what every command
-paid before commands were imported lazily). Exit code 1 when a case's median is above the
-target (default 0.3 s).
+printed, with its margin over the floor, its ratio to ``import scipy.signal`` (what every
+command paid before commands were imported lazily) and its median CPU time (user + system,
+which depends less on the machine's load than wall time). Exit code 1 when a case's median
+is above the target (default 0.3 s).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -44,11 +47,15 @@ def cases() -> dict[str, list[str]]:
     return out
 
 
-def wall_s(cmd: list[str]) -> float:
-    """Wall time of one run of ``cmd`` in seconds (it must exit 0)."""
+def run_once(cmd: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) of one run of ``cmd``, s (it must exit 0)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
 
 def main() -> int:
@@ -58,21 +65,26 @@ def main() -> int:
     args = parser.parse_args()
     todo = cases()
     times: dict[str, list[float]] = {label: [] for label in todo}
+    cpus: dict[str, list[float]] = {label: [] for label in todo}
     for cmd in todo.values():  # one warm-up each (page cache, .pyc files)
-        wall_s(cmd)
+        run_once(cmd)
     for _ in range(args.runs):
         for label, cmd in todo.items():
-            times[label].append(wall_s(cmd))
+            wall, cpu = run_once(cmd)
+            times[label].append(wall)
+            cpus[label].append(cpu)
     median = {label: statistics.median(ts) for label, ts in times.items()}
     floor = median["python -c pass"]
     scipy_s = median["python -c 'import scipy.signal'"]
     print(f"median of {args.runs} runs each, round robin; target <= {args.target_s:.2f} s")
-    print(f"{'case':<34} {'median s':>9} {'min s':>7} {'- floor s':>9} {'/ scipy':>8}")
+    print(f"load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    head = f"{'case':<34} {'median s':>9} {'min s':>7} {'- floor s':>9} {'/ scipy':>8}"
+    print(f"{head} {'cpu s':>7}")
     worst = 0.0
     for label, ts in times.items():
         print(
             f"{label:<34} {median[label]:9.3f} {min(ts):7.3f} {median[label] - floor:9.3f} "
-            f"{median[label] / scipy_s:8.2f}"
+            f"{median[label] / scipy_s:8.2f} {statistics.median(cpus[label]):7.3f}"
         )
         if label.startswith("mowerwatch"):
             worst = max(worst, median[label])
