@@ -122,8 +122,28 @@ def tagged_processes(token: str) -> list[psutil.Process]:
     return found
 
 
+#: Helpers that ``multiprocessing`` starts once per interpreter (a forkserver or spawn pool
+#: starts them) and that end by themselves when this interpreter exits (their pipe closes).
+INTERPRETER_HELPERS = (
+    "from multiprocessing.forkserver import main",
+    "from multiprocessing.resource_tracker import main",
+)
+
+
+def is_interpreter_helper(p: psutil.Process) -> bool:
+    """True for a child of this process that is one of :data:`INTERPRETER_HELPERS`."""
+    try:
+        cmdline = p.cmdline()
+        return p.ppid() == os.getpid() and any(
+            arg.startswith(INTERPRETER_HELPERS) for arg in cmdline[1:]
+        )
+    except psutil.Error:
+        return False
+
+
 def leftover_processes(token: str) -> list[psutil.Process]:
-    """Live descendants of this process plus live processes carrying the session ``token``."""
+    """Live descendants of this process plus live processes carrying the session ``token``,
+    except multiprocessing's own helpers (:func:`is_interpreter_helper`)."""
     try:
         mine = psutil.Process().children(recursive=True)
     except psutil.NoSuchProcess:
@@ -131,7 +151,8 @@ def leftover_processes(token: str) -> list[psutil.Process]:
     found = {p.pid: p for p in _alive(mine)}
     for p in tagged_processes(token):
         found.setdefault(p.pid, p)
-    return sorted(found.values(), key=lambda p: p.pid)
+    kept = [p for p in found.values() if not is_interpreter_helper(p)]
+    return sorted(kept, key=lambda p: p.pid)
 
 
 def describe(p: psutil.Process) -> str:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import psutil
@@ -15,6 +17,7 @@ from tests.processes import (
     SESSION_TAG,
     end_group,
     end_processes,
+    is_interpreter_helper,
     leftover_processes,
     run_group,
     start_group,
@@ -82,6 +85,24 @@ def test_an_orphan_is_found_by_its_session_tag_and_ended() -> None:
     assert [p.pid for p in leftover_processes(token)] == [found[0].pid]
     end_processes(found, timeout_s=2.0)
     assert tagged_processes(token) == []
+
+
+def test_a_process_pool_is_no_leftover_once_shut_down_but_its_live_workers_are() -> None:
+    """multiprocessing's forkserver and resource tracker end with the interpreter: not
+    leftovers. A pool's workers while it runs are."""
+    token = os.environ[SESSION_TAG]
+    context = multiprocessing.get_context("forkserver")
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=context)
+    try:
+        assert pool.submit(abs, -3).result(timeout=60) == 3
+        workers = {p.pid for p in leftover_processes(token)}
+        assert workers  # the worker is alive, so it is found
+    finally:
+        pool.shutdown(wait=True)
+    assert not workers & {p.pid for p in leftover_processes(token)}
+    helpers = [p for p in psutil.Process().children() if is_interpreter_helper(p)]
+    assert helpers  # the forkserver stays, and it is not reported
+    assert not {p.pid for p in helpers} & {p.pid for p in leftover_processes(token)}
 
 
 @pytest.mark.slow
