@@ -16,6 +16,7 @@ shows its traceback.
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Callable
 from difflib import get_close_matches
 from functools import wraps
@@ -120,12 +121,15 @@ def guarded(func: Callable[P, R]) -> Callable[P, R]:
 
     @wraps(func)
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
+        from mowerwatch.stopping import StopRequest
+
         try:
-            return func(*args, **kwargs)
+            with StopRequest():  # SIGINT/SIGTERM: a stop request the command may honour
+                return func(*args, **kwargs)
         except MowerwatchError as err:
             raise fail(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
-        except KeyboardInterrupt:
-            raise fail("interrupted", 130) from None
+        except KeyboardInterrupt as err:
+            raise fail("interrupted", getattr(err, "exit_code", 130)) from None
 
     return wrapper
 
@@ -164,7 +168,11 @@ _register_all = get_app  # older name, used by some tests
 
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="mowerwatch")  # typer exits the process itself
+    try:
+        app(prog_name="mowerwatch")  # typer exits the process itself
+    except KeyboardInterrupt:  # Ctrl-C before a command took over its signals
+        sys.stderr.write("ERROR: interrupted\n")
+        sys.exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover
