@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -26,30 +27,30 @@ def long_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_a_signal_mid_replay_leaves_a_valid_recording_and_an_interrupted_report(
-    long_bag: Path, tmp_path: Path, sig: signal.Signals, code: int
+    long_bag: Path,
+    tmp_path: Path,
+    sig: signal.Signals,
+    code: int,
+    start_process: Callable[..., subprocess.Popen[str]],
 ) -> None:
     rrd, report = tmp_path / "out.rrd", tmp_path / "report.json"
     partial = tmp_path / ".out.rrd.partial"
-    proc = subprocess.Popen(
+    proc = start_process(  # ended with its process group when the test ends, pass or fail
         [MOWERWATCH, "replay", str(long_bag), "--save", str(rrd), "--report", str(report)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    try:
-        deadline = time.monotonic() + 60
-        while not (partial.exists() and partial.stat().st_size > 2_000_000):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
-        os.kill(proc.pid, sig)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    deadline = time.monotonic() + 60
+    while not (partial.exists() and partial.stat().st_size > 2_000_000):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    os.kill(proc.pid, sig)
+    stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == code, stderr
     assert "Traceback" not in stdout + stderr
     rep = json.loads(report.read_text())
