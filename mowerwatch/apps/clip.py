@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import platform
+import re
 import shutil
 import tempfile
 import zipfile
@@ -170,9 +171,14 @@ class ClipResult:
 
 
 def parse_time(text: str, t0_ns: int) -> int:
-    """``--at TIME`` -> ns in the log's clock: seconds from ``t0_ns`` (``"83.5"``), ns
+    """``--at TIME`` -> ns in the log's clock: seconds from ``t0_ns`` (``"83.5"``, or
+    ``"[H:]MM:SS"`` such as ``"83:20"``), ns
     (``"1700000083500000000"`` or ``"...ns"``), or an ISO 8601 time (UTC if no zone)."""
     s = text.strip()
+    clock = re.fullmatch(r"(?:(\d+):)?(\d+):(\d+(?:\.\d*)?)", s)
+    if clock:  # [H:]MM:SS(.s) from the start, as a field report says "minute 83"
+        h, m, sec_text = clock.groups()
+        return t0_ns + round((int(h or 0) * 3600 + int(m) * 60 + float(sec_text)) * _NS)
     if s.endswith("ns") and s[:-2].strip().lstrip("-").isdigit():
         return int(s[:-2])
     if s.lstrip("-").isdigit() and len(s.lstrip("-")) >= 16:

@@ -396,6 +396,8 @@ def test_an_output_holding_the_input_is_refused_even_with_force(tmp_path: Path) 
 def test_time_is_seconds_iso_or_ns() -> None:
     t0 = 1_700_000_000_000_000_000
     assert parse_time("83.5", t0) == t0 + 83_500_000_000
+    assert parse_time("83:20", t0) == t0 + 5_000_000_000_000
+    assert parse_time("1:23:20.5", t0) == t0 + 5_000_500_000_000
     assert parse_time("1700000009111111111", t0) == 1_700_000_009_111_111_111
     assert parse_time("1700000009111111111ns", t0) == 1_700_000_009_111_111_111
     assert parse_time("2023-11-14T22:13:29.5Z", t0) == 1_700_000_009_500_000_000
