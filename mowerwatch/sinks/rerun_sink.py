@@ -40,7 +40,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -1039,10 +1039,24 @@ def focus_blueprint(blueprint: rrb.Blueprint, focus: TimeFocus) -> rrb.Blueprint
     return blueprint
 
 
+class _FocusedStream:
+    """A RecordingStream whose ``send_blueprint`` sends the blueprint focused (used only
+    while :meth:`RerunSink.begin` runs, so that the recording holds one blueprint)."""
+
+    def __init__(self, rec: rr.RecordingStream, focus: TimeFocus) -> None:
+        self._rec = rec
+        self._focus = focus
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._rec, name)
+
+    def send_blueprint(self, blueprint: rrb.Blueprint, **kwargs: Any) -> None:
+        self._rec.send_blueprint(focus_blueprint(blueprint, self._focus), **kwargs)
+
+
 class FocusedRerunSink(RerunSink):
-    """A :class:`RerunSink` whose recording opens on one span of time (``focus``): the
-    default blueprint with :func:`focus_blueprint` applied is sent after the plain one and
-    made active and default."""
+    """A :class:`RerunSink` whose recording opens on one span of time (``focus``): its one
+    blueprint is the default layout with :func:`focus_blueprint` applied."""
 
     def __init__(self, *, focus: TimeFocus, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -1054,10 +1068,10 @@ class FocusedRerunSink(RerunSink):
         groups: dict[Group, tuple[str, ...]],
         detectors: list[DetectorInfo],
     ) -> None:
-        """As :meth:`RerunSink.begin`, then the focused blueprint."""
-        super().begin(properties, groups, detectors)
-        self._rec.send_blueprint(
-            focus_blueprint(build_blueprint(groups, detectors), self.focus),
-            make_active=True,
-            make_default=True,
-        )
+        """As :meth:`RerunSink.begin`, with the blueprint focused."""
+        real = self._rec
+        self._rec = cast(rr.RecordingStream, _FocusedStream(real, self.focus))
+        try:
+            super().begin(properties, groups, detectors)
+        finally:
+            self._rec = real

@@ -244,6 +244,7 @@ def test_recording_opens_on_the_window_with_the_alarm_selected(bundle: Path) -> 
     reader = RrdReader(bundle / "clip.rrd")
     selections: list[Any] = []
     ranges: list[Any] = []
+    assert len(list(reader.blueprints())) == 1  # the focused layout only
     for store in reader.blueprints():
         for c in reader.stream(store=store):
             b = c.to_record_batch()
@@ -251,7 +252,7 @@ def test_recording_opens_on_the_window_with_the_alarm_selected(bundle: Path) -> 
                 selections += b.column("TimePanelBlueprint:time_selection").to_pylist()
             if "TimeAxis:view_range" in b.schema.names:
                 ranges += b.column("TimeAxis:view_range").to_pylist()
-    assert selections and selections[-1][0]["min"] == onset
+    assert len(selections) == 1 and selections[0][0]["min"] == onset
     assert ranges and all(r[0] == {"start": w0, "end": w1} for r in ranges)
 
 
