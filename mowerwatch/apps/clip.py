@@ -980,8 +980,9 @@ def _readme(
         lines.append("No alarm of the original replay starts inside the window.")
     lines += [
         "",
-        f"The clip starts {res.warmup_s:g} s before the window (detector warm-up: the "
-        f"largest declared is {res.declared_warmup_s:g} s).",
+        f"clip.mcap starts {(res.window_ns[0] - res.clip_ns[0]) / _NS:.3f} s before the "
+        f"window (warm-up {res.warmup_s:g} s, cut at the log's start; the largest warm-up a "
+        f"detector declares is {res.declared_warmup_s:g} s, plus {WARMUP_MARGIN_S:g} s).",
     ]
     lines += [f"- warning: {w}" for w in res.warnings]
     cfg_note = f"`{req.config.name}`" if req.config else "none (defaults)"
