@@ -981,7 +981,9 @@ def _readme(
     lines += [
         "",
         f"clip.mcap starts {(res.window_ns[0] - res.clip_ns[0]) / _NS:.3f} s before the "
-        f"window (warm-up {res.warmup_s:g} s, cut at the log's start; the largest warm-up a "
+        f"window (warm-up {res.warmup_s:g} s"
+        f"{', cut at the log start' if res.clip_ns[0] <= original.t_start_ns else ''}; "
+        "the largest warm-up a "
         f"detector declares is {res.declared_warmup_s:g} s, plus {WARMUP_MARGIN_S:g} s).",
     ]
     lines += [f"- warning: {w}" for w in res.warnings]
