@@ -6,6 +6,8 @@ randomised size, duration, onset and handling. Names:
 
 * ``<case>_<mode>`` for the 12 fault cases, e.g. ``lift_front_driving``,
   ``lift_side_standing``, ``collision_driving``, ``wheel_slip_standing``;
+* ``mowing_<case>`` for the 6 cases while mowing (straight legs, turns, arcs, start, stop,
+  pauses; small lifts), ``fault_free_mowing`` the same pattern without events;
 * ``fault_free_flat``, ``fault_free_slopes``, ``fault_free_rough``, ``fault_free_bumps``,
   ``fault_free_standing``, ``fault_free_turns`` and ``fault_free_mixed`` (a realistic mix of
   straight legs, turns, slopes, bumps and standing periods).
@@ -92,10 +94,18 @@ def _terrain(override: str | None, default: str) -> TerrainSpec:
 
 # ----------------------------------------------------------------------------- events
 def _draw_event(
-    kind: Fault, mode: str, start_s: float, rng: np.random.Generator, slope_deg: float = 0.0
+    kind: Fault,
+    mode: str,
+    start_s: float,
+    rng: np.random.Generator,
+    slope_deg: float = 0.0,
+    *,
+    min_tilt_deg: float = 6.0,
+    min_height_m: float = 0.04,
 ) -> SimEvent:
     """A randomised event of ``kind`` starting at ``start_s`` (``slope_deg``: the slope a
-    standing mower stands on, for a standing wheel slip)."""
+    standing mower stands on, for a standing wheel slip; ``min_tilt_deg`` / ``min_height_m``:
+    the smallest tilt lift, degrees, and whole lift, m)."""
     u = rng.uniform
     wobble = tuple(
         (float(amp), float(u(0.3, 2.2)), float(u(0, 2 * math.pi)))
@@ -117,12 +127,12 @@ def _draw_event(
             else:
                 carry = float(u(0.3, 0.9))
         if kind == Fault.LIFT_WHOLE:
-            size, unit = float(u(0.04, 0.35)), "m"
+            size, unit = float(u(min_height_m, 0.35)), "m"
             wobble = tuple((a * 0.01, f, p) for a, f, p in wobble)
             if handling == "carried":  # walking bounce
                 wobble += ((0.012, float(u(1.6, 2.1)), float(u(0, 2 * math.pi))),)
         else:
-            size, unit = float(u(6.0, 35.0 if kind == Fault.LIFT_FRONT else 28.0)), "deg"
+            size, unit = float(u(min_tilt_deg, 35.0 if kind == Fault.LIFT_FRONT else 28.0)), "deg"
         side = str(rng.choice(["left", "right"])) if kind == Fault.LIFT_SIDE else ""
         return SimEvent(
             kind,
@@ -315,6 +325,86 @@ def _fault_free(
     return build
 
 
+MOWING_SITUATIONS = ("straight", "turn", "arc", "start", "stop", "pause")
+"""Where a ``mowing_<case>`` scenario puts its events, in turn: on a straight leg, during a
+turn on the spot, during an arc, just after the mower sets off, just before it stops, while
+it stands in a pause."""
+
+
+def _onsets(cmd: list[CmdSegment], duration_s: float) -> dict[str, list[tuple[float, float]]]:
+    """Per situation, the windows ``(a, b)`` in which an event onset falls into it, s."""
+    out: dict[str, list[tuple[float, float]]] = {k: [] for k in MOWING_SITUATIONS}
+    for i, c in enumerate(cmd):
+        t1 = cmd[i + 1].t0_s if i + 1 < len(cmd) else duration_s
+        prev_moving = i > 0 and cmd[i - 1].linear_m_s > 0.0
+        if c.linear_m_s > 0.0 and c.angular_rad_s == 0.0 and t1 - c.t0_s > 4.0:
+            out["straight"].append((c.t0_s + 1.5, t1 - 2.0))
+        if c.linear_m_s == 0.0 and c.angular_rad_s != 0.0 and t1 - c.t0_s > 0.8:
+            out["turn"].append((c.t0_s + 0.2, t1 - 0.4))
+        if c.linear_m_s > 0.0 and c.angular_rad_s != 0.0 and t1 - c.t0_s > 1.2:
+            out["arc"].append((c.t0_s + 0.3, t1 - 0.6))
+        if c.linear_m_s > 0.0 and not prev_moving:
+            out["start"].append((c.t0_s, c.t0_s + 0.4))
+        if c.linear_m_s == 0.0 and prev_moving:
+            out["stop"].append((c.t0_s - 0.3, c.t0_s))
+        if c.linear_m_s == 0.0 and c.angular_rad_s == 0.0 and t1 - c.t0_s > 4.0:
+            out["pause"].append((c.t0_s + 1.0, t1 - 2.5))
+    return out
+
+
+def _mowing_fault_builder(kind: Fault) -> PlanBuilder:
+    """Events of ``kind`` while mowing: short legs, turns on the spot, arcs, standing
+    pauses; each event in the next of :data:`MOWING_SITUATIONS` (wheel slip: not in a pause),
+    lifts from 5 deg and 3 cm. ``mode`` is ``driving`` when a wheel is commanded to move at
+    the onset, else ``standing``."""
+
+    situations = [s for s in MOWING_SITUATIONS if kind != Fault.WHEEL_SLIP or s != "pause"]
+
+    def build(duration_s: float, rng: np.random.Generator, terrain: str | None) -> Plan:
+        name = f"mowing_{kind.value}"
+        spec = _terrain(terrain, "steep_rough")
+        yaw0 = float(rng.uniform(-math.pi, math.pi))
+        cmd = _mowing_cmd(duration_s, rng, leg_s=(6.0, 20.0), p_stand=0.2, p_arc=0.35)
+        plan = Plan(name, duration_s, spec, cmd, [], yaw0)
+        windows = _onsets(cmd, duration_s)
+        k = int(rng.integers(0, len(situations)))
+        t = float(rng.uniform(8.0, 12.0))
+        events: list[SimEvent] = []
+        misses = 0
+        while t < duration_s and misses < len(situations):
+            # the next situation in turn whose window opens within 20 s, else the soonest
+            nexts: list[tuple[float, float]] = []
+            for j in range(len(situations)):
+                later = [
+                    (max(a, t), b)
+                    for a, b in windows[situations[(k + j) % len(situations)]]
+                    if b >= t and b >= a
+                ]
+                if later:
+                    nexts.append(later[0])
+                    if later[0][0] < t + 20.0:
+                        k += j
+                        break
+            k += 1
+            if not nexts:
+                break
+            a, b = min(nexts) if nexts[-1][0] >= t + 20.0 else nexts[-1]
+            start = float(rng.uniform(a, b)) if b > a else a
+            c = plan.cmd_at(start)
+            mode = "driving" if c.linear_m_s != 0.0 or c.angular_rad_s != 0.0 else "standing"
+            ev = _draw_event(kind, mode, start, rng, min_tilt_deg=5.0, min_height_m=0.03)
+            if ev.end_s + 2.0 > duration_s:
+                misses += 1
+                continue
+            misses = 0
+            events.append(ev)
+            t = ev.end_s + float(rng.uniform(8.0, 15.0))
+        plan.events = events
+        return plan
+
+    return build
+
+
 def _register(name: str, description: str, build: Callable[..., Plan]) -> None:
     REGISTRY[name] = Scenario(name, description, build)
 
@@ -336,6 +426,20 @@ for _kind in FAULT_CASES:
             _fault_builder(_kind, _mode),
         )
 
+for _kind in FAULT_CASES:
+    _register(
+        f"mowing_{_kind.value}",
+        f"{_FAULT_TEXT[_kind]} while mowing: on straight legs, in turns and arcs, at start "
+        "and stop and in pauses (lifts from 5 deg / 3 cm); default terrain steep_rough",
+        _mowing_fault_builder(_kind),
+    )
+
+_register(
+    "fault_free_mowing",
+    "mowing with short legs, turns on the spot, arcs and standing pauses "
+    "(as mowing_<case> without the events; default terrain steep_rough)",
+    _fault_free("fault_free_mowing", "steep_rough", leg_s=(6, 20), p_stand=0.2, p_arc=0.35),
+)
 _register(
     "fault_free_flat",
     "mowing on flat grass: straight legs and turns",

@@ -35,7 +35,9 @@ class SuiteEntry:
     terrain: str | None = None
 
     def file_name(self, fmt: str) -> str:
-        """``<scenario>_s<seed>.<fmt>``."""
+        """``<scenario>_s<seed>.<fmt>``, or ``<scenario>_<terrain>_s<seed>.<fmt>``."""
+        if self.terrain:
+            return f"{self.scenario}_{self.terrain}_s{self.seed}.{fmt}"
         return f"{self.scenario}_s{self.seed}.{fmt}"
 
 
@@ -46,6 +48,30 @@ CALIBRATION_SEEDS_FROM = 100
 HELD_OUT_SEEDS_FROM = 200
 """Fault-free logs held out for false-alarm counting use seeds 200, 201, ... (the highest seed
 of a fault-free scenario, which is how ``scripts/reproduce_thesis.py`` picks them)."""
+
+
+MOWING_SEEDS_FROM = 10
+"""Fault logs of the ``mowing`` suite use seeds 10, 11, ... (held out: no other suite uses
+them, and nothing is tuned on fault logs)."""
+
+MOWING_TERRAINS = ("gentle", "slopes", "rough", "bumpy", "steep_rough")
+"""Terrains of the ``mowing`` suite: each fault case and the fault-free mowing on each."""
+
+
+def _mowing(duration_s: float, fault_free_s: float) -> list[SuiteEntry]:
+    """Each ``mowing_<case>`` on each of :data:`MOWING_TERRAINS` (one held-out seed each), and
+    ``fault_free_mowing`` on each terrain twice: calibration (100+) and held out (200+)."""
+    out = [
+        SuiteEntry(f"mowing_{kind.value}", MOWING_SEEDS_FROM + i, duration_s, terrain)
+        for kind in FAULT_CASES
+        for i, terrain in enumerate(MOWING_TERRAINS)
+    ]
+    for i, terrain in enumerate(MOWING_TERRAINS):
+        out.append(
+            SuiteEntry("fault_free_mowing", CALIBRATION_SEEDS_FROM + i, fault_free_s, terrain)
+        )
+        out.append(SuiteEntry("fault_free_mowing", HELD_OUT_SEEDS_FROM + i, fault_free_s, terrain))
+    return out
 
 
 def _cases(n_seeds: int, duration_s: float) -> list[SuiteEntry]:
@@ -73,6 +99,13 @@ SUITES: dict[str, tuple[str, list[SuiteEntry]]] = {
     "quick": (
         "2 seeds of each of the 12 cases (40 s) + a 10-minute realistic fault-free run",
         [*_cases(2, 40.0), _calibration("fault_free_mixed", 600.0)],
+    ),
+    "mowing": (
+        "each fault case while mowing (turns, arcs, start, stop, pauses; lifts from 5 deg / "
+        "3 cm; 150 s, held-out seeds 10+) on gentle, slopes, rough, bumpy and steep_rough "
+        "ground + 10 min of fault-free mowing per terrain to calibrate (100+) and 10 min held "
+        "out (200+)",
+        _mowing(150.0, 600.0),
     ),
     "thesis": (
         "5 seeds of each case (120 s) + 2 h mixed (1 h calibration, 1 h held out), "
@@ -130,6 +163,7 @@ def write_suite(
             {
                 "path": path.name,
                 "scenario": entry.scenario,
+                "terrain": entry.terrain or "",
                 "seed": entry.seed,
                 "duration_s": entry.duration_s,
                 "fault_free_s": round(summary.fault_free_s, 3),

@@ -78,6 +78,14 @@ TERRAINS: dict[str, TerrainSpec] = {
     "mixed": TerrainSpec(
         slope_max_deg=15.0, bump_density=0.12, bump_height_m=0.05, grass_scale=1.3
     ),
+    "bumpy": TerrainSpec(slope_max_deg=3.0, bump_density=0.6, bump_height_m=0.04, grass_scale=1.2),
+    "steep_rough": TerrainSpec(
+        slope_max_deg=20.0,
+        hill_wavelength_m=35.0,
+        bump_density=0.25,
+        bump_height_m=0.05,
+        grass_scale=1.6,
+    ),
 }
 """Named terrain presets (``--terrain``)."""
 

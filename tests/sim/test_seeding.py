@@ -78,12 +78,13 @@ def test_streams_differ_by_scenario_and_by_name_but_repeat_for_the_same_key() ->
 
 def _roles(entries: list[SuiteEntry]) -> tuple[set[int], set[int], set[int]]:
     """Fault, calibration and held-out seeds, split like scripts/reproduce_thesis.py does:
-    of each fault-free scenario with several logs, the highest seed is held out."""
+    of each fault-free scenario (per terrain) with several logs, the highest seed is held
+    out."""
     fault = {e.seed for e in entries if not e.scenario.startswith("fault_free")}
-    by_scenario: dict[str, list[int]] = {}
+    by_scenario: dict[tuple[str, str | None], list[int]] = {}
     for e in entries:
         if e.scenario.startswith("fault_free"):
-            by_scenario.setdefault(e.scenario, []).append(e.seed)
+            by_scenario.setdefault((e.scenario, e.terrain), []).append(e.seed)
     held = {max(s) for s in by_scenario.values() if len(s) > 1}
     calibration = {s for seeds in by_scenario.values() for s in seeds} - held
     return fault, calibration, held

@@ -1,0 +1,114 @@
+"""The mowing scenarios: events in turns, arcs, at start and stop, in pauses, small lifts on
+steep and rough ground, and fault-free mowing on every terrain (cheap, seeded)."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from mowerwatch.signals import Fault, Group
+from mowerwatch.sim import make_plan, simulate
+from mowerwatch.sim.scenarios import FAULT_CASES, Plan
+from mowerwatch.sim.suites import MOWING_TERRAINS, SUITES
+from mowerwatch.sim.terrain import TERRAINS
+
+from .helpers import hold_window, measured_pitch_roll, window
+
+
+def _situation(plan: Plan, t_s: float) -> str:
+    """What the mower is commanded to do at ``t_s``."""
+    c = plan.cmd_at(t_s)
+    if c.linear_m_s > 0.0:
+        return "arc" if c.angular_rad_s != 0.0 else "straight"
+    return "turn" if c.angular_rad_s != 0.0 else "stand"
+
+
+@pytest.mark.parametrize("kind", FAULT_CASES)
+def test_mowing_events_fall_in_turns_arcs_starts_stops_and_pauses(kind: Fault) -> None:
+    seen: Counter[str] = Counter()
+    for seed in range(10, 16):
+        plan = make_plan(f"mowing_{kind.value}", 150.0, seed)
+        assert len(plan.events) >= 4
+        for ev in plan.events:
+            seen[_situation(plan, ev.start_s)] += 1
+            after = _situation(plan, ev.start_s + 0.5)
+            if after != _situation(plan, ev.start_s):
+                seen["change"] += 1  # a start or stop right after the onset
+            mode = "standing" if _situation(plan, ev.start_s) == "stand" else "driving"
+            assert ev.mode == mode
+        starts = [ev.start_s for ev in plan.events]
+        ends = [ev.end_s for ev in plan.events]
+        assert all(b > a + 5.0 for a, b in zip(ends, starts[1:], strict=False))
+    assert seen["straight"] and seen["turn"] and seen["arc"] and seen["change"]
+    assert bool(seen["stand"]) == (kind != Fault.WHEEL_SLIP)
+
+
+def test_mowing_lifts_reach_down_to_5_deg_and_3_cm() -> None:
+    tilts = [
+        ev.size
+        for k in ("lift_front", "lift_back", "lift_side")
+        for seed in range(10, 50)
+        for ev in make_plan(f"mowing_{k}", 150.0, seed).events
+    ]
+    heights = [
+        ev.size for seed in range(10, 50) for ev in make_plan("mowing_lift_whole", 150, seed).events
+    ]
+    assert min(tilts) >= 5.0 and min(tilts) < 6.0
+    assert min(heights) >= 0.03 and min(heights) < 0.04
+
+
+def test_back_lift_in_a_turn_on_a_steep_rough_slope_spins_the_wheels_free() -> None:
+    seed = next(
+        s
+        for s in range(10, 110)
+        if (p := make_plan("mowing_lift_back", 90.0, s)).events
+        and any(_situation(p, e.start_s) == "turn" and e.size > 10 for e in p.events)
+    )
+    res = simulate("mowing_lift_back", 90.0, seed=seed, terrain="steep_rough")
+    ev = next(
+        e for e in res.plan.events if _situation(res.plan, e.start_s) == "turn" and e.size > 10
+    )
+    t_w = res.t_s(Group.WHEELS)
+    w = res.groups[Group.WHEELS]
+    cur = 0.5 * (np.abs(w.col("current_left_a")) + np.abs(w.col("current_right_a")))
+    held = window(t_w, *hold_window(ev))
+    before = window(t_w, ev.start_s - 0.6, ev.start_s - 0.05)
+    assert cur[held].mean() < 0.6 * cur[before].mean()
+    t = res.t_s(Group.IMU)
+    pitch, _ = measured_pitch_roll(res)
+    d = np.degrees(
+        pitch[window(t, *hold_window(ev))].mean()
+        - pitch[window(t, ev.start_s - 0.5, ev.start_s)].mean()
+    )
+    assert d > 0.5 * ev.size  # nose down
+
+
+@pytest.mark.parametrize("terrain", MOWING_TERRAINS)
+def test_fault_free_mowing_turns_pauses_and_terrain(terrain: str) -> None:
+    res = simulate("fault_free_mowing", 240.0, seed=100, terrain=terrain)
+    plan = res.plan
+    assert not plan.events
+    kinds = {_situation(plan, c.t0_s) for c in plan.cmd}
+    assert {"straight", "turn", "arc", "stand"} <= kinds
+    pitch, roll = measured_pitch_roll(res)
+    tilt = np.degrees(np.maximum(np.abs(pitch), np.abs(roll)))
+    steepest = TERRAINS[terrain].slope_max_deg
+    assert np.percentile(tilt, 99) < steepest + 8.0
+    if steepest >= 15.0:
+        assert np.percentile(tilt, 99) > 0.4 * steepest  # it does climb and cross the hills
+
+
+def test_mowing_suite_seeds_are_held_out_and_names_unique() -> None:
+    _, entries = SUITES["mowing"]
+    names = [e.file_name("bag") for e in entries]
+    assert len(set(names)) == len(names)
+    fault = {e.seed for e in entries if e.scenario.startswith("mowing_")}
+    free = [e for e in entries if e.scenario == "fault_free_mowing"]
+    assert min(fault) >= 10 and max(fault) < 100
+    assert {e.terrain for e in free} == set(MOWING_TERRAINS)
+    cal = {e.seed for e in free if e.seed < 200}
+    held = {e.seed for e in free if e.seed >= 200}
+    assert len(cal) == len(held) == len(MOWING_TERRAINS)
+    assert not cal & held and not (cal | held) & fault
