@@ -64,6 +64,7 @@ while driving that turn the mower are still called ``collision``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -708,38 +709,115 @@ class OdometryKalmanDetector(Detector):
     def alarm(self) -> bool:
         return self._alarm
 
-    def _step(self, seg: F64Array, z: F64Array) -> tuple[F64Array, F64Array, float, float]:
-        """Predict over one IMU segment (rows a*dt, w*dt, dt) and update with wheel velocity z.
+    @staticmethod
+    def _segments(rows: F64Array, ends: I64Array) -> tuple[F64Array, F64Array]:
+        """Per wheel sample k, the column sums of its IMU segment ``rows[ends[k-1]:ends[k]]``
+        (from row 0 for k = 0) and the segment's largest ``|a|`` along the ground (column 7),
+        m/s^2; zeros for an empty segment. Sums run row by row, like ``seg.sum(axis=0)``."""
+        m = ends.shape[0]
+        starts = np.concatenate(([0], ends[:-1]))
+        full = ends > starts
+        sums = np.zeros((m, rows.shape[1]))
+        peak = np.zeros(m)
+        if full.any():
+            head = rows[: int(ends[-1])]
+            sums[full] = np.add.reduceat(head, starts[full], axis=0)
+            peak[full] = np.maximum.reduceat(head[:, 7], starts[full])
+        return sums, peak
 
-        Returns (innovation m/s, innovation sigma m/s, mean gyro z rad/s, segment length s).
+    @staticmethod
+    def _predict(
+        blk: tuple[float, float, float, float], t: float, q: tuple[float, float, float]
+    ) -> tuple[float, float, float, float]:
+        """One axis' covariance block ``(vv, vb, bv, bb)`` after ``F P F^T + Qd`` over ``t`` s
+        (``F = [[1, -t], [0, 1]]``, ``q = (Qd_vv, Qd_vb, Qd_bb)``)."""
+        a, b, c, d = blk
+        fp_vv = a + -t * c
+        fp_vb = b + -t * d
+        return (fp_vv + fp_vb * -t + q[0], fp_vb + q[1], c + d * -t + q[1], d + q[2])
+
+    @staticmethod
+    def _update(
+        blk: tuple[float, float, float, float], r: float
+    ) -> tuple[tuple[float, float, float, float], float, float]:
+        """One axis' covariance block after the velocity update with noise ``r`` (m/s)^2
+        (Joseph form), and the gains ``(k_v, k_b)``."""
+        a, b, c, d = blk
+        s = a + r
+        kv, kb = a / s, b / s
+        g = 1.0 - kv
+        ap_vv, ap_vb, ap_bv, ap_bb = g * a, g * b, -kb * a + c, -kb * b + d
+        kvr, kbr = kv * r, kb * r
+        return (
+            (
+                ap_vv * g + kvr * kv,
+                (ap_vv * -kb + ap_vb) + kvr * kb,
+                ap_bv * g + kbr * kv,
+                (ap_bv * -kb + ap_bb) + kbr * kb,
+            ),
+            kv,
+            kb,
+        )
+
+    def _filter(self, sums: F64Array, v_wheel: F64Array) -> tuple[F64Array, F64Array]:
+        """Run the filter over the wheel samples of a batch: predict over each IMU segment
+        (``sums``: rows of summed a*dt m/s, w*dt rad, dt s) and update with the wheel velocity
+        ``v_wheel`` m/s where it is finite and the segment is not empty.
+
+        Returns the innovations and their sigmas, m/s, (m, 3) each (NaN where not updated).
+
+        The covariance keeps the structure it starts with: each axis' velocity and bias form
+        a 2x2 block (transition, noises and measurement are per axis), so it is carried as
+        three blocks of plain floats, with the products and sums of the 6x6 matrix form
+        minus its zero terms. The y and z blocks evolve alike (same noises, same start), so
+        when they are equal one sequence serves both.
         """
-        sums = seg.sum(axis=0) if seg.shape[0] else np.zeros(7)
-        sa, sw, t_s = sums[:3], sums[3:6], float(sums[6])
-        x, p = self._x, self._p
-        vx = x[0]
-        # v += int(a) - int(w) x (vx e_x) - b T   (rotating frame, vx held over the segment)
-        x[:3] += sa - np.array([0.0, sw[2] * vx, -sw[1] * vx]) - x[3:] * t_s
-        f = np.eye(6)
-        f[:3, 3:] = -t_s * np.eye(3)
-        qd = np.zeros((6, 6))
-        i3 = np.eye(3)
-        qd[:3, :3] = (self._q_a * t_s + self._q_b * t_s**3 / 3.0) * i3
-        qd[:3, 3:] = qd[3:, :3] = -self._q_b * t_s**2 / 2.0 * i3
-        qd[3:, 3:] = self._q_b * t_s * i3
-        p = f @ p @ f.T + qd
-        gyro_z = sw[2] / t_s if t_s > 0 else np.nan
-        if not (np.all(np.isfinite(z)) and t_s > 0):
-            self._p = p
-            return np.full(3, np.nan), np.full(3, np.nan), gyro_z, t_s
-        s = p[:3, :3] + self._r
-        innov = z - x[:3]
-        k = np.linalg.solve(s, p[:3, :]).T
-        x += k @ innov
-        ikh = np.eye(6)
-        ikh[:, :3] -= k
-        self._p = ikh @ p @ ikh.T + k @ self._r @ k.T
-        self._x = x
-        return innov, np.sqrt(np.diag(s)), gyro_z, t_s
+        m = sums.shape[0]
+        innov = np.full((m, 3), np.nan)
+        sig = np.full((m, 3), np.nan)
+        q_a, q_b = self._q_a, self._q_b
+        rs = (float(self._r[0, 0]), float(self._r[1, 1]), float(self._r[2, 2]))
+        p = self._p
+        bx, by, bz = (
+            (float(p[i, i]), float(p[i, i + 3]), float(p[i + 3, i]), float(p[i + 3, i + 3]))
+            for i in range(3)
+        )
+        shared = by == bz and rs[1] == rs[2]
+        x0, x1, x2, b0, b1, b2 = self._x.tolist()
+        predict, update = self._predict, self._update
+        ok = np.isfinite(v_wheel) & (sums[:, 6] > 0)
+        cols = (sums[:, 0], sums[:, 1], sums[:, 2], sums[:, 4], sums[:, 5], sums[:, 6])
+        for k, (sa0, sa1, sa2, sw1, sw2, t, z0, upd) in enumerate(
+            zip(*(c.tolist() for c in cols), v_wheel.tolist(), ok.tolist(), strict=True)
+        ):
+            # v += int(a) - int(w) x (vx e_x) - b T   (rotating frame, vx held over the segment)
+            vx = x0
+            x0 = x0 + (sa0 - b0 * t)
+            x1 = x1 + ((sa1 - sw2 * vx) - b1 * t)
+            x2 = x2 + ((sa2 + sw1 * vx) - b2 * t)
+            q = (q_a * t + q_b * t**3 / 3.0, -q_b * t**2 / 2.0, q_b * t)
+            bx = predict(bx, t, q)
+            by = predict(by, t, q)
+            bz = by if shared else predict(bz, t, q)
+            if not upd:
+                continue
+            e0, e1, e2 = z0 - x0, 0.0 - x1, 0.0 - x2
+            innov[k] = (e0, e1, e2)
+            sig[k] = (math.sqrt(bx[0] + rs[0]), math.sqrt(by[0] + rs[1]), math.sqrt(bz[0] + rs[2]))
+            bx, kv0, kb0 = update(bx, rs[0])
+            by, kv1, kb1 = update(by, rs[1])
+            if shared:
+                bz, kv2, kb2 = by, kv1, kb1
+            else:
+                bz, kv2, kb2 = update(bz, rs[2])
+            x0, x1, x2 = x0 + kv0 * e0, x1 + kv1 * e1, x2 + kv2 * e2
+            b0, b1, b2 = b0 + kb0 * e0, b1 + kb1 * e1, b2 + kb2 * e2
+        self._x = np.array([x0, x1, x2, b0, b1, b2])
+        p = np.zeros((6, 6))
+        for i, blk in enumerate((bx, by, bz)):
+            p[i, i], p[i, i + 3], p[i + 3, i], p[i + 3, i + 3] = blk
+        self._p = p
+        return innov, sig
 
     def _run(
         self, batch: Batch
@@ -767,40 +845,34 @@ class OdometryKalmanDetector(Detector):
             )  # |a| along the ground
         )
         m = len(wheels)
-        self.seg_peak_m_s2 = np.zeros(m)
         if m == 0:
+            self.seg_peak_m_s2 = np.zeros(0)
             self._pending = np.concatenate((self._pending, rows))
             if len(imu):
                 self._last_quat = quat[-1:]
             e = np.empty((0, 3))
             return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), driving
+        # IMU rows up to (excluding) each wheel sample's time, after the carried ones
         bounds = np.searchsorted(t_imu, wheels.t_ns, side="left")
+        n_pending = self._pending.shape[0]
+        all_rows = np.concatenate((self._pending, rows)) if n_pending else rows
+        sums, self.seg_peak_m_s2 = self._segments(all_rows, bounds + n_pending)
         w_l = wheels.col("speed_left_rad_s")
         w_r = wheels.col("speed_right_rad_s")
         v_wheel = self.wheel_radius_m * (w_l + w_r) / 2.0
         yaw_wheel = self.wheel_radius_m * (w_r - w_l) / self.track_width_m
-        innov = np.empty((m, 3))
-        sig = np.empty((m, 3))
-        gyro_z = np.empty(m)
-        q_at = np.empty((m, 4))
-        lo = 0
-        for k in range(m):
-            hi = int(bounds[k])
-            if k == 0:
-                seg = np.concatenate((self._pending, rows[:hi]))
-            else:
-                seg = np.ascontiguousarray(rows[lo:hi])
-            z = np.array([v_wheel[k], 0.0, 0.0])
-            innov[k], sig[k], gyro_z[k], _ = self._step(seg, z)
-            if seg.shape[0]:
-                self.seg_peak_m_s2[k] = float(seg[:, 7].max())
-            if hi > 0:
-                self._last_quat = quat[hi - 1 : hi]
-            q_at[k] = self._last_quat[0]
-            lo = hi
-        self._pending = np.ascontiguousarray(rows[lo:])
+        innov, sig = self._filter(sums, v_wheel)
+        t_s = sums[:, 6]
+        gyro_z = np.full(m, np.nan)
+        np.divide(sums[:, 5], t_s, out=gyro_z, where=t_s > 0)
+        # quaternion of the last IMU row before each wheel sample (else the carried one)
+        last_row = bounds - 1
+        q_at = np.repeat(self._last_quat, m, axis=0)
         if len(imu):
+            has = last_row >= 0
+            q_at[has] = quat[last_row[has]]
             self._last_quat = quat[-1:]
+        self._pending = np.ascontiguousarray(rows[int(bounds[-1]) :])
         return wheels.t_ns.copy(), innov, sig, gyro_z - yaw_wheel, q_at, driving
 
     def _channels(self, innov: F64Array, yaw_res: F64Array) -> dict[str, F64Array]:

@@ -5,7 +5,7 @@ Reading is streaming: serialized messages of the profile's topics (filtered befo
 decoding; other topics are only counted) are buffered per topic and, every ``chunk_messages``
 messages, decoded in bulk into one :class:`~mowerwatch.sources.base.RawChunk` per group (the
 last chunk of each flush carries ``read_upto_ns``). Memory stays bounded by the chunk size
-whatever the log's length (see :mod:`mowerwatch.sources.rawlog` for which reader reads which format).
+whatever the log's length (:mod:`mowerwatch.sources.rawlog` says which reader reads which format).
 
 Time rule: ``t_ns`` = header stamp when the message has a header and the stamp is non-zero,
 else the log (receive) time; ``log_ns`` is always the log time.
