@@ -8,9 +8,11 @@ so peak memory is its own, measures:
 * ``decode``: rosbags AnyReader reading and deserializing every message (the baseline);
 * ``replay``: ``mowerwatch replay LOG --save out.rrd`` (read, decode, every detector, .rrd).
 
-Prints wall seconds and peak RSS for each, and the two target ratios:
-replay / decode time on the hour (target <= 1.5) and replay peak RSS 1 h / 10 min
-(target <= 1.2). Logs (see ``default_log.py``) are cached in ``--workdir`` (default
+Prints wall seconds, CPU seconds (user + system, all threads) and peak RSS for each, and the
+two target ratios: replay / decode wall time on the hour (target <= 1.0; the CPU-time ratio
+is printed next to it, as it is less disturbed by other jobs on a shared machine) and replay
+peak RSS 1 h / 10 min (target <= 1.2). ``--repeat N`` runs each job N times, alternating,
+and keeps each one's fastest run. Logs (see ``default_log.py``) are cached in ``--workdir`` (default
 /tmp/mowerwatch-bench).
 
     python benchmarks/bench_replay.py [--minutes-long 60] [--workdir DIR]
@@ -51,13 +53,14 @@ def _child_replay(log: Path, out: Path) -> None:
 
 
 def measure(mode: str, log: Path, workdir: Path) -> dict[str, float]:
-    """Run one job in a child process; return wall seconds and peak RSS (MiB)."""
+    """Run one job in a child process; return wall and CPU seconds and peak RSS (MiB)."""
     code = (  # noqa: UP031
         "import resource, sys, time, json; sys.path.insert(0, %r);"
         "import bench_replay as b; from pathlib import Path; t=time.perf_counter();"
         "b._child_%s(%s); dt=time.perf_counter()-t;"
-        "print('BENCH', json.dumps({'seconds': dt, "
-        "'rss_mib': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss/1024}))"
+        "u=resource.getrusage(resource.RUSAGE_SELF);"
+        "print('BENCH', json.dumps({'seconds': dt, 'cpu_s': u.ru_utime + u.ru_stime, "
+        "'rss_mib': u.ru_maxrss/1024}))"
     ) % (
         str(Path(__file__).parent),
         mode,
@@ -78,6 +81,7 @@ def main() -> None:
     ap.add_argument("--minutes-short", type=float, default=10.0)
     ap.add_argument("--minutes-long", type=float, default=60.0)
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/mowerwatch-bench"))
+    ap.add_argument("--repeat", type=int, default=1, help="runs per job; the fastest is kept")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     logs = {}
@@ -92,19 +96,26 @@ def main() -> None:
                 flush=True,
             )
         logs[label] = log
-    rows = {}
+    rows: dict[tuple[str, str], dict[str, float]] = {}
     for label, log in logs.items():
-        for mode in ("decode", "replay"):
-            rows[(label, mode)] = r = measure(mode, log, args.workdir)
-            print(
-                f"{label:5s} {mode:6s} {r['seconds']:7.2f} s  peak RSS {r['rss_mib']:7.1f} MiB",
-                flush=True,
-            )
-    time_ratio = rows[("long", "replay")]["seconds"] / rows[("long", "decode")]["seconds"]
-    mem_ratio = rows[("long", "replay")]["rss_mib"] / rows[("short", "replay")]["rss_mib"]
+        for _ in range(args.repeat):
+            for mode in ("decode", "replay"):
+                r = measure(mode, log, args.workdir)
+                print(
+                    f"{label:5s} {mode:6s} {r['seconds']:7.2f} s  CPU {r['cpu_s']:7.2f} s  "
+                    f"peak RSS {r['rss_mib']:7.1f} MiB",
+                    flush=True,
+                )
+                best = rows.get((label, mode))
+                if best is None or r["seconds"] < best["seconds"]:
+                    rows[(label, mode)] = r
+    long_r, long_d = rows[("long", "replay")], rows[("long", "decode")]
+    time_ratio = long_r["seconds"] / long_d["seconds"]
+    cpu_ratio = long_r["cpu_s"] / long_d["cpu_s"]
+    mem_ratio = long_r["rss_mib"] / rows[("short", "replay")]["rss_mib"]
     print(
         f"replay / rosbags decode time ({args.minutes_long:g} min log): {time_ratio:.2f}x "
-        f"(target <= 1.5)"
+        f"(target <= 1.0); CPU time {cpu_ratio:.2f}x"
     )
     print(
         f"replay peak RSS {args.minutes_long:g} min / {args.minutes_short:g} min: "

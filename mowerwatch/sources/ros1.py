@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import bz2
 import itertools
+import operator
 import struct
 from collections.abc import Container, Iterator
 from dataclasses import dataclass
@@ -33,6 +34,8 @@ from mowerwatch.sources.rawbase import (
 )
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
+
+_first = operator.itemgetter(0)
 
 OP_MESSAGE = 0x02
 OP_BAG_HEADER = 0x03
@@ -62,37 +65,87 @@ def decompress_chunk(compression: bytes, data: bytes) -> bytes:
     raise ValueError(f"chunk compression {name!r} is not supported")
 
 
+_U32 = struct.Struct("<I").unpack_from
+_U32X2 = struct.Struct("<II").unpack_from
+
+
+@dataclass(frozen=True)
+class _MessageLayout:
+    """The byte layout of a message record header seen once (``op=2``, ``conn``, ``time``,
+    nothing else): a header of the same length whose other bytes are equal has its values at
+    the same offsets. Offsets are from the header's start; ``first``/``second`` are the
+    (offset, width) of the two value fields in header order, ``spans`` the bytes around them.
+    """
+
+    hlen: int
+    conn_at: int
+    time_at: int
+    first: tuple[int, int]
+    second: tuple[int, int]
+    spans: tuple[bytes, bytes, bytes]
+
+    @staticmethod
+    def learn(header: bytes, conn_at: int, time_at: int) -> _MessageLayout:
+        """The layout of ``header`` whose conn value is at ``conn_at``, time at ``time_at``."""
+        first, second = sorted(((conn_at, 4), (time_at, 8)))
+        (o1, w1), (o2, w2) = first, second
+        spans = (header[:o1], header[o1 + w1 : o2], header[o2 + w2 :])
+        return _MessageLayout(len(header), conn_at, time_at, first, second, spans)
+
+
 def parse_chunk(buf: bytes, want: Container[int] | None) -> tuple[list[ChunkRecord], str]:
     """The message and connection records of one decompressed chunk, in chunk order.
 
     Messages of connections not in ``want`` are left out (all kept if ``want`` is None).
     The second value is a reason when a record could not be parsed: the records before it
     are returned, nothing after it.
+
+    Every header is parsed field by field, except that a message header laid out byte for
+    byte like the last one parsed (writers repeat one layout) is read at the known offsets.
     """
-    unpack_from = struct.unpack_from
     out: list[ChunkRecord] = []
     pos, end = 0, len(buf)
+    lay: _MessageLayout | None = None
     try:
         while pos < end:
-            (hlen,) = unpack_from("<I", buf, pos)
+            (hlen,) = _U32(buf, pos)
             p, hend = pos + 4, pos + 4 + hlen
             if hend + 4 > end:
                 return out, f"record header at chunk offset {pos} runs past the chunk"
-            op = cid = -1
-            t_ns = 0
-            while p < hend:
-                (flen,) = unpack_from("<I", buf, p)
-                name_end = buf.index(b"=", p + 4, p + 4 + flen)
-                name = buf[p + 4 : name_end]
-                if name == b"op":
-                    op = buf[name_end + 1]
-                elif name == b"conn":
-                    (cid,) = unpack_from("<I", buf, name_end + 1)
-                elif name == b"time":
-                    sec, nsec = unpack_from("<II", buf, name_end + 1)
-                    t_ns = sec * 1_000_000_000 + nsec
-                p += 4 + flen
-            (dlen,) = unpack_from("<I", buf, hend)
+            if (
+                lay is not None
+                and hlen == lay.hlen
+                and buf[p : p + lay.first[0]] == lay.spans[0]
+                and buf[p + sum(lay.first) : p + lay.second[0]] == lay.spans[1]
+                and buf[p + sum(lay.second) : hend] == lay.spans[2]
+            ):
+                op = OP_MESSAGE
+                (cid,) = _U32(buf, p + lay.conn_at)
+                sec, nsec = _U32X2(buf, p + lay.time_at)
+                t_ns = sec * 1_000_000_000 + nsec
+            else:
+                op = cid = -1
+                t_ns = 0
+                n_fields = conn_at = time_at = 0
+                while p < hend:
+                    (flen,) = _U32(buf, p)
+                    name_end = buf.index(b"=", p + 4, p + 4 + flen)
+                    name = buf[p + 4 : name_end]
+                    n_fields += 1
+                    if name == b"op":
+                        op = buf[name_end + 1]
+                        n_fields += 0 if flen == 4 else 9  # a longer op value: no layout
+                    elif name == b"conn":
+                        (cid,) = _U32(buf, name_end + 1)
+                        conn_at = name_end + 1 - (pos + 4) if flen == 9 else -1
+                    elif name == b"time":
+                        sec, nsec = _U32X2(buf, name_end + 1)
+                        t_ns = sec * 1_000_000_000 + nsec
+                        time_at = name_end + 1 - (pos + 4) if flen == 13 else -1
+                    p += 4 + flen
+                if op == OP_MESSAGE and n_fields == 3 and conn_at > 0 and time_at > 0:
+                    lay = _MessageLayout.learn(buf[pos + 4 : hend], conn_at, time_at)
+            (dlen,) = _U32(buf, hend)
             if hend + 4 + dlen > end:
                 return out, f"record at chunk offset {pos} runs past the chunk"
             if op == OP_MESSAGE and (want is None or cid in want):
@@ -221,10 +274,6 @@ class _ChunkInfo:
     counts: dict[int, int]
 
 
-def _log_ns(record: tuple[int, Any, bytes]) -> int:
-    return record[0]
-
-
 class Ros1Stream:
     """An indexed ROS1 bag read chunk by chunk, in file order.
 
@@ -311,7 +360,7 @@ class Ros1Stream:
                 buf = decompress_chunk(rec[0].get("compression", b"none"), rec[1])
                 records, broken = parse_chunk(buf, conn_ids)
                 out = [(t, objs[cid], data) for op, cid, t, _, data in records if op == OP_MESSAGE]
-                out.sort(key=_log_ns)
+                out.sort(key=_first)  # stable: equal times keep their chunk order
                 for t_ns, obj, data in out:
                     yield obj, t_ns, data
                 if broken:

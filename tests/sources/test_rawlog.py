@@ -10,7 +10,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer as Writer1
 
 from mowerwatch.sources.rawlog import AnyRaw, Ros1Scan, Ros1Stream, open_raw
-from mowerwatch.sources.ros1 import decompress_chunk
+from mowerwatch.sources.ros1 import decompress_chunk, parse_chunk
 from tests.sources.bagutil import DEFAULT_TOPICS, default_messages, typestore
 
 
@@ -82,3 +82,54 @@ def test_sequential_scanner_reads_compressed_chunks_like_the_streaming_reader(
 def test_unknown_chunk_compression_is_named() -> None:
     with pytest.raises(ValueError, match="'zip' is not supported"):
         decompress_chunk(b"zip", b"")
+
+
+def _record(fields: list[tuple[bytes, bytes]], data: bytes) -> bytes:
+    header = b"".join(len(k + b"=" + v).to_bytes(4, "little") + k + b"=" + v for k, v in fields)
+    return len(header).to_bytes(4, "little") + header + len(data).to_bytes(4, "little") + data
+
+
+def _message(cid: int, sec: int, nsec: int, data: bytes, *, order: str = "oct") -> bytes:
+    named = {
+        "o": (b"op", b"\x02"),
+        "c": (b"conn", cid.to_bytes(4, "little")),
+        "t": (b"time", sec.to_bytes(4, "little") + nsec.to_bytes(4, "little")),
+    }
+    return _record([named[k] for k in order], data)
+
+
+def test_chunk_parser_reads_every_header_layout_and_changes_of_layout() -> None:
+    # rosbags writes op, conn, time; rosbag (C++) conn, op, time; one header has an extra field
+    buf = b"".join(
+        [
+            _message(0, 1, 5, b"a"),
+            _message(1, 1, 6, b"bb"),
+            _message(0, 2, 7, b"ccc", order="cot"),
+            _message(2, 2, 8, b"", order="cot"),
+            _record(
+                [
+                    (b"op", b"\x02"),
+                    (b"conn", b"\x01\0\0\0"),
+                    (b"time", b"\x03\0\0\0\x09\0\0\0"),
+                    (b"x", b"1"),
+                ],
+                b"dd",
+            ),
+            _message(1, 3, 10, b"e"),
+        ]
+    )
+    records, broken = parse_chunk(buf, {0, 1})
+    assert broken == ""
+    assert [(cid, t, data) for _op, cid, t, _h, data in records] == [
+        (0, 1_000_000_005, b"a"),
+        (1, 1_000_000_006, b"bb"),
+        (0, 2_000_000_007, b"ccc"),
+        (1, 3_000_000_009, b"dd"),
+        (1, 3_000_000_010, b"e"),
+    ]
+
+
+def test_chunk_parser_returns_the_records_before_a_cut() -> None:
+    buf = _message(0, 1, 5, b"a") + _message(0, 1, 6, b"bb")[:-1]
+    records, broken = parse_chunk(buf, None)
+    assert [r[4] for r in records] == [b"a"] and "runs past the chunk" in broken
