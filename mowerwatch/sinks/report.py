@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mowerwatch import __version__
+from mowerwatch.outputs import atomic_write_text
 from mowerwatch.results import ReplayResult
 
 REPORT_SCHEMA = "mowerwatch.report/1"
@@ -72,10 +73,12 @@ def build_report(
         "alarms": [a.to_dict() for a in result.alarms],
         "truth": [asdict(e) for e in result.truth],
         "warnings": list(result.warnings),
+        "interrupted": result.interrupted,
         "recording": str(recording) if recording is not None else None,
     }
 
 
 def write_report(path: Path, report: dict[str, Any]) -> None:
-    """Write a report as indented JSON."""
-    path.write_text(json.dumps(report, indent=2) + "\n")
+    """Write a report as indented JSON, whole or not at all (the old file survives a
+    failure, e.g. a full disk: :class:`~mowerwatch.errors.OutputError`)."""
+    atomic_write_text(path, json.dumps(report, indent=2) + "\n")

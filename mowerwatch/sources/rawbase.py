@@ -41,8 +41,26 @@ READ_ERRORS: tuple[type[BaseException], ...] = (
     KeyError,
     EOFError,
     AssertionError,
+    IndexError,
+    TypeError,
+    OverflowError,
+    MemoryError,
 )
-"""What rosbags (and the file system) may raise while reading a damaged log."""
+"""What rosbags (and the file system) may raise while reading a damaged log. Corrupt length
+fields reach rosbags' MCAP reader as huge reads or seeks: ``OverflowError`` (beyond the
+platform's offsets) and ``MemoryError`` (an allocation the machine cannot make) are caught
+here, at the boundary, and become one ``LogReadError`` line like any other damage."""
+
+
+def read_at_most(fh: Any, size: int) -> bytes:
+    """``fh.read(size)``, but never asking for more than the file has left: a corrupt length
+    field (up to 2**64) would otherwise make Python allocate it first (MemoryError) or fail
+    to seek (OverflowError). The caller sees a short read and reports the record cut."""
+    pos = fh.tell()
+    end = fh.seek(0, 2)
+    fh.seek(pos)
+    data: bytes = fh.read(max(0, min(size, end - pos)))
+    return data
 
 
 @dataclass(frozen=True)
