@@ -64,13 +64,11 @@ while driving that turn the mower are still called ``collision``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy.signal import lfilter
 
 from mowerwatch.detectors.base import (
     CalibrationData,
@@ -324,8 +322,13 @@ class OdometryDetector(Detector):
         """Run eq. 4.6 (leaky when lambda < 1) on increments, carrying the state exactly."""
         if a_dt.shape[0] == 0:
             return np.empty((0, 3))
-        zi = (self._lambda * self._v_m_s)[None, :]
-        v, _ = lfilter([1.0], [1.0, -self._lambda], a_dt, axis=0, zi=zi)
+        if self._lambda == 1.0:  # plain sum: the same additions as the filter, in order
+            v = np.cumsum(np.concatenate((self._v_m_s[None, :], a_dt)), axis=0)[1:]
+        else:
+            from scipy.signal import lfilter  # only the leaky integrator needs it
+
+            zi = (self._lambda * self._v_m_s)[None, :]
+            v, _ = lfilter([1.0], [1.0, -self._lambda], a_dt, axis=0, zi=zi)
         self._v_m_s = v[-1].copy()
         return np.asarray(v, dtype=np.float64)
 
@@ -803,7 +806,7 @@ class OdometryKalmanDetector(Detector):
                 continue
             e0, e1, e2 = z0 - x0, 0.0 - x1, 0.0 - x2
             innov[k] = (e0, e1, e2)
-            sig[k] = (math.sqrt(bx[0] + rs[0]), math.sqrt(by[0] + rs[1]), math.sqrt(bz[0] + rs[2]))
+            sig[k] = (bx[0] + rs[0], by[0] + rs[1], bz[0] + rs[2])  # variances until below
             bx, kv0, kb0 = update(bx, rs[0])
             by, kv1, kb1 = update(by, rs[1])
             if shared:
@@ -817,7 +820,7 @@ class OdometryKalmanDetector(Detector):
         for i, blk in enumerate((bx, by, bz)):
             p[i, i], p[i, i + 3], p[i + 3, i], p[i + 3, i + 3] = blk
         self._p = p
-        return innov, sig
+        return innov, np.sqrt(sig)
 
     def _run(
         self, batch: Batch
@@ -882,11 +885,20 @@ class OdometryKalmanDetector(Detector):
         the yaw-rate residual (rad/s)."""
         lam = self._lambda
         x = np.where(np.isfinite(innov), innov, 0.0)
-        u, _ = lfilter([1.0], [1.0, -lam], x, axis=0, zi=(lam * self._acc_v)[None, :])
+        t_s = 1.0 / self.wheel_rate_hz
+        # y_n = lam * y_(n-1) + g * x_n, as scipy.signal.lfilter([g], [1, -lam]) computes it
+        # (y = z + g*x, z = lam*y), in plain floats: m is the wheel rate, ~18 per second
+        u = np.empty_like(x)
+        zx, zy, zz, zd = [*(lam * self._acc_v).tolist(), lam * self._acc_dz_m]
+        dz = np.empty(x.shape[0])
+        for k, (ex, ey, ez) in enumerate(x.tolist()):
+            vx, vy, vz = zx + ex, zy + ey, zz + ez
+            d = zd + t_s * vz
+            u[k] = (vx, vy, vz)
+            dz[k] = d
+            zx, zy, zz, zd = lam * vx, lam * vy, lam * vz, lam * d
         if u.shape[0]:
             self._acc_v = u[-1].copy()
-        t_s = 1.0 / self.wheel_rate_hz
-        dz, _ = lfilter([t_s], [1.0, -lam], u[:, 2], zi=[lam * self._acc_dz_m])
         if dz.shape[0]:
             self._acc_dz_m = float(dz[-1])
         missing = ~np.isfinite(innov[:, 2])

@@ -74,24 +74,22 @@ _U32X2 = struct.Struct("<II").unpack_from
 class _MessageLayout:
     """The byte layout of a message record header seen once (``op=2``, ``conn``, ``time``,
     nothing else): a header of the same length whose other bytes are equal has its values at
-    the same offsets. Offsets are from the header's start; ``first``/``second`` are the
-    (offset, width) of the two value fields in header order, ``spans`` the bytes around them.
+    the same offsets. Offsets are from the header's start; ``cuts`` are where the two value
+    fields start and end in header order, ``spans`` the bytes before, between and after them.
     """
 
     hlen: int
     conn_at: int
     time_at: int
-    first: tuple[int, int]
-    second: tuple[int, int]
+    cuts: tuple[int, int, int, int]
     spans: tuple[bytes, bytes, bytes]
 
     @staticmethod
     def learn(header: bytes, conn_at: int, time_at: int) -> _MessageLayout:
         """The layout of ``header`` whose conn value is at ``conn_at``, time at ``time_at``."""
-        first, second = sorted(((conn_at, 4), (time_at, 8)))
-        (o1, w1), (o2, w2) = first, second
+        (o1, w1), (o2, w2) = sorted(((conn_at, 4), (time_at, 8)))
         spans = (header[:o1], header[o1 + w1 : o2], header[o2 + w2 :])
-        return _MessageLayout(len(header), conn_at, time_at, first, second, spans)
+        return _MessageLayout(len(header), conn_at, time_at, (o1, o1 + w1, o2, o2 + w2), spans)
 
 
 def parse_chunk(buf: bytes, want: Container[int] | None) -> tuple[list[ChunkRecord], str]:
@@ -116,9 +114,9 @@ def parse_chunk(buf: bytes, want: Container[int] | None) -> tuple[list[ChunkReco
             if (
                 lay is not None
                 and hlen == lay.hlen
-                and buf[p : p + lay.first[0]] == lay.spans[0]
-                and buf[p + sum(lay.first) : p + lay.second[0]] == lay.spans[1]
-                and buf[p + sum(lay.second) : hend] == lay.spans[2]
+                and buf[p : p + lay.cuts[0]] == lay.spans[0]
+                and buf[p + lay.cuts[1] : p + lay.cuts[2]] == lay.spans[1]
+                and buf[p + lay.cuts[3] : hend] == lay.spans[2]
             ):
                 op = OP_MESSAGE
                 (cid,) = _U32(buf, p + lay.conn_at)
