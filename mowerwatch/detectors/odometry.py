@@ -889,7 +889,9 @@ class OdometryKalmanDetector(Detector):
         # y_n = lam * y_(n-1) + g * x_n, as scipy.signal.lfilter([g], [1, -lam]) computes it
         # (y = z + g*x, z = lam*y), in plain floats: m is the wheel rate, ~18 per second
         u = np.empty_like(x)
-        zx, zy, zz, zd = [*(lam * self._acc_v).tolist(), lam * self._acc_dz_m]
+        carried: list[float] = (lam * self._acc_v).tolist()
+        zx, zy, zz = carried
+        zd = lam * self._acc_dz_m
         dz = np.empty(x.shape[0])
         for k, (ex, ey, ez) in enumerate(x.tolist()):
             vx, vy, vz = zx + ex, zy + ey, zz + ez
