@@ -40,7 +40,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -52,6 +52,8 @@ os.environ.setdefault("RUST_LOG", "off")
 
 import rerun as rr
 import rerun.blueprint as rrb
+import rerun.blueprint.components as rrbc
+import rerun.encodings as rre
 
 from mowerwatch.detectors.base import DetectorOutput
 from mowerwatch.errors import MowerwatchError, OutputError
@@ -999,3 +1001,87 @@ def _column(t_ns: I64Array | None, arrays: list[Any]) -> RecordedColumn:
             ).astype(np.int64)
             values, lengths, t_ns = values[index], lengths[order], t_ns[order]
     return RecordedColumn(t_ns, lengths, values)
+
+
+# --------------------------------------------------------------------------- focus (clips)
+
+
+@dataclass(frozen=True)
+class TimeFocus:
+    """What a recording should open on: the plots' visible span and the time panel's
+    selection, both ``(start_ns, end_ns)`` in the log's clock."""
+
+    view_ns: tuple[int, int]
+    selection_ns: tuple[int, int]
+
+
+def focus_blueprint(blueprint: rrb.Blueprint, focus: TimeFocus) -> rrb.Blueprint:
+    """``blueprint`` with every plot's time axis set to ``focus.view_ns`` and the time
+    panel expanded with ``focus.selection_ns`` selected (Rerun 0.41 has no blueprint field
+    for the time cursor; a time selection and visible ranges are what it allows)."""
+    view_range = rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.absolute(nanos=int(focus.view_ns[0])),
+        end=rrb.TimeRangeBoundary.absolute(nanos=int(focus.view_ns[1])),
+    )
+    axis = rrb.TimeAxis(link="LinkToGlobal", view_range=view_range)
+
+    def visit(part: rrb.Container | rrb.View) -> None:
+        if isinstance(part, rrb.View):
+            if "TimeAxis" in part.properties or part.class_identifier == "StateTimeline":
+                part.properties["TimeAxis"] = axis  # time-series and state-timeline views
+            return
+        for child in part.contents:
+            if isinstance(child, (rrb.Container, rrb.View)):
+                visit(child)
+
+    root = getattr(blueprint, "root_container", None)
+    if root is not None:
+        visit(root)
+    blueprint.time_panel = rrb.TimePanel(
+        timeline=TIMELINE,
+        state="expanded",
+        play_state="paused",
+        time_selection=rrbc.AbsoluteTimeRange(
+            min=rre.TimeInt(nanos=int(focus.selection_ns[0])),
+            max=rre.TimeInt(nanos=int(focus.selection_ns[1])),
+        ),
+    )
+    return blueprint
+
+
+class _FocusedStream:
+    """A RecordingStream whose ``send_blueprint`` sends the blueprint focused (used only
+    while :meth:`RerunSink.begin` runs, so that the recording holds one blueprint)."""
+
+    def __init__(self, rec: rr.RecordingStream, focus: TimeFocus) -> None:
+        self._rec = rec
+        self._focus = focus
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._rec, name)
+
+    def send_blueprint(self, blueprint: rrb.Blueprint, **kwargs: Any) -> None:
+        self._rec.send_blueprint(focus_blueprint(blueprint, self._focus), **kwargs)
+
+
+class FocusedRerunSink(RerunSink):
+    """A :class:`RerunSink` whose recording opens on one span of time (``focus``): its one
+    blueprint is the default layout with :func:`focus_blueprint` applied."""
+
+    def __init__(self, *, focus: TimeFocus, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.focus = focus
+
+    def begin(
+        self,
+        properties: dict[str, str],
+        groups: dict[Group, tuple[str, ...]],
+        detectors: list[DetectorInfo],
+    ) -> None:
+        """As :meth:`RerunSink.begin`, with the blueprint focused."""
+        real = self._rec
+        self._rec = cast(rr.RecordingStream, _FocusedStream(real, self.focus))
+        try:
+            super().begin(properties, groups, detectors)
+        finally:
+            self._rec = real

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator
+from pathlib import Path
 
 from mowerwatch.sources.rawbase import (
     SCAN_ERRORS,
@@ -122,11 +123,19 @@ class McapScan(SequentialScan):
                             schemas[sid] = ("idl" if enc == "ros2idl" else "msg", text, name)
                         elif rop == OP_CHANNEL:
                             cid, sid = struct.unpack_from("<HH", rec, 0)
-                            topic, _p = _string(rec, 4)
+                            topic, p = _string(rec, 4)
+                            encoding, _p = _string(rec, p)
                             sch = schemas.get(sid, ("msg", "", ""))
                             if cid not in state.conns:
-                                state.conns[cid] = ConnInfo(cid, topic, sch[2], 0)
-                                state.defs[cid] = sch
+                                msgtype = sch[2]
+                                if encoding == "ros1":  # ROS1 names: pkg/Type
+                                    state.cdr = False
+                                    if msgtype.count("/") == 1:
+                                        msgtype = msgtype.replace("/", "/msg/", 1)
+                                elif state.cdr is None:
+                                    state.cdr = True
+                                state.conns[cid] = ConnInfo(cid, topic, msgtype, 0)
+                                state.defs[cid] = (sch[0], sch[1], msgtype)
                         elif rop == OP_MESSAGE:
                             cid, _seq, log_ns = struct.unpack_from("<HIQ", rec, 0)
                             count += 1
@@ -141,3 +150,16 @@ class McapScan(SequentialScan):
                         raise RecordCut(f"chunk cut short ({len(body)} of {size} bytes)")
         except SCAN_ERRORS as err:
             self.damage = BreakInfo(f"{err}", offset, count, last_topic, last_ns)
+
+
+def mcap_profile(path: Path) -> str:
+    """The profile named in an MCAP file's header record (``ros1``, ``ros2``, ...), or ``""``."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(8 + 9 + 4 + 64)
+    except OSError:
+        return ""
+    if len(head) < 21 or head[8] != 0x01:
+        return ""
+    (n,) = struct.unpack_from("<I", head, 17)
+    return head[21 : 21 + n].decode(errors="replace") if 21 + n <= len(head) else ""

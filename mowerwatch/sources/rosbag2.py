@@ -41,6 +41,11 @@ class AnyRaw:
         self.connections = [
             ConnInfo(c.id, c.topic, c.msgtype, int(c.msgcount)) for c in self._reader.connections
         ]
+        fmts = {"MSG": "msg", "IDL": "idl"}
+        self.definitions = {
+            c.id: (fmts.get(c.msgdef.format.name, ""), c.msgdef.data, c.msgtype)
+            for c in self._reader.connections
+        }
         count = sum(c.count for c in self.connections)
         self.start_ns = int(self._reader.start_time) if count else 0
         self.end_ns = int(self._reader.end_time) - 1 if count else 0
