@@ -1,0 +1,171 @@
+"""False alarms over many quiet hours: fault-free mowing with turns on every terrain.
+
+Run (not in CI; ~30 simulated hours, several minutes on 2 cores)::
+
+    .venv/bin/python benchmarks/bench_quiet_hours.py [--hours-per-terrain 6] [--workers 2]
+
+1. Calibrates every detector (:func:`mowerwatch.calibration.calibrate_logs`, as
+   ``mowerwatch calibrate`` does) on separate fault-free logs: ``fault_free_mowing`` for
+   ``--calibration-min`` minutes on each terrain (seeds 100+, as the ``mowing`` suite).
+2. Simulates ``--hours-per-terrain`` hours of ``fault_free_mowing`` (short legs, turns on the
+   spot, arcs, standing pauses) on each terrain in 1-hour logs with seeds 1000+ (used nowhere
+   else) and replays each through the calibrated detectors, in a process pool
+   (:class:`concurrent.futures.ProcessPoolExecutor`), straight from the simulator
+   (:class:`mowerwatch.sim.source.SimSource`, the same samples a written log gives).
+3. Prints false alarms (alarm episodes merged within 0.5 s, as ``mowerwatch evaluate``) per
+   hour per terrain and per detector, and per situation at the alarm's onset (turning on the
+   spot, arc, straight, standing, and within 3 s after a stop command), with ``--json`` the
+   same as a file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+from mowerwatch.sim.suites import CALIBRATION_SEEDS_FROM, MOWING_TERRAINS
+
+SCENARIO = "fault_free_mowing"
+COMBINED = "combined"
+SITUATIONS = ("after_stop", "turn", "arc", "straight", "standing")
+
+
+def _situation(plan: Any, t_s: float) -> str:
+    """What the mower was commanded to do at ``t_s`` (``after_stop``: the last command
+    change before ``t_s``, at most 3 s earlier, took the forward speed to zero)."""
+    c = plan.cmd_at(t_s)
+    if c.linear_m_s == 0.0:
+        for prev, cur in zip(plan.cmd, plan.cmd[1:], strict=False):
+            if cur.t0_s <= t_s < cur.t0_s + 3.0 and prev.linear_m_s > 0.0 and cur.linear_m_s == 0:
+                return "after_stop"
+        return "turn" if c.angular_rad_s != 0.0 else "standing"
+    return "arc" if c.angular_rad_s != 0.0 else "straight"
+
+
+def calibrate(terrains: list[str], minutes: float) -> dict[str, Any]:
+    """Detector tables fitted on ``minutes`` of fault-free mowing per terrain."""
+    from mowerwatch.calibration import calibrate_logs
+    from mowerwatch.engine.replay import collect
+    from mowerwatch.sim.source import SimSource
+
+    logs = [
+        collect(SimSource(SCENARIO, 60.0 * minutes, CALIBRATION_SEEDS_FROM + i, terrain=t))
+        for i, t in enumerate(terrains)
+    ]
+    return calibrate_logs(logs, names=[f"{SCENARIO}/{t}" for t in terrains], strict=False)
+
+
+def run_one(job: tuple[str, int, float, dict[str, Any]]) -> dict[str, Any]:
+    """Replay one held-out log; false alarms per detector with their situations."""
+    from mowerwatch.cli.evaluate import build_detectors, run_source
+    from mowerwatch.scoring import score_log
+    from mowerwatch.sim.source import SimSource
+
+    terrain, seed, duration_s, config = job
+    src = SimSource(SCENARIO, duration_s, seed, terrain=terrain)
+    detectors, skipped = build_detectors(src.available, config, None)
+    t0 = time.perf_counter()
+    run = run_source(src, detectors, skipped=skipped, require_truth=False)
+    out: dict[str, Any] = {
+        "terrain": terrain,
+        "seed": seed,
+        "hours": (run.t_end_ns - run.t_start_ns) / 3.6e12,
+        "wall_s": time.perf_counter() - t0,
+        "false_alarms": {},
+        "situations": {},
+    }
+    for name, alarms in [*run.detector_alarms.items(), (COMBINED, run.combined)]:
+        score = score_log(alarms, [], run.t_start_ns, run.t_end_ns, driving=run.driving)
+        out["false_alarms"][name] = len(score.false_alarms)
+        out["situations"][name] = dict(
+            Counter(
+                _situation(src.plan, (fa.start_ns - run.t_start_ns) * 1e-9)
+                for fa in score.false_alarms
+            )
+        )
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--hours-per-terrain", type=int, default=6)
+    ap.add_argument("--log-hours", type=float, default=1.0, help="length of one log, h")
+    ap.add_argument("--calibration-min", type=float, default=10.0)
+    ap.add_argument("--terrain", action="append", help="terrain (repeatable); default: all five")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", help="write the figures here")
+    args = ap.parse_args()
+    terrains = list(args.terrain or MOWING_TERRAINS)
+
+    t0 = time.perf_counter()
+    config = calibrate(terrains, args.calibration_min)
+    print(
+        f"calibrated {', '.join(sorted(config))} on {args.calibration_min:g} min per terrain "
+        f"in {time.perf_counter() - t0:.0f} s",
+        flush=True,
+    )
+    n_logs = max(1, round(args.hours_per_terrain / args.log_hours))
+    jobs = [
+        (t, 1000 + 100 * i + k, 3600.0 * args.log_hours, config)
+        for i, t in enumerate(terrains)
+        for k in range(n_logs)
+    ]
+    results: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for r in pool.map(run_one, jobs):
+            results.append(r)
+            print(
+                f"  {r['terrain']:12s} seed {r['seed']}: {r['hours']:.2f} h in "
+                f"{r['wall_s']:.0f} s, combined {r['false_alarms'][COMBINED]} false alarms",
+                flush=True,
+            )
+    wall = time.perf_counter() - t0
+
+    names = sorted({n for r in results for n in r["false_alarms"]} - {COMBINED}) + [COMBINED]
+    hours = {t: sum(r["hours"] for r in results if r["terrain"] == t) for t in terrains}
+    total_h = sum(hours.values())
+    table: dict[str, dict[str, int]] = {t: Counter() for t in [*terrains, "all"]}
+    where: dict[str, Counter[str]] = {n: Counter() for n in names}
+    for r in results:
+        for n, k in r["false_alarms"].items():
+            table[r["terrain"]][n] += k
+            table["all"][n] += k
+        for n, c in r["situations"].items():
+            where[n].update(c)
+    hours["all"] = total_h
+
+    print(
+        f"\n{total_h:.1f} fault-free hours of {SCENARIO} ({len(results)} logs) in {wall:.0f} s wall"
+    )
+    print("false alarms per hour (count in brackets):")
+    head = f"| terrain | hours | {' | '.join(names)} |"
+    print(head)
+    print("|" + "---|" * (len(names) + 2))
+    for t in [*terrains, "all"]:
+        cells = [f"{table[t][n] / hours[t]:.2f} ({table[t][n]})" for n in names]
+        print(f"| {t} | {hours[t]:.1f} | {' | '.join(cells)} |")
+    print("\nfalse alarms by situation at onset:")
+    print(f"| detector | {' | '.join(SITUATIONS)} |")
+    print("|" + "---|" * (len(SITUATIONS) + 1))
+    for n in names:
+        print(f"| {n} | {' | '.join(str(where[n][s]) for s in SITUATIONS)} |")
+    if args.json:
+        doc = {
+            "hours": hours,
+            "false_alarms": table,
+            "situations": where,
+            "logs": results,
+            "command": " ".join(sys.argv),
+        }
+        with open(args.json, "w") as fh:
+            json.dump(doc, fh, indent=2, default=dict)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
