@@ -126,7 +126,7 @@ def main() -> int:
             )
     wall = time.perf_counter() - t0
 
-    names = sorted({n for r in results for n in r["false_alarms"]} - {COMBINED}) + [COMBINED]
+    names = [*sorted({n for r in results for n in r["false_alarms"]} - {COMBINED}), COMBINED]
     hours = {t: sum(r["hours"] for r in results if r["terrain"] == t) for t in terrains}
     total_h = sum(hours.values())
     table: dict[str, dict[str, int]] = {t: Counter() for t in [*terrains, "all"]}
