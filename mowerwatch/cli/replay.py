@@ -163,6 +163,11 @@ def register(app: typer.Typer) -> None:
         salvage: bool = typer.Option(
             False, "--salvage", help="Replay what is readable of a truncated or corrupt log."
         ),
+        strict: bool = typer.Option(
+            False,
+            "--strict",
+            help="Exit 1 when the replay has any warning (damage, lost or missing input).",
+        ),
         seed: int = typer.Option(0, "--seed", help="Seed for sim:SCENARIO."),
         duration: float = typer.Option(60.0, "--duration", help="Seconds for sim:SCENARIO."),
         realtime: bool = typer.Option(
@@ -258,3 +263,9 @@ def register(app: typer.Typer) -> None:
         if result.interrupted is not None:
             typer.echo(f"interrupted by {result.interrupted}", err=True)
             raise typer.Exit(stop.exit_code)
+        if strict and result.warnings:
+            typer.echo(
+                f"ERROR: --strict: {len(result.warnings)} warning(s), first: {result.warnings[0]}",
+                err=True,
+            )
+            raise typer.Exit(1)

@@ -68,3 +68,14 @@ def test_two_replays_of_one_log_are_equal_recordings_and_another_log_is_not(
     assert code == 1 and "/signals/imu/accel" in stdout, stdout
     code, _, stderr = run("diff", str(a), str(sim_bag))
     assert code == 2 and stderr.startswith("ERROR: "), stderr
+
+
+def test_strict_turns_a_warning_into_exit_1_and_a_clean_log_passes(
+    sim_bag: Path, tmp_path: Path
+) -> None:
+    assert run("replay", str(sim_bag), "--strict")[0] == 0
+    broken = tmp_path / "broken.bag"
+    data = sim_bag.read_bytes()
+    broken.write_bytes(data[: len(data) * 2 // 3])
+    code, _, stderr = run("replay", str(broken), "--salvage", "--strict")
+    assert code == 1 and "--strict" in stderr, stderr
