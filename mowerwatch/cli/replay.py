@@ -180,8 +180,6 @@ def register(app: typer.Typer) -> None:
             realtime=realtime,
         )
         detectors, skipped = make_detectors(source.available, cfg, detector or None)
-        for name, why in skipped.items():
-            typer.echo(f"skipped detector {name}: {why}", err=True)
         sha = file_sha256(path) if path is not None else None
         props = recording_properties(
             input_name=path.name if path else log,

@@ -3,8 +3,13 @@
 Rules (documented in the README, tested in tests/engine/):
 
 * **Sample time** is the source's ``t_ns`` (header stamp where set, else log time).
+* **Header clocks** are re-anchored per topic by the source before these checks (offsets
+  from the recording clock beyond 1 s, jumps: :mod:`mowerwatch.sources.clocks`); each jump
+  is counted (``clock_jumps``) and shown under ``/streams/<group>/issues``.
 * **Order checks, per group.** A row whose time equals the last accepted time of its group
   is rejected as ``duplicate``; one whose time is earlier is rejected as ``out_of_order``.
+  In the ``cmd`` group a row at the same time as the previous one is a newer command: it
+  replaces that row (still buffered), which is counted as ``superseded``.
   A step larger than ``gap_factor`` times the group's nominal period (median of its first
   intervals) is counted as a ``gap``; the row is kept. Every rejection and gap is counted,
   shown in the recording (``/streams/<group>/issues``) and reported.
@@ -39,6 +44,7 @@ import numpy as np
 
 from mowerwatch.alarms import AlarmInterval, IntervalTracker
 from mowerwatch.detectors.base import Detector, DetectorOutput
+from mowerwatch.engine.coverage import coverage_warnings
 from mowerwatch.signals import (
     FAULT_CODES,
     GROUP_FIELDS,
@@ -79,6 +85,7 @@ class StreamCounts:
     gaps: int = 0
     largest_gap_s: float = 0.0
     nominal_period_s: float | None = None
+    clock_jumps: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """The report.json form."""
@@ -93,6 +100,7 @@ class StreamCounts:
             "nominal_rate_hz": (
                 round(1.0 / self.nominal_period_s, 3) if self.nominal_period_s else None
             ),
+            "clock_jumps": self.clock_jumps,
         }
 
 
@@ -136,17 +144,30 @@ class _GroupState:
         self.counts.received += n
         if n == 0:
             return {}
+        if chunk.clock_jumps_ns is not None and chunk.clock_jumps_ns.shape[0]:
+            self.counts.clock_jumps += int(chunk.clock_jumps_ns.shape[0])
         start = np.iinfo(np.int64).min if self.last_t is None else self.last_t
         prev_max = np.maximum.accumulate(np.concatenate([[start], t[:-1]]))
         dup = t == prev_max
         ooo = t < prev_max
-        ok = ~(dup | ooo)
+        superseded = np.zeros(n, dtype=np.bool_)
+        if self.group is Group.CMD and dup.any():
+            superseded = self._supersede(chunk, t, ooo)
+            dup &= ~superseded & (t == start)  # only a repeat of an already released row
+        ok = ~(dup | ooo | superseded)
         late = np.zeros(n, dtype=bool)
         if released_ns is not None:
             late = ok & (t <= released_ns)
             ok &= ~late
         issues: dict[str, I64Array] = {}
-        for kind, mask in (("duplicate", dup), ("out_of_order", ooo), ("late", late)):
+        if chunk.clock_jumps_ns is not None and chunk.clock_jumps_ns.shape[0]:
+            issues["clock_jump"] = chunk.clock_jumps_ns
+        for kind, mask in (
+            ("duplicate", dup),
+            ("out_of_order", ooo),
+            ("late", late),
+            ("superseded", superseded),
+        ):
             k = int(mask.sum())
             if k:
                 self.counts.rejected[kind] += k
@@ -165,6 +186,31 @@ class _GroupState:
             self.buffered += int(t_ok.shape[0])
             self.counts.accepted += int(t_ok.shape[0])
         return issues
+
+    def _supersede(self, chunk: RawChunk, t: I64Array, ooo: np.ndarray) -> np.ndarray:
+        """cmd group: among rows at one instant the newest command wins. Returns the mask of
+        rows superseded by a newer one at the same time (in this chunk), after replacing the
+        buffered last row by this chunk's first row at its time, when that row is still
+        unreleased (then that first row is in the mask too: its values live on in the
+        buffer). Every superseded row is counted as ``rejected['superseded']``."""
+        n = int(t.shape[0])
+        out = np.zeros(n, dtype=np.bool_)
+        ci = np.flatnonzero(~ooo)
+        if not ci.shape[0]:
+            return out
+        tc = t[ci]
+        newest = np.append(tc[1:] != tc[:-1], True)
+        out[ci[~newest]] = True
+        first = int(ci[newest][0])
+        if (
+            self.last_t is not None
+            and int(t[first]) == self.last_t
+            and self._t
+            and int(self._t[-1][-1]) == self.last_t
+        ):
+            self._v[-1][-1] = chunk.values[first]
+            out[first] = True
+        return out
 
     def _gaps(self, t_ok: I64Array) -> I64Array:
         prev = np.concatenate([[self.last_t if self.last_t is not None else t_ok[0]], t_ok[:-1]])
@@ -392,6 +438,11 @@ def replay(
     detector_alarms = {n: trackers[n].finish(t_end) for n in names}
     alarms = combiner.tracker.finish(t_end)
     warnings.extend(source.warnings())
+    warnings.extend(
+        coverage_warnings(
+            {g: s.counts.accepted for g, s in states.items()}, source.topic_stats(), detectors
+        )
+    )
     truth = list(source.truth)
     if sink is not None:
         if warnings:

@@ -29,6 +29,9 @@ class RawChunk:
     log_ns: I64Array
     values: F64Array
     read_upto_ns: int | None = None
+    clock_jumps_ns: I64Array | None = None
+    """Corrected times (ns) of the header-clock jumps found in this chunk's rows (see
+    :mod:`mowerwatch.sources.clocks`); None when there were none."""
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -45,6 +48,11 @@ class TopicStats:
     read: int = 0
     decoded: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
+    clock_offset_ns: int = 0
+    """Offset of the topic's header clock from the recording clock removed by the clock rule,
+    ns (0: within 1 s, stamps used as they are)."""
+    clock_jumps: int = 0
+    """Header-clock jumps found and re-anchored (see :mod:`mowerwatch.sources.clocks`)."""
 
 
 class Source(Protocol):

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import operator
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from mowerwatch.signals import GROUP_FIELDS, F64Array, Group, I64Array
 from mowerwatch.sources.base import TopicStats
+from mowerwatch.sources.clocks import TopicClock
 from mowerwatch.sources.fastdecode import (
     IMU_PATH_INDEX,
     decode_imu,
@@ -29,6 +30,8 @@ from mowerwatch.sources.profiles import (
     BODY_ANGULAR,
     BODY_LINEAR,
     IMU_TYPE,
+    POSITION_LEFT,
+    POSITION_RIGHT,
     FieldMap,
     Profile,
     ResolvedTopic,
@@ -79,6 +82,8 @@ class Block:
     t_ns: I64Array
     log_ns: I64Array
     values: F64Array
+    clock_jumps_ns: I64Array = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    """Corrected times of header-clock jumps in this block, ns."""
 
 
 class TopicDecoder:
@@ -129,7 +134,19 @@ class TopicDecoder:
             )
         else:
             self._plain = list(range(self._nf))
-            self.cols = tuple(group_fields.index(n) for n in names)
+            self.cols = tuple(
+                group_fields.index(
+                    {POSITION_LEFT: "speed_left_rad_s", POSITION_RIGHT: "speed_right_rad_s"}.get(
+                        n, n
+                    )
+                )
+                for n in names
+            )
+        self._pos: tuple[int, int] | None = None
+        if POSITION_LEFT in names:
+            self._pos = (names.index(POSITION_LEFT), names.index(POSITION_RIGHT))
+        self._prev_pos: tuple[int, float, float] | None = None
+        self.clock = TopicClock()
 
     @property
     def fast(self) -> bool:
@@ -205,6 +222,11 @@ class TopicDecoder:
         t = np.where(stamp_ns != 0, stamp_ns, log) if self._use_header else log
         if not ok.all():
             vals, t, log = vals[ok], t[ok], log[ok]
+        t, jumps = self.clock.apply(t, log)
+        self.stats.clock_offset_ns = self.clock.report.offset_ns
+        self.stats.clock_jumps = self.clock.report.jumps
+        if self._pos is not None:
+            vals, t, log = self._differentiate(vals, t, log)
         self.stats.decoded += int(t.shape[0])
         if self._body is not None:
             iv, iw = self._body
@@ -212,7 +234,39 @@ class TopicDecoder:
             left = (v_m_s - yaw_rad_s * self._half_track_m) / self._radius_m
             right = (v_m_s + yaw_rad_s * self._half_track_m) / self._radius_m
             vals = np.column_stack([vals[:, self._plain], left, right])
-        return Block(self.group, self.cols, t, log, np.ascontiguousarray(vals))
+        return Block(self.group, self.cols, t, log, np.ascontiguousarray(vals), jumps)
+
+    def _differentiate(
+        self, vals: F64Array, t: I64Array, log: I64Array
+    ) -> tuple[F64Array, I64Array, I64Array]:
+        """Wheel positions (rad) -> speeds (rad/s) by backward differences over ``t``, the
+        previous accepted row carried across blocks. The topic's first row is rejected as
+        ``first_position``, a row whose time does not advance as ``position_not_advancing``."""
+        assert self._pos is not None
+        il, ir = self._pos
+        keep = np.ones(t.shape[0], dtype=np.bool_)
+        out = vals.copy()
+        prev = self._prev_pos
+        rej = self.stats.rejected
+        for k in range(t.shape[0]):
+            tk, pl, pr = int(t[k]), float(vals[k, il]), float(vals[k, ir])
+            if prev is None:
+                rej["first_position"] += 1
+                keep[k] = False
+                prev = (tk, pl, pr)
+                continue
+            dt_s = (tk - prev[0]) * 1e-9
+            if dt_s <= 0.0:
+                rej["position_not_advancing"] += 1
+                keep[k] = False
+                continue
+            out[k, il] = (pl - prev[1]) / dt_s
+            out[k, ir] = (pr - prev[2]) / dt_s
+            prev = (tk, pl, pr)
+        self._prev_pos = prev
+        if keep.all():
+            return out, t, log
+        return out[keep], t[keep], log[keep]
 
 
 class GroupAssembler:

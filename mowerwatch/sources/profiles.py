@@ -20,6 +20,12 @@ such in ``info``)::
     speed_left_rad_s  = (v - yaw_rate * d / 2) / r
     speed_right_rad_s = (v + yaw_rate * d / 2) / r
 
+Pseudo signals :data:`POSITION_LEFT` / :data:`POSITION_RIGHT` (wheel angles, rad; a JointState
+with positions only) are turned into wheel angular speeds by backward differences over the
+sample time, ``speed = (p[k] - p[k-1]) / (t[k] - t[k-1])``, carried across chunks; the first
+message of the topic gives no speed and is rejected as ``first_position``, a message whose
+time does not advance as ``position_not_advancing``.
+
 Several topics may feed one group (OpenMower's left and right ESC): the group then gets one row
 per message of any of its topics, in log-time order; the columns a message does not carry hold
 the latest value of their own topic (NaN until that topic has been seen once).
@@ -54,6 +60,11 @@ BODY_LINEAR = "body_linear_m_s"
 BODY_ANGULAR = "body_angular_rad_s"
 """Pseudo signal (wheels group): body yaw rate in rad/s, converted to wheel speeds."""
 BODY_FIELDS = (BODY_LINEAR, BODY_ANGULAR)
+POSITION_LEFT = "position_left_rad"
+"""Pseudo signal (wheels group): left wheel angle in rad, differentiated into its speed."""
+POSITION_RIGHT = "position_right_rad"
+"""Pseudo signal (wheels group): right wheel angle in rad, differentiated into its speed."""
+POSITION_FIELDS = (POSITION_LEFT, POSITION_RIGHT)
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
@@ -145,7 +156,11 @@ class TopicMap:
         """Group fields this entry provides (body pseudo signals become wheel speeds)."""
         out: list[str] = []
         for fm in self.fields:
-            if fm.signal in BODY_FIELDS:
+            if fm.signal in POSITION_FIELDS:
+                out.append(
+                    "speed_left_rad_s" if fm.signal == POSITION_LEFT else "speed_right_rad_s"
+                )
+            elif fm.signal in BODY_FIELDS:
                 for name in ("speed_left_rad_s", "speed_right_rad_s"):
                     if name not in out:
                         out.append(name)
@@ -157,6 +172,11 @@ class TopicMap:
     def derives_wheel_speed(self) -> bool:
         """True when wheel speeds are computed from a body twist."""
         return any(fm.signal in BODY_FIELDS for fm in self.fields)
+
+    @property
+    def differentiates_position(self) -> bool:
+        """True when wheel speeds are backward differences of wheel positions."""
+        return any(fm.signal in POSITION_FIELDS for fm in self.fields)
 
 
 @dataclass(frozen=True)
@@ -204,7 +224,7 @@ def _validate(profile: Profile) -> None:
     for tm in profile.topics:
         allowed = set(GROUP_FIELDS[tm.group])
         if tm.group is Group.WHEELS:
-            allowed |= set(BODY_FIELDS)
+            allowed |= set(BODY_FIELDS) | set(POSITION_FIELDS)
         if not tm.topics:
             raise ProfileError(
                 f"profile {profile.name!r}: an entry of group {tm.group} has no topic"
@@ -227,6 +247,12 @@ def _validate(profile: Profile) -> None:
         if any(b in names for b in BODY_FIELDS) and not all(b in names for b in BODY_FIELDS):
             raise ProfileError(
                 f"profile {profile.name!r}: {BODY_LINEAR} and {BODY_ANGULAR} go together"
+            )
+        if any(p in names for p in POSITION_FIELDS) and not all(
+            p in names for p in POSITION_FIELDS
+        ):
+            raise ProfileError(
+                f"profile {profile.name!r}: {POSITION_LEFT} and {POSITION_RIGHT} go together"
             )
         for rule in tm.unavailable_when:
             if not _PATH_RE.match(rule.path):
@@ -290,13 +316,27 @@ def imu_topic(
 
 
 def joint_state_topic(
-    topic: str, left: str, right: str, *, with_effort: bool, required: bool = True, note: str = ""
+    topic: str,
+    left: str,
+    right: str,
+    *,
+    with_effort: bool,
+    required: bool = True,
+    note: str = "",
+    from_position: bool = False,
 ) -> TopicMap:
-    """JointState wheel joints looked up by name: velocity (rad/s), effort as current (A)."""
-    fields = [
-        FieldMap("speed_left_rad_s", f"velocity[{left}]"),
-        FieldMap("speed_right_rad_s", f"velocity[{right}]"),
-    ]
+    """JointState wheel joints looked up by name: velocity (rad/s), or with ``from_position``
+    the backward difference of position (rad), effort as current (A)."""
+    if from_position:
+        fields = [
+            FieldMap(POSITION_LEFT, f"position[{left}]"),
+            FieldMap(POSITION_RIGHT, f"position[{right}]"),
+        ]
+    else:
+        fields = [
+            FieldMap("speed_left_rad_s", f"velocity[{left}]"),
+            FieldMap("speed_right_rad_s", f"velocity[{right}]"),
+        ]
     if with_effort:
         fields += [
             FieldMap("current_left_a", f"effort[{left}]"),
@@ -563,19 +603,23 @@ def auto_profile(
     log_topics: Mapping[str, str],
     counts: Mapping[str, int] | None = None,
     joint_names: Mapping[str, Sequence[str]] | None = None,
+    joint_lengths: Mapping[str, Mapping[str, int]] | None = None,
 ) -> Profile:
-    """Detect a mapping from message types alone.
+    """Detect a mapping from message types and from what the first messages carry.
 
     * imu: the sensor_msgs/Imu topic with most messages (orientation used unless
       ``orientation_covariance[0] == -1``).
     * wheels: a sensor_msgs/JointState with exactly one joint containing "left" and one
-      containing "right" (velocity only: in ROS ``effort`` is usually torque, so currents stay
-      unavailable); else nav_msgs/Odometry, else a Twist/TwistStamped whose name does not
-      contain "cmd": wheel speeds derived from body speed and yaw rate (currents unavailable).
+      containing "right" whose first message fills ``velocity`` for every joint (velocity
+      only: in ROS ``effort`` is usually torque, so currents stay unavailable), else fills
+      ``position`` (speeds are backward differences of the positions); else nav_msgs/Odometry,
+      else a Twist/TwistStamped whose name does not contain "cmd": wheel speeds derived from
+      body speed and yaw rate (currents unavailable).
     * cmd: a Twist/TwistStamped whose name contains "cmd".
 
     ``counts``: messages per topic (to choose among candidates); ``joint_names``: the ``name``
-    list of the first message of each JointState topic (names are data, not type information).
+    list of the first message of each JointState topic; ``joint_lengths``: the lengths of
+    its ``velocity`` and ``position`` arrays (unknown: velocity is assumed).
     Raises ProfileError naming the log's topics when neither IMU nor wheel motion is found.
     """
     n = counts or {}
@@ -590,14 +634,29 @@ def auto_profile(
         entries.append(imu_topic([imu], note="auto: sensor_msgs/Imu"))
     wheels: TopicMap | None = None
     for t, ty in sorted(types.items()):
-        if ty == JOINT_STATE_TYPE and (joints := wheel_joints((joint_names or {}).get(t, ()))):
+        names = (joint_names or {}).get(t, ())
+        if ty != JOINT_STATE_TYPE or not (joints := wheel_joints(names)):
+            continue
+        lengths = (joint_lengths or {}).get(t)
+        if lengths is None or lengths.get("velocity", 0) == len(names):
             wheels = joint_state_topic(
                 t,
                 *joints,
                 with_effort=False,
                 note="auto: JointState velocity; effort not assumed current",
             )
-            break
+        elif lengths.get("position", 0) == len(names):
+            wheels = joint_state_topic(
+                t,
+                *joints,
+                with_effort=False,
+                from_position=True,
+                note="auto: JointState has no velocity: wheel speeds from position "
+                "differences; effort not assumed current",
+            )
+        else:
+            continue
+        break
     twists = [t for t, ty in types.items() if ty in (TWIST_TYPE, TWIST_STAMPED_TYPE)]
     cmd = best([t for t in twists if "cmd" in t.lower()])
     if wheels is None:

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mowerwatch.errors import LogReadError, MowerwatchError, ProfileError
 from mowerwatch.signals import GROUP_FIELDS, Group
 from mowerwatch.sources.base import RawChunk, TopicStats
@@ -78,12 +80,16 @@ def resolve_profile(
     if prof is None:
         deser = raw.typestore.deserialize_cdr if raw.cdr else raw.typestore.deserialize_ros1
         joints: dict[str, list[str]] = {}
+        lengths: dict[str, dict[str, int]] = {}
         for topic, ty in topic_types.items():
             if ty == JOINT_STATE_TYPE:
                 msg = _peek(raw, topic_conns[topic], deser, ty)
                 if msg is not None:
                     joints[topic] = list(msg.name)
-        prof = auto_profile(topic_types, counts, joints)
+                    lengths[topic] = {
+                        k: len(getattr(msg, k, ())) for k in ("position", "velocity", "effort")
+                    }
+        prof = auto_profile(topic_types, counts, joints, lengths)
     return resolve(prof, topic_types), topic_conns
 
 
@@ -143,8 +149,8 @@ class LogSource:
                         sigs = [s for s in sigs if s not in rule.signals]
             available[spec.group] += sigs
             topics[spec.group].append(rt.topic)
-            if spec.derives_wheel_speed:
-                derived[spec.group] += ["speed_left_rad_s", "speed_right_rad_s"]
+            if spec.derives_wheel_speed or spec.differentiates_position:
+                derived[spec.group] += [s for s in spec.signals if s.startswith("speed_")]
         order = GROUP_FIELDS
         self.available = {g: tuple(f for f in order[g] if f in available[g]) for g in order}
         self.group_topics = {g: tuple(topics[g]) for g in order}
@@ -278,7 +284,16 @@ class LogSource:
             rows = assemblers[group].assemble(blocks[group])
             if rows is not None:
                 t_ns, log_ns, values = rows
-                out.append(RawChunk(group, t_ns, log_ns, values))
+                jumps = [b.clock_jumps_ns for b in blocks[group] if b.clock_jumps_ns.shape[0]]
+                out.append(
+                    RawChunk(
+                        group,
+                        t_ns,
+                        log_ns,
+                        values,
+                        clock_jumps_ns=np.sort(np.concatenate(jumps)) if jumps else None,
+                    )
+                )
         if out:
             out[-1] = replace(out[-1], read_upto_ns=upto_ns)
         yield from out
