@@ -64,6 +64,8 @@ def build_report(
                 "read": s.read,
                 "decoded": s.decoded,
                 "rejected": dict(sorted(s.rejected.items())),
+                "clock_offset_s": round(s.clock_offset_ns * 1e-9, 9),
+                "clock_jumps": s.clock_jumps,
             }
             for s in result.topic_stats
         ],

@@ -25,7 +25,8 @@ Entity tree (see ``docs/recording.md``)::
     /truth                        StateChange  ground-truth fault label, on transitions
     /truth/events                 TextLog  one line per ground-truth event
     /events                       TextLog  alarm on/off, skipped detectors, damage (with level)
-    /streams/<group>/issues       TextLog  one line per out_of_order/duplicate/late/gap sample
+    /streams/<group>/issues       TextLog  one line per out_of_order/duplicate/late/gap/
+                                           superseded sample and clock_jump
 
 Logging is columnar only (``send_columns``): rows are buffered and sent in batches of about
 ``flush_rows`` rows, never one ``log`` call per sample.
@@ -446,6 +447,8 @@ _ISSUE_TEXT = {
     "duplicate": "duplicate sample rejected",
     "late": "late sample rejected (older than the merge watermark)",
     "gap": "gap before this sample",
+    "clock_jump": "header clock jumped here; stamps re-anchored, no sample lost",
+    "superseded": "command superseded by a newer one at the same instant",
 }
 
 
