@@ -92,7 +92,7 @@ def test_a_header_clock_far_behind_the_recording_is_re_anchored(tmp_path: Path) 
     behind = 130_739 * S
     msgs = _imu_msgs(c, 30, 100, lambda k, t: t - behind + (k % 3) * 1_000_000)
     path = write_log(tmp_path / "offset", "mcap", {"/imu/data": IMU_T}, msgs)
-    result, sink = _replay(path)
+    result, _sink = _replay(path)
     imu = result.streams[Group.IMU]
     assert imu.accepted == 3000 and not imu.rejected
     assert imu.clock_jumps == 0
