@@ -189,6 +189,9 @@ def register(app: typer.Typer) -> None:
             skipped=skipped,
             config_path=config,
         )
+        orientation = str(getattr(source, "orientation_source", ""))
+        if orientation:
+            props["imu.orientation"] = orientation
         sink: Sink | None = None
         if save is not None or spawn or connect is not None:
             from mowerwatch.sinks.rerun_sink import RerunSink
@@ -219,16 +222,17 @@ def register(app: typer.Typer) -> None:
         else:
             result = replay(source, detectors, sink, properties=props, skipped=skipped, **kwargs)
         saved = []
+        if orientation.startswith("estimated"):
+            saved.append(f"imu orientation {orientation}")
         if save is not None:
             saved.append(f"recording saved to {save} (open with: {_rerun_command()} {save})")
         if report is not None:
             counts = getattr(source, "message_counts", None)
-            write_report(
-                report,
-                build_report(
-                    result, input_path=path, sha256=sha, message_counts=counts, recording=save
-                ),
+            doc = build_report(
+                result, input_path=path, sha256=sha, message_counts=counts, recording=save
             )
+            doc["input"]["orientation"] = orientation or None
+            write_report(report, doc)
             saved.append(f"report written to {report}")
         if sink is None:
             saved.append("no recording written (use --save FILE.rrd, --spawn or --connect URL)")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 from collections import Counter
 from collections.abc import Iterator
+from contextlib import suppress
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -27,8 +28,15 @@ import numpy as np
 
 from mowerwatch.errors import LogReadError, MowerwatchError, ProfileError
 from mowerwatch.signals import GROUP_FIELDS, Group
+from mowerwatch.sources.attitude import (
+    METHOD,
+    QUAT_FIELDS,
+    AttitudeEstimator,
+    GravityCheck,
+    orientation_problem,
+)
 from mowerwatch.sources.base import RawChunk, TopicStats
-from mowerwatch.sources.decode import GroupAssembler, TopicDecoder
+from mowerwatch.sources.decode import GroupAssembler, TopicDecoder, compile_getter
 from mowerwatch.sources.profiles import (
     JOINT_STATE_TYPE,
     Profile,
@@ -47,6 +55,14 @@ CHUNK_MESSAGES = 4096
 """Default number of buffered messages (all topics) after which every group is flushed."""
 
 STRING_TYPE = "std_msgs/msg/String"
+IMU_MOTION_FIELDS = (
+    "accel_x_m_s2",
+    "accel_y_m_s2",
+    "accel_z_m_s2",
+    "gyro_x_rad_s",
+    "gyro_y_rad_s",
+    "gyro_z_rad_s",
+)
 
 
 def _peek(raw: RawLog, conn_ids: set[int], typestore_deser: Any, msgtype: str) -> Any | None:
@@ -113,6 +129,9 @@ class LogSource:
     derived: dict[Group, tuple[str, ...]] = field(default_factory=dict)
     """Fields computed rather than measured (wheel speeds from a body twist)."""
     truth: list[TruthEvent] = field(default_factory=list)
+    orientation_source: str = ""
+    """Where ``imu.quat_*`` comes from: ``"log"``, ``"estimated: ..."`` (see
+    :mod:`mowerwatch.sources.attitude`), or ``""`` when the log has no IMU."""
     _stats: dict[str, TopicStats] = field(default_factory=dict)
     _warnings: list[str] = field(default_factory=list)
     _consumed: bool = False
@@ -152,6 +171,9 @@ class LogSource:
             if spec.derives_wheel_speed or spec.differentiates_position:
                 derived[spec.group] += [s for s in spec.signals if s.startswith("speed_")]
         order = GROUP_FIELDS
+        self._estimator: AttitudeEstimator | None = None
+        self._gravity = GravityCheck()
+        self._attitude_rule(available, derived)
         self.available = {g: tuple(f for f in order[g] if f in available[g]) for g in order}
         self.group_topics = {g: tuple(topics[g]) for g in order}
         self.derived = {g: tuple(derived[g]) for g in order}
@@ -169,6 +191,48 @@ class LogSource:
             if st.group == "":
                 st.read += c.count
                 st.rejected["not_mapped"] += c.count
+
+    def _attitude_rule(
+        self, available: dict[Group, list[str]], derived: dict[Group, list[str]]
+    ) -> None:
+        """Decide where the orientation comes from (rule in :mod:`mowerwatch.sources.attitude`)
+        and set up the estimator when the log has no usable one."""
+        imu = next((rt for rt in self.mapping.resolved if rt.spec.group is Group.IMU), None)
+        have = available[Group.IMU]
+        if imu is None or not all(f in have for f in IMU_MOTION_FIELDS):
+            return
+        reason = ""
+        if not all(f in have for f in QUAT_FIELDS):
+            mapped = {fm.signal for fm in imu.spec.fields}
+            reason = (
+                "the log gives no orientation (orientation_covariance[0] = -1)"
+                if all(f in mapped for f in QUAT_FIELDS)
+                else "the profile maps no orientation"
+            )
+        else:
+            paths = {fm.signal: fm for fm in imu.spec.fields}
+            getters = [compile_getter(paths[f]) for f in QUAT_FIELDS]
+            quats = []
+            for msg in _peek_many(self.raw, self.topic_conns[imu.topic], self._deser, imu.msgtype):
+                try:
+                    quats.append([g(msg) for g in getters])
+                except Exception:  # an unreadable field: the read counts that message
+                    continue
+            reason = orientation_problem(quats)
+        if not reason:
+            self.orientation_source = "log"
+            return
+        count = sum(c.count for c in self.raw.connections if c.topic == imu.topic)
+        span_ns = self.raw.end_ns - self.raw.start_ns
+        period_s = span_ns * 1e-9 / (count - 1) if count > 1 and span_ns > 0 else 0.01
+        self._estimator = AttitudeEstimator(period_s)
+        self.orientation_source = (
+            f"estimated: {METHOD} at {1.0 / period_s:.1f} Hz, because {reason}"
+        )
+        for f in QUAT_FIELDS:
+            if f not in have:
+                have.append(f)
+            derived[Group.IMU].append(f)
 
     @property
     def time_range_ns(self) -> tuple[int, int] | None:
@@ -284,6 +348,8 @@ class LogSource:
             rows = assemblers[group].assemble(blocks[group])
             if rows is not None:
                 t_ns, log_ns, values = rows
+                if group is Group.IMU:
+                    self._imu_rows(values)
                 jumps = [b.clock_jumps_ns for b in blocks[group] if b.clock_jumps_ns.shape[0]]
                 out.append(
                     RawChunk(
@@ -297,6 +363,15 @@ class LogSource:
         if out:
             out[-1] = replace(out[-1], read_upto_ns=upto_ns)
         yield from out
+
+    def _imu_rows(self, values: Any) -> None:
+        """Estimated attitude into the rows (when the log has none); the mounting check."""
+        if self._estimator is not None:
+            self._estimator.apply(values)
+        if not self._gravity.done:
+            self._gravity.observe(values)
+            if self._gravity.message:
+                self._warnings.append(f"{self.name}: {self._gravity.message}")
 
     def _read_truth(self, raws: list[bytes]) -> None:
         events: list[TruthEvent] = []
@@ -316,6 +391,21 @@ class LogSource:
             if side.exists():
                 events = load_truth(side)
         self.truth = sorted(events, key=lambda e: (e.start_ns, e.end_ns, e.kind))
+
+
+def _peek_many(
+    raw: RawLog, conn_ids: set[int], deser: Any, msgtype: str, n: int = 200
+) -> list[Any]:
+    """The first ``n`` messages of some connections, deserialized (undecodable ones left out;
+    fewer when the log is shorter or damaged)."""
+    out: list[Any] = []
+    with suppress(Exception):  # damage: the real read will report it
+        for _cid, _log_ns, data in raw.messages(conn_ids):
+            with suppress(Exception):  # undecodable: the real read counts it as decode_error
+                out.append(deser(data, msgtype))
+            if len(out) >= n:
+                break
+    return out
 
 
 def _drop(_: int) -> None:
@@ -488,6 +578,8 @@ def log_info(
             g: tuple(f for f in GROUP_FIELDS[g] if f not in src.available[g]) for g in GROUP_FIELDS
         }
         notes = [f"{rt.topic}: {rt.spec.note}" for rt in src.mapping.resolved if rt.spec.note]
+        if src.orientation_source.startswith("estimated"):
+            notes.append(f"imu orientation {src.orientation_source}")
         notes += [
             f"optional topic not found: {' or '.join(tm.topics)} ({tm.msgtype})"
             for tm in src.mapping.missing_optional
