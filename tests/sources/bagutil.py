@@ -3,6 +3,7 @@ single .mcap files), including the custom OpenMower type mower_msgs/ESCStatus.""
 
 from __future__ import annotations
 
+import math
 import shutil
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -198,7 +199,8 @@ def default_messages(
     """A default-profile log: a mower driving at 0.3 m/s with known, time-dependent values.
 
     IMU: accel = (0.01*k, 0.0, 9.82), gyro z = 0.001*k (k = message index), quaternion
-    identity. Wheels: velocity left = 2.0 + 0.01*j, right = 2.5 + 0.01*j, effort 1.0/1.5 A.
+    identity but for x = 1e-5 * (k % 3) (a live filter's output is never exactly constant).
+    Wheels: velocity left = 2.0 + 0.01*j, right = 2.5 + 0.01*j, effort 1.0/1.5 A.
     Header stamps = log time - 1 ms. Cmd: 0.3 m/s, 0.1 rad/s.
     """
     c = Classes(store or typestore())
@@ -213,7 +215,7 @@ def default_messages(
                     t - 1_000_000,
                     (0.01 * k, 0.0, 9.82),
                     (0.0, 0.0, 0.001 * k),
-                    (1.0, 0.0, 0.0, 0.0),
+                    (math.sqrt(1.0 - (1e-5 * (k % 3)) ** 2), 1e-5 * (k % 3), 0.0, 0.0),
                 ),
             )
         )

@@ -142,7 +142,7 @@ def test_zero_header_stamp_falls_back_to_log_time_and_bad_rows_are_rejected(
     assert stats["/imu/data"].read == 3
 
 
-def test_imu_without_orientation_gives_nan_quaternion_not_available(tmp_path: Path) -> None:
+def test_imu_without_orientation_gets_an_estimated_quaternion(tmp_path: Path) -> None:
     store = typestore("mcap")
     c = Classes(store)
     msgs = [
@@ -161,11 +161,12 @@ def test_imu_without_orientation_gives_nan_quaternion_not_available(tmp_path: Pa
         )
     )
     src = open_log(write_log(tmp_path / "o", "mcap", DEFAULT_TOPICS, msgs, store=store))
-    assert "quat_w" not in src.available[Group.IMU]
+    assert "quat_w" in src.available[Group.IMU] and "quat_w" in src.derived[Group.IMU]
+    assert "orientation_covariance[0] = -1" in src.orientation_source
     assert "accel_z_m_s2" in src.available[Group.IMU]
     imu = collect(src)[Group.IMU]
     assert len(imu) == 5
-    assert np.isnan(col(imu, "quat_w")).all()
+    np.testing.assert_allclose(col(imu, "quat_w"), 1.0, atol=1e-6)  # level, at rest
     np.testing.assert_allclose(col(imu, "accel_z_m_s2"), 9.8)
 
 
@@ -203,7 +204,7 @@ def test_openmower_custom_esc_type_decodes_and_sides_are_held(
     np.testing.assert_allclose(right[1:], -30 * rad_s)
     np.testing.assert_allclose(col(wheels, "current_left_a"), [1.25, 1.25, 1.5])
     np.testing.assert_allclose(col(wheels, "current_right_a")[1:], 2.5)
-    assert "quat_w" not in src.available[Group.IMU]
+    assert "quat_w" in src.derived[Group.IMU]  # raw IMU: estimated
     stats = {s.topic: s for s in src.topic_stats()}
     assert stats["ll/diff_drive/measured_twist"].rejected == {"not_mapped": 1}
 
