@@ -12,12 +12,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mowerwatch import __version__
 from mowerwatch.config import META_TABLE, write_config
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import CalibrationData
 from mowerwatch.errors import CalibrationError
-from mowerwatch.signals import Group, GroupChunk
+from mowerwatch.signals import GROUP_FIELDS, Group, GroupChunk
 
 
 def read_log(path: Path, profile: str | None = None) -> dict[Group, GroupChunk]:
@@ -41,12 +43,15 @@ def calibrate_logs(
     mass_kg: float | None = None,
     detectors: Sequence[str] | None = None,
     strict: bool = True,
+    not_fitted: dict[str, str] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Fit every calibratable detector (or ``detectors``) on already-read logs.
 
     Returns ``{detector name: table}``. ``names`` label the logs in error messages. With
     ``strict`` a detector that cannot be fitted raises CalibrationError (naming the
-    detector, the logs and what is missing); otherwise it is left out.
+    detector, the logs and what is missing); otherwise it is left out, its reason put in
+    ``not_fitted`` (``missing input ...`` when no log carries one of its inputs), and
+    CalibrationError is raised only when no detector at all could be fitted.
     """
     if not logs:
         raise CalibrationError("no log given to calibrate from")
@@ -61,9 +66,20 @@ def calibrate_logs(
             f"unknown detector {', '.join(unknown)}; known: {', '.join(sorted(REGISTRY))}"
         )
     tables: dict[str, dict[str, Any]] = {}
+    reasons: dict[str, str] = {}
+    carried = carried_inputs(logs)
     for name in wanted:
         fit = getattr(REGISTRY[name], "fit", None)
         if fit is None:
+            continue
+        missing = [
+            f"{g.value}.{f}"
+            for g, fields in REGISTRY[name].requires.items()
+            for f in fields
+            if f not in carried.get(g, set())
+        ]
+        if missing and not strict:
+            reasons[name] = "missing input " + ", ".join(missing)
             continue
         try:
             tables[name] = dict(fit(data))
@@ -72,7 +88,27 @@ def calibrate_logs(
                 raise CalibrationError(
                     f"cannot calibrate {name} from {', '.join(labels)}: {err}"
                 ) from err
+            reasons[name] = str(err)
+    if not_fitted is not None:
+        not_fitted.update(reasons)
+    if not strict and not tables and reasons:
+        why = "; ".join(f"{n}: {r}" for n, r in reasons.items())
+        raise CalibrationError(f"cannot calibrate any detector from {', '.join(labels)} ({why})")
     return tables
+
+
+def carried_inputs(logs: Sequence[Mapping[Group, GroupChunk]]) -> dict[Group, set[str]]:
+    """Per group, the fields with at least one finite value in at least one log."""
+    out: dict[Group, set[str]] = {}
+    for log in logs:
+        for group, chunk in log.items():
+            if not len(chunk):
+                continue
+            values = chunk.values
+            out.setdefault(group, set()).update(
+                f for i, f in enumerate(GROUP_FIELDS[group]) if np.isfinite(values[:, i]).any()
+            )
+    return out
 
 
 def calibrate(
@@ -86,18 +122,21 @@ def calibrate(
     """Read fault-free logs and fit every calibratable detector.
 
     Returns the whole ``mower.toml`` content: ``[meta]`` (tool version, inputs and their
-    sha256, mass if given) plus one table per fitted detector.
+    sha256, mass if given, and without ``strict`` ``not_calibrated``: one ``"name: reason"``
+    per detector that could not be fitted) plus one table per fitted detector.
     """
     from mowerwatch.engine.replay import file_sha256
 
     paths = [Path(p) for p in paths]
     logs = [read_log(p, profile) for p in paths]
+    not_fitted: dict[str, str] = {}
     tables = calibrate_logs(
         logs,
         names=[p.name for p in paths],
         mass_kg=mass_kg,
         detectors=detectors,
         strict=strict,
+        not_fitted=not_fitted,
     )
     meta: dict[str, Any] = {
         "tool": "mowerwatch",
@@ -108,6 +147,8 @@ def calibrate(
     }
     if mass_kg is not None:
         meta["mass_kg"] = float(mass_kg)
+    if not strict:
+        meta["not_calibrated"] = [f"{n}: {why}" for n, why in not_fitted.items()]
     return {META_TABLE: meta, **tables}
 
 

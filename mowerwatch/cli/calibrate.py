@@ -39,7 +39,10 @@ def register(app: typer.Typer) -> None:
             "Fit every detector's parameters from fault-free logs of one mower and write "
             "them, with units and fit quality, to a TOML file for `replay --config`.\n\n"
             "The logs need standing periods (no drive command for a few seconds) and "
-            "straight driving of at least 5 s, ideally over slopes.\n\n"
+            "straight driving of at least 5 s, ideally over slopes. Every detector whose "
+            "inputs the logs carry is fitted; the others are listed with the reason. It "
+            "fails only when nothing can be fitted (or, with --strict, when anything "
+            "cannot).\n\n"
             "Example:\n\n"
             "  mowerwatch calibrate lawn1.bag lawn2.mcap --out mower.toml --mass 11"
         ),
@@ -55,16 +58,21 @@ def register(app: typer.Typer) -> None:
             None, "--mass", help="Mower mass, kg (default: the detectors' own default, 11 kg)."
         ),
         partial: bool = typer.Option(
-            False, "--partial", help="Write what could be fitted instead of failing."
+            False, "--partial", help="Write what could be fitted (the default; kept for scripts)."
+        ),
+        strict: bool = typer.Option(
+            False, "--strict", help="Fail when any detector cannot be fitted."
         ),
     ) -> None:
         from mowerwatch.calibration import calibrate, write_calibration
 
         if mass is not None and not mass > 0:
             raise CalibrationError(f"--mass must be > 0 kg, got {mass}")
-        doc = calibrate(logs, profile, mass, strict=not partial)
+        doc = calibrate(logs, profile, mass, strict=strict and not partial)
         write_calibration(out, doc)
         fitted = [k for k in doc if k != "meta"]
         typer.echo(f"wrote {out} ({len(fitted)} detector(s) calibrated from {len(logs)} log(s))")
         for line in _summary_lines(doc):
             typer.echo(line)
+        for line in doc["meta"].get("not_calibrated", []):
+            typer.echo(f"  not calibrated: {line}")

@@ -236,6 +236,11 @@ def register(app: typer.Typer) -> None:
                 sink.abort()  # an existing recording at --save stays as it was
             raise
         saved = []
+        if config is None and detectors:
+            saved.append(
+                "uncalibrated: defaults of the simulated reference mower "
+                "(fit this robot with: mowerwatch calibrate FAULT_FREE_LOGS --out mower.toml)"
+            )
         if orientation.startswith("estimated"):
             saved.append(f"imu orientation {orientation}")
         if save is not None:
@@ -243,7 +248,12 @@ def register(app: typer.Typer) -> None:
         if report is not None:
             counts = getattr(source, "message_counts", None)
             doc = build_report(
-                result, input_path=path, sha256=sha, message_counts=counts, recording=save
+                result,
+                input_path=path,
+                sha256=sha,
+                message_counts=counts,
+                recording=save,
+                config=config,
             )
             doc["input"]["orientation"] = orientation or None
             write_report(report, doc)

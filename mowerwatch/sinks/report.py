@@ -5,6 +5,7 @@ Schema id ``mowerwatch.report/1``. Fields are only ever added, never renamed.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict
 from pathlib import Path
@@ -24,8 +25,10 @@ def build_report(
     sha256: str | None,
     message_counts: dict[str, int] | None = None,
     recording: Path | None = None,
+    config: Path | None = None,
 ) -> dict[str, Any]:
-    """The report as a JSON-ready dict."""
+    """The report as a JSON-ready dict. ``config``: the calibration file in force (None: the
+    built-in defaults of the simulated reference mower)."""
     counts = message_counts
     if counts is None:
         counts = {s.topic: s.read for s in result.topic_stats}
@@ -76,6 +79,19 @@ def build_report(
         "truth": [asdict(e) for e in result.truth],
         "warnings": list(result.warnings),
         "recording": str(recording) if recording is not None else None,
+        "calibration": calibration_info(config),
+    }
+
+
+def calibration_info(config: Path | None) -> dict[str, Any]:
+    """report.json ``calibration``: the config file's name, path and sha256, or null fields
+    when the built-in defaults (the simulated reference mower) are in force."""
+    if config is None:
+        return {"name": None, "path": None, "sha256": None}
+    return {
+        "name": config.name,
+        "path": str(config),
+        "sha256": hashlib.sha256(config.read_bytes()).hexdigest(),
     }
 
 

@@ -81,18 +81,42 @@ def test_cli_calibrate_writes_a_toml_that_replay_can_load(sim_bag: Path, tmp_pat
     assert doc["standstill"]["gyro_x_sigma"] > 0
 
 
-def test_cli_calibrate_fails_with_one_line_on_a_standing_only_log(tmp_path: Path) -> None:
+def test_cli_calibrate_fits_what_a_standing_only_log_carries(tmp_path: Path) -> None:
     from mowerwatch.sim.writer import write_log
 
     path = tmp_path / "parked.bag"
     write_log(path, "fault_free_standing", 20.0, 1)
     _register_all()
-    result = CliRunner().invoke(app, ["calibrate", str(path), "--out", str(tmp_path / "m.toml")])
-    assert result.exit_code == 2
-    lines = [ln for ln in result.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("ERROR: cannot calibrate")
-    assert "parked.bag" in lines[0] and "driving" in lines[0]
-    assert not (tmp_path / "m.toml").exists()
+    out = tmp_path / "m.toml"
+    result = CliRunner().invoke(app, ["calibrate", str(path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    doc = load_config(out)
+    assert "standstill" in doc and "pitch_current_static" not in doc
+    lines = [ln for ln in result.output.splitlines() if "not calibrated: " in ln]
+    assert any("pitch_current_static" in ln and "driving" in ln for ln in lines)
+    assert doc["meta"]["not_calibrated"] == [ln.split("not calibrated: ", 1)[1] for ln in lines]
+    strict = CliRunner().invoke(
+        app, ["calibrate", str(path), "--out", str(tmp_path / "s.toml"), "--strict"]
+    )
+    assert strict.exit_code == 2
+    err = [ln for ln in strict.output.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("ERROR: cannot calibrate")
+    assert "parked.bag" in err[0] and not (tmp_path / "s.toml").exists()
+
+
+def test_calibration_fails_only_when_nothing_can_be_fitted() -> None:
+    import numpy as np
+
+    from mowerwatch.signals import Group, GroupChunk
+
+    log = dict(make_log(30.0, seed=1, drive=())[0])
+    log[Group.IMU] = GroupChunk(
+        Group.IMU, log[Group.IMU].t_ns, np.full_like(log[Group.IMU].values, np.nan)
+    )
+    reasons: dict[str, str] = {}
+    with pytest.raises(CalibrationError, match="cannot calibrate any detector"):
+        calibrate_logs([log], names=["no_imu.bag"], strict=False, not_fitted=reasons)
+    assert reasons["standstill"].startswith("missing input imu.")
 
 
 def test_cli_calibrate_reports_a_missing_file(tmp_path: Path) -> None:

@@ -88,3 +88,35 @@ def test_turtlebot3_wheel_speeds_come_from_joint_positions() -> None:
     cmd = result.streams[Group.CMD]
     assert dict(cmd.rejected) == {"superseded": 478}  # newer commands, not duplicates
     assert cmd.accepted + 478 == 2335
+
+
+@pytest.mark.parametrize("name", [HUSKY, JACKAL])
+def test_husky_and_jackal_calibrate_without_partial_then_replay_with_few_alarms(
+    name: str, tmp_path: Path
+) -> None:
+    """Calibrated on the same (fault-free) bag: there is no second bag of either robot."""
+    from typer.testing import CliRunner
+
+    from mowerwatch.cli import _register_all, app
+
+    path = real_log(name)
+    _register_all()
+    cfg, rep = tmp_path / "mower.toml", tmp_path / "report.json"
+    cal = CliRunner().invoke(app, ["calibrate", str(path), "--out", str(cfg)])
+    assert cal.exit_code == 0, cal.output
+    assert "odometry_kf" in cal.output and "not calibrated: pitch_current_static" in cal.output
+    run = CliRunner().invoke(app, ["replay", str(path), "--config", str(cfg), "--report", str(rep)])
+    assert run.exit_code == 0, run.output
+    import json
+
+    doc = json.loads(rep.read_text())
+    assert len(doc["alarms"]) <= 3
+    assert doc["calibration"]["name"] == "mower.toml" and len(doc["calibration"]["sha256"]) == 64
+    assert "uncalibrated" not in run.output
+    bare = CliRunner().invoke(app, ["replay", str(path), "--report", str(rep)])
+    assert "uncalibrated: defaults of the simulated reference mower" in bare.output
+    assert json.loads(rep.read_text())["calibration"] == {
+        "name": None,
+        "path": None,
+        "sha256": None,
+    }
