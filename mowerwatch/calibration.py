@@ -20,6 +20,7 @@ from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import CalibrationData
 from mowerwatch.errors import CalibrationError
 from mowerwatch.signals import GROUP_FIELDS, Group, GroupChunk
+from mowerwatch.sources.mounting import MOUNT_TABLE, Mount, fit_mount, mount_logs
 
 
 def read_log(path: Path, profile: str | None = None) -> dict[Group, GroupChunk]:
@@ -130,6 +131,7 @@ def calibrate(
     paths = [Path(p) for p in paths]
     logs = [read_log(p, profile) for p in paths]
     not_fitted: dict[str, str] = {}
+    mount_table, logs = _mount(logs, not_fitted)
     tables = calibrate_logs(
         logs,
         names=[p.name for p in paths],
@@ -149,7 +151,23 @@ def calibrate(
         meta["mass_kg"] = float(mass_kg)
     if not strict:
         meta["not_calibrated"] = [f"{n}: {why}" for n, why in not_fitted.items()]
-    return {META_TABLE: meta, **tables}
+    mount = {MOUNT_TABLE: mount_table} if mount_table else {}
+    return {META_TABLE: meta, **mount, **tables}
+
+
+def _mount(
+    logs: list[dict[Group, GroupChunk]], not_fitted: dict[str, str]
+) -> tuple[dict[str, Any] | None, list[dict[Group, GroupChunk]]]:
+    """The ``[imu_mount]`` table, and the logs the detectors are then fitted on (rotated into
+    the body frame when the table says ``apply``; see :mod:`mowerwatch.sources.mounting`)."""
+    try:
+        table = fit_mount(logs)
+    except ValueError as err:
+        not_fitted[MOUNT_TABLE] = str(err)
+        return None, logs
+    if table["apply"]:
+        logs = mount_logs(logs, Mount.from_table(table))
+    return table, logs
 
 
 def write_calibration(path: Path, doc: Mapping[str, Mapping[str, Any]]) -> None:

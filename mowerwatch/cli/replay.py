@@ -185,6 +185,12 @@ def register(app: typer.Typer) -> None:
             duration_s=duration,
             realtime=realtime,
         )
+        if cfg is not None and hasattr(source, "set_mount"):
+            from mowerwatch.sources.mounting import MOUNT_TABLE, Mount
+
+            table = cfg.get(MOUNT_TABLE)
+            if table is not None and table.get("apply"):
+                source.set_mount(Mount.from_table(table))
         detectors, skipped = make_detectors(source.available, cfg, detector or None)
         sha = file_sha256(path) if path is not None else None
         props = recording_properties(

@@ -38,6 +38,7 @@ from mowerwatch.sources.attitude import (
 )
 from mowerwatch.sources.base import RawChunk, TopicStats
 from mowerwatch.sources.decode import GroupAssembler, TopicDecoder, compile_getter
+from mowerwatch.sources.mounting import Mount
 from mowerwatch.sources.profiles import (
     JOINT_STATE_TYPE,
     Profile,
@@ -173,6 +174,7 @@ class LogSource:
                 derived[spec.group] += [s for s in spec.signals if s.startswith("speed_")]
         order = GROUP_FIELDS
         self._estimator: AttitudeEstimator | None = None
+        self._mount: Mount | None = None
         self._gravity = GravityCheck()
         self._attitude_rule(available, derived)
         self.available = {g: tuple(f for f in order[g] if f in available[g]) for g in order}
@@ -365,8 +367,15 @@ class LogSource:
             out[-1] = replace(out[-1], read_upto_ns=upto_ns)
         yield from out
 
+    def set_mount(self, mount: Mount | None) -> None:
+        """Rotate every IMU row into the body frame with ``mount`` (from ``mower.toml``
+        ``[imu_mount]``, see :mod:`mowerwatch.sources.mounting`); call before :meth:`chunks`."""
+        self._mount = mount
+
     def _imu_rows(self, values: Any) -> None:
-        """Estimated attitude into the rows (when the log has none); the mounting check."""
+        """Mounting rotation, estimated attitude (when the log has none), mounting check."""
+        if self._mount is not None:
+            self._mount.apply(values)
         if self._estimator is not None:
             self._estimator.apply(values)
         if not self._gravity.done:
