@@ -16,8 +16,8 @@ sample, which needs a Python call per sample.
 
 Causal and cut-invariant: the filter is one VQF object fed every IMU row once, in log order;
 its state is carried from one chunk to the next, so the estimate does not depend on where the
-log is cut (tested). VQF needs a fixed sample period: the IMU topic's mean period from the
-log's index (message count over the log's span), fixed before the first row.
+log is cut (tested). VQF needs a fixed sample period: the median log-time step of the IMU
+topic's first 200 messages, read before the replay starts.
 
 Rule for "no usable orientation" (:func:`orientation_problem`): the profile maps none, the
 first message says ``orientation_covariance[0] == -1``, or the first messages' quaternions

@@ -17,6 +17,7 @@ else from the sidecar ``<log>.truth.json``.
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections import Counter
 from collections.abc import Iterator
@@ -225,9 +226,7 @@ class LogSource:
         if not reason:
             self.orientation_source = "log"
             return
-        count = sum(c.count for c in self.raw.connections if c.topic == imu.topic)
-        span_ns = self.raw.end_ns - self.raw.start_ns
-        period_s = span_ns * 1e-9 / (count - 1) if count > 1 and span_ns > 0 else 0.01
+        period_s = _imu_period_s(self.raw, self.topic_conns[imu.topic])
         self._estimator = AttitudeEstimator(period_s)
         self.orientation_source = (
             f"estimated: {METHOD} at {1.0 / period_s:.1f} Hz, because {reason}"
@@ -401,6 +400,22 @@ class LogSource:
             if side.exists():
                 events = load_truth(side)
         self.truth = sorted(events, key=lambda e: (e.start_ns, e.end_ns, e.kind))
+
+
+def _imu_period_s(raw: RawLog, conn_ids: set[int], n: int = 200) -> float:
+    """The IMU's sample period for the attitude filter, s: the median log-time step of the
+    topic's first ``n`` messages (read before replay, so it does not depend on chunking);
+    0.01 s when fewer than two are readable."""
+    times: list[int] = []
+    with suppress(Exception):  # damage: the real read will report it
+        for _cid, log_ns, _data in raw.messages(conn_ids):
+            times.append(int(log_ns))
+            if len(times) >= n:
+                break
+    steps = [b - a for a, b in itertools.pairwise(times) if b > a]
+    if not steps:
+        return 0.01
+    return float(sorted(steps)[len(steps) // 2]) * 1e-9
 
 
 def _peek_many(
