@@ -42,6 +42,7 @@ from mowerwatch.signals import (
     F64Array,
     Group,
     GroupChunk,
+    I64Array,
 )
 
 MOUNT_TABLE = "imu_mount"
@@ -108,16 +109,21 @@ def _smooth(x: F64Array, n: int) -> F64Array:
 
 
 def _wheel_accel(
-    imu_t: F64Array, wheels: GroupChunk, radius_m: float, track_m: float
+    imu_t_ns: I64Array, wheels: GroupChunk, radius_m: float, track_m: float
 ) -> F64Array | None:
-    """(n, 2) body acceleration from the wheels at the IMU times: dv/dt and v * yaw rate."""
+    """(n, 2) body acceleration from the wheels at the IMU times: dv/dt and v * yaw rate.
+    Rows at one instant (two ESC topics) count once, the last one."""
     cols = GROUP_FIELDS[Group.WHEELS]
+    t_ns = wheels.t_ns
+    last = np.append(t_ns[1:] != t_ns[:-1], True) if t_ns.shape[0] else t_ns.astype(bool)
     wl = wheels.values[:, cols.index("speed_left_rad_s")]
     wr = wheels.values[:, cols.index("speed_right_rad_s")]
-    ok = np.isfinite(wl) & np.isfinite(wr)
+    ok = np.isfinite(wl) & np.isfinite(wr) & last
     if ok.sum() < 10:
         return None
-    t = wheels.t_ns[ok] * 1e-9
+    t0 = int(t_ns[ok][0])
+    t = (t_ns[ok] - t0).astype(np.float64) * 1e-9
+    imu_t = (imu_t_ns - t0).astype(np.float64) * 1e-9
     v = radius_m * (wl[ok] + wr[ok]) / 2.0
     w = radius_m * (wr[ok] - wl[ok]) / track_m
     period = float(np.median(np.diff(t))) if t.shape[0] > 1 else 0.0
@@ -165,7 +171,7 @@ def fit_mount(
         imu, wheels = log.get(Group.IMU), log.get(Group.WHEELS)
         if imu is None or wheels is None or not len(imu) or not len(wheels):
             continue
-        body = _wheel_accel(imu.t_ns.astype(np.float64) * 1e-9, wheels, radius_m, track_m)
+        body = _wheel_accel(imu.t_ns, wheels, radius_m, track_m)
         if body is None:
             continue
         lev = imu.values[:, _ACC] @ level.as_matrix().T

@@ -235,3 +235,50 @@ def default_messages(
 
 
 DEFAULT_TOPICS = {"/imu/data": IMU_T, "/wheels/state": JS_T, "/cmd_vel": TWIST_T}
+
+
+def write_openmower_log(path: Path, res: Any, *, placeholder: bool = False) -> Path:
+    """The simulated run in OpenMower's layout: raw IMU, two ESC status topics (rpm, A), and
+    cmd_vel. ``placeholder``: the IMU topic is /imu/data with a constant identity quaternion
+    and covariance 0 instead."""
+    store = typestore("ros1")
+    c = Classes(store)
+    from mowerwatch.signals import GROUP_FIELDS, Group
+
+    wheel_cols = GROUP_FIELDS[Group.WHEELS]
+    imu, wheels, cmd = (res.groups[g] for g in (Group.IMU, Group.WHEELS, Group.CMD))
+    imu_topic = "/imu/data" if placeholder else "/ll/imu/data_raw"
+    msgs: list[Msg] = []
+    for t, row, log_t in zip(imu.t_ns, imu.values, res.log_ns[Group.IMU], strict=True):
+        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
+        if not placeholder:
+            m.orientation_covariance[0] = -1.0
+        msgs.append(Msg(imu_topic, int(log_t), m))
+    il, ir = wheel_cols.index("speed_left_rad_s"), wheel_cols.index("speed_right_rad_s")
+    jl, jr = wheel_cols.index("current_left_a"), wheel_cols.index("current_right_a")
+    to_rpm = 60.0 / (2.0 * math.pi)
+    for row, log_t in zip(wheels.values, res.log_ns[Group.WHEELS], strict=True):
+        msgs.append(
+            Msg(
+                "/ll/diff_drive/left_esc_status",
+                int(log_t),
+                c.esc(round(row[il] * to_rpm), row[jl]),
+            )
+        )
+        msgs.append(
+            Msg(
+                "/ll/diff_drive/right_esc_status",
+                int(log_t) + 1,
+                c.esc(round(row[ir] * to_rpm), row[jr]),
+            )
+        )
+    for row, log_t in zip(cmd.values, res.log_ns[Group.CMD], strict=True):
+        msgs.append(Msg("/cmd_vel", int(log_t), c.twist(float(row[0]), float(row[1]))))
+    msgs.sort(key=lambda m: m.log_ns)
+    topics = {
+        imu_topic: IMU_T,
+        "/ll/diff_drive/left_esc_status": ESC_TYPE,
+        "/ll/diff_drive/right_esc_status": ESC_TYPE,
+        "/cmd_vel": TWIST_T,
+    }
+    return write_log(path, "ros1", topics, msgs, store)

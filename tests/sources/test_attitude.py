@@ -22,7 +22,7 @@ from mowerwatch.sim.core import quat_to_pitch_roll
 from mowerwatch.sinks.memory import MemorySink
 from mowerwatch.sources.attitude import QUAT, AttitudeEstimator, orientation_problem
 from mowerwatch.sources.rosbag_source import log_info, open_log
-from tests.sources.bagutil import ESC_TYPE, IMU_T, TWIST_T, Classes, Msg, typestore, write_log
+from tests.sources.bagutil import IMU_T, Classes, Msg, typestore, write_log, write_openmower_log
 
 IMU_COLS = GROUP_FIELDS[Group.IMU]
 WHEEL_COLS = GROUP_FIELDS[Group.WHEELS]
@@ -76,47 +76,7 @@ def test_the_usable_orientation_rule() -> None:
 
 
 def _openmower_log(path: Path, res: SimResult, *, placeholder: bool = False) -> Path:
-    """The simulated run in OpenMower's layout: raw IMU, two ESC status topics (rpm, A), and
-    cmd_vel. ``placeholder``: the IMU topic is /imu/data with a constant identity quaternion
-    and covariance 0 instead."""
-    store = typestore("ros1")
-    c = Classes(store)
-    imu, wheels, cmd = (res.groups[g] for g in (Group.IMU, Group.WHEELS, Group.CMD))
-    imu_topic = "/imu/data" if placeholder else "/ll/imu/data_raw"
-    msgs: list[Msg] = []
-    for t, row, log_t in zip(imu.t_ns, imu.values, res.log_ns[Group.IMU], strict=True):
-        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
-        if not placeholder:
-            m.orientation_covariance[0] = -1.0
-        msgs.append(Msg(imu_topic, int(log_t), m))
-    il, ir = WHEEL_COLS.index("speed_left_rad_s"), WHEEL_COLS.index("speed_right_rad_s")
-    jl, jr = WHEEL_COLS.index("current_left_a"), WHEEL_COLS.index("current_right_a")
-    to_rpm = 60.0 / (2.0 * math.pi)
-    for row, log_t in zip(wheels.values, res.log_ns[Group.WHEELS], strict=True):
-        msgs.append(
-            Msg(
-                "/ll/diff_drive/left_esc_status",
-                int(log_t),
-                c.esc(round(row[il] * to_rpm), row[jl]),
-            )
-        )
-        msgs.append(
-            Msg(
-                "/ll/diff_drive/right_esc_status",
-                int(log_t) + 1,
-                c.esc(round(row[ir] * to_rpm), row[jr]),
-            )
-        )
-    for row, log_t in zip(cmd.values, res.log_ns[Group.CMD], strict=True):
-        msgs.append(Msg("/cmd_vel", int(log_t), c.twist(float(row[0]), float(row[1]))))
-    msgs.sort(key=lambda m: m.log_ns)
-    topics = {
-        imu_topic: IMU_T,
-        "/ll/diff_drive/left_esc_status": ESC_TYPE,
-        "/ll/diff_drive/right_esc_status": ESC_TYPE,
-        "/cmd_vel": TWIST_T,
-    }
-    return write_log(path, "ros1", topics, msgs, store)
+    return write_openmower_log(path, res, placeholder=placeholder)
 
 
 def test_every_orientation_detector_runs_on_an_openmower_layout_log(tmp_path: Path) -> None:
