@@ -453,6 +453,7 @@ _ISSUE_TEXT = {
     "gap": "gap before this sample",
     "clock_jump": "header clock jumped here; stamps re-anchored, no sample lost",
     "superseded": "command superseded by a newer one at the same instant",
+    "out_of_range": "sample beyond the sensor's physical range rejected",
 }
 
 
