@@ -242,11 +242,6 @@ def register(app: typer.Typer) -> None:
                 sink.abort()  # an existing recording at --save stays as it was
             raise
         saved = []
-        if config is None and detectors:
-            saved.append(
-                "uncalibrated: defaults of the simulated reference mower "
-                "(fit this robot with: mowerwatch calibrate FAULT_FREE_LOGS --out mower.toml)"
-            )
         if orientation.startswith("estimated"):
             saved.append(f"imu orientation {orientation}")
         if save is not None:
@@ -266,7 +261,14 @@ def register(app: typer.Typer) -> None:
             saved.append(f"report written to {report}")
         if sink is None:
             saved.append("no recording written (use --save FILE.rrd, --spawn or --connect URL)")
-        for line in summarize(result, saved):
+        lines = summarize(result, saved)
+        if config is None and detectors:
+            lines.insert(
+                1,
+                "uncalibrated: defaults of the simulated reference mower "
+                "(fit this robot with: mowerwatch calibrate FAULT_FREE_LOGS --out mower.toml)",
+            )
+        for line in lines:
             typer.echo(line)
         if result.interrupted is not None:
             typer.echo(f"interrupted by {result.interrupted}", err=True)
