@@ -7,12 +7,14 @@ own fault-free log (``fault_free_mixed``, 600 s) with the ``openmower`` profile,
 the 12 fault cases (6 faults, standing and driving) and prints per case whether a combined
 alarm overlaps the ground-truth event (up to 2 s after its end), the number of alarms, how
 many of them overlap no event (false), and their labels. ``--layout default`` runs the same
-on the simulator's own default layout (IMU with orientation, JointState) for comparison.
+on the simulator's own default layout (IMU with orientation, JointState) for comparison,
+``--layout raw-imu`` on the default layout without the IMU's orientation (attitude
+estimated, ESC data not involved).
 On the OpenMower layout the attitude comes from :mod:`mowerwatch.sources.attitude` (the
 layout has none). Run:
 
     .venv/bin/python scripts/check_openmower_layout.py [--mass 13] [--seed 21] [--out DIR]
-        [--layout openmower|default]
+        [--layout openmower|default|raw-imu]
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from mowerwatch.engine.setup import make_detectors
 from mowerwatch.sim import simulate
 from mowerwatch.sim.writer import write_log as sim_write
 from mowerwatch.sources.rosbag_source import open_log
-from tests.sources.bagutil import write_openmower_log
+from tests.sources.bagutil import write_openmower_log, write_sim_default_log
 
 FAULTS = ("lift_front", "lift_back", "lift_whole", "lift_side", "collision", "wheel_slip")
 LATE_NS = 2_000_000_000
@@ -42,14 +44,18 @@ def main() -> None:
     ap.add_argument("--mass", type=float, default=13.0)
     ap.add_argument("--seed", type=int, default=21)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--layout", choices=("openmower", "default"), default="openmower")
+    ap.add_argument("--layout", choices=("openmower", "default", "raw-imu"), default="openmower")
     args = ap.parse_args()
-    profile = args.layout
+    profile = None if args.layout == "raw-imu" else args.layout
 
     def write(path: Path, scenario: str, seconds: float, seed: int) -> Path:
         if args.layout == "default":
             sim_write(path, scenario, seconds, seed, overwrite=True, mass_kg=args.mass)
             return path
+        if args.layout == "raw-imu":
+            return write_sim_default_log(
+                path, simulate(scenario, seconds, seed=seed, mass_kg=args.mass)
+            )
         return write_openmower_log(path, simulate(scenario, seconds, seed=seed, mass_kg=args.mass))
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mw_openmower_"))

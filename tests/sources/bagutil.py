@@ -282,3 +282,32 @@ def write_openmower_log(path: Path, res: Any, *, placeholder: bool = False) -> P
         "/cmd_vel": TWIST_T,
     }
     return write_log(path, "ros1", topics, msgs, store)
+
+
+def write_sim_default_log(path: Path, res: Any, mount: Any = None) -> Path:
+    """A simulated run in the default layout without orientation (REP-145
+    ``orientation_covariance[0] = -1``), its IMU optionally mounted: ``mount`` is a scipy
+    Rotation taking IMU-frame vectors into the body frame (None: z-up)."""
+    from mowerwatch.signals import Group
+
+    store = typestore("ros1")
+    c = Classes(store)
+    imu = res.groups[Group.IMU]
+    vals = imu.values.copy()
+    if mount is not None:
+        inv = mount.inv().as_matrix()
+        vals[:, 0:3] = imu.values[:, 0:3] @ inv.T
+        vals[:, 3:6] = imu.values[:, 3:6] @ inv.T
+    msgs: list[Msg] = []
+    for t, row, lt in zip(imu.t_ns, vals, res.log_ns[Group.IMU], strict=True):
+        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
+        m.orientation_covariance[0] = -1.0
+        msgs.append(Msg("/imu/data", int(lt), m))
+    w = res.groups[Group.WHEELS]
+    for t, row, lt in zip(w.t_ns, w.values, res.log_ns[Group.WHEELS], strict=True):
+        js = c.joints(int(t), ["left_wheel", "right_wheel"], list(row[0:2]), list(row[2:4]))
+        msgs.append(Msg("/wheels/state", int(lt), js))
+    for row, lt in zip(res.groups[Group.CMD].values, res.log_ns[Group.CMD], strict=True):
+        msgs.append(Msg("/cmd_vel", int(lt), c.twist(float(row[0]), float(row[1]))))
+    msgs.sort(key=lambda m: m.log_ns)
+    return write_log(path, "ros1", DEFAULT_TOPICS, msgs, store)

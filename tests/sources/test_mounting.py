@@ -18,7 +18,7 @@ from mowerwatch.signals import GROUP_FIELDS, Group
 from mowerwatch.sim import simulate
 from mowerwatch.sim.api import SimResult
 from mowerwatch.sources.mounting import Mount, fit_mount
-from tests.sources.bagutil import DEFAULT_TOPICS, Classes, Msg, typestore, write_log
+from tests.sources.bagutil import write_sim_default_log
 
 TRUE_MOUNT = Rotation.from_euler("xyz", [90.0, 0.0, 90.0], degrees=True)
 """IMU frame -> body frame: an IMU on its side, turned a quarter."""
@@ -34,22 +34,7 @@ def _rotated(res: SimResult, mount: Rotation) -> dict[Group, object]:
 
 
 def _write(path: Path, res: SimResult, mount: Rotation) -> Path:
-    store = typestore("ros1")
-    c = Classes(store)
-    rot = _rotated(res, mount)
-    msgs: list[Msg] = []
-    for t, row, lt in zip(rot["t"], rot["v"], res.log_ns[Group.IMU], strict=True):
-        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
-        m.orientation_covariance[0] = -1.0
-        msgs.append(Msg("/imu/data", int(lt), m))
-    w = res.groups[Group.WHEELS]
-    for t, row, lt in zip(w.t_ns, w.values, res.log_ns[Group.WHEELS], strict=True):
-        js = c.joints(int(t), ["left_wheel", "right_wheel"], list(row[0:2]), list(row[2:4]))
-        msgs.append(Msg("/wheels/state", int(lt), js))
-    for row, lt in zip(res.groups[Group.CMD].values, res.log_ns[Group.CMD], strict=True):
-        msgs.append(Msg("/cmd_vel", int(lt), c.twist(float(row[0]), float(row[1]))))
-    msgs.sort(key=lambda m: m.log_ns)
-    return write_log(path, "ros1", DEFAULT_TOPICS, msgs, store)
+    return write_sim_default_log(path, res, mount)
 
 
 @pytest.fixture(scope="module")
