@@ -92,3 +92,14 @@ def test_mount_turns_the_imu_quaternion_into_the_body_orientation() -> None:
     np.testing.assert_allclose(row[0, 0:3], [0.0, 0.0, 9.82], atol=1e-9)
     got = Rotation.from_quat(row[0, [7, 8, 9, 6]])
     assert math.degrees((got * body.inv()).magnitude()) < 1e-6
+
+
+def test_a_bad_mount_table_is_one_error_line(run: SimResult, tmp_path: Path) -> None:
+    path = write_sim_default_log(tmp_path / "z.bag", simulate("fault_free_standing", 5.0), None)
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[imu_mount]\napply = true\nroll_deg = "sideways"\n')
+    _register_all()
+    result = CliRunner().invoke(app, ["replay", str(path), "--config", str(cfg)])
+    assert result.exit_code == 2
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("ERROR: [imu_mount] needs numbers")
