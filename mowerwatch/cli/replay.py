@@ -73,6 +73,12 @@ def summarize(result: ReplayResult, saved: list[str]) -> list[str]:
     )
     for name, why in result.skipped.items():
         lines.append(f"skipped detector {name}: {why}")
+    for st in result.topic_stats:
+        if st.clock_offset_ns or st.clock_jumps:
+            lines.append(
+                f"clock: {st.topic} header stamps {st.clock_offset_ns * 1e-9:+.3f} s from the "
+                f"recording clock (removed), {st.clock_jumps} jump(s) re-anchored, no sample lost"
+            )
     for w in result.warnings:
         lines.append(f"warning: {w}")
     for name, alarms in result.detector_alarms.items():

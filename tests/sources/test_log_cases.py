@@ -238,3 +238,17 @@ def test_a_topic_whose_every_message_is_rejected_is_a_warning(tmp_path: Path) ->
     assert no_input and all("group wheels" in w for w in no_input)
     report = build_report(result, input_path=path, sha256=None)
     assert report["warnings"] == result.warnings
+
+
+def test_the_replay_summary_names_the_clock_rule_s_work(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from mowerwatch.cli import _register_all, app
+
+    c = Classes(typestore("ros1"))
+    msgs = _imu_msgs(c, 5, 50, lambda k, t: t - 100 * S - (20 * S if k >= 120 else 0))
+    path = write_log(tmp_path / "c.bag", "ros1", {"/imu/data": IMU_T}, msgs)
+    _register_all()
+    out = CliRunner().invoke(app, ["replay", str(path)]).output
+    assert "clock: /imu/data header stamps -100.000 s from the recording clock" in out
+    assert "1 jump(s) re-anchored" in out
