@@ -57,7 +57,8 @@ def orientation_problem(quats: Sequence[Sequence[float]]) -> str:
     if not quats:
         return ""
     q = np.asarray(quats, dtype=np.float64)
-    norms = np.linalg.norm(q, axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        norms = np.linalg.norm(q, axis=1)
     if not np.all(np.isfinite(norms)) or np.any(np.abs(norms - 1.0) > 0.05):
         return "the log's orientation is not a unit quaternion"
     if q.shape[0] >= CONSTANT_MIN_MESSAGES and float(np.ptp(q, axis=0).max()) == 0.0:
@@ -116,9 +117,10 @@ class GravityCheck:
         if self.done or values.shape[0] == 0:
             return
         acc, gyr = values[:, ACC], values[:, GYR]
-        rest = (np.linalg.norm(gyr, axis=1) < 0.05) & (
-            np.abs(np.linalg.norm(acc, axis=1) - GRAVITY_M_S2) < 1.0
-        )
+        with np.errstate(over="ignore", invalid="ignore"):  # garbage rows: inf/NaN, not rest
+            rest = (np.linalg.norm(gyr, axis=1) < 0.05) & (
+                np.abs(np.linalg.norm(acc, axis=1) - GRAVITY_M_S2) < 1.0
+            )
         take = acc[rest][: _REST_ROWS - self._n]
         self._sum += take.sum(axis=0)
         self._n += take.shape[0]
