@@ -4,6 +4,7 @@ run offset from the recording, JointState with positions only, Odometry-only whe
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -252,3 +253,50 @@ def test_the_replay_summary_names_the_clock_rule_s_work(tmp_path: Path) -> None:
     out = CliRunner().invoke(app, ["replay", str(path)]).output
     assert "clock: /imu/data header stamps -100.000 s from the recording clock" in out
     assert "1 jump(s) re-anchored" in out
+
+
+@pytest.mark.parametrize("chunk_messages", [1, 7, 333])
+def test_source_state_does_not_depend_on_how_the_log_is_chunked(
+    tmp_path: Path, chunk_messages: int
+) -> None:
+    """Clock corrections, position differences and the estimated attitude carry their state
+    across the source's chunks: any chunk size gives the same rows."""
+    c = Classes(typestore("ros1"))
+    msgs = []
+    for k in range(400):
+        t = T0_NS + k * 10_000_000
+        stamp = t - 7 * S - (30 * S if k >= 250 else 0)
+        m = c.imu(
+            stamp,
+            (0.3 * math.sin(k / 20), 0.0, 9.8),
+            (0.0, 0.05 * math.cos(k / 20), 0.0),
+            (1, 0, 0, 0),
+        )
+        m.orientation_covariance[0] = -1.0
+        msgs.append(Msg("/imu", t, m))
+    for k in range(120):
+        t = T0_NS + k * 33_333_333 + 5
+        msgs.append(
+            Msg("/joint_states", t, _joint_positions(c, t, [0.1 * k, 0.12 * k + 0.001 * k * k]))
+        )
+    msgs.sort(key=lambda m: m.log_ns)
+    path = write_log(tmp_path / "s.bag", "ros1", {"/imu": IMU_T, "/joint_states": JS_T}, msgs)
+
+    def rows(n: int) -> dict[Group, tuple[np.ndarray, np.ndarray]]:
+        sink = MemorySink()
+        replay(open_log(path, chunk_messages=n), [], sink)
+        return {
+            g: (
+                np.concatenate([ch.t_ns for ch in chs]),
+                np.concatenate([ch.values for ch in chs]),
+            )
+            for g, chs in sink.inputs.items()
+        }
+
+    ref, got = rows(4096), rows(chunk_messages)
+    assert set(ref) == set(got) == {Group.IMU, Group.WHEELS}
+    for g in ref:
+        np.testing.assert_array_equal(got[g][0], ref[g][0])  # int64 times, exact
+        np.testing.assert_array_equal(got[g][1], ref[g][1])
+    assert ref[Group.IMU][0].shape[0] == 400 and np.isfinite(ref[Group.IMU][1][:, 6:10]).all()
+    assert np.all(np.diff(ref[Group.IMU][0]) > 0)  # the 30 s jump back was re-anchored
