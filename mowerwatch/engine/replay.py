@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from mowerwatch.detectors.base import Detector
+from mowerwatch.engine.coverage import coverage_warnings
 from mowerwatch.engine.merge import GAP_FACTOR, GroupStream, Merger
 from mowerwatch.engine.step import GROUP_ORDER, Combiner, Stepper, detector_info, missing_inputs
 from mowerwatch.results import ReplayResult, StreamCounts
@@ -96,6 +97,9 @@ def replay(
         progress(t_end)
 
     warnings = list(source.warnings())
+    warnings += coverage_warnings(
+        {g: c.accepted for g, c in merger.counts().items()}, source.topic_stats(), detectors
+    )
     if interrupted is not None:
         warnings.append(
             f"interrupted by {interrupted}: the log was replayed only up to its sample at "

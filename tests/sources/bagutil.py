@@ -3,6 +3,7 @@ single .mcap files), including the custom OpenMower type mower_msgs/ESCStatus.""
 
 from __future__ import annotations
 
+import math
 import shutil
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -198,7 +199,8 @@ def default_messages(
     """A default-profile log: a mower driving at 0.3 m/s with known, time-dependent values.
 
     IMU: accel = (0.01*k, 0.0, 9.82), gyro z = 0.001*k (k = message index), quaternion
-    identity. Wheels: velocity left = 2.0 + 0.01*j, right = 2.5 + 0.01*j, effort 1.0/1.5 A.
+    identity but for x = 1e-5 * (k % 3) (a live filter's output is never exactly constant).
+    Wheels: velocity left = 2.0 + 0.01*j, right = 2.5 + 0.01*j, effort 1.0/1.5 A.
     Header stamps = log time - 1 ms. Cmd: 0.3 m/s, 0.1 rad/s.
     """
     c = Classes(store or typestore())
@@ -213,7 +215,7 @@ def default_messages(
                     t - 1_000_000,
                     (0.01 * k, 0.0, 9.82),
                     (0.0, 0.0, 0.001 * k),
-                    (1.0, 0.0, 0.0, 0.0),
+                    (math.sqrt(1.0 - (1e-5 * (k % 3)) ** 2), 1e-5 * (k % 3), 0.0, 0.0),
                 ),
             )
         )
@@ -233,3 +235,79 @@ def default_messages(
 
 
 DEFAULT_TOPICS = {"/imu/data": IMU_T, "/wheels/state": JS_T, "/cmd_vel": TWIST_T}
+
+
+def write_openmower_log(path: Path, res: Any, *, placeholder: bool = False) -> Path:
+    """The simulated run in OpenMower's layout: raw IMU, two ESC status topics (rpm, A), and
+    cmd_vel. ``placeholder``: the IMU topic is /imu/data with a constant identity quaternion
+    and covariance 0 instead."""
+    store = typestore("ros1")
+    c = Classes(store)
+    from mowerwatch.signals import GROUP_FIELDS, Group
+
+    wheel_cols = GROUP_FIELDS[Group.WHEELS]
+    imu, wheels, cmd = (res.groups[g] for g in (Group.IMU, Group.WHEELS, Group.CMD))
+    imu_topic = "/imu/data" if placeholder else "/ll/imu/data_raw"
+    msgs: list[Msg] = []
+    for t, row, log_t in zip(imu.t_ns, imu.values, res.log_ns[Group.IMU], strict=True):
+        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
+        if not placeholder:
+            m.orientation_covariance[0] = -1.0
+        msgs.append(Msg(imu_topic, int(log_t), m))
+    il, ir = wheel_cols.index("speed_left_rad_s"), wheel_cols.index("speed_right_rad_s")
+    jl, jr = wheel_cols.index("current_left_a"), wheel_cols.index("current_right_a")
+    to_rpm = 60.0 / (2.0 * math.pi)
+    for row, log_t in zip(wheels.values, res.log_ns[Group.WHEELS], strict=True):
+        msgs.append(
+            Msg(
+                "/ll/diff_drive/left_esc_status",
+                int(log_t),
+                c.esc(round(row[il] * to_rpm), row[jl]),
+            )
+        )
+        msgs.append(
+            Msg(
+                "/ll/diff_drive/right_esc_status",
+                int(log_t) + 1,
+                c.esc(round(row[ir] * to_rpm), row[jr]),
+            )
+        )
+    for row, log_t in zip(cmd.values, res.log_ns[Group.CMD], strict=True):
+        msgs.append(Msg("/cmd_vel", int(log_t), c.twist(float(row[0]), float(row[1]))))
+    msgs.sort(key=lambda m: m.log_ns)
+    topics = {
+        imu_topic: IMU_T,
+        "/ll/diff_drive/left_esc_status": ESC_TYPE,
+        "/ll/diff_drive/right_esc_status": ESC_TYPE,
+        "/cmd_vel": TWIST_T,
+    }
+    return write_log(path, "ros1", topics, msgs, store)
+
+
+def write_sim_default_log(path: Path, res: Any, mount: Any = None) -> Path:
+    """A simulated run in the default layout without orientation (REP-145
+    ``orientation_covariance[0] = -1``), its IMU optionally mounted: ``mount`` is a scipy
+    Rotation taking IMU-frame vectors into the body frame (None: z-up)."""
+    from mowerwatch.signals import Group
+
+    store = typestore("ros1")
+    c = Classes(store)
+    imu = res.groups[Group.IMU]
+    vals = imu.values.copy()
+    if mount is not None:
+        inv = mount.inv().as_matrix()
+        vals[:, 0:3] = imu.values[:, 0:3] @ inv.T
+        vals[:, 3:6] = imu.values[:, 3:6] @ inv.T
+    msgs: list[Msg] = []
+    for t, row, lt in zip(imu.t_ns, vals, res.log_ns[Group.IMU], strict=True):
+        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
+        m.orientation_covariance[0] = -1.0
+        msgs.append(Msg("/imu/data", int(lt), m))
+    w = res.groups[Group.WHEELS]
+    for t, row, lt in zip(w.t_ns, w.values, res.log_ns[Group.WHEELS], strict=True):
+        js = c.joints(int(t), ["left_wheel", "right_wheel"], list(row[0:2]), list(row[2:4]))
+        msgs.append(Msg("/wheels/state", int(lt), js))
+    for row, lt in zip(res.groups[Group.CMD].values, res.log_ns[Group.CMD], strict=True):
+        msgs.append(Msg("/cmd_vel", int(lt), c.twist(float(row[0]), float(row[1]))))
+    msgs.sort(key=lambda m: m.log_ns)
+    return write_log(path, "ros1", DEFAULT_TOPICS, msgs, store)
