@@ -55,11 +55,15 @@ largest ratio, or a pitch change above twice ``label_tilt_deg`` -> by the pitch 
 down (back raised) ``lift_back``, nose up ``lift_front``, else ``lift_whole``; otherwise a
 horizontal gravity-free acceleration above ``impact_accel_m_s2`` within ``label_window_s``
 -> ``collision`` (an impact or a push accelerates the body hard; a slide does not), else a
-yaw-rate mismatch beyond its threshold -> ``collision`` (an impact turns the mower), else
-(``vx``/``vy`` only) -> ``wheel_slip``. ``odometry``: the same tilt rules, then ``vz`` up ->
-``lift_whole``, ``vy`` -> ``lift_side``, else ``external_force``. Measured on the simulator
-(see docs/detectors.md): collisions peak at 8-44 m/s^2, slips at 0.5-1.5 m/s^2; slips
-while driving that turn the mower are still called ``collision``.
+yaw-rate mismatch beyond its threshold with the body turning more than the wheels say (or the
+other way round) -> ``collision`` (something else turns the mower), else, the wheels having
+lost their grip (they turn more than the body, or ``vx``/``vy`` only): nose down by more
+than ``label_tilt_deg`` -> ``lift_back``, ``dz`` above half its threshold -> ``lift_whole``,
+else ``wheel_slip`` (a lifted back or mower in a turn spins its wheels without turning the
+body; measured on the ``mowing`` suite, docs/results.md). ``odometry``: the same tilt rules,
+then ``vz`` up -> ``lift_whole``, ``vy`` -> ``lift_side``, else ``external_force``. Measured
+on the simulator (see docs/detectors.md): collisions peak at 8-44 m/s^2, slips at
+0.5-1.5 m/s^2.
 """
 
 from __future__ import annotations
@@ -495,6 +499,10 @@ DEFAULT_KF_PEAK: dict[str, tuple[float, float]] = {
 
 CHANNEL_UNITS: dict[str, str] = {"vx": "m/s", "vy": "m/s", "dz": "m", "yaw_rate": "rad/s"}
 
+GRIP_LOST_DZ_RATIO = 0.5
+"""``dz`` statistic/threshold ratio above which an onset without impact whose wheels lost
+their grip is a whole lift rather than a slip (a slip does not raise the body)."""
+
 
 def kf_label(
     ratios: dict[str, float],
@@ -503,9 +511,14 @@ def kf_label(
     tilt_rad: float,
     *,
     impact: bool = False,
+    wheels_turn_more: bool = False,
 ) -> Fault:
     """Fault label of an ``odometry_kf`` alarm onset from the channels' statistic/threshold
-    ratios and the attitude change (see the module docstring for the rules)."""
+    ratios and the attitude change (see the module docstring for the rules).
+
+    ``wheels_turn_more``: the wheels' yaw rate exceeds the body's (gyro) in magnitude, in the
+    same direction: the wheels lost their grip on the ground (a lift of the driven wheels, a
+    slip), rather than something turning the body (a hit, a push, a side lift's pivot)."""
     if (
         np.isfinite(d_roll_rad)
         and abs(d_roll_rad) > tilt_rad
@@ -517,9 +530,13 @@ def kf_label(
         return tilt_label(d_pitch_rad, 0.0, tilt_rad) or Fault.LIFT_WHOLE
     if impact:
         return Fault.COLLISION  # a sharp acceleration spike: a push or a hit, not a slide
-    if ratios.get("yaw_rate", 0.0) >= 1.0:
-        return Fault.COLLISION  # an impact turns the mower
-    return Fault.WHEEL_SLIP  # the wheels and the body disagree without a turn
+    if ratios.get("yaw_rate", 0.0) >= 1.0 and not wheels_turn_more:
+        return Fault.COLLISION  # something other than the wheels turns the mower
+    if np.isfinite(d_pitch_rad) and d_pitch_rad > tilt_rad:
+        return Fault.LIFT_BACK  # the driven wheels spin free while the nose goes down
+    if ratios.get("dz", 0.0) >= GRIP_LOST_DZ_RATIO:
+        return Fault.LIFT_WHOLE  # rising while the wheels lose their grip
+    return Fault.WHEEL_SLIP  # the wheels and the body disagree without a lift
 
 
 @register
@@ -957,14 +974,28 @@ class OdometryKalmanDetector(Detector):
         d_pitch, d_roll = self._hist.change(*pitch_roll_rad(q_at))
         tilt = np.deg2rad(self.label_tilt_deg)
         peak = self._window_peak(self.seg_peak_m_s2)
+        wheels = batch[Group.WHEELS]
+        yaw_wheel = (
+            self.wheel_radius_m
+            * (wheels.col("speed_right_rad_s") - wheels.col("speed_left_rad_s"))
+            / self.track_width_m
+        )
+        # gyro = yaw_wheel + yaw_res: the body turns less than the wheels, same way round
+        turn_more = (yaw_res * yaw_wheel < 0.0) & (np.abs(yaw_res) < 2.0 * np.abs(yaw_wheel))
 
         def onset(i: int) -> int:
             ratios = {c: float(stats[c][i] / thr[c][i]) for c in self.CHANNELS}
             ratios = {c: r if np.isfinite(r) else 0.0 for c, r in ratios.items()}
             impact = bool(peak[i] >= self.impact_accel_m_s2)
-            return fault_code(
-                kf_label(ratios, float(d_pitch[i]), float(d_roll[i]), tilt, impact=impact)
+            label = kf_label(
+                ratios,
+                float(d_pitch[i]),
+                float(d_roll[i]),
+                tilt,
+                impact=impact,
+                wheels_turn_more=bool(turn_more[i]),
             )
+            return fault_code(label)
 
         codes = self._latch.apply(alarm, onset)
         self._alarm = bool(codes[-1] > 0)

@@ -161,10 +161,15 @@ MIN_DRIFT_SIGMA: dict[str, float] = {
     "gyro_z": 2.0,
     "pitch": 3.0,
     "roll": 3.0,
+    "wheel_left": 2.5,
+    "wheel_right": 2.5,
 }
 """Least CUSUM drift (sigmas) per channel. Gyro: a lift turns the body at hundreds of
 sigmas, while a mower settling after a disturbance creeps at about one sigma for many
-seconds. Pitch/roll only need to show a tilt that persists (a lift is several degrees)."""
+seconds. Pitch/roll only need to show a tilt that persists (a lift is several degrees).
+Wheels: after a stop on a slope the mower creeps downhill by one or two encoder ticks per
+wheel sample (0.055-0.11 rad/s, 1-2 sigmas) for several seconds, which a 0.5-sigma drift
+summed into an alarm 3-4 s after the stop; a push or a slide turns them at 1-4 rad/s."""
 
 TREND_FACTOR = 1.0
 """A reference window is rejected when the means of its two halves differ by more than this
