@@ -573,6 +573,9 @@ def peaks_markdown(peaks: Peaks, choices: dict[str, ExactChoice]) -> str:
 
 NOTES = REPO / "docs" / "results_notes.md"
 """Hand-written note included in docs/results.md (survives regeneration)."""
+MOWING = REPO / "docs" / "results_mowing.md"
+"""The mowing section (issue 12; figures from the commands it names), appended verbatim to
+docs/results.md."""
 PLACEHOLDER = re.compile(r"\{\{([^{}]+)\}\}")
 
 
@@ -852,6 +855,8 @@ Full per-case tables (delays p90/max, sides, every event and false alarm) are in
 written next to the suite (`{out_dir}/eval_alpha05.json`, `eval_far0.1.json`, schema in
 docs/evaluation.md).
 """
+    if MOWING.exists():
+        text += "\n" + MOWING.read_text()
     path.write_text(text)
 
 

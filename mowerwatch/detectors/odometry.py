@@ -57,8 +57,9 @@ horizontal gravity-free acceleration above ``impact_accel_m_s2`` within ``label_
 -> ``collision`` (an impact or a push accelerates the body hard; a slide does not), else a
 yaw-rate mismatch beyond its threshold with the body turning more than the wheels say (or the
 other way round) -> ``collision`` (something else turns the mower), else, the wheels having
-lost their grip (they turn more than the body, or ``vx``/``vy`` only): nose down by more
-than ``label_tilt_deg`` -> ``lift_back``, ``dz`` above half its threshold -> ``lift_whole``,
+lost their grip (they turn more than the body, or ``vx``/``vy`` only): roll change above
+half ``label_tilt_deg`` (and above the pitch change) -> ``lift_side``, nose down by more than
+half ``label_tilt_deg`` -> ``lift_back``, ``dz`` above half its threshold -> ``lift_whole``,
 else ``wheel_slip`` (a lifted back or mower in a turn spins its wheels without turning the
 body; measured on the ``mowing`` suite, docs/results.md). ``odometry``: the same tilt rules,
 then ``vz`` up -> ``lift_whole``, ``vy`` -> ``lift_side``, else ``external_force``. Measured
@@ -532,7 +533,11 @@ def kf_label(
         return Fault.COLLISION  # a sharp acceleration spike: a push or a hit, not a slide
     if ratios.get("yaw_rate", 0.0) >= 1.0 and not wheels_turn_more:
         return Fault.COLLISION  # something other than the wheels turns the mower
-    if np.isfinite(d_pitch_rad) and d_pitch_rad > tilt_rad:
+    # the wheels lost their grip: a smaller tilt than above already tells which lift it is
+    half = 0.5 * tilt_rad
+    if np.isfinite(d_roll_rad) and abs(d_roll_rad) > half and abs(d_roll_rad) > abs(d_pitch_rad):
+        return Fault.LIFT_SIDE  # one driven wheel spins free while that side rises
+    if np.isfinite(d_pitch_rad) and d_pitch_rad > half:
         return Fault.LIFT_BACK  # the driven wheels spin free while the nose goes down
     if ratios.get("dz", 0.0) >= GRIP_LOST_DZ_RATIO:
         return Fault.LIFT_WHOLE  # rising while the wheels lose their grip

@@ -25,7 +25,8 @@ def test_a_yaw_mismatch_with_the_body_turned_by_something_else_is_a_collision() 
 @pytest.mark.parametrize(
     ("d_pitch_deg", "dz_ratio", "label"),
     [
-        (2.5, 0.3, Fault.LIFT_BACK),  # nose down while the wheels spin free
+        (1.6, 0.3, Fault.LIFT_BACK),  # nose down while the wheels spin free
+        (0.5, 0.3, Fault.WHEEL_SLIP),  # below half the tilt: a slip on uneven ground
         (0.2, 0.7, Fault.LIFT_WHOLE),  # rising while the wheels spin free
         (0.2, 0.1, Fault.WHEEL_SLIP),  # neither: the wheels slide
         (-1.0, 0.1, Fault.WHEEL_SLIP),
@@ -43,6 +44,9 @@ def test_an_impact_stays_a_collision_and_a_tilt_stays_a_lift() -> None:
     assert kf_label(TURN, 0.0, 0.0, TILT, impact=True, wheels_turn_more=True) == Fault.COLLISION
     side = kf_label(TURN, 0.0, math.radians(3.0), TILT, wheels_turn_more=True)
     assert side == Fault.LIFT_SIDE
+    small = kf_label(TURN, 0.0, math.radians(1.5), TILT, wheels_turn_more=True)
+    assert small == Fault.LIFT_SIDE  # one driven wheel up: it spins free as that side rises
+    assert kf_label(TURN, 0.0, math.radians(1.5), TILT) == Fault.COLLISION
 
 
 def test_standstill_ignores_the_creep_after_a_stop_on_a_steep_slope(
