@@ -170,7 +170,8 @@ class _GroupState:
         prev = np.concatenate([[self.last_t if self.last_t is not None else t_ok[0]], t_ok[:-1]])
         dt = t_ok - prev
         if self.period_ns is None:
-            self._period_probe.extend(int(x) for x in dt[dt > 0][:_PERIOD_SAMPLES])
+            room = _PERIOD_SAMPLES - len(self._period_probe)  # exactly the first ones,
+            self._period_probe.extend(int(x) for x in dt[dt > 0][:room])  # however cut
             if len(self._period_probe) >= _PERIOD_SAMPLES:
                 self.period_ns = int(np.median(self._period_probe))
                 self.counts.nominal_period_s = self.period_ns * 1e-9

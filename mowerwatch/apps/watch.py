@@ -1,0 +1,291 @@
+"""``watch``: the replay engine fed live from a running robot, with alarms shown as they happen.
+
+The live source (:class:`~mowerwatch.sources.foxglove.FoxgloveSource`) goes through the same
+:func:`~mowerwatch.engine.replay.replay` as a log file: same profile mapping, order checks,
+watermark merge, detectors and sink. What is live-only is here:
+
+* :class:`AlarmPrinter`, a sink wrapped around the real one (or none), prints one line when
+  the combined alarm starts (with its label), changes label, and ends, and measures the
+  **latency** of each start: wall time the line is printed minus the arrival of the newest
+  message at or before the alarm's sample time (:meth:`FoxgloveSource.arrival_s`).
+* the raw recording (``--record``), written as messages arrive;
+* :func:`stop_on_signals`: Ctrl-C / SIGTERM end the stream, after which the engine finishes,
+  the recording is closed and the report written as for a run that reached ``--duration``;
+* :func:`live_report`: the ``live`` object added to report.json (latency median/p99,
+  connections, outages, stalls, left-out topics).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from mowerwatch.detectors.base import Detector, DetectorOutput
+from mowerwatch.engine.replay import ReplayResult, replay
+from mowerwatch.signals import FAULT_CODES, Group, GroupChunk, I8Array, I64Array
+from mowerwatch.sinks.base import DetectorInfo, Sink, StreamIssues
+from mowerwatch.sinks.raw_recorder import RawRecorder
+from mowerwatch.sources.foxglove import FoxgloveSource
+from mowerwatch.truth import TruthEvent
+
+LIVE_BATCH_NS = 100_000_000
+"""Batch length for a live run, ns (small: fresh data in the viewer, short alarm latency)."""
+
+
+@dataclass
+class AlarmLine:
+    """One printed alarm change: sample time ns, new label (``none`` = ended), the label it
+    replaces, and the latency s (arrival of the causing message -> printed), if known."""
+
+    t_ns: int
+    label: str
+    previous: str
+    latency_s: float | None
+
+
+class AlarmPrinter:
+    """A :class:`~mowerwatch.sinks.base.Sink` that forwards to ``inner`` (may be None) and
+    prints combined alarm changes as they are logged (see the module docstring)."""
+
+    def __init__(
+        self,
+        inner: Sink | None,
+        source: FoxgloveSource,
+        print_line: Callable[[str], None],
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.inner = inner
+        self.source = source
+        self.print_line = print_line
+        self.clock = clock
+        self.lines: list[AlarmLine] = []
+        self._code = 0
+        self._t0: int | None = None
+
+    @property
+    def start_latencies_s(self) -> list[float]:
+        """Latency of every alarm start or label change, s."""
+        return [a.latency_s for a in self.lines if a.label != "none" and a.latency_s is not None]
+
+    def begin(
+        self,
+        properties: dict[str, str],
+        groups: dict[Group, tuple[str, ...]],
+        detectors: list[DetectorInfo],
+    ) -> None:
+        """Forward."""
+        if self.inner is not None:
+            self.inner.begin(properties, groups, detectors)
+
+    def log_inputs(self, chunk: GroupChunk) -> None:
+        """Forward; the first sample time becomes t = 0 of the printed lines."""
+        if len(chunk) and (self._t0 is None or int(chunk.t_ns[0]) < self._t0):
+            self._t0 = int(chunk.t_ns[0])
+        if self.inner is not None:
+            self.inner.log_inputs(chunk)
+
+    def log_detector(self, name: str, out: DetectorOutput) -> None:
+        """Forward."""
+        if self.inner is not None:
+            self.inner.log_detector(name, out)
+
+    def log_combined(self, t_ns: I64Array, fault_code: I8Array) -> None:
+        """Forward, then print each change with its latency."""
+        if self.inner is not None:
+            self.inner.log_combined(t_ns, fault_code)
+        for t, c in zip(t_ns.tolist(), fault_code.tolist(), strict=True):
+            previous = FAULT_CODES[self._code]
+            label = FAULT_CODES[int(c)]
+            self._code = int(c)
+            rel = (int(t) - (self._t0 or int(t))) * 1e-9
+            clock = time.strftime("%H:%M:%S")
+            if previous != "none":
+                self.print_line(f"{clock}  END    {previous:<16} t = {rel:9.2f} s")
+            latency: float | None = None
+            if label != "none":
+                arrived = self.source.arrival_s(int(t))
+                self.print_line(f"{clock}  ALARM  {label:<16} t = {rel:9.2f} s")
+                if arrived is not None:
+                    latency = max(0.0, self.clock() - arrived)
+            self.lines.append(AlarmLine(int(t), label, previous, latency))
+
+    def log_issues(self, issues: StreamIssues) -> None:
+        """Forward."""
+        if self.inner is not None:
+            self.inner.log_issues(issues)
+
+    def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
+        """Forward."""
+        if self.inner is not None:
+            self.inner.log_events(t_ns, texts, levels)
+
+    def log_truth(self, events: list[TruthEvent]) -> None:
+        """Forward."""
+        if self.inner is not None:
+            self.inner.log_truth(events)
+
+    def close(self) -> None:
+        """Forward."""
+        if self.inner is not None:
+            self.inner.close()
+
+
+@dataclass
+class WatchResult:
+    """A live run: the engine's result plus what only a live run has."""
+
+    result: ReplayResult
+    source: FoxgloveSource
+    alarm_lines: list[AlarmLine]
+    start_latencies_s: list[float]
+    wall_s: float
+    stopped_by: str
+    recording: Path | None = None
+    recorded_messages: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def watch(
+    source: FoxgloveSource,
+    detectors: Sequence[Detector],
+    sink: Sink | None = None,
+    *,
+    properties: dict[str, str] | None = None,
+    skipped: dict[str, str] | None = None,
+    record: Path | None = None,
+    duration_s: float | None = None,
+    print_line: Callable[[str], None] = print,
+    max_lag_ns: int = 1_000_000_000,
+    batch_ns: int = LIVE_BATCH_NS,
+) -> WatchResult:
+    """Run the engine on a live source until ``duration_s`` (wall clock) or ``source.stop()``.
+
+    ``record``: write every received message to this ``.mcap``/``.bag`` (closed whatever
+    happens). Alarm changes and live events (stall, outage) go to ``print_line``.
+    """
+    recorder: RawRecorder | None = None
+    if record is not None:
+        topics = {
+            t: (ch.encoding, ch.schema_name, ch.schema_encoding, ch.schema)
+            for t, ch in source.channels.items()
+            if t in source.subscribed
+        }
+        recorder = RawRecorder(record, topics, source.typestore)
+        source.on_message = recorder.write
+    source.on_event = print_line
+    source.duration_s = duration_s
+    source.release_lag_ns = max_lag_ns
+    printer = AlarmPrinter(sink, source, print_line)
+    wall0 = time.monotonic()
+    try:
+        result = replay(
+            source,
+            detectors,
+            printer,
+            properties=properties,
+            skipped=skipped,
+            max_lag_ns=max_lag_ns,
+            batch_ns=batch_ns,
+        )
+    finally:
+        source.client.close()
+        if recorder is not None:
+            recorder.close()
+    wall = time.monotonic() - wall0
+    stopped = "stop" if source.stop_requested else "duration"
+    if source.until is not None and stopped != "stop" and source.until():
+        stopped = "until"
+    return WatchResult(
+        result,
+        source,
+        printer.lines,
+        printer.start_latencies_s,
+        wall,
+        stopped,
+        record,
+        recorder.messages if recorder is not None else 0,
+    )
+
+
+def _stats(values: list[float]) -> dict[str, Any]:
+    if not values:
+        return {"n": 0, "median": None, "p99": None, "max": None}
+    arr = np.asarray(values)
+    return {
+        "n": int(arr.shape[0]),
+        "median": round(float(np.median(arr)), 6),
+        "p99": round(float(np.percentile(arr, 99)), 6),
+        "max": round(float(arr.max()), 6),
+    }
+
+
+def live_report(run: WatchResult) -> dict[str, Any]:
+    """The ``live`` object of report.json (all durations s, log times ns)."""
+    src = run.source
+    return {
+        "url": src.url,
+        "transport": "foxglove.websocket.v1",
+        "wall_duration_s": round(run.wall_s, 3),
+        "stopped_by": run.stopped_by,
+        "subscribed": list(src.subscribed),
+        "alarm_latency_s": _stats(run.start_latencies_s),
+        "connections": src.connections,
+        "outages": [
+            {
+                "reason": o.reason,
+                "duration_s": round(o.duration_s, 3) if o.duration_s is not None else None,
+                "after_log_ns": o.last_log_ns,
+            }
+            for o in src.outages
+        ],
+        "outage_total_s": round(sum(o.duration_s or 0.0 for o in src.outages), 3),
+        "stalls": [
+            {
+                "topic": s.topic,
+                "duration_s": round(s.duration_s, 3) if s.duration_s is not None else None,
+                "after_log_ns": s.last_log_ns,
+            }
+            for s in src.stalls
+        ],
+        "unreadable_topics": dict(sorted(src.unreadable.items())),
+        "recording": (
+            {"path": str(run.recording), "messages": run.recorded_messages}
+            if run.recording is not None
+            else None
+        ),
+    }
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: Callable[[], None]) -> Iterator[threading.Event]:
+    """While active, the first SIGINT/SIGTERM calls ``stop()`` (a clean finish) and a second
+    one interrupts as usual. Only in the main thread; elsewhere it does nothing."""
+    hit = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield hit
+        return
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if hit.is_set():
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise KeyboardInterrupt
+        hit.set()
+        stop()
+
+    for s in old:
+        signal.signal(s, handler)
+    try:
+        yield hit
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

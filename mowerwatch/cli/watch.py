@@ -1,0 +1,149 @@
+"""``mowerwatch watch``: the detectors on a running robot, through a Foxglove bridge."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from mowerwatch.cli import fail, guarded
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``watch`` command."""
+
+    @app.command(
+        "watch",
+        help=(
+            "Run every detector live on a robot's Foxglove WebSocket bridge; print alarms as "
+            "they start and end.\n\n"
+            "URL is the bridge, e.g. ws://robot:8765 (foxglove_bridge, ROS 1 or ROS 2). "
+            "Stop with Ctrl-C (or --duration): the recording, raw log and report are closed "
+            "cleanly.\n\n"
+            "Examples:\n\n"
+            "  mowerwatch watch ws://robot:8765 --spawn --record live.mcap --report live.json\n\n"
+            "  mowerwatch watch ws://robot:8765 --profile openmower --config mower.toml "
+            "--record live.bag\n\n"
+            "  mowerwatch replay live.mcap --report replayed.json   # same alarms, later"
+        ),
+    )
+    @guarded
+    def watch_cmd(
+        url: str = typer.Argument(..., help="Foxglove WebSocket URL, ws://HOST:PORT."),
+        profile: str | None = typer.Option(
+            None,
+            "--profile",
+            help="Profile name (default, openmower) or a TOML file; default: detect.",
+        ),
+        config: Path | None = typer.Option(
+            None, "--config", help="Calibration file from `mowerwatch calibrate`."
+        ),
+        detector: list[str] = typer.Option(
+            [], "--detector", "-d", help="Run only this detector (repeatable)."
+        ),
+        spawn: bool = typer.Option(False, "--spawn", help="Open a Rerun viewer and stream to it."),
+        connect: str | None = typer.Option(
+            None,
+            "--connect",
+            help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.",
+        ),
+        save: Path | None = typer.Option(None, "--save", help="Write the recording to this .rrd."),
+        report: Path | None = typer.Option(None, "--report", help="Write report.json here."),
+        record: Path | None = typer.Option(
+            None,
+            "--record",
+            help="Write what arrived to this .mcap (ROS 2 bridge) or .bag (ROS 1 bridge).",
+        ),
+        duration: float | None = typer.Option(
+            None, "--duration", help="Stop after this many seconds (default: until Ctrl-C)."
+        ),
+        stall: float = typer.Option(
+            1.0, "--stall", help="Report a topic as stalled after this many silent seconds."
+        ),
+    ) -> None:
+        from mowerwatch.apps.watch import live_report, stop_on_signals, watch
+        from mowerwatch.engine.setup import make_detectors, recording_properties
+        from mowerwatch.errors import MowerwatchError
+        from mowerwatch.sinks.base import Sink
+        from mowerwatch.sinks.raw_recorder import RECORD_SUFFIXES
+        from mowerwatch.sinks.report import build_report, write_report
+        from mowerwatch.sources.foxglove import open_foxglove
+
+        if save is not None and save.suffix != ".rrd":
+            raise fail(f"--save expects a .rrd file name, got {save}")
+        if record is not None and record.suffix not in RECORD_SUFFIXES:
+            raise fail(f"--record expects a .mcap or .bag file name, got {record}")
+        if duration is not None and duration <= 0:
+            raise fail(f"--duration must be > 0, got {duration}")
+        if stall <= 0:
+            raise fail(f"--stall must be > 0, got {stall}")
+        cfg: dict[str, Any] | None = None
+        if config is not None:
+            from mowerwatch.config import load_config
+
+            cfg = load_config(config)
+        source = open_foxglove(url, profile, stall_s=stall)
+        try:
+            typer.echo(
+                f"watching {url} ({source.profile_name} profile): " + ", ".join(source.subscribed)
+            )
+            for topic, why in sorted(source.unreadable.items()):
+                typer.echo(f"warning: {topic} left out: {why}", err=True)
+            detectors, skipped = make_detectors(source.available, cfg, detector or None)
+            for name, why in skipped.items():
+                typer.echo(f"skipped detector {name}: {why}", err=True)
+            props = recording_properties(
+                input_name=url,
+                sha256=None,
+                profile=source.profile_name,
+                detectors=detectors,
+                skipped=skipped,
+                config_path=config,
+            )
+            sink: Sink | None = None
+            if save is not None or spawn or connect is not None:
+                from mowerwatch.sinks.rerun_sink import RerunSink
+
+                try:
+                    sink = RerunSink(recording_name=url, save=save, spawn=spawn, connect=connect)
+                except (OSError, ValueError, RuntimeError) as err:
+                    raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
+            with stop_on_signals(source.stop):
+                run = watch(
+                    source,
+                    detectors,
+                    sink,
+                    properties=props,
+                    skipped=skipped,
+                    record=record,
+                    duration_s=duration,
+                    print_line=lambda line: typer.echo(line),
+                )
+        finally:
+            source.client.close()
+        from mowerwatch.cli.replay import summarize
+
+        saved = []
+        if save is not None:
+            saved.append(f"recording saved to {save}")
+        if record is not None:
+            saved.append(f"{run.recorded_messages} messages recorded to {record}")
+        if report is not None:
+            doc = build_report(run.result, input_path=None, sha256=None, recording=save)
+            doc["live"] = live_report(run)
+            write_report(report, doc)
+            saved.append(f"report written to {report}")
+        lat = live_report(run)["alarm_latency_s"]
+        if lat["n"]:
+            saved.append(
+                f"alarm latency: median {lat['median']:.3f} s, p99 {lat['p99']:.3f} s "
+                f"({lat['n']} alarm(s))"
+            )
+        if source.outages:
+            saved.append(
+                f"connection lost {len(source.outages)} time(s), "
+                f"{sum(o.duration_s or 0 for o in source.outages):.1f} s in total"
+            )
+        for line in summarize(run.result, saved):
+            typer.echo(line)

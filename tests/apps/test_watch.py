@@ -1,0 +1,356 @@
+"""`watch` against a real Foxglove WebSocket server (the foxglove-sdk package's), not a mock.
+
+Each test starts a server on 127.0.0.1 (a free port), publishes the raw messages of a labelled
+log (read with rosbags: bytes + message definitions) faster than real time, and checks that
+`watch` finds the alarms `replay` finds in the same log, that `replay` of what `watch`
+recorded gives the same alarms and counts, that a dropped connection is reconnected and the
+gap counted, and that a topic with an unknown schema is reported while the others go on.
+Every server and thread a test starts is stopped when it ends.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+foxglove = pytest.importorskip("foxglove")
+pytest.importorskip("websockets")
+
+from mowerwatch.apps.watch import live_report, watch  # noqa: E402
+from mowerwatch.cli import get_app  # noqa: E402
+from mowerwatch.engine.replay import ReplayResult, replay  # noqa: E402
+from mowerwatch.engine.setup import make_detectors  # noqa: E402
+from mowerwatch.errors import MowerwatchError  # noqa: E402
+from mowerwatch.sim.writer import write_log  # noqa: E402
+from mowerwatch.sources.foxglove import FoxgloveSource, open_foxglove  # noqa: E402
+from mowerwatch.sources.rosbag_source import open_log  # noqa: E402
+
+SAMPLES = Path(__file__).resolve().parents[2] / "samples"
+SPEED = 8.0
+"""Publishing pace, times real time."""
+
+
+def read_log(path: Path) -> tuple[list[tuple[str, str, str, str]], list[tuple[str, int, bytes]]]:
+    """Connections ``(topic, msgtype, schema encoding, definition)`` and messages
+    ``(topic, log_ns, bytes)`` of a log, with rosbags."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        enc = "ros2msg" if reader.is2 else "ros1msg"
+        conns = [(c.topic, c.msgtype, enc, c.msgdef.data) for c in reader.connections]
+        msgs = [(c.topic, int(t), bytes(d)) for c, t, d in reader.messages()]
+    return conns, msgs
+
+
+class LogServer:
+    """A foxglove-sdk WebSocket server publishing a log's messages from a thread, at
+    ``speed`` times real time from when a client has subscribed to all of its topics.
+
+    ``drop_after``: stop the server after this many messages and start a new one on the same
+    port ``down_s`` later (a bridge restart). ``extra``: more channels
+    ``(topic, schema name, schema encoding, schema text, message encoding)`` advertised
+    and published once a second (junk payload).
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        speed: float = SPEED,
+        drop_after: int | None = None,
+        down_s: float = 1.0,
+        extra: tuple[tuple[str, str, str, str, str], ...] = (),
+    ) -> None:
+        self.conns, self.msgs = read_log(path)
+        self.speed = speed
+        self.drop_after = drop_after
+        self.down_s = down_s
+        self.extra = extra
+        self.sent = 0
+        self.lost = 0
+        self.dropped: list[int] = []
+        self.done = threading.Event()
+        self._stop = threading.Event()
+        self._open(port=0)
+        self.port = self.server.port
+        self._thread = threading.Thread(target=self._publish, daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}"
+
+    def _open(self, port: int) -> None:
+        self.ctx = foxglove.Context()
+        self.server = foxglove.start_server(host="127.0.0.1", port=port, context=self.ctx)
+        self.channels = {}
+        for topic, msgtype, enc, text in self.conns:
+            self.channels[topic] = foxglove.Channel(
+                topic,
+                message_encoding="cdr" if enc == "ros2msg" else "ros1",
+                schema=foxglove.Schema(name=msgtype, encoding=enc, data=text.encode()),
+                context=self.ctx,
+            )
+        for topic, name, schema_enc, text, msg_enc in self.extra:
+            self.channels[topic] = foxglove.Channel(
+                topic,
+                message_encoding=msg_enc,
+                schema=foxglove.Schema(name=name, encoding=schema_enc, data=text.encode()),
+                context=self.ctx,
+            )
+
+    def _wait_subscribed(self, topics: list[str], timeout_s: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not self._stop.is_set():
+            if all(self.channels[t].has_sinks() for t in topics):
+                return
+            time.sleep(0.01)
+
+    def _publish(self) -> None:
+        mapped = [t for t, *_ in self.conns]
+        self._wait_subscribed(mapped)
+        t0_log = self.msgs[0][1]
+        wall0 = time.monotonic()
+        last_extra = 0.0
+        for i, (topic, log_ns, data) in enumerate(self.msgs):
+            if self._stop.is_set():
+                return
+            if self.drop_after is not None and i == self.drop_after:
+                self.dropped.append(i)
+                self.server.stop()
+                if self._stop.wait(self.down_s):
+                    return
+                self._open(port=self.port)
+                self._wait_subscribed(mapped)
+            due = wall0 + (log_ns - t0_log) * 1e-9 / self.speed
+            if self.dropped and due < time.monotonic() - 0.05:
+                self.lost += 1  # due while the bridge was down: the robot went on without us
+                continue
+            wait = due - time.monotonic()
+            if wait > 0 and self._stop.wait(wait):
+                return
+            self.channels[topic].log(data, log_time=log_ns)
+            self.sent += 1
+            now = time.monotonic()
+            if self.extra and now - last_extra > 0.2:
+                last_extra = now
+                for topic_x, *_ in self.extra:
+                    self.channels[topic_x].log(b"\x00\x01\x02", log_time=log_ns)
+        self.done.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self.server.stop()
+
+
+@pytest.fixture
+def serve() -> Iterator[Any]:
+    servers: list[LogServer] = []
+
+    def make(path: Path, **kwargs: Any) -> LogServer:
+        srv = LogServer(path, **kwargs)
+        servers.append(srv)
+        return srv
+
+    yield make
+    for srv in servers:
+        srv.close()
+        assert not srv._thread.is_alive()
+
+
+def run_live(
+    srv: LogServer, source: FoxgloveSource, tmp: Path, record: str, settle_s: float = 0.5
+) -> Any:
+    """Watch until every published message has arrived (or 60 s), recording to ``record``."""
+    detectors, skipped = make_detectors(source.available)
+    expected = len(srv.msgs)
+
+    def received() -> int:
+        return sum(s.read for s in source.topic_stats())
+
+    since: list[float] = []  # when everything had arrived
+
+    def until() -> bool:
+        if not srv.done.is_set() or received() < expected - srv_lost(srv):
+            return False
+        if not since:
+            since.append(time.monotonic())
+        return time.monotonic() - since[0] > settle_s
+
+    source.until = until
+    lines: list[str] = []
+    run = watch(
+        source,
+        detectors,
+        None,
+        skipped=skipped,
+        record=tmp / record,
+        duration_s=60.0,
+        print_line=lines.append,
+    )
+    run.extra["lines"] = lines
+    return run
+
+
+def srv_lost(srv: LogServer) -> int:
+    """Messages the client cannot have had: none, unless the connection was dropped."""
+    return 0 if not srv.dropped else len(srv.msgs)
+
+
+def replay_file(path: Path) -> ReplayResult:
+    src = open_log(path)
+    detectors, skipped = make_detectors(src.available)
+    return replay(src, detectors, None, skipped=skipped)
+
+
+def alarms(result: ReplayResult) -> list[tuple[int, int, str]]:
+    return [(a.start_ns, a.end_ns, a.fault) for a in result.alarms]
+
+
+def stream_counts(result: ReplayResult) -> dict[str, Any]:
+    return {g.value: c.to_dict() for g, c in result.streams.items()}
+
+
+@pytest.fixture(scope="module")
+def sim_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A simulated, labelled ROS 2 log (CDR)."""
+    path = tmp_path_factory.mktemp("sim") / "lift_side_driving.mcap"
+    write_log(path, "lift_side_driving", 20.0, seed=3)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("log", "record"),
+    [("lift_front_driving.bag", "live.bag"), ("sim_mcap", "live.mcap")],
+    ids=["ros1", "ros2"],
+)
+def test_watch_finds_the_alarms_replay_finds_and_its_recording_replays_the_same(
+    serve: Any, tmp_path: Path, log: str, record: str, request: pytest.FixtureRequest
+) -> None:
+    path = request.getfixturevalue(log) if log == "sim_mcap" else SAMPLES / log
+    srv = serve(path)
+    source = open_foxglove(srv.url)
+    run = run_live(srv, source, tmp_path, record)
+    live = run.result
+    offline = replay_file(path)
+    assert offline.alarms, "the labelled log must raise an alarm"
+    assert {a.fault for a in live.alarms} == {a.fault for a in offline.alarms}
+    assert alarms(live) == alarms(offline)
+    assert stream_counts(live) == stream_counts(offline)
+    assert run.recorded_messages == len(srv.msgs)
+    again = replay_file(tmp_path / record)
+    assert alarms(again) == alarms(live)
+    assert stream_counts(again) == stream_counts(live)
+    assert {n: [a.to_dict() for a in v] for n, v in again.detector_alarms.items()} == {
+        n: [a.to_dict() for a in v] for n, v in live.detector_alarms.items()
+    }
+    assert [e.kind for e in live.truth] == [e.kind for e in offline.truth]
+    # every alarm start was printed with its label, and its latency measured
+    starts = [ln for ln in run.extra["lines"] if " ALARM " in ln]
+    assert len(starts) == len(live.alarms)
+    assert all(a.fault in ln for a, ln in zip(live.alarms, starts, strict=True))
+    rep = live_report(run)
+    assert rep["alarm_latency_s"]["n"] == len(live.alarms)
+    assert 0.0 <= rep["alarm_latency_s"]["median"] <= rep["alarm_latency_s"]["p99"] < 5.0
+    assert rep["outages"] == [] and rep["connections"] == 1
+
+
+def test_watch_reconnects_after_the_bridge_restarts_and_counts_the_gap(
+    serve: Any, tmp_path: Path
+) -> None:
+    path = SAMPLES / "lift_front_driving.bag"
+    srv = serve(path, drop_after=1200, down_s=1.0)
+    source = open_foxglove(srv.url, retry_s=0.2)
+    run = run_live(srv, source, tmp_path, "live.bag", settle_s=1.5)
+    rep = live_report(run)
+    assert srv.dropped == [1200]
+    assert rep["connections"] == 2
+    assert len(rep["outages"]) == 1 and rep["outages"][0]["duration_s"] >= 0.9
+    assert any("lost" in ln for ln in run.extra["lines"])
+    assert any("reconnected" in ln for ln in run.extra["lines"])
+    imu = run.result.streams[next(g for g in run.result.streams if g.value == "imu")]
+    assert imu.gaps >= 1 and imu.largest_gap_s > 0.5  # the outage shows as a gap in the data
+    got = sum(s.read for s in source.topic_stats())
+    assert srv.lost > 100  # what was due during the outage never arrived
+    # all but the few in flight when the server stopped
+    assert len(srv.msgs) - srv.lost - 50 <= got <= len(srv.msgs) - srv.lost
+    assert got == run.recorded_messages
+    again = replay_file(tmp_path / "live.bag")
+    assert alarms(again) == alarms(run.result)
+    assert stream_counts(again) == stream_counts(run.result)
+
+
+def test_a_topic_with_an_unknown_schema_is_reported_and_the_others_go_on(
+    serve: Any, tmp_path: Path
+) -> None:
+    extra = (
+        ("/camera/meta", "foo.Meta", "protobuf", "not a ros schema", "protobuf"),
+        ("/diag/bad", "bad_msgs/Broken", "ros1msg", "int32 x\nNoSuchType y\n!!!", "ros1"),
+    )
+    path = SAMPLES / "lift_front_driving.bag"
+    srv = serve(path, extra=extra)
+    source = open_foxglove(srv.url)
+    assert set(source.unreadable) == {"/camera/meta", "/diag/bad"}
+    assert "/camera/meta" not in source.subscribed
+    run = run_live(srv, source, tmp_path, "live.bag")
+    assert any("/camera/meta" in w and "protobuf" in w for w in run.result.warnings)
+    assert live_report(run)["unreadable_topics"].keys() == {"/camera/meta", "/diag/bad"}
+    assert alarms(run.result) == alarms(replay_file(path))
+
+
+def test_a_silent_topic_is_reported_stalled_and_does_not_hold_the_others(
+    serve: Any, tmp_path: Path
+) -> None:
+    path = SAMPLES / "lift_front_driving.bag"
+    srv = serve(path)
+    srv.msgs = [m for m in srv.msgs if not (m[0] == "/cmd_vel" and m[1] > srv.msgs[0][1] + 5e9)]
+    source = open_foxglove(srv.url, stall_s=0.5)
+    run = run_live(srv, source, tmp_path, "live.bag")
+    stalled = [s for s in source.stalls if s.topic == "/cmd_vel"]
+    assert stalled and stalled[0].duration_s is None  # never resumed
+    assert any("/cmd_vel stalled" in ln for ln in run.extra["lines"])
+    imu = next(c for g, c in run.result.streams.items() if g.value == "imu")
+    assert imu.accepted == sum(1 for m in srv.msgs if m[0] == "/imu/data")
+
+
+def test_watch_command_runs_for_its_duration_and_writes_the_report(
+    serve: Any, tmp_path: Path
+) -> None:
+    srv = serve(SAMPLES / "lift_front_driving.bag", speed=20.0)
+    report = tmp_path / "live.json"
+    res = CliRunner().invoke(
+        get_app(),
+        ["watch", srv.url, "--duration", "4", "--report", str(report)],
+    )
+    assert res.exit_code == 0, res.output
+    assert " ALARM " in res.stdout and "lift_front" in res.stdout
+    doc = json.loads(report.read_text())
+    assert doc["schema"] == "mowerwatch.report/1"
+    assert doc["live"]["stopped_by"] == "duration"
+    assert doc["live"]["alarm_latency_s"]["n"] >= 1
+    assert doc["alarms"] and doc["alarms"][0]["fault"] == "lift_front"
+
+
+def test_watch_command_fails_with_one_line_when_nothing_listens(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    res = CliRunner().invoke(get_app(), ["watch", f"ws://127.0.0.1:{port}", "--duration", "1"])
+    assert res.exit_code == 2
+    assert res.stderr.startswith("ERROR: cannot connect to")
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_open_foxglove_rejects_a_url_that_is_not_a_websocket() -> None:
+    with pytest.raises(MowerwatchError, match="not a WebSocket URL"):
+        open_foxglove("http://robot:8765")
