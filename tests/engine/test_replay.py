@@ -209,3 +209,13 @@ def test_combined_label_follows_one_lead_detector_until_it_clears() -> None:
         (t(500), t(510), "external_force"),
         (t(510), t(530), "lift_whole"),  # a specific label replaces external_force
     ]
+
+
+def test_stream_counts_do_not_depend_on_how_rows_arrive_in_chunks() -> None:
+    rng = np.random.default_rng(4)
+    t = T0 + np.cumsum(rng.integers(4_000_000, 7_000_000, 400)).astype(np.int64)
+    data = {Group.IMU: make_chunk(Group.IMU, t, {"accel_z_m_s2": np.ones(400)})}
+    whole = replay(ArraySource(data), [])
+    for rows in (1, 3, 31):  # a live source hands over a few rows at a time
+        cut = replay(ArraySource(data, chunk_rows=rows), [])
+        assert cut.streams[Group.IMU].to_dict() == whole.streams[Group.IMU].to_dict()
