@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from mowerwatch.detectors.base import Detector, DetectorOutput
-from mowerwatch.engine.replay import ReplayResult, replay
+from mowerwatch.engine.replay import replay
+from mowerwatch.results import ReplayResult
 from mowerwatch.signals import FAULT_CODES, Group, GroupChunk, I8Array, I64Array
 from mowerwatch.sinks.base import DetectorInfo, Sink, StreamIssues
 from mowerwatch.sinks.raw_recorder import RawRecorder

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from mowerwatch.cli import fail, guarded
+
+if TYPE_CHECKING:
+    from mowerwatch.sinks.rerun_sink import RerunSink
 
 
 def register(app: typer.Typer) -> None:
@@ -63,9 +67,9 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         from mowerwatch.apps.watch import live_report, stop_on_signals, watch
-        from mowerwatch.engine.setup import make_detectors, recording_properties
+        from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
         from mowerwatch.errors import MowerwatchError
-        from mowerwatch.sinks.base import Sink
+        from mowerwatch.outputs import check_outputs
         from mowerwatch.sinks.raw_recorder import RECORD_SUFFIXES
         from mowerwatch.sinks.report import build_report, write_report
         from mowerwatch.sources.foxglove import open_foxglove
@@ -78,6 +82,10 @@ def register(app: typer.Typer) -> None:
             raise fail(f"--duration must be > 0, got {duration}")
         if stall <= 0:
             raise fail(f"--stall must be > 0, got {stall}")
+        check_outputs(
+            [config] if config is not None else [],
+            {"--save": save, "--report": report, "--record": record},
+        )
         cfg: dict[str, Any] | None = None
         if config is not None:
             from mowerwatch.config import load_config
@@ -101,25 +109,37 @@ def register(app: typer.Typer) -> None:
                 skipped=skipped,
                 config_path=config,
             )
-            sink: Sink | None = None
+            props["live_started_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+            sink: RerunSink | None = None
             if save is not None or spawn or connect is not None:
                 from mowerwatch.sinks.rerun_sink import RerunSink
 
                 try:
-                    sink = RerunSink(recording_name=url, save=save, spawn=spawn, connect=connect)
+                    sink = RerunSink(
+                        recording_name=url,
+                        save=save,
+                        spawn=spawn,
+                        connect=connect,
+                        recording_id=recording_id(props),
+                    )
                 except (OSError, ValueError, RuntimeError) as err:
                     raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
-            with stop_on_signals(source.stop):
-                run = watch(
-                    source,
-                    detectors,
-                    sink,
-                    properties=props,
-                    skipped=skipped,
-                    record=record,
-                    duration_s=duration,
-                    print_line=lambda line: typer.echo(line),
-                )
+            try:
+                with stop_on_signals(source.stop):
+                    run = watch(
+                        source,
+                        detectors,
+                        sink,
+                        properties=props,
+                        skipped=skipped,
+                        record=record,
+                        duration_s=duration,
+                        print_line=lambda line: typer.echo(line),
+                    )
+            except BaseException:
+                if sink is not None:
+                    sink.abort()  # an existing recording at --save stays as it was
+                raise
         finally:
             source.client.close()
         from mowerwatch.cli.replay import summarize

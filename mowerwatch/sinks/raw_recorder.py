@@ -8,6 +8,10 @@ engine the same rows:
   schema text) through the ``mcap`` package; for a ROS 2 bridge.
 * ``.bag``: ROS 1 bag through rosbags' writer (message definitions and md5 sums from the
   typestore built from the advertised ``ros1msg`` schemas); for a ROS 1 bridge.
+
+The file is written through :class:`~mowerwatch.outputs.AtomicOutput` (locked partial file,
+renamed on :meth:`RawRecorder.close`): it is finished (index, summary) and kept whatever
+ended the run, since what a robot sent cannot be sent again.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from typing import Any, BinaryIO
 
 from mowerwatch import __version__
 from mowerwatch.errors import MowerwatchError
+from mowerwatch.outputs import AtomicOutput
 from mowerwatch.sources.profiles import normalize_msgtype
 
 RECORD_SUFFIXES = (".mcap", ".bag")
@@ -52,11 +57,19 @@ class RawRecorder:
             )
         self._ids: dict[str, Any] = {}
         self._fh: BinaryIO | None = None
+        self._closed = False
+        if suffix == ".mcap":
+            try:
+                from mcap.writer import Writer as McapWriter
+            except ModuleNotFoundError as err:
+                raise RecordError(
+                    "--record .mcap needs the mcap package: pip install 'mowerwatch[watch]'"
+                ) from err
+        self._output = AtomicOutput(self.path)
+        partial = self._output.open()
         try:
             if suffix == ".mcap":
-                from mcap.writer import Writer as McapWriter
-
-                self._fh = self.path.open("wb")
+                self._fh = partial.open("wb")
                 self._mcap: Any = McapWriter(self._fh)
                 self._mcap.start(profile="ros2", library=f"mowerwatch {__version__}")
                 for topic, (enc, name, schema_enc, text) in sorted(topics.items()):
@@ -69,16 +82,15 @@ class RawRecorder:
             else:
                 from rosbags.rosbag1 import Writer as BagWriter
 
-                self.path.unlink(missing_ok=True)
-                self._bag: Any = BagWriter(self.path)
+                partial.unlink()  # rosbags creates the file itself (the lock stays held)
+                self._bag: Any = BagWriter(partial)
                 self._bag.open()
                 for topic, (_enc, name, _se, _text) in sorted(topics.items()):
                     self._ids[topic] = self._bag.add_connection(
                         topic, normalize_msgtype(name), typestore=typestore
                     )
-        except (OSError, ValueError, KeyError) as err:
-            raise RecordError(f"cannot write the recording {self.path}: {err}") from err
-        except Exception as err:  # rosbags' writer errors (unknown type for a bag)
+        except Exception as err:  # OSError, rosbags' writer errors (unknown type for a bag)
+            self._output.abort()
             raise RecordError(f"cannot write the recording {self.path}: {err}") from err
 
     def write(self, topic: str, log_ns: int, data: bytes) -> None:
@@ -93,14 +105,17 @@ class RawRecorder:
         self.messages += 1
 
     def close(self) -> None:
-        """Finish the file (index, summary); safe to call twice."""
+        """Finish the file (index, summary) and move it into place; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._ids = {}
         if self._fh is not None:
             fh, self._fh = self._fh, None
             try:
                 self._mcap.finish()
             finally:
                 fh.close()
-            self._ids = {}
-        elif self._ids:
-            self._ids = {}
+        else:
             self._bag.close()
+        self._output.commit()

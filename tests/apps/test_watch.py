@@ -25,9 +25,10 @@ pytest.importorskip("websockets")
 
 from mowerwatch.apps.watch import live_report, watch  # noqa: E402
 from mowerwatch.cli import get_app  # noqa: E402
-from mowerwatch.engine.replay import ReplayResult, replay  # noqa: E402
+from mowerwatch.engine.replay import replay  # noqa: E402
 from mowerwatch.engine.setup import make_detectors  # noqa: E402
 from mowerwatch.errors import MowerwatchError  # noqa: E402
+from mowerwatch.results import ReplayResult  # noqa: E402
 from mowerwatch.sim.writer import write_log  # noqa: E402
 from mowerwatch.sources.foxglove import FoxgloveSource, open_foxglove  # noqa: E402
 from mowerwatch.sources.rosbag_source import open_log  # noqa: E402
