@@ -165,5 +165,7 @@ def register(app: typer.Typer) -> None:
                 f"connection lost {len(source.outages)} time(s), "
                 f"{sum(o.duration_s or 0 for o in source.outages):.1f} s in total"
             )
-        for line in summarize(run.result, saved):
+        lines = summarize(run.result, saved)
+        lines[0] = lines[0].replace("replayed", "watched", 1)
+        for line in lines:
             typer.echo(line)

@@ -107,7 +107,7 @@ class LogServer:
                 context=self.ctx,
             )
 
-    def _wait_subscribed(self, topics: list[str], timeout_s: float = 10.0) -> None:
+    def _wait_subscribed(self, topics: list[str], timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and not self._stop.is_set():
             if all(self.channels[t].has_sinks() for t in topics):
@@ -355,3 +355,34 @@ def test_watch_command_fails_with_one_line_when_nothing_listens(tmp_path: Path) 
 def test_open_foxglove_rejects_a_url_that_is_not_a_websocket() -> None:
     with pytest.raises(MowerwatchError, match="not a WebSocket URL"):
         open_foxglove("http://robot:8765")
+
+
+def test_sigterm_ends_watch_cleanly_with_recording_and_report(serve: Any, tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    srv = serve(SAMPLES / "lift_front_driving.bag", speed=2.0)
+    report, record = tmp_path / "live.json", tmp_path / "live.bag"
+    cmd = [sys.executable, "-c", "from mowerwatch.cli import main; main()", "watch", srv.url]
+    cmd += ["--report", str(report), "--record", str(record)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while srv.sent < 1000 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert srv.sent >= 1000, proc.stderr.read() if proc.stderr else ""
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    doc = json.loads(report.read_text())
+    assert doc["live"]["stopped_by"] == "stop"
+    recorded = doc["live"]["recording"]["messages"]
+    assert 1000 <= recorded < len(srv.msgs)
+    src = open_log(record)
+    assert sum(src.message_counts.values()) == recorded
+    assert f"{recorded} messages recorded" in out
