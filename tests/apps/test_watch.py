@@ -165,6 +165,8 @@ def serve() -> Iterator[Any]:
     for srv in servers:
         srv.close()
         assert not srv._thread.is_alive()
+    clients = [t for t in threading.enumerate() if t.name == "mowerwatch-foxglove"]
+    assert not clients, "a watch client thread outlived its test"
 
 
 def run_live(
