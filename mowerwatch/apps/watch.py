@@ -9,7 +9,8 @@ watermark merge, detectors and sink. What is live-only is here:
   **latency** of each start: wall time the line is printed minus the arrival of the newest
   message at or before the alarm's sample time (:meth:`FoxgloveSource.arrival_s`).
 * the raw recording (``--record``), written as messages arrive;
-* :func:`stop_on_signals`: Ctrl-C / SIGTERM end the stream, after which the engine finishes,
+* stopping: ``source.stop()`` or ``source.until()`` (the command ties it to Ctrl-C / SIGTERM
+  through :mod:`mowerwatch.stopping`) ends the stream; what has arrived is still processed,
   the recording is closed and the report written as for a run that reached ``--duration``;
 * :func:`live_report`: the ``live`` object added to report.json (latency median/p99,
   connections, outages, stalls, left-out topics).
@@ -17,14 +18,10 @@ watermark merge, detectors and sink. What is live-only is here:
 
 from __future__ import annotations
 
-import contextlib
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -134,6 +131,11 @@ class AlarmPrinter:
         if self.inner is not None:
             self.inner.log_truth(events)
 
+    def log_properties(self, properties: dict[str, str]) -> None:
+        """Forward."""
+        if self.inner is not None:
+            self.inner.log_properties(properties)
+
     def close(self) -> None:
         """Forward."""
         if self.inner is not None:
@@ -150,6 +152,7 @@ class WatchResult:
     start_latencies_s: list[float]
     wall_s: float
     stopped_by: str
+    """``duration``, ``stop`` (``source.stop()``), ``until`` or the signal's name."""
     recording: Path | None = None
     recorded_messages: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -264,29 +267,3 @@ def live_report(run: WatchResult) -> dict[str, Any]:
             else None
         ),
     }
-
-
-@contextlib.contextmanager
-def stop_on_signals(stop: Callable[[], None]) -> Iterator[threading.Event]:
-    """While active, the first SIGINT/SIGTERM calls ``stop()`` (a clean finish) and a second
-    one interrupts as usual. Only in the main thread; elsewhere it does nothing."""
-    hit = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield hit
-        return
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        if hit.is_set():
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-            raise KeyboardInterrupt
-        hit.set()
-        stop()
-
-    for s in old:
-        signal.signal(s, handler)
-    try:
-        yield hit
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)

@@ -66,14 +66,18 @@ def register(app: typer.Typer) -> None:
             1.0, "--stall", help="Report a topic as stalled after this many silent seconds."
         ),
     ) -> None:
-        from mowerwatch.apps.watch import live_report, stop_on_signals, watch
+        from mowerwatch.apps.watch import live_report, watch
         from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
         from mowerwatch.errors import MowerwatchError
         from mowerwatch.outputs import check_outputs
         from mowerwatch.sinks.raw_recorder import RECORD_SUFFIXES
         from mowerwatch.sinks.report import build_report, write_report
         from mowerwatch.sources.foxglove import open_foxglove
+        from mowerwatch.stopping import current_stop
 
+        # SIGINT/SIGTERM: the source stops reading, the engine finishes what arrived, and the
+        # recording, raw log and report are written (the usual way to end a watch: exit 0)
+        stop = current_stop().defer()
         if save is not None and save.suffix != ".rrd":
             raise fail(f"--save expects a .rrd file name, got {save}")
         if record is not None and record.suffix not in RECORD_SUFFIXES:
@@ -124,18 +128,18 @@ def register(app: typer.Typer) -> None:
                     )
                 except (OSError, ValueError, RuntimeError) as err:
                     raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
+            source.until = lambda: stop() is not None
             try:
-                with stop_on_signals(source.stop):
-                    run = watch(
-                        source,
-                        detectors,
-                        sink,
-                        properties=props,
-                        skipped=skipped,
-                        record=record,
-                        duration_s=duration,
-                        print_line=lambda line: typer.echo(line),
-                    )
+                run = watch(
+                    source,
+                    detectors,
+                    sink,
+                    properties=props,
+                    skipped=skipped,
+                    record=record,
+                    duration_s=duration,
+                    print_line=lambda line: typer.echo(line),
+                )
             except BaseException:
                 if sink is not None:
                     sink.abort()  # an existing recording at --save stays as it was
@@ -143,6 +147,10 @@ def register(app: typer.Typer) -> None:
         finally:
             source.client.close()
         from mowerwatch.cli.replay import summarize
+
+        if stop() is not None:
+            run.stopped_by = str(stop())
+            run.result.interrupted = stop()
 
         saved = []
         if save is not None:

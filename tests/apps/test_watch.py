@@ -382,7 +382,7 @@ def test_sigterm_ends_watch_cleanly_with_recording_and_report(serve: Any, tmp_pa
             proc.communicate()
     assert proc.returncode == 0, err
     doc = json.loads(report.read_text())
-    assert doc["live"]["stopped_by"] == "stop"
+    assert doc["live"]["stopped_by"] == "SIGTERM" and doc["interrupted"] == "SIGTERM"
     recorded = doc["live"]["recording"]["messages"]
     assert 1000 <= recorded < len(srv.msgs)
     src = open_log(record)
