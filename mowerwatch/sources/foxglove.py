@@ -65,6 +65,8 @@ SUBPROTOCOLS = ("foxglove.websocket.v1", "foxglove.sdk.v1")
 SCHEMA_ENCODINGS = {"ros1msg": "ros1", "ros2msg": "cdr", "ros2idl": "cdr"}
 """Schema encoding -> the message encoding it goes with."""
 
+_CLOSE_TIMEOUT_S = 1.0
+"""Wait for the server's answer to our close frame (a busy server may never send it)."""
 _MESSAGE_DATA = 0x01
 _HEADER = struct.Struct("<BIQ")
 _STRING_TYPE = "std_msgs/msg/String"
@@ -160,7 +162,7 @@ class FoxgloveClient:
         """Close the connection and stop the thread (waits for it)."""
         self._stop.set()
         if self._thread.is_alive():
-            self._thread.join(timeout=self.open_timeout_s + 2.0)
+            self._thread.join(timeout=self.open_timeout_s + _CLOSE_TIMEOUT_S + 2.0)
 
     def _run(self) -> None:
         from websockets.exceptions import InvalidURI, WebSocketException
@@ -175,6 +177,9 @@ class FoxgloveClient:
                     max_size=None,
                     compression=None,
                     proxy=None,
+                    close_timeout=_CLOSE_TIMEOUT_S,
+                    ping_interval=2.0,  # a dead link (robot out of Wi-Fi range) is an
+                    ping_timeout=3.0,  # outage within ~5 s, not websockets' default 40 s
                 ) as ws:
                     self.items.put(Connected(time.monotonic(), str(ws.subprotocol)))
                     self._session(ws)
@@ -684,7 +689,7 @@ def open_foxglove(
     profile: str | Profile | None = None,
     *,
     open_timeout_s: float = 5.0,
-    discover_s: float = 0.5,
+    discover_s: float = 0.3,
     peek_s: float = 3.0,
     flush_s: float = 0.1,
     stall_s: float = 1.0,
@@ -733,10 +738,11 @@ def _bind(
         raise LiveSourceError(f"cannot connect to {client.url}: {first.reason}")
     channels: dict[str, Advertised] = {}
     pending: list[Arrival] = []
-    # advertisements follow serverInfo at once; wait until they stop coming
+    # advertisements follow serverInfo at once; wait for the first, then until they stop
+    _drain_until(client, pending, channels, lambda: bool(channels), open_timeout_s)
     seen = -1
     deadline = time.monotonic() + open_timeout_s
-    while time.monotonic() < deadline and (seen != len(channels) or not channels):
+    while channels and seen != len(channels) and time.monotonic() < deadline:
         seen = len(channels)
         _drain_until(client, pending, channels, lambda: False, discover_s)
     if not channels:

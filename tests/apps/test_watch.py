@@ -34,7 +34,7 @@ from mowerwatch.sources.foxglove import FoxgloveSource, open_foxglove  # noqa: E
 from mowerwatch.sources.rosbag_source import open_log  # noqa: E402
 
 SAMPLES = Path(__file__).resolve().parents[2] / "samples"
-SPEED = 8.0
+SPEED = 16.0
 """Publishing pace, times real time."""
 
 
@@ -388,3 +388,15 @@ def test_sigterm_ends_watch_cleanly_with_recording_and_report(serve: Any, tmp_pa
     src = open_log(record)
     assert sum(src.message_counts.values()) == recorded
     assert f"{recorded} messages recorded" in out
+
+
+def test_recording_a_ros1_bridge_to_mcap_is_refused_with_one_line(
+    serve: Any, tmp_path: Path
+) -> None:
+    srv = serve(SAMPLES / "lift_front_driving.bag")
+    out = tmp_path / "live.mcap"
+    res = CliRunner().invoke(get_app(), ["watch", srv.url, "--record", str(out)])
+    assert res.exit_code == 2
+    assert res.stderr.startswith("ERROR: the bridge sends ros1 messages")
+    assert "record to a .bag file" in res.stderr
+    assert not out.exists()
