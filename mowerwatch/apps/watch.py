@@ -185,10 +185,17 @@ def watch(
         }
         recorder = RawRecorder(record, topics, source.typestore)
         source.on_message = recorder.write
-    source.on_event = print_line
+    printer = AlarmPrinter(sink, source, print_line)
+
+    def on_event(text: str) -> None:
+        print_line(text)
+        t_ns = source.newest_log_ns
+        if sink is not None and t_ns is not None:  # on the timeline where it happened
+            sink.log_events([t_ns], [text], ["WARN"])
+
+    source.on_event = on_event
     source.duration_s = duration_s
     source.release_lag_ns = max_lag_ns
-    printer = AlarmPrinter(sink, source, print_line)
     wall0 = time.monotonic()
     try:
         result = replay(

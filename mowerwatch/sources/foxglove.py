@@ -468,8 +468,20 @@ class FoxgloveSource:
         return sorted(out.values(), key=lambda s: s.topic)
 
     def warnings(self) -> list[str]:
-        """Left-out topics, stalls, outages and server warnings, one line each."""
-        return list(self._warnings)
+        """Left-out topics; stalls, outages and server warnings one line each, or (when
+        :attr:`on_event` showed them as they happened) one line counting them."""
+        out = list(self._warnings)
+        if self.on_event is not None and (self.stalls or self.outages):
+            out.append(
+                f"{len(self.stalls)} topic stall(s), {len(self.outages)} lost connection(s) "
+                f"({sum(o.duration_s or 0.0 for o in self.outages):.1f} s)"
+            )
+        return out
+
+    @property
+    def newest_log_ns(self) -> int | None:
+        """Newest receive time seen, ns (None before the first message)."""
+        return self._max_log_ns
 
     def chunks(self) -> Iterator[RawChunk]:
         """Yield decoded rows every ``flush_s`` until stopped (see the class docstring)."""
@@ -523,9 +535,10 @@ class FoxgloveSource:
     # -- internals ------------------------------------------------------------------------------
 
     def _event(self, text: str) -> None:
-        self._warnings.append(text)
         if self.on_event is not None:
             self.on_event(text)
+        else:
+            self._warnings.append(text)
 
     def _handle(self, item: Item) -> None:
         if isinstance(item, Arrival):

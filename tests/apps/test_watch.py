@@ -327,19 +327,28 @@ def test_a_silent_topic_is_reported_stalled_and_does_not_hold_the_others(
 def test_watch_command_runs_for_its_duration_and_writes_the_report(
     serve: Any, tmp_path: Path
 ) -> None:
-    srv = serve(SAMPLES / "lift_front_driving.bag", speed=20.0)
-    report = tmp_path / "live.json"
+    path = SAMPLES / "lift_front_driving.bag"
+    srv = serve(path, speed=20.0)
+    report, rrd = tmp_path / "live.json", tmp_path / "live.rrd"
     res = CliRunner().invoke(
         get_app(),
-        ["watch", srv.url, "--duration", "4", "--report", str(report)],
+        ["watch", srv.url, "--duration", "4", "--report", str(report), "--save", str(rrd)],
     )
     assert res.exit_code == 0, res.output
-    assert " ALARM " in res.stdout and "lift_front" in res.stdout
     doc = json.loads(report.read_text())
     assert doc["schema"] == "mowerwatch.report/1"
     assert doc["live"]["stopped_by"] == "duration"
-    assert doc["live"]["alarm_latency_s"]["n"] >= 1
-    assert doc["alarms"] and doc["alarms"][0]["fault"] == "lift_front"
+    assert doc["interrupted"] is None
+    offline = replay_file(path)
+    assert [a["fault"] for a in doc["alarms"]] == [a.fault for a in offline.alarms]
+    assert [(a["start_ns"], a["end_ns"]) for a in doc["alarms"]] == [
+        (a.start_ns, a.end_ns) for a in offline.alarms
+    ]
+    assert doc["live"]["alarm_latency_s"]["n"] == len(offline.alarms)
+    for a in offline.alarms:
+        assert f" ALARM  {a.fault}" in res.stdout and f" END    {a.fault}" in res.stdout
+    assert "alarm latency: median" in res.stdout
+    assert rrd.stat().st_size > 10_000
 
 
 def test_watch_command_fails_with_one_line_when_nothing_listens(tmp_path: Path) -> None:
