@@ -65,6 +65,11 @@ def register(app: typer.Typer) -> None:
         stall: float = typer.Option(
             1.0, "--stall", help="Report a topic as stalled after this many silent seconds."
         ),
+        wait: float = typer.Option(
+            5.0,
+            "--wait",
+            help="While the profile's topics are not advertised yet, wait this many seconds.",
+        ),
     ) -> None:
         from mowerwatch.apps.watch import live_report, watch
         from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
@@ -95,7 +100,9 @@ def register(app: typer.Typer) -> None:
             from mowerwatch.config import load_config
 
             cfg = load_config(config)
-        source = open_foxglove(url, profile, stall_s=stall)
+        if wait < 0:
+            raise fail(f"--wait must be >= 0, got {wait}")
+        source = open_foxglove(url, profile, stall_s=stall, wait_s=wait)
         try:
             typer.echo(
                 f"watching {url} ({source.profile_name} profile): " + ", ".join(source.subscribed)

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from mowerwatch.errors import MowerwatchError
+from mowerwatch.errors import MowerwatchError, ProfileError
 from mowerwatch.signals import GROUP_FIELDS, F64Array, Group
 from mowerwatch.sources.base import RawChunk, TopicStats
 from mowerwatch.sources.decode import GroupAssembler, TopicDecoder, compile_getter
@@ -707,6 +707,7 @@ def open_foxglove(
     flush_s: float = 0.1,
     stall_s: float = 1.0,
     retry_s: float = 0.5,
+    wait_s: float = 0.0,
 ) -> FoxgloveSource:
     """Connect to a Foxglove WebSocket server and bind a profile to what it advertises.
 
@@ -714,7 +715,8 @@ def open_foxglove(
     ``discover_s``), parses the schemas, chooses the profile (explicit, first fitting
     built-in, else auto-detection from the first JointState messages), subscribes, and waits
     up to ``peek_s`` for the first message of topics whose availability rules need one.
-    Raises LiveSourceError / ProfileError with one-line messages.
+    ``wait_s``: while the profile does not fit (topics not advertised yet), keep taking
+    advertisements for up to this long. Raises LiveSourceError / ProfileError (one line).
     """
     if not url.startswith(("ws://", "wss://")):
         raise LiveSourceError(f"{url!r} is not a WebSocket URL (ws://HOST:PORT)")
@@ -728,36 +730,50 @@ def open_foxglove(
     client = FoxgloveClient(url, open_timeout_s=open_timeout_s, retry_s=retry_s)
     client.start()
     try:
-        return _bind(client, prof, open_timeout_s, discover_s, peek_s, flush_s, stall_s)
+        return _bind(client, prof, open_timeout_s, discover_s, peek_s, flush_s, stall_s, wait_s)
     except BaseException:
         client.close()
         raise
 
 
-def _bind(
+def _peek(
+    client: FoxgloveClient,
+    topics: set[str],
+    pending: list[Arrival],
+    channels: dict[str, Advertised],
+    store: Any,
+    first_msgs: dict[str, Any],
+    peek_s: float,
+) -> None:
+    """Subscribe to ``topics`` and wait up to ``peek_s`` for the first message of each,
+    deserialized into ``first_msgs`` (None when it does not decode); arrivals stay pending."""
+    client.want(topics)
+    missing = set(topics) - set(first_msgs)
+
+    def got_all() -> bool:
+        for arr in pending:
+            if arr.topic in missing and arr.topic not in first_msgs:
+                ch = channels[arr.topic]
+                deser = store.deserialize_cdr if ch.encoding == "cdr" else store.deserialize_ros1
+                try:
+                    first_msgs[arr.topic] = deser(arr.data, normalize_msgtype(ch.schema_name))
+                except Exception:  # a damaged first message: decoding counts it later
+                    first_msgs[arr.topic] = None
+        return all(t in first_msgs for t in missing)
+
+    _drain_until(client, pending, channels, got_all, peek_s)
+
+
+def _fit(
     client: FoxgloveClient,
     prof: Profile | None,
-    open_timeout_s: float,
-    discover_s: float,
+    channels: dict[str, Advertised],
+    pending: list[Arrival],
+    first_msgs: dict[str, Any],
     peek_s: float,
-    flush_s: float,
-    stall_s: float,
-) -> FoxgloveSource:
-    try:
-        first = client.items.get(timeout=open_timeout_s + 1.0)
-    except queue.Empty:
-        raise LiveSourceError(f"cannot connect to {client.url}: no answer") from None
-    if isinstance(first, Disconnected):
-        raise LiveSourceError(f"cannot connect to {client.url}: {first.reason}")
-    channels: dict[str, Advertised] = {}
-    pending: list[Arrival] = []
-    # advertisements follow serverInfo at once; wait for the first, then until they stop
-    _drain_until(client, pending, channels, lambda: bool(channels), open_timeout_s)
-    seen = -1
-    deadline = time.monotonic() + open_timeout_s
-    while channels and seen != len(channels) and time.monotonic() < deadline:
-        seen = len(channels)
-        _drain_until(client, pending, channels, lambda: False, discover_s)
+) -> tuple[Any, dict[str, Advertised], dict[str, str], ProfileMatch]:
+    """Parse the advertised schemas and bind the profile: (typestore, readable channels,
+    unreadable ``{topic: reason}``, mapping). Raises LiveSourceError / ProfileError."""
     if not channels:
         raise LiveSourceError(f"{client.url} advertises no topics")
     types: dict[str, Any] = {}
@@ -776,26 +792,9 @@ def _bind(
         raise LiveSourceError(f"{client.url}: conflicting schemas: {err}") from err
     readable = {t: c for t, c in channels.items() if t not in unreadable}
     topic_types = {t: normalize_msgtype(c.schema_name) for t, c in readable.items()}
-    first_msgs: dict[str, Any] = {}
 
     def peek(topics: set[str]) -> None:
-        client.want(topics)
-        missing = set(topics) - set(first_msgs)
-
-        def got_all() -> bool:
-            for arr in pending:
-                if arr.topic in missing and arr.topic not in first_msgs:
-                    ch = readable[arr.topic]
-                    deser = (
-                        store.deserialize_cdr if ch.encoding == "cdr" else store.deserialize_ros1
-                    )
-                    try:
-                        first_msgs[arr.topic] = deser(arr.data, topic_types[arr.topic])
-                    except Exception:  # a damaged first message: decoding counts it later
-                        first_msgs[arr.topic] = None
-            return all(t in first_msgs for t in missing)
-
-        _drain_until(client, pending, channels, got_all, peek_s)
+        _peek(client, topics, pending, channels, store, first_msgs, peek_s)
 
     if prof is None:
         prof = builtin_match(topic_types)
@@ -806,13 +805,53 @@ def _bind(
             t: list(first_msgs[t].name) for t in joint_topics if first_msgs.get(t) is not None
         }
         prof = auto_profile(topic_types, None, joints)
-    mapping = resolve(prof, topic_types)
+    return store, readable, unreadable, resolve(prof, topic_types)
+
+
+def _bind(
+    client: FoxgloveClient,
+    prof: Profile | None,
+    open_timeout_s: float,
+    discover_s: float,
+    peek_s: float,
+    flush_s: float,
+    stall_s: float,
+    wait_s: float,
+) -> FoxgloveSource:
+    try:
+        first = client.items.get(timeout=open_timeout_s + 1.0)
+    except queue.Empty:
+        raise LiveSourceError(f"cannot connect to {client.url}: no answer") from None
+    if isinstance(first, Disconnected):
+        raise LiveSourceError(f"cannot connect to {client.url}: {first.reason}")
+    channels: dict[str, Advertised] = {}
+    pending: list[Arrival] = []
+    # advertisements follow serverInfo at once; wait for the first, then until they stop
+    _drain_until(client, pending, channels, lambda: bool(channels), open_timeout_s)
+    seen = -1
+    deadline = time.monotonic() + open_timeout_s
+    while channels and seen != len(channels) and time.monotonic() < deadline:
+        seen = len(channels)
+        _drain_until(client, pending, channels, lambda: False, discover_s)
+    first_msgs: dict[str, Any] = {}
+    give_up = time.monotonic() + wait_s
+    while True:
+        try:
+            store, readable, unreadable, mapping = _fit(
+                client, prof, channels, pending, first_msgs, peek_s
+            )
+            break
+        except (LiveSourceError, ProfileError):
+            if time.monotonic() >= give_up:
+                raise
+            # the robot's nodes may still be starting: take more advertisements, try again
+            _drain_until(client, pending, channels, lambda: False, 0.5)
     wanted = {rt.topic for rt in mapping.resolved}
     truth = {t for t in readable if normalize_topic(t) == TRUTH_TOPIC and t not in wanted}
     client.want(wanted | truth)
     rules = {rt.topic for rt in mapping.resolved if rt.spec.unavailable_when}
     if rules:
-        peek(rules)
+        _peek(client, rules, pending, channels, store, first_msgs, peek_s)
     return FoxgloveSource(
         client,
         readable | {t: channels[t] for t in unreadable},

@@ -57,7 +57,8 @@ class LogServer:
     ``drop_after``: stop the server after this many messages and start a new one on the same
     port ``down_s`` later (a bridge restart). ``extra``: more channels
     ``(topic, schema name, schema encoding, schema text, message encoding)`` advertised
-    and published once a second (junk payload).
+    and published five times a second (junk payload). ``late``: topics of the log that are
+    advertised only 2.5 s after the server starts.
     """
 
     def __init__(
@@ -68,12 +69,14 @@ class LogServer:
         drop_after: int | None = None,
         down_s: float = 1.0,
         extra: tuple[tuple[str, str, str, str, str], ...] = (),
+        late: tuple[str, ...] = (),
     ) -> None:
         self.conns, self.msgs = read_log(path)
         self.speed = speed
         self.drop_after = drop_after
         self.down_s = down_s
         self.extra = extra
+        self.late = late
         self.sent = 0
         self.lost = 0
         self.dropped: list[int] = []
@@ -92,18 +95,25 @@ class LogServer:
         self.ctx = foxglove.Context()
         self.server = foxglove.start_server(host="127.0.0.1", port=port, context=self.ctx)
         self.channels = {}
-        for topic, msgtype, enc, text in self.conns:
-            self.channels[topic] = foxglove.Channel(
-                topic,
-                message_encoding="cdr" if enc == "ros2msg" else "ros1",
-                schema=foxglove.Schema(name=msgtype, encoding=enc, data=text.encode()),
-                context=self.ctx,
-            )
+        self._add_channels(skip=self.late)
         for topic, name, schema_enc, text, msg_enc in self.extra:
             self.channels[topic] = foxglove.Channel(
                 topic,
                 message_encoding=msg_enc,
                 schema=foxglove.Schema(name=name, encoding=schema_enc, data=text.encode()),
+                context=self.ctx,
+            )
+
+    def _add_channels(
+        self, skip: tuple[str, ...] = (), only: tuple[str, ...] | None = None
+    ) -> None:
+        for topic, msgtype, enc, text in self.conns:
+            if topic in skip or (only is not None and topic not in only):
+                continue
+            self.channels[topic] = foxglove.Channel(
+                topic,
+                message_encoding="cdr" if enc == "ros2msg" else "ros1",
+                schema=foxglove.Schema(name=msgtype, encoding=enc, data=text.encode()),
                 context=self.ctx,
             )
 
@@ -116,6 +126,10 @@ class LogServer:
 
     def _publish(self) -> None:
         mapped = [t for t, *_ in self.conns]
+        if self.late:  # topics of nodes that start after the bridge
+            if self._stop.wait(2.5):
+                return
+            self._add_channels(only=self.late)
         self._wait_subscribed(mapped)
         t0_log = self.msgs[0][1]
         wall0 = time.monotonic()
@@ -409,3 +423,15 @@ def test_recording_a_ros1_bridge_to_mcap_is_refused_with_one_line(
     assert res.stderr.startswith("ERROR: the bridge sends ros1 messages")
     assert "record to a .bag file" in res.stderr
     assert not out.exists()
+
+
+def test_watch_waits_for_the_topics_of_nodes_that_start_after_the_bridge(
+    serve: Any, tmp_path: Path
+) -> None:
+    srv = serve(SAMPLES / "lift_front_driving.bag", late=("/imu/data",))
+    with pytest.raises(MowerwatchError, match="does not fit"):
+        open_foxglove(srv.url, "default", wait_s=0.0)
+    source = open_foxglove(srv.url, wait_s=10.0)
+    assert "/imu/data" in source.subscribed
+    run = run_live(srv, source, tmp_path, "live.bag")
+    assert [a.fault for a in run.result.alarms] == ["lift_front"]
