@@ -29,6 +29,7 @@ from mowerwatch.engine.replay import replay  # noqa: E402
 from mowerwatch.engine.setup import make_detectors  # noqa: E402
 from mowerwatch.errors import MowerwatchError  # noqa: E402
 from mowerwatch.results import ReplayResult  # noqa: E402
+from mowerwatch.signals import Group  # noqa: E402
 from mowerwatch.sim.writer import write_log  # noqa: E402
 from mowerwatch.sources.foxglove import FoxgloveSource, open_foxglove  # noqa: E402
 from mowerwatch.sources.rosbag_source import open_log  # noqa: E402
@@ -293,7 +294,7 @@ def test_watch_reconnects_after_the_bridge_restarts_and_counts_the_gap(
     assert len(rep["outages"]) == 1 and rep["outages"][0]["duration_s"] >= 0.9
     assert any("lost" in ln for ln in run.extra["lines"])
     assert any("reconnected" in ln for ln in run.extra["lines"])
-    imu = run.result.streams[next(g for g in run.result.streams if g.value == "imu")]
+    imu = run.result.streams[Group.IMU]
     assert imu.gaps >= 1 and imu.largest_gap_s > 0.5  # the outage shows as a gap in the data
     got = sum(s.read for s in source.topic_stats())
     assert srv.lost > 100  # what was due during the outage never arrived
@@ -334,7 +335,7 @@ def test_a_silent_topic_is_reported_stalled_and_does_not_hold_the_others(
     stalled = [s for s in source.stalls if s.topic == "/cmd_vel"]
     assert stalled and stalled[0].duration_s is None  # never resumed
     assert any("/cmd_vel stalled" in ln for ln in run.extra["lines"])
-    imu = next(c for g, c in run.result.streams.items() if g.value == "imu")
+    imu = run.result.streams[Group.IMU]
     assert imu.accepted == sum(1 for m in srv.msgs if m[0] == "/imu/data")
 
 
@@ -435,3 +436,37 @@ def test_watch_waits_for_the_topics_of_nodes_that_start_after_the_bridge(
     assert "/imu/data" in source.subscribed
     run = run_live(srv, source, tmp_path, "live.bag")
     assert [a.fault for a in run.result.alarms] == ["lift_front"]
+
+
+def test_a_custom_message_type_from_the_bridge_schema_decodes_as_in_replay(
+    serve: Any, tmp_path: Path
+) -> None:
+    from tests.sources.bagutil import IMU_T, T0_NS, Classes, Msg, typestore
+    from tests.sources.bagutil import write_log as write_bag
+    from tests.sources.test_rosbag_source import OPENMOWER_TOPICS
+
+    store = typestore("ros1")  # mower_msgs/ESCStatus is known to the writer only
+    c = Classes(store)
+    msgs = []
+    for k in range(540):  # 3 s
+        t = T0_NS + k * 5_555_556
+        msgs.append(Msg("ll/imu/data_raw", t, c.imu(t, (0, 0, 9.8), (0, 0, 0), (1, 0, 0, 0))))
+        if k % 10 == 0:
+            msgs.append(Msg("/ll/diff_drive/left_esc_status", t + 1, c.esc(60 + k, 1.25)))
+            msgs.append(Msg("ll/diff_drive/right_esc_status", t + 2, c.esc(-30, 2.5)))
+            msgs.append(Msg("ll/diff_drive/measured_twist", t + 3, c.twist_stamped(t, 0.1, 0.0)))
+    assert OPENMOWER_TOPICS["ll/imu/data_raw"] == IMU_T
+    path = write_bag(tmp_path / "om.bag", "ros1", OPENMOWER_TOPICS, msgs, store=store)
+    srv = serve(path)
+    source = open_foxglove(srv.url)
+    assert source.profile_name == "openmower"
+    run = run_live(srv, source, tmp_path, "live.bag")
+    offline = replay_file(path)
+    stats = {s.topic: s for s in source.topic_stats()}
+    esc = stats["/ll/diff_drive/left_esc_status"]
+    assert esc.msgtype == "mower_msgs/msg/ESCStatus"
+    assert esc.read == esc.decoded == 54 and not esc.rejected
+    assert stream_counts(run.result) == stream_counts(offline)
+    assert "current_left_a" in source.available[Group.WHEELS]
+    again = replay_file(tmp_path / "live.bag")
+    assert stream_counts(again) == stream_counts(run.result)
