@@ -11,9 +11,12 @@ Every server and thread a test starts is stopped when it ends.
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -383,27 +386,20 @@ def test_open_foxglove_rejects_a_url_that_is_not_a_websocket() -> None:
         open_foxglove("http://robot:8765")
 
 
-def test_sigterm_ends_watch_cleanly_with_recording_and_report(serve: Any, tmp_path: Path) -> None:
-    import signal
-    import subprocess
-    import sys
-
+def test_sigterm_ends_watch_cleanly_with_recording_and_report(
+    serve: Any, tmp_path: Path, start_process: Callable[..., subprocess.Popen[Any]]
+) -> None:
     srv = serve(SAMPLES / "lift_front_driving.bag", speed=2.0)
     report, record = tmp_path / "live.json", tmp_path / "live.bag"
     cmd = [sys.executable, "-c", "from mowerwatch.cli import main; main()", "watch", srv.url]
     cmd += ["--report", str(report), "--record", str(record)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 30
-        while srv.sent < 1000 and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
-        assert srv.sent >= 1000, proc.stderr.read() if proc.stderr else ""
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    proc = start_process(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while srv.sent < 1000 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert srv.sent >= 1000, proc.stderr.read() if proc.stderr else ""
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     doc = json.loads(report.read_text())
     assert doc["live"]["stopped_by"] == "SIGTERM" and doc["interrupted"] == "SIGTERM"
