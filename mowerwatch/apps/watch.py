@@ -111,9 +111,11 @@ class AlarmPrinter:
             latency: float | None = None
             if label != "none":
                 arrived = self.source.arrival_s(int(t))
-                self.print_line(f"{clock}  ALARM  {label:<16} t = {rel:9.2f} s")
+                after = ""
                 if arrived is not None:
                     latency = max(0.0, self.clock() - arrived)
+                    after = f"  ({latency:.2f} s after its message arrived)"
+                self.print_line(f"{clock}  ALARM  {label:<16} t = {rel:9.2f} s{after}")
             self.lines.append(AlarmLine(int(t), label, previous, latency))
 
     def log_issues(self, issues: StreamIssues) -> None:
