@@ -18,7 +18,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pytest
 from typer.testing import CliRunner
@@ -466,3 +466,33 @@ def test_a_custom_message_type_from_the_bridge_schema_decodes_as_in_replay(
     assert "current_left_a" in source.available[Group.WHEELS]
     again = replay_file(tmp_path / "live.bag")
     assert stream_counts(again) == stream_counts(run.result)
+
+
+class _Arrivals:
+    """Stands in for a source's arrival record: every sample arrived at ``t_ns`` * 1e-9 s."""
+
+    def arrival_s(self, t_ns: int) -> float:
+        return t_ns * 1e-9
+
+
+def test_alarm_printer_prints_start_label_change_and_end_with_exact_latency() -> None:
+    import numpy as np
+
+    from mowerwatch.apps.watch import AlarmPrinter
+    from mowerwatch.signals import FAULT_CODES
+
+    lines: list[str] = []
+    printer = AlarmPrinter(None, cast(FoxgloveSource, _Arrivals()), lines.append, lambda: 12.5)
+    code = FAULT_CODES.index
+    t = np.array([10_000_000_000, 11_000_000_000, 12_000_000_000], dtype=np.int64)
+    c = np.array([code("lift_front"), code("lift_whole"), 0], dtype=np.int8)
+    printer.log_combined(t[:1], c[:1])
+    printer.log_combined(t[1:], c[1:])
+    assert [ln.split()[1:3] for ln in lines] == [
+        ["ALARM", "lift_front"],
+        ["END", "lift_front"],
+        ["ALARM", "lift_whole"],
+        ["END", "lift_whole"],
+    ]
+    assert printer.start_latencies_s == [2.5, 1.5]  # 12.5 s printed - 10 s / 11 s arrived
+    assert "(2.50 s after its message arrived)" in lines[0]
