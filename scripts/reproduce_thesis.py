@@ -15,12 +15,12 @@ Steps (each prints progress and its wall time):
    fault-free log of the first calibration scenario is simulated with a new seed.
 3. ``mowerwatch calibrate CALIBRATION... --out DIR/mower.toml``.
 4. Replay every log once with every detector at the thesis's alpha = 5 %, keeping each
-   detector's statistic/threshold ratio (``mowerwatch.cli.evaluate.run_log``).
+   detector's statistic/threshold ratio (``mowerwatch.evaluation.runs.run_logs``).
 5. Score at alpha = 5 % (the thesis setting).
 6. Tune one ``threshold_scale`` per detector on the calibration logs for at most 0.1 false
    alarms per fault-free hour (one per 10 h): the ratio-rescaling estimate
-   (``mowerwatch.scoring.tune_threshold_scale``) starts the exact re-run search
-   (``mowerwatch.tuning.search_threshold_scales``; rule in docs/evaluation.md); then replay and
+   starts the exact re-run search (``mowerwatch.evaluation.tuning.tune_scales_exact``, the
+   one ``mowerwatch evaluate --far-per-hour`` runs; rule in docs/evaluation.md); then replay and
    score again with those scales. False alarms in the tables come
    from the fault logs' fault-free time and the held-out fault-free logs, never from the
    calibration logs.
@@ -31,7 +31,6 @@ Steps (each prints progress and its wall time):
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import re
 import shlex
@@ -39,8 +38,8 @@ import subprocess
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from concurrent.futures import Executor
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,27 +48,23 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from mowerwatch.cli.evaluate import (  # noqa: E402
+from mowerwatch.evaluation.aggregate import COMBINED, CaseStats, Evaluation  # noqa: E402
+from mowerwatch.evaluation.matching import MatchRules  # noqa: E402
+from mowerwatch.evaluation.runs import (  # noqa: E402
     LogRun,
-    run_log,
+    RunSpec,
+    default_executor,
+    run_logs,
     score_runs,
     thesis_settings,
-    tune_scales,
 )
-from mowerwatch.scoring import (  # noqa: E402
-    COMBINED,
-    CaseStats,
-    Evaluation,
-    MatchRules,
-    ScaleChoice,
-)
-from mowerwatch.truth import load_truth, sidecar_path  # noqa: E402
-from mowerwatch.tuning import (  # noqa: E402
+from mowerwatch.evaluation.tuning import (  # noqa: E402
     ExactChoice,
     TuningError,
     config_with_scales,
-    search_threshold_scales,
+    tune_scales_exact,
 )
+from mowerwatch.truth import load_truth, sidecar_path  # noqa: E402
 
 THESIS_ALPHA = 0.05
 TARGET_FA_PER_H = 0.1
@@ -184,91 +179,55 @@ def _duration_s(path: Path) -> float:
     return 600.0
 
 
-def _run_one(args: tuple[Path, Path, float, dict[str, float] | None, bool]) -> LogRun:
-    """Replay one log at the thesis test (``alpha``); with ``scales``, each detector runs with
-    its ``threshold_scale`` setting (the detector's own debounce, hold, re-arm and latch logic
-    sees the raised thresholds)."""
-    path, config_path, alpha, scales, keep_series = args
+def thesis_spec(config: Path, scales: Mapping[str, float] | None = None) -> RunSpec:
+    """How every log is replayed: the calibration ``config`` at the thesis test (alpha = 5 %);
+    with ``scales``, each detector runs with its ``threshold_scale`` setting (the detector's
+    own debounce, hold, re-arm and latch logic sees the raised thresholds)."""
     from mowerwatch.config import load_config
 
-    config: dict[str, Any] = dict(load_config(config_path))
+    tables: dict[str, Any] = dict(load_config(config))
     if scales is not None:
-        from mowerwatch.detectors import REGISTRY
-
-        lacking = [
-            n
-            for n in scales
-            if n in REGISTRY and "threshold_scale" not in inspect.signature(REGISTRY[n]).parameters
-        ]
-        if lacking:
-            raise SystemExit(f"detector {', '.join(lacking)} has no threshold_scale setting")
-        config = config_with_scales(config, scales)
-    return run_log(path, config=config, settings=thesis_settings(alpha), keep_series=keep_series)
+        tables = config_with_scales(tables, scales)
+    return RunSpec(config=tables, settings=thesis_settings(THESIS_ALPHA))
 
 
 def replay_all(
     paths: list[Path],
-    config: Path,
-    jobs: int,
+    spec: RunSpec,
+    executor: Executor,
     *,
-    scales: dict[str, float] | None = None,
     keep_series: bool = True,
-    quiet: bool = False,
 ) -> list[LogRun]:
-    """Replay every log once (in parallel processes), printing progress."""
-    runs: list[LogRun] = []
-    work = [(p, config, THESIS_ALPHA, scales, keep_series) for p in paths]
+    """Replay every log once (:func:`mowerwatch.evaluation.runs.run_logs`), printing
+    progress."""
     t0 = time.monotonic()
-    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        for i, run in enumerate(pool.map(_run_one, work), 1):
-            runs.append(run)
-            if not quiet and (i == len(work) or i % max(1, len(work) // 20) == 0):
-                say(f"  replayed {i}/{len(work)} logs ({time.monotonic() - t0:.0f} s)")
-    return runs
+
+    def done(i: int, n: int, _run: LogRun) -> None:
+        if i == n or i % max(1, n // 20) == 0:
+            say(f"  replayed {i}/{n} logs ({time.monotonic() - t0:.0f} s)")
+
+    return run_logs(paths, replace(spec, keep_series=keep_series), executor=executor, on_done=done)
 
 
 def tune_exact(
-    calibration: list[Path],
-    config: Path,
-    jobs: int,
-    estimates: dict[str, ScaleChoice],
-    at_one: Evaluation,
-    *,
-    rel_tol: float = 0.03,
-    step: float = 1.25,
-    max_rounds: int = 14,
+    calibration: list[Path], at_one: list[LogRun], spec: RunSpec, executor: Executor
 ) -> dict[str, ExactChoice]:
-    """Per detector, the smallest threshold scale (to ``rel_tol``) whose *re-run* detector
-    raises at most ``TARGET_FA_PER_H`` x fault-free hours false alarms on the calibration
-    logs (:func:`mowerwatch.tuning.search_threshold_scales`, started at the ratio-scaling
-    estimate; every round re-runs all detectors at once, each at its own ``threshold_scale``,
-    in parallel processes). ``at_one``: the calibration logs scored at scale 1 (alpha = 5 %)."""
-    names = list(estimates)
-    ff_h = at_one.detectors[names[0]].all.fault_free_h
-
-    def false_alarms_at(trial: Mapping[str, float]) -> dict[str, int]:
-        runs = replay_all(
-            calibration, config, jobs, scales=dict(trial), keep_series=False, quiet=True
-        )
-        ev = score_runs(runs)
-        return {n: ev.detectors[n].all.false_alarms for n in names}
+    """Per detector, the smallest threshold scale (to 3 %) whose *re-run* detector raises at
+    most ``TARGET_FA_PER_H`` x fault-free hours false alarms on the calibration logs
+    (:func:`mowerwatch.evaluation.tuning.tune_scales_exact`, started at the ratio-scaling
+    estimate of ``at_one``, the calibration runs at scale 1 with their series kept; every
+    round re-runs all detectors at once, each at its own ``threshold_scale``)."""
 
     def report(k: int, trial: Mapping[str, float], fas: Mapping[str, int]) -> None:
-        say(
-            "  round {}: {}".format(k, ", ".join(f"{n} x{trial[n]:.3g} {fas[n]} FA" for n in names))
-        )
+        say("  round {}: {}".format(k, ", ".join(f"{n} x{trial[n]:.3g} {fas[n]} FA" for n in fas)))
 
     try:
-        out = search_threshold_scales(
-            false_alarms_at,
-            names,
+        out = tune_scales_exact(
+            calibration,
             TARGET_FA_PER_H,
-            ff_h,
-            at_one={n: at_one.detectors[n].all.false_alarms for n in names},
-            start={n: estimates[n].scale for n in names},
-            rel_tol=rel_tol,
-            step=step,
-            max_rounds=max_rounds,
+            spec=spec,
+            at_one=at_one,
+            executor=executor,
             on_round=report,
         )
     except TuningError as err:
@@ -804,7 +763,7 @@ How the thresholds were chosen: per detector one **threshold scale** s (the dete
 `|z| > s x` its alpha = 5 % threshold, and the detector runs as it is otherwise (its debounce,
 hold, re-arm and latch logic unchanged). s is the smallest scale (to 3 %) at which the
 detector, **re-run** on the calibration logs, raises at most {TARGET_FA_PER_H} false alarms per
-fault-free hour. The search (`mowerwatch.tuning.search_threshold_scales`, the same one
+fault-free hour. The search (`mowerwatch.evaluation.tuning.tune_scales_exact`, the same one
 `mowerwatch evaluate --far-per-hour` runs) starts from the estimate that rescales the recorded
 statistic (exact for a bare Gaussian test, not for a detector that holds or debounces, see
 docs/evaluation.md), brackets the target in steps of x1.25 and bisects; one more re-run at
@@ -913,43 +872,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_cli(["calibrate", *map(str, suite.calibration), "--out", str(config)])
     timings["calibrate"] = time.monotonic() - t
 
-    t = time.monotonic()
-    every = list(dict.fromkeys([*suite.fault, *suite.held_out, *suite.calibration]))
-    runs = dict(zip(every, replay_all(every, config, args.jobs), strict=True))
-    timings["replay alpha 5 %"] = time.monotonic() - t
+    with default_executor(max(1, args.jobs)) as pool:
+        t = time.monotonic()
+        spec = thesis_spec(config)
+        every = list(dict.fromkeys([*suite.fault, *suite.held_out, *suite.calibration]))
+        runs = dict(zip(every, replay_all(every, spec, pool), strict=True))
+        timings["replay alpha 5 %"] = time.monotonic() - t
 
-    t = time.monotonic()
-    scored = [runs[p] for p in [*suite.fault, *suite.held_out]]
-    if suite.shared_fault_free:
-        scored += [runs[p] for p in suite.calibration]
-    settings: dict[str, Any] = {"alpha": THESIS_ALPHA, "suite": suite_name}
-    alpha_ev = score_runs(scored, settings=settings)
-    timings["score"] = time.monotonic() - t
+        t = time.monotonic()
+        scored = [runs[p] for p in [*suite.fault, *suite.held_out]]
+        if suite.shared_fault_free:
+            scored += [runs[p] for p in suite.calibration]
+        settings: dict[str, Any] = {"alpha": THESIS_ALPHA, "suite": suite_name}
+        alpha_ev = score_runs(scored, settings=settings)
+        timings["score"] = time.monotonic() - t
 
-    t = time.monotonic()
-    say("tuning threshold scales on the calibration logs (ratio-scaling estimate, then re-runs)")
-    estimates = tune_scales([runs[p] for p in suite.calibration], TARGET_FA_PER_H)
-    at_one = score_runs([runs[p] for p in suite.calibration])
-    choices = tune_exact(suite.calibration, config, args.jobs, estimates, at_one)
-    for name, c in choices.items():
+        t = time.monotonic()
         say(
-            f"  {name}: x{c.scale:.3g} ({c.false_alarms} false alarms in {c.fault_free_h:.2f} h; "
-            f"estimate x{c.estimate:.3g})"
+            "tuning threshold scales on the calibration logs (ratio-scaling estimate, then re-runs)"
         )
-    scales = {n: c.scale for n, c in choices.items()}
-    timings["tune"] = time.monotonic() - t
+        choices = tune_exact(suite.calibration, [runs[p] for p in suite.calibration], spec, pool)
+        for name, c in choices.items():
+            say(
+                f"  {name}: x{c.scale:.3g} ({c.false_alarms} false alarms in "
+                f"{c.fault_free_h:.2f} h; estimate x{c.estimate:.3g})"
+            )
+        scales = {n: c.scale for n, c in choices.items()}
+        timings["tune"] = time.monotonic() - t
 
-    t = time.monotonic()
-    scored_paths = [*suite.fault, *suite.held_out]
-    if suite.shared_fault_free:
-        scored_paths += suite.calibration
-    tuned = dict(
-        zip(
-            scored_paths,
-            replay_all(scored_paths, config, args.jobs, scales=scales, keep_series=False),
-            strict=True,
-        )
-    )
+        t = time.monotonic()
+        scored_paths = [*suite.fault, *suite.held_out]
+        if suite.shared_fault_free:
+            scored_paths += suite.calibration
+        tuned_runs = replay_all(scored_paths, thesis_spec(config, scales), pool, keep_series=False)
+        tuned = dict(zip(scored_paths, tuned_runs, strict=True))
     far_settings = {
         **settings,
         "far_per_hour": TARGET_FA_PER_H,

@@ -8,9 +8,10 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
-from mowerwatch.cli.evaluate import NoTruthError, run_source, score_runs, tune_scales
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
-from mowerwatch.scoring import scaled_alarms
+from mowerwatch.evaluation.ratios import scaled_alarms
+from mowerwatch.evaluation.runs import NoTruthError, run_source, score_runs
+from mowerwatch.evaluation.tuning import tune_scales
 from mowerwatch.signals import (
     G_M_S2,
     GROUP_FIELDS,
@@ -136,3 +137,26 @@ def test_kept_series_reproduce_the_engine_alarms_at_scale_one() -> None:
     series = run.series["step_stand_in"]
     assert series.t_ns.shape[0] < 0.05 * 120 * IMU_HZ  # only alarm runs are kept
     assert scaled_alarms(series, 1.0) == run.detector_alarms["step_stand_in"]
+
+
+def test_run_settings_fill_every_detector_table_but_the_file_wins() -> None:
+    from mowerwatch.detectors import REGISTRY
+    from mowerwatch.evaluation.runs import RunSpec, build_detectors, config_with_settings
+    from mowerwatch.signals import GROUP_FIELDS
+
+    config = {"meta": {"tool": "mowerwatch"}, "standstill": {"alpha": 0.01, "gyro_x_sigma": 0.004}}
+    filled = config_with_settings(config, {"evaluation": "gaussian", "alpha": 0.05})
+    assert filled["standstill"] == {"alpha": 0.01, "gyro_x_sigma": 0.004, "evaluation": "gaussian"}
+    assert all(
+        filled[n] == {"evaluation": "gaussian", "alpha": 0.05}
+        for n in REGISTRY
+        if n != "standstill"
+    )
+    assert filled["meta"] == {"tool": "mowerwatch"} and "evaluation" not in config["standstill"]
+    available = {g: tuple(f) for g, f in GROUP_FIELDS.items()}
+    spec = RunSpec(config=config, settings={"evaluation": "gaussian", "alpha": 0.05})
+    dets = {d.name: d.settings() for d in build_detectors(available, spec)[0]}
+    assert dets.keys() == set(REGISTRY)
+    assert dets["standstill"]["alpha"] == 0.01 and dets["standstill"]["gyro_x_sigma"] == 0.004
+    assert all(s["evaluation"] == "gaussian" for s in dets.values())
+    assert all(s["alpha"] == 0.05 for n, s in dets.items() if n != "standstill")

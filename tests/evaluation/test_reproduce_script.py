@@ -10,7 +10,8 @@ from types import ModuleType
 import pytest
 
 from mowerwatch.alarms import AlarmInterval
-from mowerwatch.scoring import aggregate, score_log
+from mowerwatch.evaluation.aggregate import aggregate
+from mowerwatch.evaluation.matching import score_log
 from mowerwatch.truth import TruthEvent, save_truth
 
 S = 1_000_000_000
@@ -118,15 +119,6 @@ def test_unknown_placeholder_stops_the_script(script: ModuleType) -> None:
         script.resolve_placeholders(
             "{{tuned:nosuch:all:det}}", {"tuned": ev}, {}, script.Peaks({}, {}), {}
         )
-
-
-def test_script_uses_the_detector_setting_and_the_shared_search(script: ModuleType) -> None:
-    from mowerwatch.detectors.evaluation import GaussianTest
-    from mowerwatch.tuning import ExactChoice
-
-    assert script.ExactChoice is ExactChoice  # one implementation, in mowerwatch.tuning
-    assert not hasattr(script, "_scaled_class") and not hasattr(script, "_threshold_scale")
-    assert not hasattr(GaussianTest, "_reproduce_thesis_scaled")  # nothing patched
 
 
 def test_find_logs_takes_the_suite_listing_not_leftovers_in_the_folder(

@@ -9,20 +9,12 @@ import pytest
 
 from mowerwatch.alarms import AlarmInterval
 from mowerwatch.detectors.base import DetectorOutput
-from mowerwatch.scoring import (
-    NS_PER_H,
-    MatchRules,
-    RatioSeries,
-    aggregate,
-    delay_stats_s,
-    driving_spans,
-    evaluation_markdown,
-    merge_alarms,
-    ratio_of,
-    scaled_codes,
-    score_log,
-    tune_threshold_scale,
-)
+from mowerwatch.evaluation.aggregate import aggregate, delay_stats_s
+from mowerwatch.evaluation.matching import NS_PER_H, MatchRules, merge_alarms, score_log
+from mowerwatch.evaluation.ratios import RatioSeries, ratio_of, scaled_codes
+from mowerwatch.evaluation.render import evaluation_markdown
+from mowerwatch.evaluation.spans import level_spans
+from mowerwatch.evaluation.tuning import tune_threshold_scale
 from mowerwatch.truth import TruthEvent
 
 S = 1_000_000_000
@@ -229,7 +221,7 @@ def test_json_form_is_serialisable_and_has_the_documented_fields() -> None:
 def test_driving_spans_follow_the_held_level() -> None:
     t = np.array([0, 1, 2, 3, 4, 5], dtype=np.int64) * S
     moving = [False, True, True, False, True, True]
-    assert driving_spans(t, moving, 6 * S) == [(1 * S, 3 * S), (4 * S, 6 * S)]
+    assert level_spans(t, moving, 6 * S) == [(1 * S, 3 * S), (4 * S, 6 * S)]
 
 
 def _series(ratio: list[float], codes: list[int], dt_s: float = 1.0) -> RatioSeries:

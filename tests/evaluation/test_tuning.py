@@ -1,4 +1,4 @@
-"""Exact threshold-scale search (mowerwatch.tuning) against the ratio-rescaling estimate."""
+"""Exact threshold-scale search against the ratio-rescaling estimate (evaluation.tuning)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,15 @@ from mowerwatch.alarms import intervals_from_codes
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
 from mowerwatch.detectors.evaluation import Hold, check_threshold_scale
 from mowerwatch.engine.batching import make_chunk
-from mowerwatch.scoring import NS_PER_S, RatioSeries, score_log, tune_threshold_scale
+from mowerwatch.evaluation.matching import NS_PER_S, score_log
+from mowerwatch.evaluation.ratios import RatioSeries
+from mowerwatch.evaluation.tuning import (
+    TuningError,
+    config_with_scales,
+    search_threshold_scales,
+    tune_threshold_scale,
+)
 from mowerwatch.signals import Batch, Group, GroupChunk
-from mowerwatch.tuning import TuningError, config_with_scales, search_threshold_scales
 from tests.detectors.detkit import run
 
 RATE_HZ = 10.0

@@ -1,0 +1,413 @@
+"""Replay logs and keep what scoring needs: alarms, truth, motion and (optionally) the
+statistic/threshold ratio series; then score the runs.
+
+:func:`run_source` replays one source, :func:`run_log` one log file, and :func:`run_logs` a
+set of log files through any :class:`concurrent.futures.Executor` (a process pool by
+default, a thread pool, or e.g. a Dask client's executor): the work item is the module-level
+:func:`run_log` and a picklable :class:`RunSpec`, and results come back in input order.
+:func:`score_runs` turns runs into an :class:`~mowerwatch.evaluation.aggregate.Evaluation`.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mowerwatch.alarms import AlarmInterval
+from mowerwatch.detectors import REGISTRY
+from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
+from mowerwatch.errors import ConfigError, MowerwatchError
+from mowerwatch.evaluation.aggregate import COMBINED, Evaluation, aggregate
+from mowerwatch.evaluation.matching import LogScore, MatchRules, score_log
+from mowerwatch.evaluation.ratios import RatioSeries, ratio_of, scaled_alarms
+from mowerwatch.evaluation.spans import Span, level_spans, subtract_spans
+from mowerwatch.signals import WHEEL_RADIUS_M, Batch, Group, GroupChunk, I8Array, I64Array
+from mowerwatch.sinks.base import DetectorInfo, StreamIssues
+from mowerwatch.sources.base import Source
+from mowerwatch.truth import TruthEvent, load_truth, sidecar_path
+
+MOVING_SPEED_M_S = 0.02
+"""Commanded (or measured) forward speed above which the mower counts as driving, m/s."""
+MOVING_YAW_RATE_RAD_S = 0.05
+"""Commanded yaw rate above which the mower counts as driving (turning), rad/s."""
+CMD_MAX_HOLD_NS = 1_000_000_000
+"""A command is held at most this long after its sample (command topics go silent), ns."""
+
+
+class NoTruthError(MowerwatchError):
+    """A log to be scored has neither a truth topic nor a sidecar truth file."""
+
+
+@dataclass
+class LogRun:
+    """What one replay of one log leaves for scoring.
+
+    ``driving``: spans (ns) in which the mower was commanded to move (None when the log has
+    neither commands nor wheel speeds). ``series``: per detector, only when kept.
+    """
+
+    log: str
+    t_start_ns: int
+    t_end_ns: int
+    truth: list[TruthEvent]
+    driving: list[Span] | None
+    detector_alarms: dict[str, list[AlarmInterval]]
+    combined: list[AlarmInterval]
+    skipped: dict[str, str] = field(default_factory=dict)
+    series: dict[str, RatioSeries] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """How to replay a log for scoring (picklable, so that a process pool can take it).
+
+    ``config``: ``mower.toml`` tables (detector name -> table), ``profile``: profile name or
+    TOML file (None: detect), ``names``: detectors to run (None: all registered),
+    ``settings``: detector settings for every detector that lacks them in its table (e.g.
+    :func:`thesis_settings`), ``keep_series``: keep each detector's ratio series (needed by
+    the ratio estimate and by rescaled scoring), ``require_truth``: a log file with neither a
+    truth topic nor a sidecar raises :class:`NoTruthError`.
+    """
+
+    config: Mapping[str, Any] | None = None
+    profile: str | None = None
+    names: tuple[str, ...] | None = None
+    settings: Mapping[str, SettingValue] | None = None
+    keep_series: bool = False
+    require_truth: bool = True
+
+
+class _SeriesSink:
+    """A Sink that keeps each detector's (t, ratio, fault code) where the detector alarmed,
+    plus the first instant after each alarm run, and nothing else.
+
+    That is all :func:`~mowerwatch.evaluation.ratios.scaled_alarms` needs at scales >= 1 (an
+    alarm at a higher threshold is a subset of the original one), so the result is exact
+    while a long quiet log costs almost no memory.
+    """
+
+    def __init__(self) -> None:
+        self.parts: dict[str, list[tuple[I64Array, np.ndarray, I8Array]]] = {}
+        self._last_code: dict[str, int] = {}
+
+    def begin(
+        self,
+        properties: dict[str, str],
+        groups: dict[Group, tuple[str, ...]],
+        detectors: list[DetectorInfo],
+    ) -> None:
+        self.parts = {d.name: [] for d in detectors}
+        self._last_code = {d.name: 0 for d in detectors}
+
+    def log_inputs(self, chunk: GroupChunk) -> None:
+        pass
+
+    def log_detector(self, name: str, out: DetectorOutput) -> None:
+        if not len(out):
+            return
+        codes = out.fault_code
+        prev = np.concatenate([[self._last_code.get(name, 0)], codes[:-1]])
+        keep = (codes > 0) | (prev > 0)
+        self._last_code[name] = int(codes[-1])
+        if keep.any():
+            self.parts.setdefault(name, []).append(
+                (out.t_ns[keep], ratio_of(out)[keep], codes[keep])
+            )
+
+    def log_combined(self, t_ns: I64Array, fault_code: I8Array) -> None:
+        pass
+
+    def log_issues(self, issues: StreamIssues) -> None:
+        pass
+
+    def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
+        pass
+
+    def log_truth(self, events: list[TruthEvent]) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def series(self, t_start_ns: int, t_end_ns: int) -> dict[str, RatioSeries]:
+        out: dict[str, RatioSeries] = {}
+        for name, parts in self.parts.items():
+            if parts:
+                t = np.concatenate([p[0] for p in parts])
+                r = np.concatenate([p[1] for p in parts])
+                c = np.concatenate([p[2] for p in parts]).astype(np.int8)
+            else:
+                t, r, c = np.empty(0, np.int64), np.empty(0), np.empty(0, np.int8)
+            out[name] = RatioSeries(t, r, c, t_start_ns, t_end_ns)
+        return out
+
+
+class _MotionProbe:
+    """Collects the moving/standing level from the command group (else the wheel speeds)."""
+
+    def __init__(self) -> None:
+        self.cmd_t: list[I64Array] = []
+        self.cmd_moving: list[np.ndarray] = []
+        self.wheel_t: list[I64Array] = []
+        self.wheel_moving: list[np.ndarray] = []
+
+    def __call__(self, batch: Batch) -> None:
+        cmd = batch[Group.CMD]
+        if len(cmd):
+            lin, ang = cmd.col("linear_m_s"), cmd.col("angular_rad_s")
+            ok = np.isfinite(lin) | np.isfinite(ang)
+            moving = (np.abs(np.nan_to_num(lin)) > MOVING_SPEED_M_S) | (
+                np.abs(np.nan_to_num(ang)) > MOVING_YAW_RATE_RAD_S
+            )
+            self.cmd_t.append(cmd.t_ns[ok])
+            self.cmd_moving.append(moving[ok])
+        wheels = batch[Group.WHEELS]
+        if len(wheels):
+            w = wheels.cols("speed_left_rad_s", "speed_right_rad_s")
+            valid = np.asarray(np.isfinite(w).all(axis=1), dtype=bool)
+            speed = np.abs(w[valid].mean(axis=1)) * WHEEL_RADIUS_M
+            self.wheel_t.append(wheels.t_ns[valid])
+            self.wheel_moving.append(np.asarray(speed > MOVING_SPEED_M_S, dtype=bool))
+
+    def spans(self, t_end_ns: int) -> list[Span] | None:
+        """Driving spans: commands held up to :data:`CMD_MAX_HOLD_NS`, else wheel speeds."""
+        if self.cmd_t and sum(len(t) for t in self.cmd_t):
+            t = np.concatenate(self.cmd_t)
+            m = np.concatenate(self.cmd_moving)
+            raw = level_spans(t, m, t_end_ns)
+            # cut each held command at CMD_MAX_HOLD_NS after its own sample
+            ends = np.concatenate([t[1:], [t_end_ns]])
+            stale = ends - t > CMD_MAX_HOLD_NS
+            if stale.any():
+                cut = [
+                    (int(a) + CMD_MAX_HOLD_NS, int(b))
+                    for a, b in zip(t[stale & m], ends[stale & m], strict=True)
+                ]
+                return subtract_spans(raw, cut)
+            return raw
+        if self.wheel_t and sum(len(t) for t in self.wheel_t):
+            return level_spans(
+                np.concatenate(self.wheel_t), np.concatenate(self.wheel_moving), t_end_ns
+            )
+        return None
+
+
+def thesis_settings(alpha: float) -> dict[str, SettingValue]:
+    """Detector settings of the thesis test: Gaussian residual evaluation at ``alpha``."""
+    if not 0.0 < alpha < 1.0:
+        raise ConfigError(f"--alpha must be between 0 and 1, got {alpha}")
+    return {"evaluation": "gaussian", "alpha": alpha}
+
+
+def config_with_settings(
+    config: Mapping[str, Any] | None,
+    settings: Mapping[str, SettingValue] | None,
+    names: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """A copy of a ``mower.toml`` mapping in which each detector table of ``names`` (default:
+    every registered detector) holds ``settings`` where it does not set them itself (a
+    setting in the file wins; a table is created for a detector that has none)."""
+    out: dict[str, Any] = copy.deepcopy(dict(config or {}))
+    if not settings:
+        return out
+    for name in names or list(REGISTRY):
+        table = out.get(name)
+        table = dict(table) if isinstance(table, Mapping) else {}
+        for key, value in settings.items():
+            table.setdefault(key, value)
+        out[name] = table
+    return out
+
+
+def build_detectors(
+    available: Mapping[Group, tuple[str, ...]], spec: RunSpec = RunSpec()
+) -> tuple[list[Detector], dict[str, str]]:
+    """The detectors of a run (:func:`mowerwatch.engine.setup.make_detectors` on the spec's
+    config with its settings filled in) and those skipped, with the reason."""
+    from mowerwatch.engine.setup import make_detectors
+
+    config = config_with_settings(spec.config, spec.settings, spec.names)
+    return make_detectors(available, config, spec.names)
+
+
+def _truth_of(path: Path, from_source: list[TruthEvent], has_topic: bool) -> list[TruthEvent]:
+    side = sidecar_path(path)
+    if from_source or has_topic:
+        return from_source
+    if side.exists():
+        return load_truth(side)
+    raise NoTruthError(
+        f"{path} has no ground truth: no /mowerwatch/truth topic and no sidecar {side.name}"
+    )
+
+
+def run_source(
+    source: Source,
+    detectors: Sequence[Detector],
+    *,
+    skipped: Mapping[str, str] | None = None,
+    truth_path: Path | None = None,
+    keep_series: bool = False,
+    require_truth: bool = True,
+) -> LogRun:
+    """Replay a source through detectors and keep alarms, truth and motion.
+
+    Truth: the source's own (truth topic), else the sidecar of the log file ``truth_path``;
+    with ``require_truth`` a log file with neither raises :class:`NoTruthError`. Without
+    ``truth_path`` (an in-memory source, e.g. the simulator) the source's truth is taken as
+    complete, even when empty.
+    """
+    from mowerwatch.engine.replay import replay
+
+    probe = _MotionProbe()
+    sink = _SeriesSink() if keep_series else None
+    result = replay(source, detectors, sink, skipped=dict(skipped or {}), on_batch=probe)
+    if result.t_start_ns is None or result.t_end_ns is None:
+        raise MowerwatchError(f"{source.name} holds no samples")
+    truth = list(result.truth)
+    if require_truth and truth_path is not None:
+        has_topic = any(ts.group == "truth" for ts in result.topic_stats)
+        truth = _truth_of(truth_path, truth, has_topic)
+    return LogRun(
+        log=truth_path.name if truth_path is not None else source.name,
+        t_start_ns=result.t_start_ns,
+        t_end_ns=result.t_end_ns,
+        truth=truth,
+        driving=probe.spans(result.t_end_ns),
+        detector_alarms=dict(result.detector_alarms),
+        combined=list(result.alarms),
+        skipped=dict(result.skipped),
+        series=sink.series(result.t_start_ns, result.t_end_ns) if sink is not None else {},
+    )
+
+
+def run_log(path: Path, spec: RunSpec = RunSpec()) -> LogRun:
+    """Open a log, build the detectors (:func:`build_detectors`) and :func:`run_source`."""
+    from mowerwatch.sources.rosbag_source import open_log
+
+    source = open_log(path, spec.profile)
+    detectors, skipped = build_detectors(source.available, spec)
+    return run_source(
+        source,
+        detectors,
+        skipped=skipped,
+        truth_path=path,
+        keep_series=spec.keep_series,
+        require_truth=spec.require_truth,
+    )
+
+
+def default_executor(max_workers: int | None = None) -> ProcessPoolExecutor:
+    """A process pool with ``max_workers`` processes (default: ``os.cpu_count()``)."""
+    return ProcessPoolExecutor(max_workers=max_workers or os.cpu_count() or 1)
+
+
+@contextmanager
+def executor_scope(executor: Executor | None, n_tasks: int) -> Iterator[Executor | None]:
+    """``executor`` itself (left running), or for ``None`` a :func:`default_executor` with
+    ``min(os.cpu_count(), n_tasks)`` processes, shut down on exit; ``None`` (run in this
+    process) when that would be a single worker."""
+    if executor is not None:
+        yield executor
+        return
+    workers = min(os.cpu_count() or 1, n_tasks)
+    if workers <= 1:
+        yield None
+        return
+    with default_executor(workers) as pool:
+        yield pool
+
+
+LogProgress = Callable[[int, int, Path], None]
+"""``(i, n, path)``: log ``i`` of ``n`` (from 1) is handed to the executor."""
+RunProgress = Callable[[int, int, LogRun], None]
+"""``(i, n, run)``: run ``i`` of ``n`` is back (called in input order)."""
+
+
+def run_logs(
+    paths: Sequence[Path],
+    spec: RunSpec = RunSpec(),
+    *,
+    executor: Executor | None = None,
+    on_submit: LogProgress | None = None,
+    on_done: RunProgress | None = None,
+) -> list[LogRun]:
+    """:func:`run_log` of every path with ``spec``, run by ``executor`` (see
+    :func:`executor_scope` for the default), in the order of ``paths``. The first error
+    (e.g. :class:`NoTruthError`) is raised here and cancels the replays not yet started."""
+    paths = list(paths)
+    n = len(paths)
+    out: list[LogRun] = []
+    with executor_scope(executor, n) as pool:
+        if pool is None:
+            for i, p in enumerate(paths, 1):
+                if on_submit is not None:
+                    on_submit(i, n, p)
+                out.append(run_log(p, spec))
+                if on_done is not None:
+                    on_done(i, n, out[-1])
+            return out
+        futures: list[Future[LogRun]] = []
+        for i, p in enumerate(paths, 1):
+            if on_submit is not None:
+                on_submit(i, n, p)
+            futures.append(pool.submit(run_log, p, spec))
+        try:
+            for i, fut in enumerate(futures, 1):
+                out.append(fut.result())
+                if on_done is not None:
+                    on_done(i, n, out[-1])
+        finally:
+            for fut in futures:
+                fut.cancel()
+    return out
+
+
+def _in_combined(name: str) -> bool:
+    """Whether a detector counts in the combined decision (unregistered ones do)."""
+    cls = REGISTRY.get(name)
+    return cls.in_combined if cls is not None else True
+
+
+def score_runs(
+    runs: Sequence[LogRun],
+    rules: MatchRules = MatchRules(),
+    *,
+    scales: Mapping[str, float] | None = None,
+    settings: dict[str, Any] | None = None,
+) -> Evaluation:
+    """Score every detector (and ``combined``) of every run.
+
+    With ``scales``, each detector's alarms are recomputed at its threshold scale from the
+    kept series, and ``combined`` is the union of the scaled alarms of the detectors that
+    count in the combined decision (``in_combined``).
+    """
+    scores: list[LogScore] = []
+    for r in runs:
+        per_det: dict[str, list[AlarmInterval]] = dict(r.detector_alarms)
+        combined = r.combined
+        if scales is not None:
+            per_det = {n: scaled_alarms(s, scales.get(n, 1.0)) for n, s in r.series.items()}
+            combined = [a for n, alarms in per_det.items() if _in_combined(n) for a in alarms]
+        for name, alarms in [*per_det.items(), (COMBINED, combined)]:
+            scores.append(
+                score_log(
+                    alarms,
+                    r.truth,
+                    r.t_start_ns,
+                    r.t_end_ns,
+                    rules=rules,
+                    driving=r.driving,
+                    log=r.log,
+                    detector=name,
+                )
+            )
+    return aggregate(scores, rules, settings)
