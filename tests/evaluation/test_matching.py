@@ -285,3 +285,12 @@ def test_latched_alarm_is_one_false_alarm_but_on_most_of_the_fault_free_time() -
     row = aggregate([score]).detectors[""].all
     assert row.alarm_on_fraction == pytest.approx((90 - 2.1) / (100 - 2.1))
     assert row.to_dict()["alarm_on_fraction"] == pytest.approx((90 - 2.1) / (100 - 2.1))
+
+
+def test_the_former_scoring_module_hands_out_the_library_objects() -> None:
+    import mowerwatch.scoring as old
+    from mowerwatch.evaluation import matching, ratios, spans
+
+    assert old.score_log is matching.score_log and old.match_event is matching.match_event
+    assert old.ratio_of is ratios.ratio_of and old.driving_spans is spans.level_spans
+    assert all(hasattr(old, name) for name in old.__all__)
