@@ -313,8 +313,9 @@ def default_executor(max_workers: int | None = None) -> ProcessPoolExecutor:
 @contextmanager
 def executor_scope(executor: Executor | None, n_tasks: int) -> Iterator[Executor | None]:
     """``executor`` itself (left running), or for ``None`` a :func:`default_executor` with
-    ``min(os.cpu_count(), n_tasks)`` processes, shut down on exit; ``None`` (run in this
-    process) when that would be a single worker."""
+    ``min(os.cpu_count(), n_tasks)`` processes, shut down on exit (without waiting for
+    queued work when the body raises); ``None`` (run in this process) when that would be a
+    single worker."""
     if executor is not None:
         yield executor
         return
@@ -322,8 +323,13 @@ def executor_scope(executor: Executor | None, n_tasks: int) -> Iterator[Executor
     if workers <= 1:
         yield None
         return
-    with default_executor(workers) as pool:
+    pool = default_executor(workers)
+    try:
         yield pool
+    except BaseException:  # an error or Ctrl-C: do not wait for the queued replays
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 LogProgress = Callable[[int, int, Path], None]

@@ -120,3 +120,12 @@ def test_default_executor_is_a_process_pool_only_when_there_is_work_for_two(
     monkeypatch.setattr(os, "cpu_count", lambda: 1)
     with executor_scope(None, 3) as single_core:
         assert single_core is None
+
+
+def test_the_default_pool_stops_at_the_first_error(
+    tmp_path: Path, logs: list[Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    missing = tmp_path / "gone.bag"
+    with pytest.raises(LogReadError, match=r"gone\.bag"):
+        run_logs([missing, *logs], _spec(keep_series=False))
