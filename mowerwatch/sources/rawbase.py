@@ -52,6 +52,17 @@ platform's offsets) and ``MemoryError`` (an allocation the machine cannot make) 
 here, at the boundary, and become one ``LogReadError`` line like any other damage."""
 
 
+def read_at_most(fh: Any, size: int) -> bytes:
+    """``fh.read(size)``, but never asking for more than the file has left: a corrupt length
+    field (up to 2**64) would otherwise make Python allocate it first (MemoryError) or fail
+    to seek (OverflowError). The caller sees a short read and reports the record cut."""
+    pos = fh.tell()
+    end = fh.seek(0, 2)
+    fh.seek(pos)
+    data: bytes = fh.read(max(0, min(size, end - pos)))
+    return data
+
+
 @dataclass(frozen=True)
 class ConnInfo:
     """One connection (a topic may have several, e.g. several ROS1 publishers)."""
@@ -88,10 +99,14 @@ class RawLog(Protocol):
 
     path: Path
     kind: str
-    """``ros1``, ``ros2-sqlite3``, ``ros2-mcap``."""
+    """``ros1``, ``ros2-sqlite3``, ``ros2-mcap``, ``ros1-mcap`` (an MCAP file of ROS1 messages)."""
     cdr: bool
     """True for ROS2 (CDR) serialization, False for ROS1."""
     connections: list[ConnInfo]
+    definitions: dict[int, tuple[str, str, str]]
+    """Connection id -> (format ``msg``/``idl``/``""``, definition text as stored in the log,
+    msgtype): the log's own message definitions, for writing its messages elsewhere as they
+    are (``mowerwatch clip``)."""
     typestore: Typestore
     start_ns: int
     end_ns: int
@@ -168,6 +183,8 @@ class ScanState:
 
     conns: dict[int, ConnInfo] = field(default_factory=dict)
     defs: dict[int, tuple[str, str, str]] = field(default_factory=dict)
+    cdr: bool | None = None
+    """MCAP only: False when the channels hold ROS1 messages (encoding ``ros1``)."""
 
 
 class SequentialScan:
@@ -196,6 +213,10 @@ class SequentialScan:
             ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0)) for c in state.conns.values()
         ]
         self.typestore = typestore_from_defs(list(state.defs.values()))
+        self.definitions = dict(state.defs)
+        if state.cdr is not None:  # an MCAP file says per channel how it is serialized
+            self.cdr = state.cdr
+            self.kind = "ros2-mcap" if state.cdr else "ros1-mcap"
         self.start_ns = t_lo if counts else 0
         self.end_ns = t_hi if counts else 0
 

@@ -29,6 +29,7 @@ from mowerwatch.sources.rawbase import (
     RecordCut,
     ScanState,
     SequentialScan,
+    read_at_most,
     typestore_from_defs,
 )
 
@@ -129,14 +130,14 @@ def _read_record(buf: BinaryIO) -> tuple[dict[str, bytes], bytes] | None:
     if len(head) < 4:
         raise RecordCut("record header length cut short")
     (hlen,) = struct.unpack("<I", head)
-    header = buf.read(hlen)
+    header = read_at_most(buf, hlen)
     if len(header) < hlen:
         raise RecordCut("record header cut short")
     dlen_b = buf.read(4)
     if len(dlen_b) < 4:
         raise RecordCut("record data length cut short")
     (dlen,) = struct.unpack("<I", dlen_b)
-    data = buf.read(dlen)
+    data = read_at_most(buf, dlen)
     fields = _header_fields(header)
     if len(data) < dlen:
         if fields.get("op") == b"\x05" and fields.get("compression", b"none") == b"none":
@@ -293,6 +294,7 @@ class Ros1Stream:
         ]
         self._objs = {c.id: c for c in self.connections}
         self.typestore = typestore_from_defs(list(state.defs.values()))
+        self.definitions = dict(state.defs)
         self.start_ns = min((c.start_ns for c in infos), default=0)
         self.end_ns = max((c.end_ns for c in infos), default=0)
         self.ordered = all(b.start_ns >= a.end_ns for a, b in itertools.pairwise(infos))
