@@ -224,3 +224,13 @@ def test_replay_rejects_physically_impossible_samples_as_out_of_range() -> None:
     assert counts.rejected == {"out_of_range": 3}
     assert counts.accepted == 397 == sink.rows(Group.IMU)
     assert [i.kind for i in sink.issues] == ["out_of_range"]
+
+
+def test_stream_counts_do_not_depend_on_how_rows_arrive_in_chunks() -> None:
+    rng = np.random.default_rng(4)
+    t = T0 + np.cumsum(rng.integers(4_000_000, 7_000_000, 400)).astype(np.int64)
+    data = {Group.IMU: make_chunk(Group.IMU, t, {"accel_z_m_s2": np.ones(400)})}
+    whole = replay(ArraySource(data), [])
+    for rows in (1, 3, 31):  # a live source hands over a few rows at a time
+        cut = replay(ArraySource(data, chunk_rows=rows), [])
+        assert cut.streams[Group.IMU].to_dict() == whole.streams[Group.IMU].to_dict()
