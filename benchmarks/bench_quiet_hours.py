@@ -62,13 +62,13 @@ def calibrate(terrains: list[str], minutes: float) -> dict[str, Any]:
 
 def run_one(job: tuple[str, int, float, dict[str, Any]]) -> dict[str, Any]:
     """Replay one held-out log; false alarms per detector with their situations."""
-    from mowerwatch.cli.evaluate import build_detectors, run_source
-    from mowerwatch.scoring import score_log
+    from mowerwatch.evaluation.matching import score_log
+    from mowerwatch.evaluation.runs import RunSpec, build_detectors, run_source
     from mowerwatch.sim.source import SimSource
 
     terrain, seed, duration_s, config = job
     src = SimSource(SCENARIO, duration_s, seed, terrain=terrain)
-    detectors, skipped = build_detectors(src.available, config, None)
+    detectors, skipped = build_detectors(src.available, RunSpec(config=config))
     t0 = time.perf_counter()
     run = run_source(src, detectors, skipped=skipped, require_truth=False)
     out: dict[str, Any] = {
