@@ -77,7 +77,7 @@ def get_app() -> typer.Typer:
 
     if _REGISTERED:
         return app
-    for mod in ("replay", "info", "simulate", "calibrate", "evaluate"):
+    for mod in ("replay", "info", "simulate", "calibrate", "evaluate", "scan"):
         try:
             module = importlib.import_module(f"mowerwatch.cli.{mod}")
         except ModuleNotFoundError as err:  # a subcommand not written yet
