@@ -7,8 +7,8 @@ same for all of them.
 
 The index is a folder of Parquet files (see the README, "Scanning a fleet's logs")::
 
-    INDEX_DIR/logs/part-<utc>-<pid>-<n>.parquet     one row per log (LOG_SCHEMA)
-    INDEX_DIR/alarms/part-<utc>-<pid>-<n>.parquet   one row per combined alarm (ALARM_SCHEMA)
+    INDEX_DIR/logs/part-<utc>-<run>-<n>.parquet     one row per log (LOG_SCHEMA)
+    INDEX_DIR/alarms/part-<utc>-<run>-<n>.parquet   one row per combined alarm (ALARM_SCHEMA)
 
 A batch of finished logs is one part in each folder, each written to a hidden temporary file
 and moved into place with :func:`os.replace`; the alarms part first, the logs part last, so
@@ -539,6 +539,7 @@ class ScanIndex:
         self.root = Path(root)
         self._seq = 0
         self._stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+        self._token = uuid.uuid4().hex[:8]  # two scans in one second never share a name
 
     def parts(self, kind: str) -> list[Path]:
         """Committed part files of ``logs`` or ``alarms`` (hidden temporaries excluded)."""
@@ -570,7 +571,7 @@ class ScanIndex:
 
         logs_schema, alarms_schema = _schemas()
         self._seq += 1
-        name = f"part-{self._stamp}-{os.getpid()}-{self._seq:05d}.parquet"
+        name = f"part-{self._stamp}-{self._token}-{self._seq:05d}.parquet"
         try:
             for kind, rows, schema in (
                 (ALARMS_DIR, alarm_rows, alarms_schema),
@@ -693,7 +694,7 @@ def open_executor(spec: str, jobs: int | None = None) -> Iterator[Executor]:
             yield pool
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
-            for proc in list(getattr(pool, "_processes", {}).values()):
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
                 proc.terminate()  # Ctrl-C: do not wait for running logs (not in the index)
             raise
         else:
