@@ -15,7 +15,7 @@ from typing import Any
 
 from mowerwatch.detectors.base import DetectorOutput
 from mowerwatch.engine.replay import ReplayResult, file_sha256, replay
-from mowerwatch.engine.setup import make_detectors, recording_properties
+from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
 from mowerwatch.errors import MowerwatchError
 from mowerwatch.signals import Group, GroupChunk, I8Array, I64Array
 from mowerwatch.sinks.base import DetectorInfo, Sink, StreamIssues
@@ -67,15 +67,24 @@ def replay_file(
         config_path=config_path,
     )
     sinks: list[Sink] = [sink] if sink is not None else []
+    rerun_sink = None
     if save is not None:
         from mowerwatch.sinks.rerun_sink import RerunSink
 
         try:
-            sinks.append(RerunSink(recording_name=path.name, save=save))
+            rerun_sink = RerunSink(
+                recording_name=path.name, save=save, recording_id=recording_id(props)
+            )
         except (OSError, ValueError, RuntimeError) as err:
             raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
+        sinks.append(rerun_sink)
     out: Sink | None = sinks[0] if len(sinks) == 1 else (FanOutSink(sinks) if sinks else None)
-    result = replay(source, detectors, out, properties=props, skipped=skipped)
+    try:
+        result = replay(source, detectors, out, properties=props, skipped=skipped)
+    except BaseException:
+        if rerun_sink is not None:
+            rerun_sink.abort()  # no half-written recording at ``save``
+        raise
     counts = source.message_counts
     report = build_report(
         result, input_path=path, sha256=sha, message_counts=counts, recording=save

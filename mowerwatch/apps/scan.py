@@ -426,7 +426,9 @@ def scan_log(task: LogTask) -> LogOutcome:
             salvage=task.settings.salvage,
         )
         if save is not None:
-            save.with_suffix(".json").write_text(json.dumps(fr.report, indent=2) + "\n")
+            from mowerwatch.outputs import atomic_write_text
+
+            atomic_write_text(save.with_suffix(".json"), json.dumps(fr.report, indent=2) + "\n")
     except Exception as err:  # fault isolation: every failure is this log's row, not the scan's
         kind = type(err).__name__ if isinstance(err, MowerwatchError) else "internal"
         text = str(err).splitlines()[0] if str(err) else type(err).__name__
@@ -541,20 +543,42 @@ class ScanIndex:
         self._stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
         self._token = uuid.uuid4().hex[:8]  # two scans in one second never share a name
 
+    @contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold the index's lock (``INDEX_DIR/.lock``) for a scan: a second scan into the
+        same index is refused at once with a MowerwatchError."""
+        import fcntl
+
+        self.root.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(self.root / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as err:
+            raise MowerwatchError(f"cannot write the index {self.root}: {err}") from err
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise MowerwatchError(
+                    f"another scan is writing the index {self.root}; wait for it to finish"
+                ) from None
+            yield
+        finally:
+            os.close(fd)
+
     def parts(self, kind: str) -> list[Path]:
         """Committed part files of ``logs`` or ``alarms`` (hidden temporaries excluded)."""
         folder = self.root / kind
         return sorted(folder.glob("part-*.parquet")) if folder.is_dir() else []
 
     def recover(self) -> int:
-        """Remove temporaries and alarms parts without their logs part (a crash between the
-        two writes); return how many files were removed."""
+        """Remove partial files and alarms parts without their logs part (a crash between
+        the two writes); return how many files were removed."""
         removed = 0
         logs = {p.name for p in self.parts(LOGS_DIR)}
         for kind in (LOGS_DIR, ALARMS_DIR):
             folder = self.root / kind
             if folder.is_dir():
-                for tmp in folder.glob(".part-*.tmp"):
+                for tmp in folder.glob(".part-*.partial"):
                     tmp.unlink(missing_ok=True)
                     removed += 1
         for p in self.parts(ALARMS_DIR):
@@ -572,21 +596,18 @@ class ScanIndex:
         logs_schema, alarms_schema = _schemas()
         self._seq += 1
         name = f"part-{self._stamp}-{self._token}-{self._seq:05d}.parquet"
-        try:
-            for kind, rows, schema in (
-                (ALARMS_DIR, alarm_rows, alarms_schema),
-                (LOGS_DIR, log_rows, logs_schema),
-            ):
-                folder = self.root / kind
-                folder.mkdir(parents=True, exist_ok=True)
-                table = pa.Table.from_pylist(rows, schema=schema)
-                tmp = folder / f".{name}.tmp"
-                pq.write_table(table, tmp, compression="zstd")
-                with tmp.open("rb") as fh:
-                    os.fsync(fh.fileno())
-                os.replace(tmp, folder / name)
-        except OSError as err:
-            raise MowerwatchError(f"cannot write the index {self.root}: {err}") from err
+        from mowerwatch.outputs import AtomicOutput
+
+        for kind, rows, schema in (
+            (ALARMS_DIR, alarm_rows, alarms_schema),
+            (LOGS_DIR, log_rows, logs_schema),
+        ):
+            table = pa.Table.from_pylist(rows, schema=schema)
+            with AtomicOutput(self.root / kind / name) as partial:
+                try:
+                    pq.write_table(table, partial, compression="zstd")
+                except OSError as err:
+                    raise MowerwatchError(f"cannot write the index {self.root}: {err}") from err
         return self.root / LOGS_DIR / name
 
     def read(self, kind: str) -> pa.Table:
@@ -815,6 +836,23 @@ def scan(
     t0 = time.perf_counter()
     logs = discover_logs(paths)
     index = ScanIndex(out)
+    with index.locked():
+        return _scan_locked(
+            logs, index, executor, settings, retry_errors, batch_logs, batch_s, progress, t0
+        )
+
+
+def _scan_locked(
+    logs: list[Path],
+    index: ScanIndex,
+    executor: Executor,
+    settings: ScanSettings,
+    retry_errors: bool,
+    batch_logs: int,
+    batch_s: float,
+    progress: Callable[[ScanStats], None] | None,
+    t0: float,
+) -> ScanStats:
     index.recover()
     tasks, skipped = plan_scan(logs, index, settings, retry_errors=retry_errors)
     stats = ScanStats(found=len(logs), to_scan=len(tasks), skipped=skipped)

@@ -181,7 +181,7 @@ def test_ctrl_c_leaves_a_valid_index_of_the_logs_finished_and_a_rerun_goes_on(
     assert len(rows(out, "logs")) == 2
     for part in (out / "logs").glob("*.parquet"):
         pq.read_table(part)  # every committed file is whole
-    assert not list(out.rglob(".*.tmp"))
+    assert not list(out.rglob(".*.partial"))
     again = app_scan.scan([logs], out, ThreadPoolExecutor(1))
     assert (again.skipped, again.ok + again.failed) == (2, 3)
     assert comparable(out) == comparable(index[0])
@@ -195,7 +195,7 @@ def test_an_alarms_part_without_its_logs_part_is_ignored_and_removed(
     part = next((out / "alarms").glob("part-*.parquet"))
     orphan = out / "alarms" / "part-29991231T000000-1-00001.parquet"
     shutil.copy(part, orphan)  # as if the scan died between the alarms and the logs write
-    (out / "logs" / ".part-x.parquet.tmp").write_bytes(b"half a file")
+    (out / "logs" / ".part-x.parquet.partial").write_bytes(b"half a file")
     assert comparable(out) == comparable(index[0])
     assert app_scan.ScanIndex(out).recover() == 2
     assert not orphan.exists() and comparable(out) == comparable(index[0])
@@ -307,3 +307,12 @@ def test_ray_gives_the_process_pool_index(
     finally:
         ray.shutdown()
     assert comparable(tmp_path / "idx") == comparable(index[0])
+
+
+def test_a_second_scan_into_an_index_being_written_is_refused(
+    logs: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "idx"
+    with app_scan.ScanIndex(out).locked():
+        code, _, stderr = run("scan", str(logs / "quiet.bag"), "--out", str(out), "--jobs", "1")
+    assert code == 2 and "another scan is writing the index" in stderr
