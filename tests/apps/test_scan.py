@@ -309,9 +309,7 @@ def test_ray_gives_the_process_pool_index(
     assert comparable(tmp_path / "idx") == comparable(index[0])
 
 
-def test_a_second_scan_into_an_index_being_written_is_refused(
-    logs: Path, tmp_path: Path
-) -> None:
+def test_a_second_scan_into_an_index_being_written_is_refused(logs: Path, tmp_path: Path) -> None:
     out = tmp_path / "idx"
     with app_scan.ScanIndex(out).locked():
         code, _, stderr = run("scan", str(logs / "quiet.bag"), "--out", str(out), "--jobs", "1")
