@@ -549,8 +549,9 @@ class ScanIndex:
         same index is refused at once with a MowerwatchError."""
         import fcntl
 
-        self.root.mkdir(parents=True, exist_ok=True)
         try:
+            for kind in (LOGS_DIR, ALARMS_DIR):  # an empty index is a valid index
+                (self.root / kind).mkdir(parents=True, exist_ok=True)
             fd = os.open(self.root / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as err:
             raise MowerwatchError(f"cannot write the index {self.root}: {err}") from err

@@ -63,7 +63,7 @@ class _Progress:
     """A rich progress display over logs and hours of log time, with rate and time left
     (the bar and the time left go by bytes of log, known before any log is read)."""
 
-    def __init__(self) -> None:
+    def __init__(self, console: Any = None) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -72,7 +72,7 @@ class _Progress:
             BarColumn(),
             TextColumn("{task.fields[logs]} | {task.fields[hours]} | {task.fields[rate]} | left"),
             TimeRemainingColumn(),
-            console=Console(stderr=True),
+            console=console or Console(stderr=True),
             transient=True,
         )
         self.task: Any = None

@@ -314,3 +314,24 @@ def test_a_second_scan_into_an_index_being_written_is_refused(logs: Path, tmp_pa
     with app_scan.ScanIndex(out).locked():
         code, _, stderr = run("scan", str(logs / "quiet.bag"), "--out", str(out), "--jobs", "1")
     assert code == 2 and "another scan is writing the index" in stderr
+
+
+def test_progress_shows_logs_hours_of_log_rate_and_time_left() -> None:
+    import io
+
+    from rich.console import Console
+
+    from mowerwatch.cli.scan import _Progress
+
+    buf = io.StringIO()
+    bar = _Progress(Console(file=buf, width=160, force_terminal=True))
+    stats = app_scan.ScanStats(found=6, to_scan=5, skipped=1, bytes_to_scan=1000)
+    bar(stats)
+    stats.ok, stats.failed, stats.log_s, stats.wall_s, stats.bytes_done = 2, 1, 7200.0, 36.0, 600
+    bar(stats)
+    text = bar.bar.get_renderable()
+    console = Console(file=buf, width=160)
+    console.print(text)
+    shown = buf.getvalue()
+    assert "3/5 logs (1 failed)" in shown and "2.00 h of log" in shown
+    assert "200 h of log/h" in shown and "left" in shown
