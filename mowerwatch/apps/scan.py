@@ -7,8 +7,8 @@ same for all of them.
 
 The index is a folder of Parquet files (see the README, "Scanning a fleet's logs")::
 
-    INDEX_DIR/logs/part-<utc>-<run>-<n>.parquet     one row per log (LOG_SCHEMA)
-    INDEX_DIR/alarms/part-<utc>-<run>-<n>.parquet   one row per combined alarm (ALARM_SCHEMA)
+    INDEX_DIR/logs/part-<utc>-<run>-<n>.parquet     one row per log
+    INDEX_DIR/alarms/part-<utc>-<run>-<n>.parquet   one row per combined alarm
 
 A batch of finished logs is one part in each folder, each written to a hidden temporary file
 and moved into place with :func:`os.replace`; the alarms part first, the logs part last, so
@@ -159,7 +159,8 @@ class LogTask:
 @dataclass
 class LogOutcome:
     """What :func:`scan_log` returns: ``status`` is ``ok``, ``error`` or ``skipped`` (the
-    content was in the index already); rows are plain Python values (LOG/ALARM_SCHEMA)."""
+    content was in the index already); rows are plain Python values (the columns of
+    :func:`index_schemas`)."""
 
     path: str
     status: str
@@ -451,7 +452,8 @@ def scan_log(task: LogTask) -> LogOutcome:
 # the index
 
 
-def _schemas() -> tuple[pa.Schema, pa.Schema]:
+def index_schemas() -> tuple[pa.Schema, pa.Schema]:
+    """The Parquet schemas of the ``logs`` and ``alarms`` tables (see the README)."""
     import pyarrow as pa
 
     ts = pa.timestamp("us", tz="UTC")
@@ -594,7 +596,7 @@ class ScanIndex:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        logs_schema, alarms_schema = _schemas()
+        logs_schema, alarms_schema = index_schemas()
         self._seq += 1
         name = f"part-{self._stamp}-{self._token}-{self._seq:05d}.parquet"
         from mowerwatch.outputs import AtomicOutput
@@ -616,7 +618,7 @@ class ScanIndex:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        logs_schema, alarms_schema = _schemas()
+        logs_schema, alarms_schema = index_schemas()
         schema = logs_schema if kind == LOGS_DIR else alarms_schema
         parts = self.parts(kind)
         if kind == ALARMS_DIR:
