@@ -138,6 +138,11 @@ class FanOutSink:
         for s in self.sinks:
             s.log_truth(events)
 
+    def log_properties(self, properties: dict[str, str]) -> None:
+        """See :meth:`mowerwatch.sinks.base.Sink.log_properties`."""
+        for s in self.sinks:
+            s.log_properties(properties)
+
     def close(self) -> None:
         """Close every sink (all of them, even if one fails; the first error is raised)."""
         first: BaseException | None = None

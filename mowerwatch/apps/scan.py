@@ -31,7 +31,7 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import Executor, Future, as_completed
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -258,6 +258,9 @@ class AlarmProbe:
     def log_truth(self, events: list[TruthEvent]) -> None:
         """Not needed (the result has them)."""
 
+    def log_properties(self, properties: dict[str, str]) -> None:
+        """Not needed."""
+
     def close(self) -> None:
         """Nothing to flush."""
 
@@ -318,7 +321,12 @@ def alarm_rows(fr: FileReplay, probe: AlarmProbe, log_row_id: str) -> list[dict[
 
 
 def _log_row(
-    task: LogTask, row_id: str, sha: str | None, wall_s: float, fr: FileReplay | None
+    task: LogTask,
+    row_id: str,
+    sha: str | None,
+    wall_s: float,
+    cpu_s: float,
+    fr: FileReplay | None,
 ) -> dict[str, Any]:
     p = Path(task.path)
     row: dict[str, Any] = {
@@ -354,6 +362,7 @@ def _log_row(
         "truth_events": 0,
         "recording": None,
         "wall_s": wall_s,
+        "cpu_s": cpu_s,
         "worker": f"{socket.gethostname()}:{os.getpid()}",
         "worker_max_rss_mib": _max_rss_mib(),
         "scanned_at": time.time_ns() // 1000,
@@ -406,7 +415,7 @@ def scan_log(task: LogTask) -> LogOutcome:
     from mowerwatch.apps.replay_file import replay_file
     from mowerwatch.engine.replay import file_sha256
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     path = Path(task.path)
     row_id = uuid.uuid4().hex
     sha: str | None = None
@@ -437,10 +446,10 @@ def scan_log(task: LogTask) -> LogOutcome:
             text = f"{type(err).__name__}: {text}"
         if isinstance(err, OSError):
             kind = "OSError"
-        row = _log_row(task, row_id, sha, time.perf_counter() - t0, None)
+        row = _log_row(task, row_id, sha, time.perf_counter() - t0, time.process_time() - c0, None)
         row.update(status="error", error=text, error_kind=kind)
         return LogOutcome(task.path, "error", task.size_bytes, log_row=row, error=text)
-    row = _log_row(task, row_id, sha, time.perf_counter() - t0, fr)
+    row = _log_row(task, row_id, sha, time.perf_counter() - t0, time.process_time() - c0, fr)
     alarms = alarm_rows(fr, probe, row_id)
     for a in alarms:
         a["config_hash"] = task.config_hash
@@ -493,6 +502,7 @@ def index_schemas() -> tuple[pa.Schema, pa.Schema]:
             ("truth_events", pa.int64()),
             ("recording", pa.string()),
             ("wall_s", pa.float64()),
+            ("cpu_s", pa.float64()),
             ("worker", pa.string()),
             ("worker_max_rss_mib", pa.float64()),
             ("scanned_at", ts),
@@ -693,9 +703,11 @@ class RayExecutor(Executor):
         self._ray.shutdown()
 
 
-def _ignore_sigint() -> None:
-    """Pool worker initializer: Ctrl-C goes to the parent, which stops the scan cleanly."""
+def _ignore_stop_signals() -> None:
+    """Pool worker initializer: Ctrl-C and SIGTERM go to the parent, which stops the scan
+    cleanly (the workers finish their log; the parent terminates them if it must)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 @contextmanager
@@ -712,7 +724,7 @@ def open_executor(spec: str, jobs: int | None = None) -> Iterator[Executor]:
         pool = ProcessPoolExecutor(
             max_workers=n,
             mp_context=multiprocessing.get_context("forkserver"),
-            initializer=_ignore_sigint,
+            initializer=_ignore_stop_signals,
         )
         try:
             yield pool
@@ -779,6 +791,11 @@ class ScanStats:
     wall_s: float = 0.0
     parts_written: int = 0
     interrupted: bool = False
+    stop_reason: str | None = None
+    """Set when a stop request (e.g. ``SIGINT``) came: nothing new starts, running logs
+    finish and are written."""
+    exit_code: int = 0
+    """128 + the signal number when a second signal stopped the scan at once."""
 
     @property
     def done(self) -> int:
@@ -826,14 +843,17 @@ def scan(
     batch_logs: int = 16,
     batch_s: float = 30.0,
     progress: Callable[[ScanStats], None] | None = None,
+    stop: Callable[[], str | None] | None = None,
 ) -> ScanStats:
     """Scan every log under ``paths`` into the index at ``out`` with ``executor``.
 
     Logs already in the index with the same content, settings and tool version are skipped
     (``retry_errors`` scans failed ones again). Finished logs are written every
-    ``batch_logs`` logs or ``batch_s`` seconds, atomically. Ctrl-C (KeyboardInterrupt)
-    writes what is finished, cancels the rest and returns with ``interrupted`` set.
-    ``progress`` is called with the stats after each log.
+    ``batch_logs`` logs or ``batch_s`` seconds, atomically. ``stop`` is asked twice a
+    second; once it gives a reason (see :mod:`mowerwatch.stopping`) the logs not started
+    are cancelled, the running ones finish and are written, and the scan returns with
+    ``interrupted`` set. A KeyboardInterrupt (a second signal) writes what is finished and
+    returns at once. ``progress`` is called with the stats after each log.
     """
     settings = settings or ScanSettings()
     t0 = time.perf_counter()
@@ -841,7 +861,7 @@ def scan(
     index = ScanIndex(out)
     with index.locked():
         return _scan_locked(
-            logs, index, executor, settings, retry_errors, batch_logs, batch_s, progress, t0
+            logs, index, executor, settings, retry_errors, batch_logs, batch_s, progress, stop, t0
         )
 
 
@@ -854,6 +874,7 @@ def _scan_locked(
     batch_logs: int,
     batch_s: float,
     progress: Callable[[ScanStats], None] | None,
+    stop: Callable[[], str | None] | None,
     t0: float,
 ) -> ScanStats:
     index.recover()
@@ -875,38 +896,52 @@ def _scan_locked(
             pending_alarms.clear()
         last_flush = time.monotonic()
 
+    def take(fut: Future[LogOutcome], task: LogTask) -> None:
+        try:
+            outcome = fut.result()
+        except Exception as err:  # the worker itself failed (died, lost, not picklable)
+            stats.lost.append((task.path, f"{type(err).__name__}: {err}".splitlines()[0]))
+            stats.bytes_done += task.size_bytes
+            return
+        stats.bytes_done += outcome.size_bytes
+        if outcome.status == "skipped":
+            stats.skipped += 1
+            return
+        assert outcome.log_row is not None
+        pending_logs.append(outcome.log_row)
+        pending_alarms.extend(outcome.alarm_rows)
+        if outcome.status == "ok":
+            stats.ok += 1
+            stats.log_s += outcome.duration_s
+            stats.alarms += len(outcome.alarm_rows)
+        else:
+            stats.failed += 1
+
     futures: dict[Future[LogOutcome], LogTask] = {}
     try:
         for task in tasks:
             futures[executor.submit(scan_log, task)] = task
-        for fut in as_completed(futures):
-            task = futures[fut]
-            try:
-                outcome = fut.result()
-            except Exception as err:  # the worker itself failed (died, lost, not picklable)
-                stats.lost.append((task.path, f"{type(err).__name__}: {err}".splitlines()[0]))
-                stats.bytes_done += task.size_bytes
-            else:
-                stats.bytes_done += outcome.size_bytes
-                if outcome.status == "skipped":
-                    stats.skipped += 1
-                else:
-                    assert outcome.log_row is not None
-                    pending_logs.append(outcome.log_row)
-                    pending_alarms.extend(outcome.alarm_rows)
-                    if outcome.status == "ok":
-                        stats.ok += 1
-                        stats.log_s += outcome.duration_s
-                        stats.alarms += len(outcome.alarm_rows)
-                    else:
-                        stats.failed += 1
+        remaining = set(futures)
+        while remaining:
+            done, remaining = wait(remaining, timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in done:
+                if not fut.cancelled():
+                    take(fut, futures[fut])
             if len(pending_logs) >= batch_logs or time.monotonic() - last_flush >= batch_s:
                 flush()
+            reason = stop() if stop is not None and stats.stop_reason is None else None
+            if reason is not None:
+                stats.stop_reason = reason
+                stats.interrupted = True
+                for f in remaining:
+                    f.cancel()  # those not started; running ones finish and are written
+                remaining = {f for f in remaining if not f.cancelled()}
             stats.wall_s = time.perf_counter() - t0
-            if progress is not None:
+            if progress is not None and (done or reason is not None):
                 progress(stats)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         stats.interrupted = True
+        stats.exit_code = int(getattr(err, "exit_code", 130))
         for f in futures:
             f.cancel()
     finally:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -171,22 +172,46 @@ def register(app: typer.Typer) -> None:
             recordings_dir=str((out / "recordings").resolve()) if save_recordings else None,
             salvage=salvage,
         )
+        from mowerwatch.stopping import current_stop
+
+        stop = current_stop().defer()  # Ctrl-C/SIGTERM: finish the running logs, then exit
         bar = _Progress() if sys.stderr.isatty() else None
+        announced: list[bool] = []
+
+        def on_progress(st: app_scan.ScanStats) -> None:
+            if bar is not None:
+                bar(st)
+            if st.stop_reason and not announced:
+                announced.append(True)
+                typer.echo(
+                    f"{st.stop_reason}: starting no more logs; finishing the running ones and "
+                    "writing the index (again to stop at once)",
+                    err=True,
+                )
+
         with app_scan.open_executor(executor, jobs or os.cpu_count()) as ex:
+            run = partial(
+                app_scan.scan,
+                paths,
+                out,
+                ex,
+                settings,
+                retry_errors=retry_errors,
+                progress=on_progress,
+                stop=stop,
+            )
             if bar is not None:
                 with bar.bar:
-                    stats = app_scan.scan(
-                        paths, out, ex, settings, retry_errors=retry_errors, progress=bar
-                    )
+                    stats = run()
             else:
-                stats = app_scan.scan(paths, out, ex, settings, retry_errors=retry_errors)
+                stats = run()
             if stats.interrupted:
                 for line in _result_lines(stats, out):
                     typer.echo(line)
                 raise fail(
                     f"interrupted: the index holds every log finished ({stats.ok + stats.failed} "
                     "this run); run the same command again to go on",
-                    130,
+                    stats.exit_code or stop.exit_code or 130,
                 )
         for line in _result_lines(stats, out):
             typer.echo(line)

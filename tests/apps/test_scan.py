@@ -30,7 +30,7 @@ GOOD = {  # name -> (scenario, seconds, seed): short, but long enough for a labe
     "quiet.bag": ("fault_free_flat", 4.0, 5),
 }
 BAD = ("truncated.bag", "notes.bag")
-VOLATILE = {"row_id", "log_row_id", "wall_s", "worker", "worker_max_rss_mib", "scanned_at"}
+VOLATILE = {"row_id", "log_row_id", "wall_s", "cpu_s", "worker", "worker_max_rss_mib", "scanned_at"}
 
 
 def run(*args: str) -> tuple[int, str, str]:
@@ -177,13 +177,36 @@ def test_ctrl_c_leaves_a_valid_index_of_the_logs_finished_and_a_rerun_goes_on(
     stats = app_scan.scan(
         [logs], out, ThreadPoolExecutor(1), batch_logs=1, progress=interrupt_after_two
     )
-    assert stats.interrupted and stats.ok + stats.failed == 2
+    assert stats.interrupted and stats.ok + stats.failed == 2 and stats.exit_code == 130
     assert len(rows(out, "logs")) == 2
     for part in (out / "logs").glob("*.parquet"):
         pq.read_table(part)  # every committed file is whole
     assert not list(out.rglob(".*.partial"))
     again = app_scan.scan([logs], out, ThreadPoolExecutor(1))
     assert (again.skipped, again.ok + again.failed) == (2, 3)
+    assert comparable(out) == comparable(index[0])
+
+
+def test_a_stop_request_starts_no_more_logs_and_writes_the_running_ones(
+    logs: Path, index: tuple[Path, str], tmp_path: Path
+) -> None:
+    out = tmp_path / "idx"
+    finished: list[int] = []
+
+    def note(stats: app_scan.ScanStats) -> None:
+        finished.append(stats.ok + stats.failed)
+
+    def sigterm_after_first() -> str | None:
+        return "SIGTERM" if finished and finished[-1] >= 1 else None
+
+    with ThreadPoolExecutor(1) as ex:
+        stats = app_scan.scan([logs], out, ex, progress=note, stop=sigterm_after_first)
+    assert stats.interrupted and stats.stop_reason == "SIGTERM" and stats.exit_code == 0
+    assert 1 <= stats.ok + stats.failed < 5
+    assert len(rows(out, "logs")) == stats.ok + stats.failed  # the running one was kept
+    with ThreadPoolExecutor(1) as ex:
+        again = app_scan.scan([logs], out, ex)
+    assert again.skipped == stats.ok + stats.failed and not again.interrupted
     assert comparable(out) == comparable(index[0])
 
 
