@@ -6,7 +6,9 @@ fault-free and fault scenarios, lz4 ROS1 bags) into a temporary folder, then sca
 folder into a fresh index with each worker count in turn, through the same library call as
 ``mowerwatch scan --jobs N`` (process pool, pool start-up included). Prints, per run:
 
-* wall seconds and hours of log per wall hour (total and per worker process);
+* wall seconds and hours of log per wall hour (total and per worker process), and hours of
+  log per CPU hour of the workers (the index's ``cpu_s``: what a core gives when it is free,
+  which on a shared machine the wall figure is not);
 * per-worker peak RSS (from the index's ``worker_max_rss_mib``: after the worker's first log
   and after its last; flat memory means last / first ~ 1);
 * the index size on disk;
@@ -78,6 +80,7 @@ def run(logs: Path, workers: int, index: Path) -> dict[str, float]:
         firsts.append(seq[0][1])
         lasts.append(seq[-1][1])
     log_h = stats.log_s / 3600.0
+    cpu_h = sum(log_rows["cpu_s"].to_pylist()) / 3600.0
     return {
         "workers": workers,
         "logs": stats.ok,
@@ -85,6 +88,7 @@ def run(logs: Path, workers: int, index: Path) -> dict[str, float]:
         "wall_s": wall,
         "log_h_per_h": log_h / (wall / 3600.0),
         "log_h_per_h_per_worker": log_h / (wall / 3600.0) / workers,
+        "log_h_per_cpu_h": log_h / cpu_h,
         "rss_first_mib": max(firsts),
         "rss_last_mib": max(lasts),
         "rss_growth": max(b / a for a, b in zip(firsts, lasts, strict=True)),
@@ -117,6 +121,7 @@ def main() -> None:
         results = [run(logs, w, tmp / f"index-{w}") for w in workers]
         head = (
             f"{'workers':>7} {'wall s':>8} {'log h':>6} {'log h/h':>8} {'per worker':>10} "
+            f"{'per CPU h':>9} "
             f"{'RSS first':>9} {'RSS last':>8} {'growth':>6} {'index KiB':>9} {'alarms':>6} "
             f"{'load':>9}"
         )
@@ -125,6 +130,7 @@ def main() -> None:
             print(
                 f"{r['workers']:>7.0f} {r['wall_s']:>8.1f} {r['log_h']:>6.2f} "
                 f"{r['log_h_per_h']:>8.0f} {r['log_h_per_h_per_worker']:>10.0f} "
+                f"{r['log_h_per_cpu_h']:>9.0f} "
                 f"{r['rss_first_mib']:>8.0f}M {r['rss_last_mib']:>7.0f}M "
                 f"{r['rss_growth']:>6.2f} {r['index_kib']:>9.0f} {r['alarms']:>6.0f} "
                 f"{r['load_before']:>4.1f}-{r['load_after']:<4.1f}"
@@ -137,11 +143,16 @@ def main() -> None:
             )
         alarms = {r["alarms"] for r in results}
         print(f"same alarms in every run: {len(alarms) == 1} ({sorted(alarms)})")
-        per_core = base["log_h_per_h_per_worker"]
+        cores = os.cpu_count() or 1
+        wall_core = base["log_h_per_h_per_worker"]
+        cpu_core = sum(r["log_h_per_cpu_h"] for r in results) / len(results)
         print(
-            f"per core: {per_core:.0f} h of log per wall hour; 100 nodes x "
-            f"{os.cpu_count()} cores at that rate: {per_core * 100 * (os.cpu_count() or 1):,.0f} "
-            f"h/h ({per_core * 100:,.0f} h/h per core of each node)"
+            f"per core: {wall_core:.0f} h of log per wall hour with 1 worker at this load; "
+            f"{cpu_core:.0f} h of log per CPU hour (what a free core gives)"
+        )
+        print(
+            f"100 nodes x {cores} cores: {wall_core * 100 * cores:,.0f} h/h at the wall figure, "
+            f"{cpu_core * 100 * cores:,.0f} h/h at the CPU figure"
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
