@@ -467,48 +467,46 @@ def index_schemas() -> tuple[pa.Schema, pa.Schema]:
 
     ts = pa.timestamp("us", tz="UTC")
     counts = pa.map_(pa.string(), pa.int64())
-    meta = {"mowerwatch.index": INDEX_SCHEMA}
-    logs = pa.schema(
-        [
-            ("row_id", pa.string()),
-            ("path", pa.string()),
-            ("name", pa.string()),
-            ("sha256", pa.string()),
-            ("size_bytes", pa.int64()),
-            ("mtime_ns", pa.int64()),
-            ("status", pa.string()),
-            ("error", pa.string()),
-            ("error_kind", pa.string()),
-            ("profile", pa.string()),
-            ("calibration", pa.string()),
-            ("config_hash", pa.string()),
-            ("tool_version", pa.string()),
-            ("start_ns", pa.int64()),
-            ("end_ns", pa.int64()),
-            ("start_utc", ts),
-            ("end_utc", ts),
-            ("duration_s", pa.float64()),
-            ("messages", pa.int64()),
-            ("messages_by_topic", counts),
-            ("rejected", pa.int64()),
-            ("rejected_by_reason", counts),
-            ("gaps", pa.int64()),
-            ("warnings", pa.list_(pa.string())),
-            ("detectors", pa.list_(pa.string())),
-            ("skipped_detectors", pa.map_(pa.string(), pa.string())),
-            ("alarms", pa.int64()),
-            ("alarm_s", pa.float64()),
-            ("alarms_by_detector", counts),
-            ("truth_events", pa.int64()),
-            ("recording", pa.string()),
-            ("wall_s", pa.float64()),
-            ("cpu_s", pa.float64()),
-            ("worker", pa.string()),
-            ("worker_max_rss_mib", pa.float64()),
-            ("scanned_at", ts),
-        ],
-        metadata=meta,
-    )
+    meta: dict[bytes | str, bytes | str] = {"mowerwatch.index": INDEX_SCHEMA}
+    log_cols: list[tuple[str, pa.DataType]] = [
+        ("row_id", pa.string()),
+        ("path", pa.string()),
+        ("name", pa.string()),
+        ("sha256", pa.string()),
+        ("size_bytes", pa.int64()),
+        ("mtime_ns", pa.int64()),
+        ("status", pa.string()),
+        ("error", pa.string()),
+        ("error_kind", pa.string()),
+        ("profile", pa.string()),
+        ("calibration", pa.string()),
+        ("config_hash", pa.string()),
+        ("tool_version", pa.string()),
+        ("start_ns", pa.int64()),
+        ("end_ns", pa.int64()),
+        ("start_utc", ts),
+        ("end_utc", ts),
+        ("duration_s", pa.float64()),
+        ("messages", pa.int64()),
+        ("messages_by_topic", counts),
+        ("rejected", pa.int64()),
+        ("rejected_by_reason", counts),
+        ("gaps", pa.int64()),
+        ("warnings", pa.list_(pa.string())),
+        ("detectors", pa.list_(pa.string())),
+        ("skipped_detectors", pa.map_(pa.string(), pa.string())),
+        ("alarms", pa.int64()),
+        ("alarm_s", pa.float64()),
+        ("alarms_by_detector", counts),
+        ("truth_events", pa.int64()),
+        ("recording", pa.string()),
+        ("wall_s", pa.float64()),
+        ("cpu_s", pa.float64()),
+        ("worker", pa.string()),
+        ("worker_max_rss_mib", pa.float64()),
+        ("scanned_at", ts),
+    ]
+    logs = pa.schema(log_cols, metadata=meta)
     own = pa.struct(
         [
             ("detector", pa.string()),
@@ -517,28 +515,26 @@ def index_schemas() -> tuple[pa.Schema, pa.Schema]:
             ("fault", pa.string()),
         ]
     )
-    alarms = pa.schema(
-        [
-            ("log_row_id", pa.string()),
-            ("log_path", pa.string()),
-            ("log_sha256", pa.string()),
-            ("config_hash", pa.string()),
-            ("tool_version", pa.string()),
-            ("alarm_index", pa.int64()),
-            ("start_ns", pa.int64()),
-            ("end_ns", pa.int64()),
-            ("start_utc", ts),
-            ("end_utc", ts),
-            ("duration_s", pa.float64()),
-            ("fault", pa.string()),
-            ("lead_detector", pa.string()),
-            ("detectors", pa.list_(pa.string())),
-            ("detector_alarms", pa.list_(own)),
-            ("peak_ratio", pa.float64()),
-            ("peak_detector", pa.string()),
-        ],
-        metadata=meta,
-    )
+    alarm_cols: list[tuple[str, pa.DataType]] = [
+        ("log_row_id", pa.string()),
+        ("log_path", pa.string()),
+        ("log_sha256", pa.string()),
+        ("config_hash", pa.string()),
+        ("tool_version", pa.string()),
+        ("alarm_index", pa.int64()),
+        ("start_ns", pa.int64()),
+        ("end_ns", pa.int64()),
+        ("start_utc", ts),
+        ("end_utc", ts),
+        ("duration_s", pa.float64()),
+        ("fault", pa.string()),
+        ("lead_detector", pa.string()),
+        ("detectors", pa.list_(pa.string())),
+        ("detector_alarms", pa.list_(own)),
+        ("peak_ratio", pa.float64()),
+        ("peak_detector", pa.string()),
+    ]
+    alarms = pa.schema(alarm_cols, metadata=meta)
     return logs, alarms
 
 
@@ -663,8 +659,9 @@ def read_index(root: Path, *, latest: bool = True) -> tuple[pa.Table, pa.Table]:
                 strict=True,
             )
         ):
-            if p not in newest or t >= newest[p][0]:
-                newest[p] = (t, i)
+            key, when = str(p), int(t or 0)
+            if key not in newest or when >= newest[key][0]:
+                newest[key] = (when, i)
         keep = sorted(i for _, i in newest.values())
         logs = logs.take(pa.array(keep, type=pa.int64()))
         alarms = alarms.filter(pc.is_in(alarms["log_row_id"], value_set=logs["row_id"]))
@@ -980,8 +977,11 @@ def summarize_index(root: Path) -> IndexSummary:
     hours = sum(r["duration_s"] for r in ok) / 3600.0
     faults: dict[str, int] = {}
     for f in alarms["fault"].to_pylist():
-        faults[f] = faults.get(f, 0) + 1
-    per_h = (lambda n: n / hours) if hours > 0 else (lambda n: 0.0)
+        faults[str(f)] = faults.get(str(f), 0) + 1
+
+    def per_h(n: int) -> float:
+        return n / hours if hours > 0 else 0.0
+
     by_fault = sorted(((f, n, per_h(n)) for f, n in faults.items()), key=lambda x: -x[1])
     by_log = []
     for r in ok:
@@ -997,6 +997,6 @@ def summarize_index(root: Path) -> IndexSummary:
         by_fault=by_fault,
         by_log=by_log,
         failed=failed,
-        tool_versions=sorted(set(logs["tool_version"].to_pylist())),
-        config_hashes=sorted(set(logs["config_hash"].to_pylist())),
+        tool_versions=sorted({str(v) for v in logs["tool_version"].to_pylist()}),
+        config_hashes=sorted({str(v) for v in logs["config_hash"].to_pylist()}),
     )

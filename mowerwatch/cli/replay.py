@@ -1,4 +1,8 @@
-"""``mowerwatch replay``: the main job."""
+"""``mowerwatch replay``: the main job.
+
+Module level stays light (see :mod:`mowerwatch.cli`): the engine, detectors, sources and
+sinks are imported inside the command function.
+"""
 
 from __future__ import annotations
 
@@ -11,14 +15,12 @@ from typing import TYPE_CHECKING, Any
 import typer
 
 from mowerwatch.cli import fail, guarded
-from mowerwatch.engine.replay import ReplayResult, file_sha256, replay
-from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
 from mowerwatch.errors import MowerwatchError
-from mowerwatch.sinks.report import build_report, write_report
-from mowerwatch.sources.base import Source
 
 if TYPE_CHECKING:
+    from mowerwatch.engine.replay import ReplayResult
     from mowerwatch.sinks.rerun_sink import RerunSink
+    from mowerwatch.sources.base import Source
 
 SIM_PREFIX = "sim:"
 
@@ -167,6 +169,9 @@ def register(app: typer.Typer) -> None:
             False, "--realtime", help="Feed sim:SCENARIO at wall-clock pace (live view)."
         ),
     ) -> None:
+        from mowerwatch.engine.replay import file_sha256, replay
+        from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
+        from mowerwatch.sinks.report import build_report, write_report
         from mowerwatch.stopping import current_stop
 
         stop = current_stop().defer()  # SIGINT/SIGTERM: finish what was read, then exit
