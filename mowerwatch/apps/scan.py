@@ -922,10 +922,14 @@ def _scan_locked(
         while remaining:
             done, remaining = wait(remaining, timeout=0.5, return_when=FIRST_COMPLETED)
             for fut in done:
-                if not fut.cancelled():
-                    take(fut, futures[fut])
-            if len(pending_logs) >= batch_logs or time.monotonic() - last_flush >= batch_s:
-                flush()
+                if fut.cancelled():
+                    continue
+                take(fut, futures[fut])
+                if len(pending_logs) >= batch_logs or time.monotonic() - last_flush >= batch_s:
+                    flush()
+                stats.wall_s = time.perf_counter() - t0
+                if progress is not None:
+                    progress(stats)
             reason = stop() if stop is not None and stats.stop_reason is None else None
             if reason is not None:
                 stats.stop_reason = reason
@@ -933,9 +937,8 @@ def _scan_locked(
                 for f in remaining:
                     f.cancel()  # those not started; running ones finish and are written
                 remaining = {f for f in remaining if not f.cancelled()}
-            stats.wall_s = time.perf_counter() - t0
-            if progress is not None and (done or reason is not None):
-                progress(stats)
+                if progress is not None:
+                    progress(stats)
     except KeyboardInterrupt as err:
         stats.interrupted = True
         stats.exit_code = int(getattr(err, "exit_code", 130))
