@@ -700,6 +700,42 @@ class RayExecutor(Executor):
         self._ray.shutdown()
 
 
+class LocalPool(Executor):
+    """A local pool of ``workers`` processes (forkserver; the workers leave SIGINT and
+    SIGTERM to the parent), started at the first ``submit``: a scan with nothing to do
+    starts no process."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._pool: Executor | None = None
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
+        """Run ``fn(*args, **kwargs)`` in a worker process."""
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("forkserver"),
+                initializer=_ignore_stop_signals,
+            )
+        return self._pool.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        """Stop the pool (waiting for running work when ``wait``)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=wait, cancel_futures=cancel_futures)
+
+    def terminate(self) -> None:
+        """Cancel what has not started and end the worker processes now."""
+        if self._pool is None:
+            return
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+            proc.terminate()
+
+
 def _ignore_stop_signals() -> None:
     """Pool worker initializer: Ctrl-C and SIGTERM go to the parent, which stops the scan
     cleanly (the workers finish their log; the parent terminates them if it must)."""
@@ -714,21 +750,11 @@ def open_executor(spec: str, jobs: int | None = None) -> Iterator[Executor]:
     ``scan-dask`` extra), ``ray`` or ``ray://HOST:PORT`` (a local or running Ray cluster;
     needs ``scan-ray``). Raises ConfigError for an unknown spec or a missing extra."""
     if spec == "process":
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        n = jobs or os.cpu_count() or 1
-        pool = ProcessPoolExecutor(
-            max_workers=n,
-            mp_context=multiprocessing.get_context("forkserver"),
-            initializer=_ignore_stop_signals,
-        )
+        pool = LocalPool(jobs or os.cpu_count() or 1)
         try:
             yield pool
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in list((getattr(pool, "_processes", None) or {}).values()):
-                proc.terminate()  # Ctrl-C: do not wait for running logs (not in the index)
+            pool.terminate()  # Ctrl-C again: do not wait for running logs (not in the index)
             raise
         else:
             pool.shutdown(wait=True)

@@ -8,8 +8,8 @@ crash between part writes, and be the same on a Dask cluster as on the local pro
 from __future__ import annotations
 
 import json
-import os
 import shutil
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ from typer.testing import CliRunner
 from mowerwatch.apps import scan as app_scan
 from mowerwatch.cli import get_app
 from mowerwatch.sim.writer import write_log
+from tests.processes import run_group
 
 runner = CliRunner()
 
@@ -51,10 +52,13 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def index(logs: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """The fleet folder scanned by the real command with a pool of 2 worker processes (in a
+    process of its own, so the pool's forkserver ends with it)."""
     out = tmp_path_factory.mktemp("index") / "idx"
-    code, stdout, stderr = run("scan", str(logs), "--out", str(out), "--jobs", "2")
-    assert code == 0, stderr
-    return out, stdout
+    cmd = [sys.executable, "-c", "from mowerwatch.cli import main; main()"]
+    done = run_group([*cmd, "scan", str(logs), "--out", str(out), "--jobs", "2"], timeout_s=300)
+    assert done.returncode == 0, done.stderr
+    return out, done.stdout
 
 
 def rows(out: Path, kind: str) -> list[dict[str, Any]]:
@@ -301,22 +305,37 @@ def test_bad_input_is_one_error_line_and_exit_2(args: list[str], message: str) -
     assert stderr.startswith("ERROR: ") and message in stderr and stderr.count("\n") == 1
 
 
-def test_a_dask_local_cluster_gives_the_process_pool_index(
-    logs: Path, index: tuple[Path, str], tmp_path: Path
-) -> None:
-    distributed = pytest.importorskip("dask.distributed")
-    with distributed.LocalCluster(
+DASK_SCAN = """
+import os, sys
+from dask.distributed import LocalCluster
+from mowerwatch.cli import main
+
+if __name__ == "__main__":
+    print(os.getpid(), flush=True)
+    logs, out = sys.argv[1], sys.argv[2]
+    with LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
         address = cluster.scheduler_address.removeprefix("tcp://")
-        out = tmp_path / "idx"
-        code, _stdout, stderr = run(
-            "scan", str(logs), "--out", str(out), "--executor", f"dask://{address}"
-        )
-        assert code == 0, stderr
-        workers = {r["worker"] for r in rows(out, "logs")}
+        sys.argv = ["mowerwatch", "scan", logs, "--out", out, "--executor", f"dask://{address}"]
+        main()
+"""
+
+
+def test_a_dask_local_cluster_gives_the_process_pool_index(
+    logs: Path, index: tuple[Path, str], tmp_path: Path
+) -> None:
+    pytest.importorskip("dask.distributed")
+    script = tmp_path / "dask_scan.py"
+    script.write_text(DASK_SCAN)
+    out = tmp_path / "idx"
+    # the cluster runs in a process of its own, ended as a group (no worker outlives it)
+    done = run_group([sys.executable, str(script), str(logs), str(out)], timeout_s=300)
+    assert done.returncode == 0, done.stderr
+    client_pid = int(done.stdout.split()[0])
+    workers = {r["worker"] for r in rows(out, "logs")}
     assert comparable(out) == comparable(index[0])
-    assert all(int(w.rsplit(":", 1)[1]) != os.getpid() for w in workers)
+    assert all(int(w.rsplit(":", 1)[1]) != client_pid for w in workers)  # ran on the workers
 
 
 def test_ray_gives_the_process_pool_index(
