@@ -75,6 +75,12 @@ def summarize(result: ReplayResult, saved: list[str]) -> list[str]:
     )
     for name, why in result.skipped.items():
         lines.append(f"skipped detector {name}: {why}")
+    for st in result.topic_stats:
+        if st.clock_offset_ns or st.clock_jumps:
+            lines.append(
+                f"clock: {st.topic} header stamps {st.clock_offset_ns * 1e-9:+.3f} s from the "
+                f"recording clock (removed), {st.clock_jumps} jump(s) re-anchored, no sample lost"
+            )
     for w in result.warnings:
         lines.append(f"warning: {w}")
     for name, alarms in result.detector_alarms.items():
@@ -199,9 +205,13 @@ def register(app: typer.Typer) -> None:
             duration_s=duration,
             realtime=realtime,
         )
+        if cfg is not None and hasattr(source, "set_mount"):
+            from mowerwatch.sources.mounting import MOUNT_TABLE, Mount
+
+            table = cfg.get(MOUNT_TABLE)
+            if table is not None and table.get("apply"):
+                source.set_mount(Mount.from_table(table))
         detectors, skipped = make_detectors(source.available, cfg, detector or None)
-        for name, why in skipped.items():
-            typer.echo(f"skipped detector {name}: {why}", err=True)
         sha = file_sha256(path) if path is not None else None
         props = recording_properties(
             input_name=path.name if path else log,
@@ -211,6 +221,9 @@ def register(app: typer.Typer) -> None:
             skipped=skipped,
             config_path=config,
         )
+        orientation = str(getattr(source, "orientation_source", ""))
+        if orientation:
+            props["imu.orientation"] = orientation
         sink: RerunSink | None = None
         if save is not None or spawn or connect is not None:
             from mowerwatch.sinks.rerun_sink import RerunSink
@@ -245,20 +258,33 @@ def register(app: typer.Typer) -> None:
                 sink.abort()  # an existing recording at --save stays as it was
             raise
         saved = []
+        if orientation.startswith("estimated"):
+            saved.append(f"imu orientation {orientation}")
         if save is not None:
             saved.append(f"recording saved to {save} (open with: {_rerun_command()} {save})")
         if report is not None:
             counts = getattr(source, "message_counts", None)
-            write_report(
-                report,
-                build_report(
-                    result, input_path=path, sha256=sha, message_counts=counts, recording=save
-                ),
+            doc = build_report(
+                result,
+                input_path=path,
+                sha256=sha,
+                message_counts=counts,
+                recording=save,
+                config=config,
             )
+            doc["input"]["orientation"] = orientation or None
+            write_report(report, doc)
             saved.append(f"report written to {report}")
         if sink is None:
             saved.append("no recording written (use --save FILE.rrd, --spawn or --connect URL)")
-        for line in summarize(result, saved):
+        lines = summarize(result, saved)
+        if config is None and detectors:
+            lines.insert(
+                1,
+                "uncalibrated: defaults of the simulated reference mower "
+                "(fit this robot with: mowerwatch calibrate FAULT_FREE_LOGS --out mower.toml)",
+            )
+        for line in lines:
             typer.echo(line)
         if result.interrupted is not None:
             typer.echo(f"interrupted by {result.interrupted}", err=True)

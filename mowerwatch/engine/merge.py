@@ -3,12 +3,18 @@
 Rules (documented in the README, tested in tests/engine/):
 
 * **Sample time** is the source's ``t_ns`` (header stamp where set, else log time).
+* **Header clocks** are re-anchored per topic by the source before these checks (an offset
+  from the recording clock beyond 1 s, jumps: :mod:`mowerwatch.sources.clocks`); each jump
+  the source reports in ``RawChunk.clock_jumps_ns`` is counted (``clock_jumps``) and shown
+  under ``/streams/<group>/issues``.
 * **Order checks, per group** (:class:`GroupStream`). A row whose time equals the last
   accepted time of its group is rejected as ``duplicate``; one whose time is earlier is
-  rejected as ``out_of_order``. A step larger than ``GAP_FACTOR`` times the group's nominal
-  period (median of its first intervals) is counted as a ``gap``; the row is kept. Every
-  rejection and gap is counted, shown in the recording (``/streams/<group>/issues``) and
-  reported.
+  rejected as ``out_of_order``. In the ``cmd`` group a row at the same time as the previous
+  one is a newer command: the newest of the rows at one instant is kept, the older ones are
+  counted as ``superseded`` (a still buffered older row takes the newer values). A step
+  larger than ``GAP_FACTOR`` times the group's nominal period (median of its first
+  intervals) is counted as a ``gap``; the row is kept. Every rejection and gap is counted,
+  shown in the recording (``/streams/<group>/issues``) and reported.
 * **Merge** (:class:`Merger`). Groups are merged on a watermark: all rows with ``t <= W``
   are released, ``W = max(min_g last_g, read_upto - max_lag_ns)``, the minimum taken once
   every group the source declares has been seen, where ``read_upto`` is the log time up to
@@ -48,7 +54,7 @@ GAP_FACTOR = 5.0
 _PERIOD_SAMPLES = 32
 """Intervals whose median is a group's nominal period."""
 
-_REJECT_KINDS = ("duplicate", "out_of_order", "late")
+_REJECT_KINDS = ("duplicate", "out_of_order", "late", "superseded")
 
 
 def _limit_row(group: Group, limits: Mapping[str, float]) -> F64Array:
@@ -101,7 +107,13 @@ class GroupStream:
         self.counts.received += n
         if n == 0:
             return []
-        ok, issues = self._check_order(t, released_ns)
+        jumps = chunk.clock_jumps_ns
+        clock: list[StreamIssues] = []
+        if jumps is not None and jumps.shape[0]:
+            self.counts.clock_jumps += int(jumps.shape[0])
+            clock.append(StreamIssues(self.group, "clock_jump", jumps))
+        ok, issues = self._check_order(t, released_ns, chunk.values)
+        issues = clock + issues
         bad = ok & (np.abs(chunk.values) > self._limits).any(axis=1)  # inf too; NaN passes
         if bad.any():
             ok &= ~bad
@@ -122,7 +134,7 @@ class GroupStream:
         return issues
 
     def _check_order(
-        self, t: I64Array, released_ns: int | None
+        self, t: I64Array, released_ns: int | None, values: F64Array
     ) -> tuple[BoolArray, list[StreamIssues]]:
         """Mask of the rows kept, and the rejected ones by kind (counted here)."""
         n = int(t.shape[0])
@@ -130,25 +142,55 @@ class GroupStream:
         prev_max = np.maximum.accumulate(np.concatenate([[start], t[:-1]]))
         dup = t == prev_max
         ooo = t < prev_max
-        ok = ~(dup | ooo)
+        superseded = np.zeros(n, dtype=np.bool_)
+        if self.group is Group.CMD and dup.any():
+            superseded = self._supersede(t, ooo, values)
+            dup &= ~superseded & (t == start)  # only a repeat of an already released row
+        ok = ~(dup | ooo | superseded)
         late = np.zeros(n, dtype=bool)
         if released_ns is not None:
             late = ok & (t <= released_ns)
             ok &= ~late
         issues: list[StreamIssues] = []
-        for kind, mask in zip(_REJECT_KINDS, (dup, ooo, late), strict=True):
+        for kind, mask in zip(_REJECT_KINDS, (dup, ooo, late, superseded), strict=True):
             k = int(mask.sum())
             if k:
                 self.counts.rejected[kind] += k
                 issues.append(StreamIssues(self.group, kind, t[mask]))
         return ok, issues
 
+    def _supersede(self, t: I64Array, ooo: BoolArray, values: F64Array) -> BoolArray:
+        """cmd group: among rows at one instant the newest command wins. Returns the mask of
+        rows superseded by a newer one at the same time in this chunk; when this chunk's
+        first instant is that of the last buffered (unreleased) row, that row takes the
+        newest values and the newest row is in the mask too (its values live on in the
+        buffer). Each masked row stands for one superseded command."""
+        n = int(t.shape[0])
+        out = np.zeros(n, dtype=np.bool_)
+        ci = np.flatnonzero(~ooo)
+        if not ci.shape[0]:
+            return out
+        tc = t[ci]
+        newest = np.append(tc[1:] != tc[:-1], True)
+        out[ci[~newest]] = True
+        first = int(ci[newest][0])
+        if (
+            self.last_t is not None
+            and int(t[first]) == self.last_t
+            and self._t
+            and int(self._t[-1][-1]) == self.last_t
+        ):
+            self._v[-1][-1] = values[first]
+            out[first] = True
+        return out
+
     def _gaps(self, t_ok: I64Array) -> I64Array:
         """Times of kept rows that follow a gap (counted here); learns the nominal period."""
         prev = np.concatenate([[self.last_t if self.last_t is not None else t_ok[0]], t_ok[:-1]])
         dt = t_ok - prev
         if self.period_ns is None:
-            self._period_probe.extend(int(x) for x in dt[dt > 0][:_PERIOD_SAMPLES])
+            room = _PERIOD_SAMPLES - len(self._period_probe)  # exactly the first ones,
+            self._period_probe.extend(int(x) for x in dt[dt > 0][:room])  # however cut
             if len(self._period_probe) >= _PERIOD_SAMPLES:
                 self.period_ns = int(np.median(self._period_probe))
                 self.counts.nominal_period_s = self.period_ns * 1e-9
