@@ -1,17 +1,22 @@
 """``mower.toml``: the calibration file of one mower (read with tomllib, written here).
 
-Layout: a ``[meta]`` table (tool, tool_version, inputs, input_sha256, mass_kg if given) and
-one table per detector, named by the detector's registry name, holding what its ``fit``
-returned: each parameter ``p`` with ``p_unit`` and, where meaningful, ``p_stderr``, plus fit
-quality (``n_samples``, ``residual_sigma``...). ``replay --config mower.toml`` hands each
-detector its own table as ``calibration=``, except the setting keys of :data:`SETTING_KEYS`,
-which are passed as constructor settings (see :func:`split_detector_table`):
+Layout: a ``[meta]`` table (tool, tool_version, inputs, input_sha256, mass_kg if given), an
+optional ``[mower]`` table (the geometry: ``wheel_radius_m``, ``track_width_m``,
+``imu_offset_x_m`` / ``_y_m`` / ``_z_m``; it overrides the topic profile's) and one table per
+detector, named by the detector's registry name. A detector table holds what its ``fit``
+returned (each parameter ``p`` with ``p_unit`` and, where meaningful, ``p_stderr``, plus fit
+quality: ``n_samples``, ``residual_sigma``...) and any of the detector's settings (every field
+of its settings dataclass, see docs/detectors.md), e.g.:
 
 - ``threshold_scale`` (float > 0, default 1.0): factor on every threshold of the detector's
   residual evaluation, as tuned by ``mowerwatch evaluate --far-per-hour X --write-config``.
-- ``evaluation`` (``"gaussian"`` or ``"cusum"``) and ``alpha`` (0 < alpha < 1): the residual
-  evaluation the scale was tuned with (``evaluate --alpha A --write-config`` writes
-  ``evaluation = "gaussian"`` and ``alpha = A``), so that ``replay --config`` runs the same.
+- ``evaluation`` (``"gaussian"`` or ``"cusum"``) and ``alpha`` (0 < alpha < 1; left out: from
+  ``false_alarms_per_hour``): the residual evaluation the scale was tuned with, so that
+  ``replay --config`` runs the same.
+
+``replay --config mower.toml`` passes the settings to the detector's constructor and the rest
+as ``calibration=`` (see :func:`split_detector_table`); an unknown key is refused with the
+list of the known settings.
 
 Example::
 
@@ -41,8 +46,8 @@ from typing import Any
 from mowerwatch.errors import ConfigError
 
 META_TABLE = "meta"
-SETTING_KEYS: tuple[str, ...] = ("threshold_scale", "evaluation", "alpha")
-"""Keys of a detector table that are constructor settings, not calibration results."""
+MOWER_TABLE = "mower"
+"""Table of the mower's geometry (see :class:`~mowerwatch.detectors.common.MowerGeometry`)."""
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -120,36 +125,39 @@ def load_config(path: Path) -> dict[str, dict[str, Any]]:
 
 
 def split_detector_table(
-    table: Mapping[str, Any] | None, name: str = "detector"
+    table: Mapping[str, Any] | None, name: str
 ) -> tuple[dict[str, Any] | None, dict[str, Any]]:
-    """A detector table as (calibration, settings): the :data:`SETTING_KEYS` taken out and
-    validated (``threshold_scale`` a finite number > 0, else ConfigError naming ``name``);
-    calibration is None when nothing else is left."""
+    """A detector table as (calibration, settings).
+
+    Settings are the keys of the detector's settings dataclass (validated here: a bad value
+    raises ConfigError naming the detector, the key and what is allowed); calibration is
+    what the detector's ``fit`` writes (None when nothing is left). Any other key raises
+    ConfigError listing the known settings. ``name`` is the detector's registry name.
+    """
+    from mowerwatch.detectors import REGISTRY
+
+    cls = REGISTRY.get(name)
+    if cls is None:
+        raise ConfigError(f"unknown detector {name}; known: {', '.join(sorted(REGISTRY))}")
     if table is None:
         return None, {}
-    cal = {k: v for k, v in table.items() if k not in SETTING_KEYS}
-    settings: dict[str, Any] = {}
-    if "evaluation" in table:
-        if table["evaluation"] not in ("gaussian", "cusum"):
-            raise ConfigError(
-                f'[{name}] evaluation = {table["evaluation"]!r} must be "gaussian" or "cusum"'
-            )
-        settings["evaluation"] = str(table["evaluation"])
-    if "alpha" in table:
-        a = table["alpha"]
-        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 < a < 1:
-            raise ConfigError(f"[{name}] alpha = {a!r} must be a number in (0, 1)")
-        settings["alpha"] = float(a)
-    if "threshold_scale" in table:
-        v = table["threshold_scale"]
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float))
-            or not (math.isfinite(v) and v > 0)
-        ):
-            raise ConfigError(f"[{name}] threshold_scale = {v!r} must be a number > 0")
-        settings["threshold_scale"] = float(v)
+    known = cls.settings_type.names()
+    settings = {k: v for k, v in table.items() if k in known}
+    cal = {k: v for k, v in table.items() if k not in known and cls.is_calibration_key(k)}
+    unknown = [k for k in table if k not in settings and k not in cal]
+    if unknown:
+        raise ConfigError(
+            f"[{name}] unknown key {', '.join(unknown)}; known settings: {', '.join(known)} "
+            "(plus the calibration parameters `mowerwatch calibrate` writes)"
+        )
+    cls.settings_type.build(name, settings)  # validate now, with the table's name
     return (cal or None), settings
+
+
+def geometry_table(config: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The ``[mower]`` table (the mower's geometry), empty when the config has none."""
+    table = (config or {}).get(MOWER_TABLE)
+    return dict(table) if isinstance(table, Mapping) else {}
 
 
 def detector_table(config: Mapping[str, Any] | None, name: str) -> dict[str, Any] | None:

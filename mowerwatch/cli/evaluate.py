@@ -10,7 +10,6 @@ and ``docs/evaluation.md``.
 
 from __future__ import annotations
 
-import inspect
 import json
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -23,7 +22,6 @@ import typer
 
 from mowerwatch.alarms import AlarmInterval
 from mowerwatch.cli import guarded
-from mowerwatch.config import split_detector_table
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
 from mowerwatch.errors import ConfigError, MowerwatchError
@@ -225,30 +223,11 @@ def build_detectors(
     names: Sequence[str] | None,
     settings: Mapping[str, SettingValue] | None = None,
 ) -> tuple[list[Detector], dict[str, str]]:
-    """The engine's detector set; with ``settings`` (e.g. :func:`thesis_settings`), each
-    detector is rebuilt with those of them its constructor takes (the others keep theirs)."""
+    """The engine's detector set; with ``settings`` (e.g. :func:`thesis_settings`) given
+    to every detector that has them, under its own table's settings."""
     from mowerwatch.engine.setup import make_detectors
 
-    detectors, skipped = make_detectors(available, config, names)
-    if not settings:
-        return detectors, skipped
-    out: list[Detector] = []
-    for det in detectors:
-        cls = type(det)
-        params = inspect.signature(cls).parameters
-        kwargs: dict[str, Any] = {k: v for k, v in settings.items() if k in params}
-        if not kwargs:
-            out.append(det)
-            continue
-        table, table_settings = split_detector_table((config or {}).get(cls.name), cls.name)
-        kwargs.update({k: v for k, v in table_settings.items() if k in params})
-        if table is not None and "calibration" in params:
-            kwargs["calibration"] = table
-        try:
-            out.append(cls(**kwargs))
-        except (TypeError, ValueError, KeyError) as err:
-            raise ConfigError(f"bad settings for detector {cls.name}: {err}") from err
-    return out, skipped
+    return make_detectors(available, config, names, overrides=settings)
 
 
 def _truth_of(path: Path, from_source: list[TruthEvent], has_topic: bool) -> list[TruthEvent]:

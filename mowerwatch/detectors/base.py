@@ -13,16 +13,25 @@ Adding a detector = one new module in ``mowerwatch/detectors/`` that subclasses
 
 from __future__ import annotations
 
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Self, TypeVar
 
 import numpy as np
 
-from mowerwatch.signals import Batch, BoolArray, F64Array, Group, I8Array, I64Array
+from mowerwatch.detectors.common import MowerGeometry, Settings, SettingValue
 
-SettingValue = float | int | str | bool
+__all__ = [
+    "REGISTRY",
+    "CalibrationData",
+    "Detector",
+    "DetectorOutput",
+    "SettingValue",
+    "register",
+]
+from mowerwatch.signals import Batch, BoolArray, F64Array, Group, I8Array, I64Array
 
 
 @dataclass(frozen=True)
@@ -78,6 +87,10 @@ class DetectorOutput:
         )
 
 
+FIT_QUALITY_KEYS: tuple[str, ...] = ("n_samples", "n_segments", "residual_sigma")
+"""Fit-quality keys any calibration table may hold."""
+
+
 class Detector(ABC):
     """Base class of every detector.
 
@@ -90,9 +103,17 @@ class Detector(ABC):
     ``in_combined``: whether its alarms count in the combined decision (``/alarms`` and the
     report's top-level ``alarms``). A method kept only for comparison (the thesis's plain
     integrator, which drifts) sets it False; its own alarms are still logged and reported.
+    ``settings_type``: the detector's frozen, keyword-only settings dataclass (a
+    :class:`~mowerwatch.detectors.common.Settings`), validated once when it is built.
+    ``warmup_s``: seconds of input the detector needs before its statistics are valid
+    (bias windows, reference windows, filter start-up, window lengths), counted from the
+    first sample it sees under default settings; a clip of a log should start at least
+    this long before the moment of interest.
 
-    Constructor takes keyword settings only (validated, stored as public attributes) and
-    an optional calibration mapping (the detector's own table of a ``mower.toml``).
+    The constructor takes the settings as keywords (every field of ``settings_type``, each
+    also settable from a ``mower.toml`` detector table), the detector's calibration table
+    (``calibration=``, what :meth:`fit` returned, as read from ``mower.toml``; None: the
+    documented defaults) and the mower's geometry (``geometry=``; None: the thesis mower).
     """
 
     name: ClassVar[str]
@@ -100,10 +121,83 @@ class Detector(ABC):
     requires: ClassVar[dict[Group, tuple[str, ...]]]
     thesis_ref: ClassVar[str] = ""
     in_combined: ClassVar[bool] = True
+    settings_type: ClassVar[type[Settings]]
+    config: Settings
+    """The settings in force (each subclass narrows the type to its own dataclass)."""
+    warmup_s: ClassVar[float]
+    calibration_keys: ClassVar[str] = ""
+    """Regular expression of the calibration parameters :meth:`fit` writes (each may carry
+    ``_unit``, ``_stderr`` or ``_source``), to tell them from settings and typos."""
 
-    @abstractmethod
+    @classmethod
+    def is_calibration_key(cls, key: str) -> bool:
+        """Whether ``key`` of a ``mower.toml`` detector table is a calibration parameter."""
+        if key in FIT_QUALITY_KEYS:
+            return True
+        pattern = f"(?:{cls.calibration_keys})(?:_unit|_stderr|_source)?"
+        return bool(cls.calibration_keys) and re.fullmatch(pattern, key) is not None
+
+    def __init__(
+        self,
+        *,
+        calibration: Mapping[str, Any] | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
+    ) -> None:
+        self.config = self.settings_type.build(self.name, settings)
+        self.geometry = geometry if geometry is not None else MowerGeometry()
+        self.calibration: dict[str, Any] | None = None if calibration is None else dict(calibration)
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether a calibration table was given."""
+        return self.calibration is not None
+
+    def with_settings(self, **overrides: Any) -> Self:
+        """A new detector of the same class, calibration and geometry, with ``overrides``
+        replacing some settings (validated like the constructor's)."""
+        values = {**self.config.to_dict(), **overrides}
+        return type(self)(calibration=self.calibration, geometry=self.geometry, **values)
+
     def settings(self) -> dict[str, SettingValue]:
-        """Every setting and calibrated parameter in force, for recording properties."""
+        """Every setting, the geometry, and the calibrated or derived parameters in force
+        (for the recording's properties and the report; settings with value None, i.e.
+        "derived", are left out)."""
+        out: dict[str, SettingValue] = dict(self.config.to_dict())
+        out.update(self.geometry.to_dict())
+        out["calibrated"] = self.calibrated
+        out.update(self.derived())
+        return out
+
+    def setting_units(self) -> dict[str, str]:
+        """Unit of every key of :meth:`settings` that has one (``"1"``: dimensionless)."""
+        return {**self.settings_type.units(), **self.geometry.units()}
+
+    def derived(self) -> dict[str, SettingValue]:
+        """Calibrated or derived parameters in force (thresholds, sigmas...), unit in the
+        key's suffix; none by default."""
+        return {}
+
+    @property
+    @abstractmethod
+    def residual_names(self) -> tuple[str, ...]:
+        """Keys of :attr:`DetectorOutput.residuals` (unit in the suffix), in display order."""
+
+    @property
+    @abstractmethod
+    def statistic_names(self) -> tuple[str, ...]:
+        """Keys of :attr:`DetectorOutput.statistics` and ``thresholds``."""
+
+    @classmethod
+    @abstractmethod
+    def fit(cls, data: CalibrationData) -> dict[str, Any]:
+        """The detector's calibration table for ``mower.toml`` from fault-free data.
+
+        Plain TOML values; each fitted parameter ``p`` with ``p_unit`` (str) and, where
+        meaningful, ``p_stderr``; plus fit quality (``n_samples``, ``residual_sigma``...).
+        Raises CalibrationError naming what is missing when the data have no usable
+        segment. The constructor accepts the same table as ``calibration=``.
+        """
 
     @abstractmethod
     def reset(self) -> None:
@@ -133,12 +227,6 @@ def register(cls: D) -> D:
     return cls
 
 
-def check_choice(name: str, value: Any, allowed: tuple[Any, ...]) -> None:
-    """Raise ValueError listing what is allowed when ``value`` is not one of ``allowed``."""
-    if value not in allowed:
-        raise ValueError(f"{name}={value!r} is not allowed; choose one of {allowed}")
-
-
 @dataclass(frozen=True)
 class CalibrationData:
     """Fault-free data of one mower for :meth:`Detector.fit`.
@@ -150,13 +238,3 @@ class CalibrationData:
 
     logs: list[dict[Group, Any]]
     mass_kg: float | None = None
-
-
-# Calibration contract (every detector that can be calibrated):
-#   @classmethod
-#   def fit(cls, data: CalibrationData) -> dict[str, Any]
-# returns the detector's table for mower.toml: plain TOML values; each fitted parameter
-# ``p`` is stored with ``p_unit`` (str), and where meaningful ``p_stderr``; plus fit
-# quality (``n_samples``, ``residual_sigma``...). Raise CalibrationError naming what is
-# missing when the data have no usable segment. The constructor accepts that same table
-# as ``calibration=`` (keyword) and falls back to documented defaults when it is None.

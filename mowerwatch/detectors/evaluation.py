@@ -53,11 +53,8 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.special import ndtri
 
-from mowerwatch.detectors.base import SettingValue
+from mowerwatch.detectors.common import EVALUATIONS, SettingValue
 from mowerwatch.signals import BoolArray, F64Array, I8Array, I64Array
-
-EVALUATIONS: tuple[str, ...] = ("gaussian", "cusum")
-"""Names accepted by a detector's ``evaluation=`` setting."""
 
 SIEGMUND_OFFSET = 1.166
 """Siegmund's correction to the CUSUM threshold for Gaussian samples (2 * 0.583)."""

@@ -23,6 +23,8 @@ ground and is reported as ``lift_whole`` here); one wheel -> ``lift_side``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, ClassVar
 
@@ -34,13 +36,11 @@ from mowerwatch.detectors.base import (
     Detector,
     DetectorOutput,
     SettingValue,
-    check_choice,
     register,
 )
+from mowerwatch.detectors.common import MowerGeometry, ResidualTest, Settings, Settle, setting
 from mowerwatch.detectors.evaluation import (
-    EVALUATIONS,
     Evaluator,
-    check_threshold_scale,
     long_run_sigma,
 )
 from mowerwatch.detectors.odometry import channel_evaluators, whole_log_batch
@@ -124,11 +124,36 @@ def _key(wheel: str, window: int) -> str:
     return f"{wheel}_w{window}"
 
 
+@dataclass(frozen=True, kw_only=True)
+class FrequencySettings(ResidualTest, Settle):
+    """Settings of :class:`FrequencyDetector` (see the module docstring)."""
+
+    detector: ClassVar[str] = "frequency"
+    windows: str = setting("10,20,30", "samples", doc="comma-separated window lengths")
+    hf_low_hz: float = setting(0.5, "Hz", gt=0.0)
+    wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
+    tail_margin: float = setting(1.25, "1", ge=0.0)
+
+    def check(self) -> None:
+        try:
+            parse_windows(self.windows)
+        except ValueError as err:
+            raise self.error(str(err)) from err
+        if not self.hf_low_hz < self.wheel_rate_hz / 2:
+            raise self.error(
+                f"hf_low_hz = {self.hf_low_hz!r} must be below wheel_rate_hz / 2 "
+                f"= {self.wheel_rate_hz / 2:g}"
+            )
+
+
 @register
 class FrequencyDetector(Detector):
     """Drop of each motor current's high-frequency energy while driving (thesis §4.3)."""
 
     name: ClassVar[str] = "frequency"
+    calibration_keys: ClassVar[str] = (
+        r"hf_low_hz|(?:left|right)_w\d+_(?:mean_ln_a2|sigma_ln|sigma_long_run_ln|peak_drop_ln)"
+    )
     title: ClassVar[str] = "Motor-current high-band energy drop, windows 10/20/30 (thesis §4.3)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.WHEELS: ("current_left_a", "current_right_a"),
@@ -136,34 +161,23 @@ class FrequencyDetector(Detector):
     }
     thesis_ref: ClassVar[str] = "Norin 2017 §4.3, §5.1.3"
 
+    settings_type: ClassVar[type[Settings]] = FrequencySettings
+    config: FrequencySettings
+    warmup_s: ClassVar[float] = 2.7
+    """``settle_s`` of driving plus the longest window (30 wheel samples, 1.7 s)."""
+
     def __init__(
         self,
         *,
-        windows: str = "10,20,30",
-        hf_low_hz: float = 0.5,
-        wheel_rate_hz: float = 18.0,
-        settle_s: float = 1.0,
-        evaluation: str = "gaussian",
-        alpha: float = 0.0,
-        false_alarms_per_hour: float = 0.1,
-        tail_margin: float = 1.25,
-        calibration: dict[str, Any] | None = None,
-        threshold_scale: float = 1.0,
+        calibration: Mapping[str, Any] | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
     ) -> None:
-        check_choice("evaluation", evaluation, EVALUATIONS)
-        self.threshold_scale = check_threshold_scale(threshold_scale)
-        if not 0 < hf_low_hz < wheel_rate_hz / 2:
-            raise ValueError(f"hf_low_hz={hf_low_hz!r} must be in (0, wheel_rate_hz / 2)")
-        self.windows = windows
-        self._windows = parse_windows(windows)
-        self.hf_low_hz = float(hf_low_hz)
-        self.wheel_rate_hz = float(wheel_rate_hz)
-        self.settle_s = float(settle_s)
-        self.evaluation = evaluation
-        self.alpha = float(alpha)
-        self.false_alarms_per_hour = float(false_alarms_per_hour)
-        self.tail_margin = float(tail_margin)
-        self.calibration = dict(calibration) if calibration else None
+        super().__init__(calibration=calibration, geometry=geometry, **settings)
+        c = self.config
+        self._windows = parse_windows(c.windows)
+        self.wheel_rate_hz = c.wheel_rate_hz
+        self.hf_low_hz = c.hf_low_hz
         cal = self.calibration or {}
         self.means: dict[str, float] = {}
         self.sigmas: dict[str, float] = {}
@@ -174,32 +188,35 @@ class FrequencyDetector(Detector):
                 self.means[k] = float(cal.get(f"{k}_mean_ln_a2", DEFAULT_MEAN_LN_A2))
                 self.sigmas[k] = float(cal.get(f"{k}_sigma_ln", DEFAULT_SIGMA_LN))
                 self.scales[k] = effective_sigma(
-                    evaluation,
+                    c.evaluation,
                     self.sigmas[k],
                     float(cal.get(f"{k}_sigma_long_run_ln", DEFAULT_LONG_RUN_FACTOR * n)),
                     float(cal.get(f"{k}_peak_drop_ln", DEFAULT_PEAK_DROP_LN)),
-                    tail_margin,
-                    self.alpha,
-                    self.false_alarms_per_hour,
-                    self.wheel_rate_hz,
+                    c.tail_margin,
+                    c.alpha,
+                    c.false_alarms_per_hour,
+                    c.wheel_rate_hz,
                 )
-        self._motion = MotionState(SegmentRules(settle_s=self.settle_s))
+        self._motion = MotionState(
+            SegmentRules(
+                settle_s=c.settle_s,
+                wheel_radius_m=self.geometry.wheel_radius_m,
+                track_width_m=self.geometry.track_width_m,
+            )
+        )
         self._depth = max(self._windows) - 1
         self.reset()
 
-    def settings(self) -> dict[str, SettingValue]:
-        s: dict[str, SettingValue] = {
-            "windows": self.windows,
-            "hf_low_hz": self.hf_low_hz,
-            "wheel_rate_hz": self.wheel_rate_hz,
-            "settle_s": self.settle_s,
-            "evaluation": self.evaluation,
-            "alpha": self.alpha,
-            "false_alarms_per_hour": self.false_alarms_per_hour,
-            "threshold_scale": self.threshold_scale,
-            "tail_margin": self.tail_margin,
-            "calibrated": self.calibration is not None,
-        }
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return tuple(f"{_key(w, n)}_ln" for w in WHEELS for n in self._windows)
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return tuple(_key(w, n) for w in WHEELS for n in self._windows)
+
+    def derived(self) -> dict[str, SettingValue]:
+        s: dict[str, SettingValue] = {}
         for k in self.means:
             s[f"{k}_mean_ln_a2"] = self.means[k]
             s[f"{k}_sigma_ln"] = self.sigmas[k]
@@ -211,14 +228,15 @@ class FrequencyDetector(Detector):
         self._hist = np.full((self._depth, 2), np.nan)
         self._run = 0
         zero = dict.fromkeys(self.means, 0.0)
+        c = self.config
         self._tests: dict[str, Evaluator] = channel_evaluators(
-            self.evaluation,
+            c.evaluation,
             zero,
             self.scales,
-            self.alpha,
-            self.false_alarms_per_hour,
-            self.wheel_rate_hz,
-            self.threshold_scale,
+            c.alpha,
+            c.false_alarms_per_hour,
+            c.wheel_rate_hz,
+            c.threshold_scale,
         )
         self._alarm = False
 
@@ -234,7 +252,7 @@ class FrequencyDetector(Detector):
         cur = wheels.cols("current_left_a", "current_right_a")
         driving = self._motion.update(batch, t_w).drive_active & np.all(np.isfinite(cur), axis=1)
         run = run_lengths(driving, self._run) if m else np.empty(0, dtype=np.int64)
-        need = round(self.settle_s * self.wheel_rate_hz)
+        need = round(self.config.settle_s * self.wheel_rate_hz)
         allc = np.concatenate((self._hist, cur))
         out: dict[str, F64Array] = {}
         for j, w in enumerate(WHEELS):

@@ -64,7 +64,7 @@ while driving that turn the mower are still called ``collision``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -76,22 +76,26 @@ from mowerwatch.detectors.base import (
     Detector,
     DetectorOutput,
     SettingValue,
-    check_choice,
     register,
 )
-from mowerwatch.detectors.evaluation import (
+from mowerwatch.detectors.common import (
     EVALUATIONS,
+    Labels,
+    MowerGeometry,
+    ResidualTest,
+    Settings,
+    Settle,
+    setting,
+)
+from mowerwatch.detectors.evaluation import (
     Debounce,
     Evaluator,
-    check_threshold_scale,
     make_evaluator,
 )
 from mowerwatch.detectors.segments import NS_PER_S, MotionState, SegmentRules, motion_flags
 from mowerwatch.errors import CalibrationError
 from mowerwatch.geometry import QUAT_FIELDS, gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
-    TRACK_WIDTH_M,
-    WHEEL_RADIUS_M,
     Batch,
     BoolArray,
     F64Array,
@@ -181,25 +185,68 @@ def channel_evaluators(
     kind: str,
     means: dict[str, float],
     sigmas: dict[str, float],
-    alpha: float,
+    alpha: float | None,
     false_alarms_per_hour: float,
     rate_hz: float,
     threshold_scale: float = 1.0,
 ) -> dict[str, Evaluator]:
-    """One evaluator per residual channel; ``alpha = 0`` derives it from the target rate;
-    every threshold times ``threshold_scale``."""
+    """One evaluator per residual channel; ``alpha`` None derives it from the target rate
+    ``false_alarms_per_hour`` at ``rate_hz``; every threshold times ``threshold_scale``."""
     return {
         k: make_evaluator(
             kind,
             sigma=sigmas[k],
             sample_rate_hz=rate_hz,
             mean=means[k],
-            alpha=alpha if alpha > 0 else None,
+            alpha=alpha,
             false_alarms_per_hour=false_alarms_per_hour,
             threshold_scale=threshold_scale,
         )
         for k in sigmas
     }
+
+
+# --------------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True, kw_only=True)
+class OdometrySettings(ResidualTest, Settle, Labels):
+    """Settings of :class:`OdometryDetector` (see the module docstring)."""
+
+    detector: ClassVar[str] = "odometry"
+    evaluation: str = setting("cusum", choices=EVALUATIONS)
+    settle_s: float = setting(0.5, "s", ge=0.0)
+    leak_tau_s: float = setting(0.0, "s", ge=0.0, doc="0: the thesis's pure integrator")
+    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
+    bias_window_s: float = setting(2.0, "s", gt=0.0)
+    bias_min_s: float = setting(0.5, "s", gt=0.0)
+
+    def check(self) -> None:
+        if not self.bias_min_s <= self.bias_window_s:
+            raise self.error(
+                f"bias_min_s = {self.bias_min_s!r} must be <= "
+                f"bias_window_s = {self.bias_window_s!r}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class OdometryKalmanSettings(ResidualTest, Labels):
+    """Settings of :class:`OdometryKalmanDetector` (see the module docstring)."""
+
+    detector: ClassVar[str] = "odometry_kf"
+    accel_noise_m_s2: float = setting(1.0, "m/s^2", gt=0.0)
+    bias_walk_m_s2_sqrt_s: float = setting(0.01, "m/s^2/sqrt(s)", ge=0.0)
+    bias_sigma0_m_s2: float = setting(0.2, "m/s^2", ge=0.0)
+    wheel_speed_sigma_m_s: float = setting(0.01, "m/s", gt=0.0)
+    lateral_sigma_m_s: float = setting(0.005, "m/s", gt=0.0)
+    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
+    wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
+    min_alarm_s: float = setting(0.0, "s", ge=0.0)
+    accumulate_tau_s: float = setting(0.5, "s", gt=0.0)
+    tail_margin: float = setting(1.25, "1", ge=0.0)
+    bias_learn_s: float = setting(5.0, "s", ge=0.0, doc="no alarms while the bias is learnt")
+    shared_scale: bool = setting(True)
+    impact_accel_m_s2: float = setting(4.0, "m/s^2", gt=0.0)
 
 
 # --------------------------------------------------------------------------- plain integrator
@@ -210,6 +257,9 @@ class OdometryDetector(Detector):
     """Integrated body velocities Vy, Vz as residuals (Norin 2017 §4.1, eq. 4.5-4.6)."""
 
     name: ClassVar[str] = "odometry"
+    calibration_keys: ClassVar[str] = (
+        r"accel_bias_m_s2|accel_noise_m_s2|(?:vy|vz)_(?:mean|sigma)_m_s"
+    )
     in_combined: ClassVar[bool] = False  # drifts (thesis §5.1.1): kept for comparison only
     title: ClassVar[str] = "Integrated accelerometer body velocities Vy, Vz (thesis §4.1)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -220,39 +270,21 @@ class OdometryDetector(Detector):
 
     DEFAULT_SIGMA_M_S: ClassVar[float] = 0.05
 
+    settings_type: ClassVar[type[Settings]] = OdometrySettings
+    config: OdometrySettings
+    warmup_s: ClassVar[float] = 2.5
+    """``settle_s + bias_window_s`` of standing before the bias is known; residuals are NaN
+    until then."""
+
     def __init__(
         self,
         *,
-        leak_tau_s: float = 0.0,
-        nominal_rate_hz: float = 180.0,
-        bias_window_s: float = 2.0,
-        bias_min_s: float = 0.5,
-        settle_s: float = 0.5,
-        evaluation: str = "cusum",
-        alpha: float = 0.0,
-        false_alarms_per_hour: float = 0.1,
-        label_window_s: float = 0.5,
-        label_tilt_deg: float = 2.0,
-        calibration: dict[str, Any] | None = None,
-        threshold_scale: float = 1.0,
+        calibration: Mapping[str, Any] | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
     ) -> None:
-        check_choice("evaluation", evaluation, EVALUATIONS)
-        self.threshold_scale = check_threshold_scale(threshold_scale)
-        if leak_tau_s < 0 or bias_window_s <= 0 or nominal_rate_hz <= 0:
-            raise ValueError("leak_tau_s >= 0, bias_window_s > 0 and nominal_rate_hz > 0 needed")
-        if not 0 < bias_min_s <= bias_window_s:
-            raise ValueError("0 < bias_min_s <= bias_window_s needed")
-        self.leak_tau_s = float(leak_tau_s)
-        self.nominal_rate_hz = float(nominal_rate_hz)
-        self.bias_window_s = float(bias_window_s)
-        self.bias_min_s = float(bias_min_s)
-        self.settle_s = float(settle_s)
-        self.evaluation = evaluation
-        self.alpha = float(alpha)
-        self.false_alarms_per_hour = float(false_alarms_per_hour)
-        self.label_window_s = float(label_window_s)
-        self.label_tilt_deg = float(label_tilt_deg)
-        self.calibration = dict(calibration) if calibration else None
+        super().__init__(calibration=calibration, geometry=geometry, **settings)
+        cfg = self.config
         cal = self.calibration or {}
         bias = cal.get("accel_bias_m_s2")
         self._cal_bias = None if bias is None else np.asarray(bias, dtype=np.float64)
@@ -265,26 +297,28 @@ class OdometryDetector(Detector):
             "vz": float(cal.get("vz_mean_m_s", 0.0)),
         }
         self._lambda = (
-            1.0 if self.leak_tau_s == 0 else float(np.exp(-1.0 / (nominal_rate_hz * leak_tau_s)))
+            1.0 if cfg.leak_tau_s == 0 else float(np.exp(-1.0 / (cfg.imu_rate_hz * cfg.leak_tau_s)))
         )
-        self._motion = MotionState(SegmentRules(settle_s=self.settle_s))
-        self._hist = AttitudeHistory(round(label_window_s * nominal_rate_hz))
+        self._motion = MotionState(
+            SegmentRules(
+                settle_s=cfg.settle_s,
+                wheel_radius_m=self.geometry.wheel_radius_m,
+                track_width_m=self.geometry.track_width_m,
+            )
+        )
+        self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.imu_rate_hz))
         self.reset()
 
-    def settings(self) -> dict[str, SettingValue]:
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return ("vy_m_s", "vz_m_s")
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return ("vy", "vz")
+
+    def derived(self) -> dict[str, SettingValue]:
         s: dict[str, SettingValue] = {
-            "leak_tau_s": self.leak_tau_s,
-            "nominal_rate_hz": self.nominal_rate_hz,
-            "bias_window_s": self.bias_window_s,
-            "bias_min_s": self.bias_min_s,
-            "settle_s": self.settle_s,
-            "evaluation": self.evaluation,
-            "alpha": self.alpha,
-            "false_alarms_per_hour": self.false_alarms_per_hour,
-            "threshold_scale": self.threshold_scale,
-            "label_window_s": self.label_window_s,
-            "label_tilt_deg": self.label_tilt_deg,
-            "calibrated": self.calibration is not None,
             "vy_sigma_m_s": self.sigma_m_s["vy"],
             "vz_sigma_m_s": self.sigma_m_s["vz"],
         }
@@ -303,14 +337,15 @@ class OdometryDetector(Detector):
         self._bias_rows: list[F64Array] = []
         self._bias_time_ns = 0
         self._was_standing = False
+        cfg = self.config
         self._tests = channel_evaluators(
-            self.evaluation,
+            cfg.evaluation,
             self.mean_m_s,
             self.sigma_m_s,
-            self.alpha,
-            self.false_alarms_per_hour,
-            self.nominal_rate_hz,
-            self.threshold_scale,
+            cfg.alpha,
+            cfg.false_alarms_per_hour,
+            cfg.imu_rate_hz,
+            cfg.threshold_scale,
         )
         self._latch = FaultLatch()
         self._alarm = False
@@ -352,8 +387,8 @@ class OdometryDetector(Detector):
             cum_ns = self._bias_time_ns + np.cumsum(np.where(elig, dt_ns, 0))
             # the window is full, or a standstill ended with at least bias_min_s gathered
             # (cum_ns at a non-standing sample is the time gathered before it)
-            full = elig & (cum_ns >= round(self.bias_window_s * NS_PER_S))
-            short = ends & (cum_ns >= round(self.bias_min_s * NS_PER_S))
+            full = elig & (cum_ns >= round(self.config.bias_window_s * NS_PER_S))
+            short = ends & (cum_ns >= round(self.config.bias_min_s * NS_PER_S))
             done = np.flatnonzero(full | short)
             last = int(done[0]) if done.size else n - 1
             self._bias_rows.append(acc[: last + 1][elig[: last + 1]])
@@ -383,7 +418,7 @@ class OdometryDetector(Detector):
             stats[key], thr[key] = ev.statistic, ev.threshold
             alarm |= ev.alarm
         d_pitch, d_roll = self._hist.change(*pitch_roll_rad(quat))
-        tilt = np.deg2rad(self.label_tilt_deg)
+        tilt = np.deg2rad(self.config.label_tilt_deg)
 
         def onset(i: int) -> int:
             lab = tilt_label(float(d_pitch[i]), float(d_roll[i]), tilt)
@@ -414,21 +449,22 @@ class OdometryDetector(Detector):
         ``settle_s + bias_window_s`` of the defaults.
         """
         det = cls()
+        cfg = det.config
         rows = []
         for log in data.logs:
             imu = log.get(Group.IMU)
             if imu is None or not len(imu):
                 continue
-            flags = motion_flags(log, imu.t_ns, SegmentRules(settle_s=det.settle_s))
+            flags = motion_flags(log, imu.t_ns, SegmentRules(settle_s=cfg.settle_s))
             acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
             keep = flags.standing.copy()
             keep &= np.all(np.isfinite(acc), axis=1)
             rows.append(acc[keep])
         stand = np.concatenate(rows) if rows else np.empty((0, 3))
-        if stand.shape[0] < det.bias_window_s * det.nominal_rate_hz / 4:
+        if stand.shape[0] < cfg.bias_window_s * cfg.imu_rate_hz / 4:
             raise CalibrationError(
                 f"{cls.name}: no standing-still segment (zero command for more than "
-                f"{det.settle_s + det.bias_window_s:.1f} s with IMU accel and quaternion)"
+                f"{cfg.settle_s + cfg.bias_window_s:.1f} s with IMU accel and quaternion)"
             )
         bias = stand.mean(axis=0)
         out: dict[str, Any] = {
@@ -523,6 +559,9 @@ class OdometryKalmanDetector(Detector):
     """Kalman filter on body velocity with the wheels as velocity measurement (§6.2)."""
 
     name: ClassVar[str] = "odometry_kf"
+    calibration_keys: ClassVar[str] = (
+        r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
+    )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: (*ACCEL_COLS, *GYRO_COLS, *QUAT_FIELDS),
@@ -532,68 +571,26 @@ class OdometryKalmanDetector(Detector):
 
     CHANNELS: ClassVar[tuple[str, ...]] = ("vx", "vy", "dz", "yaw_rate")
 
+    settings_type: ClassVar[type[Settings]] = OdometryKalmanSettings
+    config: OdometryKalmanSettings
+    warmup_s: ClassVar[float] = 5.0
+    """``bias_learn_s``: the filter learns the accelerometer bias in the first seconds and
+    evaluates nothing before."""
+
     def __init__(
         self,
         *,
-        accel_noise_m_s2: float = 1.0,
-        bias_walk_m_s2_sqrt_s: float = 0.01,
-        bias_sigma0_m_s2: float = 0.2,
-        wheel_speed_sigma_m_s: float = 0.01,
-        lateral_sigma_m_s: float = 0.005,
-        nominal_rate_hz: float = 180.0,
-        wheel_rate_hz: float = 18.0,
-        wheel_radius_m: float = WHEEL_RADIUS_M,
-        track_width_m: float = TRACK_WIDTH_M,
-        evaluation: str = "gaussian",
-        alpha: float = 0.0,
-        false_alarms_per_hour: float = 0.1,
-        min_alarm_s: float = 0.0,
-        accumulate_tau_s: float = 0.5,
-        tail_margin: float = 1.25,
-        warmup_s: float = 5.0,
-        shared_scale: bool = True,
-        label_window_s: float = 0.5,
-        label_tilt_deg: float = 2.0,
-        impact_accel_m_s2: float = 4.0,
-        calibration: dict[str, Any] | None = None,
-        threshold_scale: float = 1.0,
+        calibration: Mapping[str, Any] | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
     ) -> None:
-        check_choice("evaluation", evaluation, EVALUATIONS)
-        self.threshold_scale = check_threshold_scale(threshold_scale)
-        if not impact_accel_m_s2 > 0:
-            raise ValueError("impact_accel_m_s2 must be > 0")
-        self.impact_accel_m_s2 = float(impact_accel_m_s2)
-        if not (accumulate_tau_s > 0 and tail_margin >= 0):
-            raise ValueError("accumulate_tau_s must be > 0 and tail_margin >= 0")
-        for nm, val in (
-            ("accel_noise_m_s2", accel_noise_m_s2),
-            ("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s),
-            ("lateral_sigma_m_s", lateral_sigma_m_s),
-        ):
-            if not val > 0:
-                raise ValueError(f"{nm} must be > 0, got {val!r}")
-        cal = dict(calibration) if calibration else {}
-        self.calibration = dict(calibration) if calibration else None
-        self.accel_noise_m_s2 = float(accel_noise_m_s2)
-        self.bias_walk_m_s2_sqrt_s = float(bias_walk_m_s2_sqrt_s)
-        self.bias_sigma0_m_s2 = float(bias_sigma0_m_s2)
-        self.wheel_speed_sigma_m_s = float(wheel_speed_sigma_m_s)
-        self.lateral_sigma_m_s = float(lateral_sigma_m_s)
-        self.nominal_rate_hz = float(nominal_rate_hz)
-        self.wheel_rate_hz = float(wheel_rate_hz)
-        self.wheel_radius_m = float(wheel_radius_m)
-        self.track_width_m = float(track_width_m)
-        self.evaluation = evaluation
-        self.alpha = float(alpha)
-        self.false_alarms_per_hour = float(false_alarms_per_hour)
-        self.min_alarm_s = float(min_alarm_s)
-        self.accumulate_tau_s = float(accumulate_tau_s)
-        self.tail_margin = float(tail_margin)
-        self.warmup_s = float(warmup_s)
-        self.shared_scale = bool(shared_scale)
-        self.label_window_s = float(label_window_s)
-        self.label_tilt_deg = float(label_tilt_deg)
-        self._lambda = float(np.exp(-1.0 / (self.wheel_rate_hz * self.accumulate_tau_s)))
+        super().__init__(calibration=calibration, geometry=geometry, **settings)
+        cfg = self.config
+        cal = self.calibration or {}
+        self.wheel_rate_hz = cfg.wheel_rate_hz
+        self.wheel_radius_m = self.geometry.wheel_radius_m
+        self.track_width_m = self.geometry.track_width_m
+        self._lambda = float(np.exp(-1.0 / (self.wheel_rate_hz * cfg.accumulate_tau_s)))
         bias = cal.get("accel_bias_m_s2")
         self._bias0 = np.zeros(3) if bias is None else np.asarray(bias, dtype=np.float64)
         # mean and sigma of each channel's residual per mode: [standing, driving]
@@ -619,55 +616,57 @@ class OdometryKalmanDetector(Detector):
             )
             for c in self.CHANNELS
         }
-        self._motion = MotionState()
-        self._debounce = Debounce(round(self.min_alarm_s * NS_PER_S))
+        self._motion = MotionState(
+            SegmentRules(
+                wheel_radius_m=self.geometry.wheel_radius_m,
+                track_width_m=self.geometry.track_width_m,
+            )
+        )
+        self._debounce = Debounce(round(cfg.min_alarm_s * NS_PER_S))
         probe = make_evaluator(
-            evaluation,
+            cfg.evaluation,
             sigma=1.0,
             sample_rate_hz=self.wheel_rate_hz,
-            alpha=self.alpha if self.alpha > 0 else None,
-            false_alarms_per_hour=self.false_alarms_per_hour,
+            alpha=cfg.alpha,
+            false_alarms_per_hour=cfg.false_alarms_per_hour,
         )
         # effective sigma: the calibrated spread, raised so that the threshold clears the
         # largest fault-free residual by ``tail_margin`` when the threshold comes from a rate
-        use_tail = self.alpha == 0 and self.tail_margin > 0 and probe.threshold > 0
+        use_tail = cfg.alpha is None and cfg.tail_margin > 0 and probe.threshold > 0
         self.scale = {
-            c: np.maximum(self.sigmas[c], self.tail_margin * self.peaks[c] / probe.threshold)
+            c: np.maximum(self.sigmas[c], cfg.tail_margin * self.peaks[c] / probe.threshold)
             if use_tail
             else self.sigmas[c].copy()
             for c in self.CHANNELS
         }
-        if self.shared_scale:
+        if cfg.shared_scale:
             self.scale = {c: np.full(2, float(v.max())) for c, v in self.scale.items()}
-        self._q_a = self.accel_noise_m_s2**2 / self.nominal_rate_hz
-        self._q_b = self.bias_walk_m_s2_sqrt_s**2
-        self._r = np.diag([wheel_speed_sigma_m_s**2, lateral_sigma_m_s**2, lateral_sigma_m_s**2])
-        self._hist = AttitudeHistory(round(label_window_s * wheel_rate_hz))
+        self._q_a = cfg.accel_noise_m_s2**2 / cfg.imu_rate_hz
+        self._q_b = cfg.bias_walk_m_s2_sqrt_s**2
+        self._r = np.diag(
+            [cfg.wheel_speed_sigma_m_s**2, cfg.lateral_sigma_m_s**2, cfg.lateral_sigma_m_s**2]
+        )
+        self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.wheel_rate_hz))
         self.reset()
 
-    def settings(self) -> dict[str, SettingValue]:
-        s: dict[str, SettingValue] = {
-            "accel_noise_m_s2": self.accel_noise_m_s2,
-            "bias_walk_m_s2_sqrt_s": self.bias_walk_m_s2_sqrt_s,
-            "bias_sigma0_m_s2": self.bias_sigma0_m_s2,
-            "wheel_speed_sigma_m_s": self.wheel_speed_sigma_m_s,
-            "lateral_sigma_m_s": self.lateral_sigma_m_s,
-            "wheel_radius_m": self.wheel_radius_m,
-            "track_width_m": self.track_width_m,
-            "evaluation": self.evaluation,
-            "alpha": self.alpha,
-            "false_alarms_per_hour": self.false_alarms_per_hour,
-            "threshold_scale": self.threshold_scale,
-            "label_window_s": self.label_window_s,
-            "label_tilt_deg": self.label_tilt_deg,
-            "impact_accel_m_s2": self.impact_accel_m_s2,
-            "min_alarm_s": self.min_alarm_s,
-            "accumulate_tau_s": self.accumulate_tau_s,
-            "tail_margin": self.tail_margin,
-            "warmup_s": self.warmup_s,
-            "shared_scale": self.shared_scale,
-            "calibrated": self.calibration is not None,
-        }
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return (
+            "innov_vx_m_s",
+            "innov_vy_m_s",
+            "innov_vz_m_s",
+            "vx_m_s",
+            "vy_m_s",
+            "dz_m",
+            "yaw_rate_rad_s",
+        )
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return self.CHANNELS
+
+    def derived(self) -> dict[str, SettingValue]:
+        s: dict[str, SettingValue] = {}
         for c in self.CHANNELS:
             for i, m in enumerate(MODES):
                 s[f"{c}_{m}_mean"] = float(self.means[c][i])
@@ -682,7 +681,7 @@ class OdometryKalmanDetector(Detector):
         self._hist.reset()
         self._last_t_ns: int | None = None
         self._x = np.concatenate((np.zeros(3), self._bias0))
-        self._p = np.diag([0.1**2] * 3 + [self.bias_sigma0_m_s2**2] * 3)
+        self._p = np.diag([0.1**2] * 3 + [self.config.bias_sigma0_m_s2**2] * 3)
         self._pending = np.empty((0, 8))
         self._last_quat = np.array([[1.0, 0.0, 0.0, 0.0]])
         self._peaks_m_s2 = np.zeros(max(self._hist.n - 1, 0))  # last wheel periods' peaks
@@ -693,13 +692,13 @@ class OdometryKalmanDetector(Detector):
         self._acc_v = np.zeros(3)  # leaky sums of the innovations, m/s
         self._acc_dz_m = 0.0  # leaky sum of the vertical one times the wheel period, m
         self._tests = channel_evaluators(
-            self.evaluation,
+            self.config.evaluation,
             dict.fromkeys(self.CHANNELS, 0.0),
             dict.fromkeys(self.CHANNELS, 1.0),
-            self.alpha,
-            self.false_alarms_per_hour,
+            self.config.alpha,
+            self.config.false_alarms_per_hour,
             self.wheel_rate_hz,
-            self.threshold_scale,
+            self.config.threshold_scale,
         )
         self._latch = FaultLatch()
         self._alarm = False
@@ -836,11 +835,12 @@ class OdometryKalmanDetector(Detector):
         return np.asarray(win.max(axis=1), dtype=np.float64)
 
     def _warm(self, t_ns: I64Array) -> BoolArray:
-        """True once ``warmup_s`` has passed since the first wheel sample (bias learnt)."""
+        """True once ``bias_learn_s`` has passed since the first wheel sample (bias learnt)."""
         if self._first_t_ns is None and t_ns.shape[0]:
             self._first_t_ns = int(t_ns[0])
         first = self._first_t_ns if self._first_t_ns is not None else 0
-        return np.asarray(t_ns - first >= round(self.warmup_s * NS_PER_S), dtype=np.bool_)
+        learn_ns = round(self.config.bias_learn_s * NS_PER_S)
+        return np.asarray(t_ns - first >= learn_ns, dtype=np.bool_)
 
     def update(self, batch: Batch) -> DetectorOutput:
         t_w, innov, _, yaw_res, q_at, driving = self._run(batch)
@@ -869,13 +869,13 @@ class OdometryKalmanDetector(Detector):
             alarm |= ev.alarm
         alarm = self._debounce.update(t_w, alarm)
         d_pitch, d_roll = self._hist.change(*pitch_roll_rad(q_at))
-        tilt = np.deg2rad(self.label_tilt_deg)
+        tilt = np.deg2rad(self.config.label_tilt_deg)
         peak = self._window_peak(self.seg_peak_m_s2)
 
         def onset(i: int) -> int:
             ratios = {c: float(stats[c][i] / thr[c][i]) for c in self.CHANNELS}
             ratios = {c: r if np.isfinite(r) else 0.0 for c, r in ratios.items()}
-            impact = bool(peak[i] >= self.impact_accel_m_s2)
+            impact = bool(peak[i] >= self.config.impact_accel_m_s2)
             return fault_code(
                 kf_label(ratios, float(d_pitch[i]), float(d_roll[i]), tilt, impact=impact)
             )

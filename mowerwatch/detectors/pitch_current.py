@@ -46,6 +46,8 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -55,15 +57,21 @@ from mowerwatch.detectors.base import (
     Detector,
     DetectorOutput,
     SettingValue,
-    check_choice,
     register,
 )
-from mowerwatch.detectors.evaluation import (
+from mowerwatch.detectors.common import (
     EVALUATIONS,
+    Labels,
+    MowerGeometry,
+    ResidualTest,
+    Settings,
+    Settle,
+    setting,
+)
+from mowerwatch.detectors.evaluation import (
     Debounce,
     Evaluator,
     Hold,
-    check_threshold_scale,
     evaluate_segments,
     long_run_sigma,
     make_evaluator,
@@ -99,6 +107,29 @@ DEFAULT_SIGMA_A = 0.062
 HAC_LAG = 36
 """Autocovariance lags (samples, 2 s at 18 Hz) used for the fit's standard errors and the
 residual's long-run sigma."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PitchCurrentStaticSettings(ResidualTest, Settle, Labels):
+    """Settings of :class:`PitchCurrentStatic` (see the module docstring). ``mass_kg``,
+    ``inertia_kg`` and ``pitch_filter_s`` left out: from the calibration, else the model
+    mass (11 kg), the mass, and 1 s."""
+
+    detector: ClassVar[str] = "pitch_current_static"
+    evaluation: str = setting("cusum", choices=EVALUATIONS)
+    drift_sigma: float = setting(0.5, "1", gt=0.0)
+    wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
+    cmd_timeout_s: float = setting(1.0, "s", ge=0.0)
+    min_speed_m_s: float = setting(0.1, "m/s", gt=0.0)
+    max_turn_rad_s: float = setting(0.05, "rad/s", ge=0.0)
+    speed_tol: float = setting(0.25, "1", gt=0.0)
+    max_imu_age_s: float = setting(0.1, "s", gt=0.0)
+    min_alarm_s: float = setting(0.0, "s", ge=0.0)
+    hold_s: float = setting(0.5, "s", ge=0.0)
+    label_window_s: float = setting(3.0, "s", gt=0.0)
+    mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
+    inertia_kg: float | None = setting(None, "kg", kind=float, ge=0.0)
+    pitch_filter_s: float | None = setting(None, "s", kind=float, ge=0.0)
 
 
 class PitchFilter:
@@ -166,6 +197,9 @@ class PitchCurrentStatic(Detector):
     """Mean motor current against the gravity load while driving straight (eq. 4.8)."""
 
     name: ClassVar[str] = "pitch_current_static"
+    calibration_keys: ClassVar[str] = (
+        r"a|f|mass|residual_mean|residual_sigma|residual_sigma_long_run|pitch_span_deg|pitch_filter_s|mass_kg"
+    )
     title: ClassVar[str] = "Static pitch-current residual (mean current vs m*g*sin(pitch))"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: QUAT_FIELDS,
@@ -173,71 +207,30 @@ class PitchCurrentStatic(Detector):
     }
     thesis_ref: ClassVar[str] = "Norin 2017 §4.2.1, §5.1.2"
 
-    residual_names: ClassVar[tuple[str, ...]] = ("current_a",)
-    statistic_names: ClassVar[tuple[str, ...]] = ("current",)
+    settings_type: ClassVar[type[Settings]] = PitchCurrentStaticSettings
+    config: PitchCurrentStaticSettings
+    warmup_s: ClassVar[float] = 1.0
+    """``settle_s``: a straight run is evaluated once the wheel speed has followed the command
+    for ``settle_s`` (the residual needs no history)."""
 
     def __init__(
         self,
         *,
-        calibration: dict[str, Any] | None = None,
-        evaluation: str = "cusum",
-        alpha: float = 0.05,
-        false_alarms_per_hour: float = 0.1,
-        drift_sigma: float = 0.5,
-        sample_rate_hz: float = 18.0,
-        settle_s: float = 1.0,
-        cmd_timeout_s: float = 1.0,
-        min_speed_m_s: float = 0.1,
-        max_turn_rad_s: float = 0.05,
-        speed_tol: float = 0.25,
-        max_imu_age_s: float = 0.1,
-        min_alarm_s: float = 0.0,
-        hold_s: float = 0.5,
-        label_window_s: float = 3.0,
-        tilt_deg: float = 2.0,
-        mass_kg: float | None = None,
-        inertia_kg: float | None = None,
-        pitch_filter_s: float | None = None,
-        threshold_scale: float = 1.0,
+        calibration: Mapping[str, Any] | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
     ) -> None:
-        check_choice("evaluation", evaluation, EVALUATIONS)
-        self.threshold_scale = check_threshold_scale(threshold_scale)
-        for key, val in (
-            ("false_alarms_per_hour", false_alarms_per_hour),
-            ("sample_rate_hz", sample_rate_hz),
-            ("label_window_s", label_window_s),
-            ("max_imu_age_s", max_imu_age_s),
-        ):
-            if not val > 0:
-                raise ValueError(f"{key}={val!r} must be > 0")
-        if not 0.0 < alpha < 1.0:
-            raise ValueError(f"alpha={alpha!r} must be in (0, 1)")
-        if hold_s < 0:
-            raise ValueError(f"hold_s={hold_s!r} must be >= 0")
-        if min_alarm_s < 0 or tilt_deg < 0:
-            raise ValueError("min_alarm_s and tilt_deg must be >= 0")
-        if not speed_tol > 0:
-            raise ValueError(f"speed_tol={speed_tol!r} must be > 0")
-        self.speed_tol = float(speed_tol)
-        self.evaluation = evaluation
-        self.alpha = float(alpha)
-        self.false_alarms_per_hour = float(false_alarms_per_hour)
-        self.drift_sigma = float(drift_sigma)
-        self.sample_rate_hz = float(sample_rate_hz)
+        super().__init__(calibration=calibration, geometry=geometry, **settings)
+        c = self.config
         self.rules = SegmentRules(
-            settle_s=settle_s,
-            cmd_timeout_s=cmd_timeout_s,
-            straight_min_m_s=min_speed_m_s,
-            straight_max_turn_rad_s=max_turn_rad_s,
+            settle_s=c.settle_s,
+            cmd_timeout_s=c.cmd_timeout_s,
+            straight_min_m_s=c.min_speed_m_s,
+            straight_max_turn_rad_s=c.max_turn_rad_s,
+            wheel_radius_m=self.geometry.wheel_radius_m,
+            track_width_m=self.geometry.track_width_m,
         )
-        self.max_imu_age_s = float(max_imu_age_s)
-        self.min_alarm_s = float(min_alarm_s)
-        self.hold_s = float(hold_s)
-        self.label_window_s = float(label_window_s)
-        self.tilt_deg = float(tilt_deg)
-
-        self.calibrated = calibration is not None
-        cal = calibration or {}
+        cal = self.calibration or {}
         try:
             self.a_a_per_n = float(cal.get("a", DEFAULT_A_A_PER_N))
             self.f_a = float(cal.get("f", DEFAULT_F_A))
@@ -252,40 +245,45 @@ class PitchCurrentStatic(Detector):
         if calibration is not None and ("a" not in cal or "f" not in cal):
             raise ConfigError(f"[{self.name}] calibration table lacks 'a' or 'f'")
         self.mass_kg = float(
-            mass_kg
-            if mass_kg is not None
+            c.mass_kg
+            if c.mass_kg is not None
             else cal_mass
             if cal_mass is not None
             else DEFAULT_MASS_KG
         )
         if not (self.mass_kg > 0 and self.residual_sigma_a > 0):
             raise ConfigError(f"[{self.name}] mass_kg and residual_sigma must be > 0")
-        self.inertia_kg = float(self.mass_kg if inertia_kg is None else inertia_kg)
-        if not self.inertia_kg >= 0:
-            raise ConfigError(f"[{self.name}] inertia_kg must be >= 0")
+        self.inertia_kg = float(self.mass_kg if c.inertia_kg is None else c.inertia_kg)
         # The CUSUM sums samples: it needs the long-run sigma of an autocorrelated residual.
         sigma = (
-            self.residual_sigma_a if evaluation == "gaussian" else (self.residual_sigma_long_run_a)
+            self.residual_sigma_a if c.evaluation == "gaussian" else self.residual_sigma_long_run_a
         )
         self._evaluator: Evaluator = make_evaluator(
-            evaluation,
+            c.evaluation,
             sigma=sigma,
             mean=self.residual_mean_a,
-            sample_rate_hz=self.sample_rate_hz,
-            alpha=self.alpha if evaluation == "gaussian" else None,
-            false_alarms_per_hour=self.false_alarms_per_hour,
-            drift_sigma=self.drift_sigma,
-            threshold_scale=self.threshold_scale,
+            sample_rate_hz=c.wheel_rate_hz,
+            alpha=c.alpha if c.evaluation == "gaussian" else None,
+            false_alarms_per_hour=c.false_alarms_per_hour,
+            drift_sigma=c.drift_sigma,
+            threshold_scale=c.threshold_scale,
         )
-        self.pitch_filter_s = float(pitch_filter_s if pitch_filter_s is not None else cal_tau)
+        self.pitch_filter_s = float(c.pitch_filter_s if c.pitch_filter_s is not None else cal_tau)
         self._pitch_filter = PitchFilter(self.pitch_filter_s)
-        self._debounce = Debounce(round(self.min_alarm_s * NS_PER_S))
-        self._hold = Hold(round(self.hold_s * NS_PER_S))
+        self._debounce = Debounce(round(c.min_alarm_s * NS_PER_S))
+        self._hold = Hold(round(c.hold_s * NS_PER_S))
         self.reset()
 
-    def settings(self) -> dict[str, SettingValue]:
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return ("current_a",)
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return ("current",)
+
+    def derived(self) -> dict[str, SettingValue]:
         out: dict[str, SettingValue] = {
-            "calibrated": self.calibrated,
             "a_a_per_n": self.a_a_per_n,
             "f_a": self.f_a,
             "mass_kg": self.mass_kg,
@@ -293,20 +291,11 @@ class PitchCurrentStatic(Detector):
             "pitch_filter_s": self.pitch_filter_s,
             "residual_sigma_a": self.residual_sigma_a,
             "residual_sigma_long_run_a": self.residual_sigma_long_run_a,
-            "settle_s": self.rules.settle_s,
-            "cmd_timeout_s": self.rules.cmd_timeout_s,
-            "min_speed_m_s": self.rules.straight_min_m_s,
-            "max_turn_rad_s": self.rules.straight_max_turn_rad_s,
-            "speed_tol": self.speed_tol,
-            "max_imu_age_s": self.max_imu_age_s,
-            "min_alarm_s": self.min_alarm_s,
-            "hold_s": self.hold_s,
-            "label_window_s": self.label_window_s,
-            "tilt_deg": self.tilt_deg,
-            "sample_rate_hz": self.sample_rate_hz,
-            "false_alarms_per_hour": self.false_alarms_per_hour,
         }
-        out.update(self._evaluator.settings())
+        for key, value in self._evaluator.settings().items():
+            if key in ("evaluation", "threshold_scale"):
+                continue  # settings, reported as such
+            out["alpha_in_force" if key == "alpha" else key] = value
         return out
 
     def reset(self) -> None:
@@ -368,7 +357,8 @@ class PitchCurrentStatic(Detector):
         if len(cmd):
             self._cmd_v_m_s = float(cmd.col("linear_m_s")[-1])
         v_wheel, _ = speed_turn(batch[Group.WHEELS], self.rules)
-        ok = ~np.isfinite(v_cmd) | (np.abs(v_wheel - v_cmd) <= self.speed_tol * np.abs(v_cmd))
+        tol = self.config.speed_tol
+        ok = ~np.isfinite(v_cmd) | (np.abs(v_wheel - v_cmd) <= tol * np.abs(v_cmd))
         starts = run_starts(ok, self._track_since_ns != _NO_TIME)
         idx = np.maximum.accumulate(np.where(starts, np.arange(t_ns.shape[0]), -1))
         since = np.where(idx >= 0, t_ns[np.maximum(idx, 0)], self._track_since_ns)
@@ -399,7 +389,7 @@ class PitchCurrentStatic(Detector):
         n = t.shape[0]
         if n == 0:
             return self._empty()
-        max_age = round(self.max_imu_age_s * NS_PER_S)
+        max_age = round(self.config.max_imu_age_s * NS_PER_S)
         angles = align_latest_before(t, imu_t, imu_ang, max_age)
         load = gravity_load_n(self._pitch_filter.update(t, angles[:, 0]), self.mass_kg)
         load += self.inertia_kg * self._accel_m_s2(wheels)
@@ -416,7 +406,7 @@ class PitchCurrentStatic(Detector):
         # angle history for labels: keep one row at or before (last - window)
         hist_t = np.concatenate((self._hist_t_ns, t))
         hist_a = np.concatenate((self._hist_angles, angles))
-        window_ns = round(self.label_window_s * NS_PER_S)
+        window_ns = round(self.config.label_window_s * NS_PER_S)
         codes = np.zeros(n, dtype=np.int8)
         prev = self._alarm
         code = self._code
@@ -453,7 +443,7 @@ class PitchCurrentStatic(Detector):
         j = int(np.searchsorted(hist_t, t_ns - window_ns, side="right")) - 1
         base = hist_a[max(j, 0)]
         d_pitch, d_roll = np.degrees(angles_now - base)
-        tilt = self.tilt_deg
+        tilt = self.config.label_tilt_deg
         if abs(d_roll) >= tilt and abs(d_roll) > abs(d_pitch):
             return code_of(Fault.LIFT_SIDE)
         if d_pitch <= -tilt:

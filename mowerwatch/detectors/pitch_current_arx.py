@@ -33,7 +33,8 @@ is heavy-tailed on rough ground, where roots and tussocks cost current).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -43,12 +44,17 @@ from mowerwatch.detectors.base import (
     Detector,
     DetectorOutput,
     SettingValue,
-    check_choice,
     register,
 )
+from mowerwatch.detectors.common import (
+    Labels,
+    MowerGeometry,
+    ResidualTest,
+    Settings,
+    Settle,
+    setting,
+)
 from mowerwatch.detectors.evaluation import (
-    EVALUATIONS,
-    check_threshold_scale,
     evaluate_segments,
     long_run_sigma,
     make_evaluator,
@@ -88,13 +94,24 @@ GRID_NK: tuple[int, ...] = (0, 1, 2, 3, 5)
 """Order/delay grid searched by :meth:`PitchCurrentArxDetector.fit` (holds the thesis's)."""
 
 
+@dataclass(frozen=True, kw_only=True)
+class PitchCurrentArxSettings(ResidualTest, Settle, Labels):
+    """Settings of :class:`PitchCurrentArxDetector` (see the module docstring). ``mass_kg``
+    left out: the calibration's, else 11 kg."""
+
+    detector: ClassVar[str] = "pitch_current_arx"
+    mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
+    wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
+    tail_margin: float = setting(1.25, "1", ge=0.0)
+
+
 def effective_sigma(
     evaluation: str,
     sigma: float,
     sigma_long_run: float,
     peak: float,
     tail_margin: float,
-    alpha: float,
+    alpha: float | None,
     false_alarms_per_hour: float,
     rate_hz: float,
 ) -> float:
@@ -102,13 +119,13 @@ def effective_sigma(
 
     ``cusum``: the larger of the per-sample and the long-run (autocorrelation-aware) sigma,
     since the CUSUM sums the residual. ``gaussian`` with the threshold from a false-alarm
-    rate (``alpha = 0``): sigma raised until the threshold clears ``tail_margin`` times the
+    rate (``alpha`` None): sigma raised until the threshold clears ``tail_margin`` times the
     largest fault-free residual of the calibration (real residuals are heavy-tailed). With a
     given ``alpha`` (the thesis's test): sigma itself.
     """
     if evaluation == "cusum":
         return max(sigma, sigma_long_run)
-    if alpha > 0 or tail_margin <= 0:
+    if alpha is not None or tail_margin <= 0:
         return sigma
     probe = make_evaluator(
         evaluation, sigma=1.0, sample_rate_hz=rate_hz, false_alarms_per_hour=false_alarms_per_hour
@@ -152,6 +169,9 @@ class PitchCurrentArxDetector(Detector):
     """ARX one-step prediction error of the mean motor current while driving straight."""
 
     name: ClassVar[str] = "pitch_current_arx"
+    calibration_keys: ClassVar[str] = (
+        r"na|nb|nk|a|b_a_per_n|c_a|static_gain_a_per_n|mass_kg|residual_(?:sigma|mean|peak|sigma_long_run)_a|current_diff_(?:mean|sigma)_a|validation_rms_a"
+    )
     title: ClassVar[str] = "Pitch-current ARX prediction error, mean motor current (thesis §4.2.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: QUAT_FIELDS,
@@ -164,36 +184,25 @@ class PitchCurrentArxDetector(Detector):
     DEFAULT_C_A: ClassVar[float] = DEFAULT_F_A
     DEFAULT_SIGMA_A: ClassVar[float] = DEFAULT_SIGMA_A
 
+    settings_type: ClassVar[type[Settings]] = PitchCurrentArxSettings
+    config: PitchCurrentArxSettings
+    warmup_s: ClassVar[float] = 1.9
+    """``settle_s`` of straight driving plus the model's lags (none uncalibrated, at most 15
+    wheel samples, 0.83 s, for the largest order of the fit's grid)."""
+
     def __init__(
         self,
         *,
-        mass_kg: float = 0.0,
-        settle_s: float = 1.0,
-        wheel_rate_hz: float = 18.0,
-        evaluation: str = "gaussian",
-        alpha: float = 0.0,
-        false_alarms_per_hour: float = 0.1,
-        tail_margin: float = 1.25,
-        label_window_s: float = 0.5,
-        label_tilt_deg: float = 2.0,
-        calibration: dict[str, Any] | None = None,
-        threshold_scale: float = 1.0,
+        calibration: Mapping[str, Any] | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
     ) -> None:
-        check_choice("evaluation", evaluation, EVALUATIONS)
-        self.threshold_scale = check_threshold_scale(threshold_scale)
-        if mass_kg < 0 or settle_s < 0:
-            raise ValueError("mass_kg and settle_s must be >= 0")
-        self.calibration = dict(calibration) if calibration else None
+        super().__init__(calibration=calibration, geometry=geometry, **settings)
+        c = self.config
         cal = self.calibration or {}
-        self.mass_kg = float(cal.get("mass_kg", mass_kg or DEFAULT_MASS_KG))
-        self.settle_s = float(settle_s)
-        self.wheel_rate_hz = float(wheel_rate_hz)
-        self.evaluation = evaluation
-        self.alpha = float(alpha)
-        self.false_alarms_per_hour = float(false_alarms_per_hour)
-        self.tail_margin = float(tail_margin)
-        self.label_window_s = float(label_window_s)
-        self.label_tilt_deg = float(label_tilt_deg)
+        self.mass_kg = float(
+            c.mass_kg if c.mass_kg is not None else cal.get("mass_kg", DEFAULT_MASS_KG)
+        )
         self.na = int(cal.get("na", 0))
         self.nb = int(cal.get("nb", 1))
         self.nk = int(cal.get("nk", 0))
@@ -211,31 +220,37 @@ class PitchCurrentArxDetector(Detector):
             cal.get("residual_sigma_long_run_a", self.residual_sigma_a)
         )
         self.scale_a = effective_sigma(
-            evaluation,
+            c.evaluation,
             self.residual_sigma_a,
             self.residual_sigma_long_run_a,
             self.residual_peak_a,
-            self.tail_margin,
-            self.alpha,
-            self.false_alarms_per_hour,
-            self.wheel_rate_hz,
+            c.tail_margin,
+            c.alpha,
+            c.false_alarms_per_hour,
+            c.wheel_rate_hz,
         )
         self._lags = max(self.na, self.nk + self.nb - 1)
-        self._motion = MotionState(SegmentRules(settle_s=self.settle_s))
-        self._hist = AttitudeHistory(round(label_window_s * wheel_rate_hz))
+        self._motion = MotionState(
+            SegmentRules(
+                settle_s=c.settle_s,
+                wheel_radius_m=self.geometry.wheel_radius_m,
+                track_width_m=self.geometry.track_width_m,
+            )
+        )
+        self._hist = AttitudeHistory(round(c.label_window_s * c.wheel_rate_hz))
         self.reset()
 
-    def settings(self) -> dict[str, SettingValue]:
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return ("current_a",)
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return ("current",)
+
+    def derived(self) -> dict[str, SettingValue]:
         s: dict[str, SettingValue] = {
             "mass_kg": self.mass_kg,
-            "settle_s": self.settle_s,
-            "evaluation": self.evaluation,
-            "alpha": self.alpha,
-            "false_alarms_per_hour": self.false_alarms_per_hour,
-            "threshold_scale": self.threshold_scale,
-            "label_window_s": self.label_window_s,
-            "label_tilt_deg": self.label_tilt_deg,
-            "calibrated": self.calibration is not None,
             "na": self.na,
             "nb": self.nb,
             "nk": self.nk,
@@ -243,7 +258,6 @@ class PitchCurrentArxDetector(Detector):
             "residual_sigma_a": self.residual_sigma_a,
             "residual_peak_a": self.residual_peak_a,
             "residual_sigma_long_run_a": self.residual_sigma_long_run_a,
-            "tail_margin": self.tail_margin,
             "scale_a": self.scale_a,
         }
         for j, a in enumerate(self.a, start=1):
@@ -259,14 +273,15 @@ class PitchCurrentArxDetector(Detector):
         self._u_hist = np.full(self._lags, np.nan)
         self._run = 0
         self._last_quat = np.full((1, 4), np.nan)
+        c = self.config
         self._test = channel_evaluators(
-            self.evaluation,
+            c.evaluation,
             {"current": self.residual_mean_a},
             {"current": self.scale_a},
-            self.alpha,
-            self.false_alarms_per_hour,
-            self.wheel_rate_hz,
-            self.threshold_scale,
+            c.alpha,
+            c.false_alarms_per_hour,
+            c.wheel_rate_hz,
+            c.threshold_scale,
         )["current"]
         self._latch = FaultLatch()
         self._alarm = False
@@ -328,7 +343,7 @@ class PitchCurrentArxDetector(Detector):
         prev_valid = np.concatenate(([run_before > self._lags], valid[:-1]))
         ev = evaluate_segments(self._test, res, valid & ~prev_valid)
         d_pitch, _ = self._hist.change(*pitch_roll_rad(q_at))
-        tilt = np.deg2rad(self.label_tilt_deg)
+        tilt = np.deg2rad(self.config.label_tilt_deg)
 
         wheels = batch[Group.WHEELS]
         diff_a = wheels.col("current_left_a") - wheels.col("current_right_a")

@@ -63,6 +63,8 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -72,15 +74,20 @@ from mowerwatch.detectors.base import (
     Detector,
     DetectorOutput,
     SettingValue,
-    check_choice,
     register,
 )
-from mowerwatch.detectors.evaluation import (
+from mowerwatch.detectors.common import (
     EVALUATIONS,
+    MowerGeometry,
+    ResidualTest,
+    Settings,
+    Settle,
+    setting,
+)
+from mowerwatch.detectors.evaluation import (
     Debounce,
     Evaluated,
     Hold,
-    check_threshold_scale,
     make_evaluator,
 )
 from mowerwatch.detectors.segments import (
@@ -204,6 +211,23 @@ SIGMA_PRIOR: dict[str, float] = {
 force (spread > reject_factor * prior) when no calibration is given."""
 
 
+@dataclass(frozen=True, kw_only=True)
+class StandstillSettings(ResidualTest, Settle):
+    """Settings of :class:`Standstill` (see the module docstring)."""
+
+    detector: ClassVar[str] = "standstill"
+    evaluation: str = setting("cusum", choices=EVALUATIONS)
+    drift_sigma: float = setting(0.5, "1", gt=0.0, doc="CUSUM drift k, sigmas")
+    cmd_timeout_s: float = setting(1.0, "s", ge=0.0)
+    learn_s: float = setting(1.0, "s", gt=0.0, doc="reference window")
+    reject_factor: float = setting(4.0, "1", gt=0.0)
+    rearm_s: float = setting(2.0, "s", gt=0.0)
+    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
+    wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
+    min_alarm_s: float = setting(0.0, "s", ge=0.0)
+    hold_s: float = setting(0.5, "s", ge=0.0)
+
+
 def imu_channels(imu: GroupChunk) -> F64Array:
     """(n, 9) IMU channel values in :data:`IMU_CHANNELS` order."""
     acc = imu.cols("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
@@ -229,19 +253,23 @@ class _ChannelGroup:
         self.rearm_idx: list[int] | None = (
             None if zero_reference else [names.index(c) for c in REARM_CHANNELS if c in names]
         )
-        self.rearm_ns = round(owner.rearm_s * NS_PER_S)
+        self.rearm_ns = round(owner.config.rearm_s * NS_PER_S)
         self.names = names
         self.rate_hz = rate_hz
-        per_channel_rate = owner.false_alarms_per_hour / len(CHANNELS)
+        per_channel_rate = owner.config.false_alarms_per_hour / len(CHANNELS)
         self.evaluators = [
             make_evaluator(
-                owner.evaluation,
+                owner.config.evaluation,
                 sigma=1.0,
                 sample_rate_hz=rate_hz,
-                alpha=owner.alpha / len(CHANNELS) if owner.evaluation == "gaussian" else None,
+                alpha=(
+                    owner.config.alpha / len(CHANNELS)
+                    if owner.config.evaluation == "gaussian" and owner.config.alpha is not None
+                    else None
+                ),
                 false_alarms_per_hour=per_channel_rate,
-                drift_sigma=max(owner.drift_sigma, MIN_DRIFT_SIGMA.get(c, 0.0)),
-                threshold_scale=owner.threshold_scale,
+                drift_sigma=max(owner.config.drift_sigma, MIN_DRIFT_SIGMA.get(c, 0.0)),
+                threshold_scale=owner.config.threshold_scale,
             )
             for c in names
         ]
@@ -293,7 +321,7 @@ class _ChannelGroup:
             ref = np.nanmean(x, axis=0) if x.shape[0] else np.full(len(self.names), np.nan)
             spread = np.nanstd(x, axis=0) if x.shape[0] else ref
         known = self.sigma_in_force()
-        limit = self.owner.reject_factor * np.where(np.isfinite(known), known, self.prior)
+        limit = self.owner.config.reject_factor * np.where(np.isfinite(known), known, self.prior)
         bad = np.isfinite(spread) & (spread > limit)
         if not self.zero_reference and x.shape[0] >= 4:
             # a still window has no trend: the halves' means agree to within ~2 sigma/sqrt(n)
@@ -335,7 +363,7 @@ class _ChannelGroup:
         alarm = np.zeros((n, k), dtype=np.bool_)
         side = np.zeros((n, k), dtype=np.int8)
         disturbed = np.zeros(n, dtype=np.bool_)
-        learn_ns = round(self.owner.learn_s * NS_PER_S)
+        learn_ns = round(self.owner.config.learn_s * NS_PER_S)
         i = 0
         # walk the batch in pieces: non-standing runs, learning windows, evaluation runs
         while i < n:
@@ -415,6 +443,9 @@ class Standstill(Detector):
     """Any change of the IMU or wheel signals beyond rest noise while standing."""
 
     name: ClassVar[str] = "standstill"
+    calibration_keys: ClassVar[str] = (
+        r"(?:gyro_[xyz]|accel_[xyz]|accel_norm|pitch|roll|wheel_left|wheel_right)_sigma"
+    )
     title: ClassVar[str] = "Standstill: any change of IMU or wheel signals while not driving"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: (
@@ -428,59 +459,27 @@ class Standstill(Detector):
     }
     thesis_ref: ClassVar[str] = "Norin 2017 §3.1, §5.2"
 
-    residual_names: ClassVar[tuple[str, ...]] = tuple(f"{c}_{CHANNEL_UNITS[c]}" for c in CHANNELS)
-    statistic_names: ClassVar[tuple[str, ...]] = CHANNELS
+    settings_type: ClassVar[type[Settings]] = StandstillSettings
+    config: StandstillSettings
+    warmup_s: ClassVar[float] = 2.0
+    """``settle_s + learn_s`` of standing before the first reference window closes (and the
+    same after every stop): nothing is evaluated before."""
 
     def __init__(
         self,
         *,
-        calibration: dict[str, Any] | None = None,
-        evaluation: str = "cusum",
-        alpha: float = 0.05,
-        false_alarms_per_hour: float = 0.1,
-        drift_sigma: float = 0.5,
-        settle_s: float = 1.0,
-        cmd_timeout_s: float = 1.0,
-        learn_s: float = 1.0,
-        reject_factor: float = 4.0,
-        rearm_s: float = 2.0,
-        imu_rate_hz: float = 180.0,
-        wheel_rate_hz: float = 18.0,
-        min_alarm_s: float = 0.0,
-        hold_s: float = 0.5,
-        threshold_scale: float = 1.0,
+        calibration: Mapping[str, Any] | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
     ) -> None:
-        check_choice("evaluation", evaluation, EVALUATIONS)
-        self.threshold_scale = check_threshold_scale(threshold_scale)
-        for key, val in (
-            ("false_alarms_per_hour", false_alarms_per_hour),
-            ("learn_s", learn_s),
-            ("reject_factor", reject_factor),
-            ("rearm_s", rearm_s),
-            ("imu_rate_hz", imu_rate_hz),
-            ("wheel_rate_hz", wheel_rate_hz),
-        ):
-            if not val > 0:
-                raise ValueError(f"{key}={val!r} must be > 0")
-        if not 0.0 < alpha < 1.0:
-            raise ValueError(f"alpha={alpha!r} must be in (0, 1)")
-        if hold_s < 0:
-            raise ValueError(f"hold_s={hold_s!r} must be >= 0")
-        if min_alarm_s < 0:
-            raise ValueError("min_alarm_s must be >= 0")
-        self.evaluation = evaluation
-        self.alpha = float(alpha)
-        self.false_alarms_per_hour = float(false_alarms_per_hour)
-        self.drift_sigma = float(drift_sigma)
-        self.rules = SegmentRules(settle_s=settle_s, cmd_timeout_s=cmd_timeout_s)
-        self.learn_s = float(learn_s)
-        self.reject_factor = float(reject_factor)
-        self.rearm_s = float(rearm_s)
-        self.imu_rate_hz = float(imu_rate_hz)
-        self.wheel_rate_hz = float(wheel_rate_hz)
-        self.min_alarm_s = float(min_alarm_s)
-        self.hold_s = float(hold_s)
-        self.calibrated = calibration is not None
+        super().__init__(calibration=calibration, geometry=geometry, **settings)
+        cfg = self.config
+        self.rules = SegmentRules(
+            settle_s=cfg.settle_s,
+            cmd_timeout_s=cfg.cmd_timeout_s,
+            wheel_radius_m=self.geometry.wheel_radius_m,
+            track_width_m=self.geometry.track_width_m,
+        )
         self.calibrated_sigma: dict[str, float] = {}
         for c in CHANNELS:
             key = f"{c}_sigma"
@@ -489,34 +488,25 @@ class Standstill(Detector):
                     self.calibrated_sigma[c] = float(calibration[key])
                 except (TypeError, ValueError) as err:
                     raise ConfigError(f"[{self.name}] {key} is not a number") from err
-        self._imu = _ChannelGroup(self, IMU_CHANNELS, self.imu_rate_hz, zero_reference=False)
-        self._wheels = _ChannelGroup(self, WHEEL_CHANNELS, self.wheel_rate_hz, zero_reference=True)
-        self._debounce = Debounce(round(self.min_alarm_s * NS_PER_S))
-        self._hold = Hold(round(self.hold_s * NS_PER_S))
+        self._imu = _ChannelGroup(self, IMU_CHANNELS, cfg.imu_rate_hz, zero_reference=False)
+        self._wheels = _ChannelGroup(self, WHEEL_CHANNELS, cfg.wheel_rate_hz, zero_reference=True)
+        self._debounce = Debounce(round(cfg.min_alarm_s * NS_PER_S))
+        self._hold = Hold(round(cfg.hold_s * NS_PER_S))
         self.reset()
 
-    def settings(self) -> dict[str, SettingValue]:
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return tuple(f"{c}_{CHANNEL_UNITS[c]}" for c in CHANNELS)
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return CHANNELS
+
+    def derived(self) -> dict[str, SettingValue]:
         out: dict[str, SettingValue] = {
-            "calibrated": self.calibrated,
-            "evaluation": self.evaluation,
-            "false_alarms_per_hour": self.false_alarms_per_hour,
-            "settle_s": self.rules.settle_s,
-            "cmd_timeout_s": self.rules.cmd_timeout_s,
-            "learn_s": self.learn_s,
-            "reject_factor": self.reject_factor,
-            "rearm_s": self.rearm_s,
-            "imu_rate_hz": self.imu_rate_hz,
-            "wheel_rate_hz": self.wheel_rate_hz,
-            "min_alarm_s": self.min_alarm_s,
-            "hold_s": self.hold_s,
-            "threshold_scale": self.threshold_scale,
             "imu_threshold_sigma": self._imu.evaluators[0].threshold,
             "wheel_threshold_sigma": self._wheels.evaluators[0].threshold,
         }
-        if self.evaluation == "gaussian":
-            out["alpha"] = self.alpha
-        else:
-            out["drift_sigma"] = self.drift_sigma
         for c, s in self.calibrated_sigma.items():
             out[f"{c}_sigma"] = s
         return out

@@ -273,8 +273,8 @@ def missing_inputs(
 
 def detector_info(det: Detector, probe: DetectorOutput | None = None) -> DetectorInfo:
     """Static description of a detector for the sink (names from a probe output)."""
-    residuals: tuple[str, ...] = tuple(getattr(det, "residual_names", ()))
-    statistics: tuple[str, ...] = tuple(getattr(det, "statistic_names", ()))
+    residuals = det.residual_names
+    statistics = det.statistic_names
     if probe is not None:
         residuals = residuals or tuple(probe.residuals)
         statistics = statistics or tuple(probe.statistics)

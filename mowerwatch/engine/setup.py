@@ -2,27 +2,53 @@
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from mowerwatch import __version__
-from mowerwatch.config import split_detector_table
+from mowerwatch.config import META_TABLE, MOWER_TABLE, geometry_table, split_detector_table
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector
+from mowerwatch.detectors.common import MowerGeometry, SettingValue
 from mowerwatch.engine.replay import missing_inputs
 from mowerwatch.errors import ConfigError
 from mowerwatch.signals import Group
+
+
+def mower_geometry(
+    config: Mapping[str, Any] | None = None, profile: Any | None = None
+) -> MowerGeometry:
+    """The mower's geometry from one place: the ``[mower]`` table of ``config`` over the topic
+    profile's ``wheel_radius_m`` / ``track_width_m`` (when ``profile`` has them) over the
+    thesis mower's defaults."""
+    base = MowerGeometry()
+    if profile is not None and hasattr(profile, "wheel_radius_m"):
+        base = MowerGeometry(
+            wheel_radius_m=float(profile.wheel_radius_m),
+            track_width_m=float(profile.track_width_m),
+        )
+    return MowerGeometry.from_table(geometry_table(config), base)
 
 
 def make_detectors(
     available: Mapping[Group, tuple[str, ...]],
     config: Mapping[str, Any] | None = None,
     names: Sequence[str] | None = None,
+    *,
+    geometry: MowerGeometry | None = None,
+    overrides: Mapping[str, SettingValue] | None = None,
 ) -> tuple[list[Detector], dict[str, str]]:
-    """Instantiate detectors (all registered ones, or ``names``) with their calibration table
-    from ``config``; those whose inputs the source lacks are skipped with a reason."""
+    """The one place detectors are built: every registered one (or ``names``) with its
+    settings and calibration from its ``config`` table and the mower's ``geometry`` (None:
+    from ``config``'s ``[mower]`` table, else the defaults). Those whose inputs the source
+    lacks are skipped with a reason.
+
+    ``overrides`` (e.g. the thesis test ``{"evaluation": "gaussian", "alpha": 0.05}``) are
+    given to every detector whose settings have those keys, under its own table's settings
+    (a tuned table keeps the evaluation it was tuned with). Bad or unknown keys raise
+    ConfigError.
+    """
     config = config or {}
     wanted = list(names) if names else list(REGISTRY)
     unknown = [n for n in wanted if n not in REGISTRY]
@@ -30,6 +56,15 @@ def make_detectors(
         raise ConfigError(
             f"unknown detector {', '.join(unknown)}; known: {', '.join(sorted(REGISTRY))}"
         )
+    reserved = (META_TABLE, MOWER_TABLE)
+    stray = [k for k in config if k not in REGISTRY and k not in reserved]
+    if stray:
+        raise ConfigError(
+            f"unknown table [{'], ['.join(stray)}] in the config; known: "
+            + ", ".join([*reserved, *sorted(REGISTRY)])
+        )
+    if geometry is None:
+        geometry = mower_geometry(config)
     active: list[Detector] = []
     skipped: dict[str, str] = {}
     for name in wanted:
@@ -39,13 +74,11 @@ def make_detectors(
             skipped[name] = "missing input " + ", ".join(missing)
             continue
         table, settings = split_detector_table(config.get(name), name)
-        params = inspect.signature(cls).parameters
-        kwargs: dict[str, Any] = {k: v for k, v in settings.items() if k in params}
+        known = cls.settings_type.names()
+        kwargs: dict[str, Any] = {k: v for k, v in (overrides or {}).items() if k in known}
+        kwargs.update(settings)
         try:
-            if table is not None and "calibration" in params:
-                active.append(cls(calibration=table, **kwargs))  # type: ignore[call-arg]
-            else:
-                active.append(cls(**kwargs))
+            active.append(cls(calibration=table, geometry=geometry, **kwargs))
         except (TypeError, ValueError, KeyError) as err:
             raise ConfigError(f"bad settings for detector {name}: {err}") from err
     return active, skipped
@@ -60,7 +93,9 @@ def recording_properties(
     skipped: Mapping[str, str],
     config_path: Path | None = None,
 ) -> dict[str, str]:
-    """Flat string properties stored in the recording."""
+    """Flat string properties stored in the recording: every detector's settings and
+    calibrated parameters as ``detector.<name>.<key>``, their units as
+    ``detector.<name>.units.<key>``."""
     props = {
         "tool": "mowerwatch",
         "tool_version": __version__,
@@ -73,6 +108,8 @@ def recording_properties(
     for det in detectors:
         for key, value in det.settings().items():
             props[f"detector.{det.name}.{key}"] = str(value)
+        for key, unit in det.setting_units().items():
+            props[f"detector.{det.name}.units.{key}"] = unit
     for name, why in skipped.items():
         props[f"detector.{name}.skipped"] = why
     return props

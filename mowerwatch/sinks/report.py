@@ -39,6 +39,7 @@ def build_report(
             "title": det.title,
             "thesis_ref": det.thesis_ref,
             "settings": det.settings(),
+            "setting_units": det.setting_units(),
             "in_combined": det.in_combined,
             "alarms": [a.to_dict() for a in result.detector_alarms.get(name, [])],
         }
