@@ -125,7 +125,7 @@ def test_calibration_table_is_used_and_checked() -> None:
     assert PitchCurrentStatic().settings()["f_a"] == DEFAULT_F_A
     with pytest.raises(ConfigError, match="lacks 'a' or 'f'"):
         PitchCurrentStatic(calibration={"residual_sigma": 0.04})
-    with pytest.raises(ValueError, match="choose one of"):
+    with pytest.raises(ValueError, match="must be one of"):
         PitchCurrentStatic(evaluation="fuzzy")
 
 

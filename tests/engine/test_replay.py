@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
+from mowerwatch.detectors.base import CalibrationData, Detector, DetectorOutput, SettingValue
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.engine.replay import replay
+from mowerwatch.errors import CalibrationError
 from mowerwatch.signals import Batch, Fault, Group, GroupChunk, fault_code
 from mowerwatch.sinks.memory import MemorySink
 from mowerwatch.sources.arrays import ArraySource
@@ -36,6 +37,18 @@ class SpikeDetector(Detector):
 
     def settings(self) -> dict[str, SettingValue]:
         return {"label": self.label.value}
+
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return ("accel_z_m_s2",)
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return ("abs", "sum")
+
+    @classmethod
+    def fit(cls, data: CalibrationData) -> dict[str, Any]:
+        raise CalibrationError(f"{cls.name} is a test double: nothing to fit")
 
     def reset(self) -> None:
         self._sum = 0.0

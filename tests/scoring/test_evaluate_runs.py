@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
 
 from mowerwatch.cli.evaluate import NoTruthError, run_source, score_runs, tune_scales
-from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
+from mowerwatch.detectors.base import CalibrationData, Detector, DetectorOutput, SettingValue
+from mowerwatch.errors import CalibrationError
 from mowerwatch.scoring import scaled_alarms
 from mowerwatch.signals import (
     G_M_S2,
@@ -40,6 +41,18 @@ class StepDetector(Detector):
 
     def settings(self) -> dict[str, SettingValue]:
         return {"threshold_sigma": 3.0}
+
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return ()
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return ("z",)
+
+    @classmethod
+    def fit(cls, data: CalibrationData) -> dict[str, Any]:
+        raise CalibrationError(f"{cls.name} is a test double: nothing to fit")
 
     def reset(self) -> None:
         self._alarm = False

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from mowerwatch.alarms import intervals_from_codes
-from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
+from mowerwatch.detectors.base import CalibrationData, Detector, DetectorOutput, SettingValue
 from mowerwatch.detectors.evaluation import Hold, check_threshold_scale
 from mowerwatch.engine.batching import make_chunk
+from mowerwatch.errors import CalibrationError
 from mowerwatch.scoring import NS_PER_S, RatioSeries, score_log, tune_threshold_scale
 from mowerwatch.signals import Batch, Group, GroupChunk
 from mowerwatch.tuning import TuningError, config_with_scales, search_threshold_scales
@@ -42,6 +43,18 @@ class HeldSpike(Detector):
 
     def settings(self) -> dict[str, SettingValue]:
         return {"threshold_scale": self.threshold_scale}
+
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return ("current_a",)
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return ("current",)
+
+    @classmethod
+    def fit(cls, data: CalibrationData) -> dict[str, Any]:
+        raise CalibrationError(f"{cls.name} is a test double: nothing to fit")
 
     def reset(self) -> None:
         self._hold.reset()
@@ -178,7 +191,10 @@ def test_threshold_scale_round_trips_through_mower_toml_into_the_detectors(
     write_config(path, config_with_scales(cfg, {"standstill": 1.75, "pitch_current_static": 3}))
     back = load_config(path)
     assert back["standstill"] == {"gyro_x_sigma": 0.004, "threshold_scale": 1.75}
-    assert split_detector_table(back["pitch_current_static"]) == (None, {"threshold_scale": 3.0})
+    assert split_detector_table(back["pitch_current_static"], "pitch_current_static") == (
+        None,
+        {"threshold_scale": 3.0},
+    )
     available = {g: tuple(f) for g, f in GROUP_FIELDS.items()}
     dets = {d.name: d for d in make_detectors(available, back)[0]}
     assert dets["standstill"].settings()["threshold_scale"] == 1.75
