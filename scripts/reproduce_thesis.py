@@ -31,7 +31,6 @@ Steps (each prints progress and its wall time):
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import re
 import shlex
@@ -198,7 +197,7 @@ def _run_one(args: tuple[Path, Path, float, dict[str, float] | None, bool]) -> L
         lacking = [
             n
             for n in scales
-            if n in REGISTRY and "threshold_scale" not in inspect.signature(REGISTRY[n]).parameters
+            if n in REGISTRY and "threshold_scale" not in REGISTRY[n].settings_type.names()
         ]
         if lacking:
             raise SystemExit(f"detector {', '.join(lacking)} has no threshold_scale setting")
