@@ -11,7 +11,12 @@ import typer
 
 from mowerwatch.cli import fail, guarded
 from mowerwatch.engine.replay import ReplayResult, file_sha256, replay
-from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
+from mowerwatch.engine.setup import (
+    make_detectors,
+    recording_id,
+    recording_properties,
+    source_profile,
+)
 from mowerwatch.errors import MowerwatchError
 from mowerwatch.sinks.report import build_report, write_report
 from mowerwatch.sources.base import Source
@@ -185,7 +190,9 @@ def register(app: typer.Typer) -> None:
             duration_s=duration,
             realtime=realtime,
         )
-        detectors, skipped = make_detectors(source.available, cfg, detector or None)
+        detectors, skipped = make_detectors(
+            source.available, cfg, detector or None, profile=source_profile(source)
+        )
         for name, why in skipped.items():
             typer.echo(f"skipped detector {name}: {why}", err=True)
         sha = file_sha256(path) if path is not None else None

@@ -32,18 +32,26 @@ def mower_geometry(
     return MowerGeometry.from_table(geometry_table(config), base)
 
 
+def source_profile(source: Any) -> Any | None:
+    """The topic profile a log source was read with (None for a simulation or arrays)."""
+    mapping = getattr(source, "mapping", None)
+    return getattr(mapping, "profile", None)
+
+
 def make_detectors(
     available: Mapping[Group, tuple[str, ...]],
     config: Mapping[str, Any] | None = None,
     names: Sequence[str] | None = None,
     *,
     geometry: MowerGeometry | None = None,
+    profile: Any | None = None,
     overrides: Mapping[str, SettingValue] | None = None,
 ) -> tuple[list[Detector], dict[str, str]]:
     """The one place detectors are built: every registered one (or ``names``) with its
     settings and calibration from its ``config`` table and the mower's ``geometry`` (None:
-    from ``config``'s ``[mower]`` table, else the defaults). Those whose inputs the source
-    lacks are skipped with a reason.
+    :func:`mower_geometry` of ``config`` and the topic ``profile``, e.g.
+    :func:`source_profile` of the source). Those whose inputs the source lacks are skipped
+    with a reason.
 
     ``overrides`` (e.g. the thesis test ``{"evaluation": "gaussian", "alpha": 0.05}``) are
     given to every detector whose settings have those keys, under its own table's settings
@@ -65,7 +73,7 @@ def make_detectors(
             + ", ".join([*reserved, *sorted(REGISTRY)])
         )
     if geometry is None:
-        geometry = mower_geometry(config)
+        geometry = mower_geometry(config, profile)
     active: list[Detector] = []
     skipped: dict[str, str] = {}
     for name in wanted:

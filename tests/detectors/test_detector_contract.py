@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import tomllib
 from functools import lru_cache
 
 import numpy as np
@@ -10,8 +13,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import mowerwatch.detectors  # noqa: F401  (registers every built-in detector)
-from mowerwatch.detectors.base import REGISTRY, Detector, DetectorOutput
+from mowerwatch.config import dumps_toml, split_detector_table
+from mowerwatch.detectors.base import REGISTRY, CalibrationData, Detector, DetectorOutput
+from mowerwatch.detectors.common import MowerGeometry, SettingsError
 from mowerwatch.engine.batching import make_chunk
+from mowerwatch.engine.setup import make_detectors, recording_properties
+from mowerwatch.errors import ConfigError
 from mowerwatch.signals import FAULT_CODES, G_M_S2, GROUP_FIELDS, Batch, Group, GroupChunk
 from tests.detectors.detkit import NS, assert_identical, run, sim_log
 from tests.detectors.synth import make_log
@@ -98,6 +105,9 @@ def test_detector_declares_its_interface(name: str) -> None:
     det = cls()
     assert all(isinstance(v, float | int | str | bool) for v in det.settings().values())
     assert det.alarm is False
+    assert isinstance(cls.warmup_s, float) and 0.0 <= cls.warmup_s < 60.0
+    assert det.residual_names and det.statistic_names
+    assert set(det.setting_units()) <= set(cls.settings_type.names()) | set(det.settings())
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -162,3 +172,141 @@ def test_an_empty_batch_gives_an_empty_output(name: str) -> None:
     out = det.update(Batch(0, 10, {g: GroupChunk.empty(g) for g in GROUP_FIELDS}))
     assert len(out) == 0
     _check_shape(out)
+
+
+# --------------------------------------------------------------------------- settings, fit
+
+
+def _other_value(det: Detector, key: str) -> object:
+    """A valid value of setting ``key`` that differs from the default."""
+    field = next(f for f in dataclasses.fields(det.config) if f.name == key)
+    meta, default = field.metadata, field.default
+    if meta["choices"]:
+        return next(c for c in meta["choices"] if c != default)
+    if meta["kind"] is bool:
+        return not default
+    if key == "windows":
+        return "8,16"
+    if key == "alpha":
+        return 0.01
+    if default is None:
+        return 0.8  # mass_kg, inertia_kg, pitch_filter_s: any positive value is valid
+    assert isinstance(default, float)
+    return default * 1.5 if default else 0.25
+
+
+def _available() -> dict[Group, tuple[str, ...]]:
+    return {g: tuple(f) for g, f in GROUP_FIELDS.items()}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_setting_round_trips_toml_detector_report_toml(name: str) -> None:
+    cls = REGISTRY[name]
+    plain = cls()
+    table = {k: _other_value(plain, k) for k in cls.settings_type.names()}
+    doc = tomllib.loads(dumps_toml({name: table}))
+    (det,), _ = make_detectors(_available(), doc, [name])
+    assert det.config.to_dict() == table  # every setting reached the detector
+    report = json.loads(json.dumps(det.settings()))  # as report.json stores it
+    units = det.setting_units()
+    for key in table:
+        assert key in report, f"{key} missing from the report"
+    assert {k for k, u in units.items() if u} >= {
+        k for k in table if not isinstance(table[k], bool) and k != "evaluation"
+    }
+    back = {k: v for k, v in report.items() if k in cls.settings_type.names()}
+    doc2 = tomllib.loads(dumps_toml({name: back}))
+    (det2,), _ = make_detectors(_available(), doc2, [name])
+    assert det2.config == det.config
+    assert det2.settings() == det.settings()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_unknown_and_bad_settings_are_refused_naming_the_detector_and_the_key(
+    name: str,
+) -> None:
+    with pytest.raises(ConfigError, match=rf"\[{name}\] unknown key no_such_key; known"):
+        make_detectors(_available(), {name: {"no_such_key": 1.0}}, [name])
+    with pytest.raises(SettingsError, match=rf"\[{name}\] unknown setting no_such_key; known"):
+        REGISTRY[name](no_such_key=1.0)
+    with pytest.raises(ConfigError, match=rf"\[{name}\] threshold_scale = -1.0 .*> 0"):
+        make_detectors(_available(), {name: {"threshold_scale": -1.0}}, [name])
+    with pytest.raises(ValueError, match=rf"\[{name}\] false_alarms_per_hour = nan"):
+        REGISTRY[name](false_alarms_per_hour=float("nan"))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_with_settings_is_a_validated_copy(name: str) -> None:
+    det = REGISTRY[name]()
+    other = det.with_settings(threshold_scale=2.0)
+    assert type(other) is type(det) and other is not det
+    assert other.config.threshold_scale == 2.0 and det.config.threshold_scale == 1.0
+    assert other.config == dataclasses.replace(det.config, threshold_scale=2.0)
+    with pytest.raises(ValueError):
+        det.with_settings(threshold_scale=0.0)
+
+
+@lru_cache(maxsize=1)
+def _fault_free() -> CalibrationData:
+    # a log with standing periods (9 and 18 s) and straight driving
+    return CalibrationData(logs=[sim_log("fault_free_mixed", 120.0, 102)[0]], mass_kg=11.0)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fit_on_fault_free_data_gives_a_table_the_detector_reads(name: str) -> None:
+    cls = REGISTRY[name]
+    table = cls.fit(_fault_free())
+    assert table["n_samples"] > 0
+    doc = tomllib.loads(dumps_toml({name: table}))
+    cal, settings = split_detector_table(doc[name], name)  # every key is known
+    assert cal is not None
+    det = cls(calibration=cal, **settings)
+    assert det.calibrated and det.settings()["calibrated"] is True
+    out = run(det, _synth("lift_front", 12.0))
+    _check_shape(out)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_declared_names_are_the_output_names_and_reach_the_recording(name: str) -> None:
+    from mowerwatch.engine.replay import replay
+    from mowerwatch.sinks.memory import MemorySink
+    from mowerwatch.sources.arrays import ArraySource
+
+    det = REGISTRY[name]()
+    out = run(det, _synth("lift_front", 12.0))
+    assert tuple(out.residuals) == det.residual_names
+    assert tuple(out.statistics) == det.statistic_names
+    sink = MemorySink()
+    replay(ArraySource(_synth("lift_front", 12.0)), [det], sink)
+    (info,) = sink.detectors
+    assert info.residuals == det.residual_names and info.statistics == det.statistic_names
+    props = recording_properties(
+        input_name="x.bag", sha256=None, profile="default", detectors=[det], skipped={}
+    )
+    for key, value in det.settings().items():
+        assert props[f"detector.{name}.{key}"] == str(value)
+    assert props[f"detector.{name}.units.threshold_scale"] == "1"
+    assert props[f"detector.{name}.units.wheel_radius_m"] == "m"
+
+
+def test_the_mower_table_reaches_every_detector_that_uses_the_geometry() -> None:
+    config = {"mower": {"wheel_radius_m": 0.1, "track_width_m": 0.5}}
+    dets, _ = make_detectors(_available(), config)
+    assert {d.geometry for d in dets} == {MowerGeometry(wheel_radius_m=0.1, track_width_m=0.5)}
+    kf = next(d for d in dets if d.name == "odometry_kf")
+    assert kf.settings()["wheel_radius_m"] == 0.1
+    with pytest.raises(ConfigError, match=r"\[mower\] unknown key radius; known: wheel_radius_m"):
+        make_detectors(_available(), {"mower": {"radius": 0.1}})
+    with pytest.raises(ConfigError, match=r"unknown table \[standstil\]"):
+        make_detectors(_available(), {"standstil": {}})
+
+
+def test_the_profile_geometry_reaches_the_detectors_unless_the_config_overrides_it() -> None:
+    from mowerwatch.engine.setup import mower_geometry
+    from mowerwatch.sources.profiles import default_profile
+
+    profile = dataclasses.replace(default_profile(), wheel_radius_m=0.15, track_width_m=0.4)
+    (det,), _ = make_detectors(_available(), None, ["odometry_kf"], profile=profile)
+    assert (det.geometry.wheel_radius_m, det.geometry.track_width_m) == (0.15, 0.4)
+    over = mower_geometry({"mower": {"track_width_m": 0.5}}, profile)
+    assert (over.wheel_radius_m, over.track_width_m) == (0.15, 0.5)
