@@ -1,7 +1,6 @@
 """Calibrating every detector from fault-free logs of one mower into a ``mower.toml``.
 
-Each registered detector class with a ``fit`` classmethod (see the calibration contract in
-:mod:`mowerwatch.detectors.base`) gets the same :class:`CalibrationData` (every log's full
+Every registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the same :class:`CalibrationData` (every log's full
 group chunks, and the mower mass if given) and returns its table. Standing and driving
 segments are found by each fit with :mod:`mowerwatch.detectors.segments`.
 """
@@ -62,11 +61,8 @@ def calibrate_logs(
         )
     tables: dict[str, dict[str, Any]] = {}
     for name in wanted:
-        fit = getattr(REGISTRY[name], "fit", None)
-        if fit is None:
-            continue
         try:
-            tables[name] = dict(fit(data))
+            tables[name] = dict(REGISTRY[name].fit(data))
         except CalibrationError as err:
             if strict:
                 raise CalibrationError(

@@ -12,6 +12,7 @@ import numpy as np
 from mowerwatch.alarms import AlarmInterval, intervals_from_codes
 from mowerwatch.detectors.base import Detector, DetectorOutput
 from mowerwatch.engine.batching import cut_batches
+from mowerwatch.scoring import FalseAlarm, MatchRules, match_event, score_log
 from mowerwatch.signals import Group, GroupChunk
 from mowerwatch.truth import TruthEvent
 
@@ -72,33 +73,37 @@ def sim_log(
 def detections(
     out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS
 ) -> list[tuple[TruthEvent, AlarmInterval | None]]:
-    """For each event, the first alarm interval starting in [start - 0.1 s, end + grace]."""
+    """For each event, the alarm interval the evaluation's matching rule
+    (:func:`mowerwatch.scoring.match_event`) takes as its detection: the first one starting
+    in ``[start - 0.1 s, end + grace]``; None when it was missed."""
+    rules = MatchRules(grace_ns=grace_ns)
     ivs = intervals(out)
-    found = []
+    found: list[tuple[TruthEvent, AlarmInterval | None]] = []
     for e in truth:
-        hit = [iv for iv in ivs if e.start_ns - NS // 10 <= iv.start_ns <= e.end_ns + grace_ns]
-        found.append((e, hit[0] if hit else None))
+        m = match_event(e, ivs, rules)
+        hit = None
+        if m.delay_ns is not None:
+            hit = next(iv for iv in ivs if iv.start_ns == e.start_ns + m.delay_ns)
+        found.append((e, hit))
     return found
 
 
 def false_onsets(
-    out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS, merge_ns: int = NS // 2
-) -> list[AlarmInterval]:
-    """Alarm episodes (intervals merged over gaps < merge_ns) starting outside every
-    event window [start - 0.1 s, end + grace]."""
-    events = list(truth)
-    episodes: list[AlarmInterval] = []
-    for iv in intervals(out):
-        if episodes and iv.start_ns - episodes[-1].end_ns < merge_ns:
-            last = episodes[-1]
-            episodes[-1] = AlarmInterval(last.start_ns, iv.end_ns, last.fault)
-        else:
-            episodes.append(iv)
-    return [
-        ep
-        for ep in episodes
-        if not any(e.start_ns - NS // 10 <= ep.start_ns <= e.end_ns + grace_ns for e in events)
-    ]
+    out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS
+) -> list[FalseAlarm]:
+    """False alarms by the evaluation's matching rule (:func:`mowerwatch.scoring.score_log`):
+    alarm episodes (intervals merged over gaps < 0.5 s) starting outside every event window
+    ``[start - 0.1 s, end + grace]``."""
+    if not len(out):
+        return []
+    score = score_log(
+        intervals(out),
+        list(truth),
+        int(out.t_ns[0]),
+        int(out.t_ns[-1]),
+        rules=MatchRules(grace_ns=grace_ns),
+    )
+    return list(score.false_alarms)
 
 
 @lru_cache(maxsize=1)

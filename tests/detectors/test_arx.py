@@ -21,7 +21,7 @@ from mowerwatch.geometry import gravity_load_n
 from mowerwatch.signals import FAULT_CODES
 from mowerwatch.sim import simulate
 from tests.detectors.detkit import assert_identical, random_cuts, run
-from tests.detectors.synth_b import MASS_KG, ArxTruth, make_log
+from tests.detectors.synth import MASS_KG, ArxTruth, make_arx_log
 
 
 def test_run_lengths_continue_across_batches() -> None:
@@ -38,7 +38,7 @@ def test_regressors_hold_negated_past_currents_delayed_inputs_and_a_constant() -
 
 def test_fit_recovers_a_known_arx_model_within_its_standard_errors() -> None:
     truth = ArxTruth()  # na = 2, nb = 2, nk = 1
-    logs = [make_log(seed=s, duration_s=150.0, ground_a=0.0, arx=truth).chunks for s in (1, 2)]
+    logs = [make_arx_log(seed=s, duration_s=150.0, ground_a=0.0, arx=truth).chunks for s in (1, 2)]
     cal = PitchCurrentArxDetector.fit(CalibrationData(logs, mass_kg=MASS_KG))
     assert (cal["na"], cal["nb"], cal["nk"]) == (2, 2, 1)
     for key, true in (("a", truth.a), ("b_a_per_n", truth.b)):

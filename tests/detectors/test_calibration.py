@@ -15,12 +15,12 @@ from mowerwatch.errors import CalibrationError
 from tests.detectors.synth import make_log
 
 
-def test_calibrate_logs_fits_every_detector_that_has_a_fit() -> None:
+def test_calibrate_logs_fits_every_registered_detector() -> None:
     from mowerwatch.detectors import REGISTRY
 
     logs = [make_log(60.0, seed=s, drive=((5.0, 50.0),))[0] for s in (1, 2)]
     tables = calibrate_logs(logs, mass_kg=11.0, strict=False)
-    expected = {n for n, c in REGISTRY.items() if hasattr(c, "fit")}
+    expected = set(REGISTRY)  # fit is a required member of every detector
     assert {"pitch_current_static", "standstill"} <= set(tables) <= expected
     assert tables["pitch_current_static"]["mass_source"] == "given"
 

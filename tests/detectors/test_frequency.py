@@ -11,7 +11,7 @@ from mowerwatch.errors import CalibrationError
 from mowerwatch.signals import FAULT_CODES
 from mowerwatch.sim import simulate
 from tests.detectors.detkit import assert_identical, random_cuts, run
-from tests.detectors.synth_b import make_log
+from tests.detectors.synth import make_arx_log
 
 
 def test_band_energy_over_every_non_dc_bin_is_the_window_variance() -> None:
@@ -40,7 +40,7 @@ def test_windows_setting_is_parsed_and_checked() -> None:
 
 @pytest.fixture(scope="module")
 def synth_cal() -> dict[str, object]:
-    logs = [make_log(seed=s, duration_s=90.0).chunks for s in (51, 52)]
+    logs = [make_arx_log(seed=s, duration_s=90.0).chunks for s in (51, 52)]
     return FrequencyDetector.fit(CalibrationData(logs))
 
 
@@ -55,7 +55,7 @@ def test_fit_gives_each_wheel_and_window_its_spread(synth_cal: dict[str, object]
 def test_frequency_finds_a_flat_current_on_the_lifted_wheels(
     fault: str, label: str, synth_cal: dict[str, object]
 ) -> None:
-    log = make_log(seed=57, duration_s=35.0, fault=fault, fault_t_s=25.0, fault_s=4.0)
+    log = make_arx_log(seed=57, duration_s=35.0, fault=fault, fault_t_s=25.0, fault_s=4.0)
     out = run(FrequencyDetector(calibration=synth_cal), log.chunks)
     assert log.fault_start_ns is not None and log.fault_end_ns is not None
     alarm_t = out.t_ns[out.alarm]
@@ -79,7 +79,7 @@ def test_fit_without_driving_names_what_is_missing() -> None:
 
 
 def test_frequency_output_does_not_depend_on_how_the_log_is_cut() -> None:
-    log = make_log(seed=58, duration_s=35.0, fault="lift_side", fault_t_s=20.0)
+    log = make_arx_log(seed=58, duration_s=35.0, fault="lift_side", fault_t_s=20.0)
     whole = run(FrequencyDetector(), log.chunks)
     cut = run(FrequencyDetector(), log.chunks, random_cuts(log.chunks, seed=5))
     assert_identical(whole, cut)

@@ -16,7 +16,7 @@ from mowerwatch.geometry import gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import FAULT_CODES, G_M_S2, Group, GroupChunk
 from mowerwatch.sim import simulate
 from tests.detectors.detkit import assert_identical, random_cuts, run
-from tests.detectors.synth_b import make_log
+from tests.detectors.synth import make_arx_log
 
 T0 = 1_000_000_000
 
@@ -158,7 +158,7 @@ def test_kalman_odometry_stays_quiet_on_simulated_fault_free_mowing(scenario: st
 
 
 def test_kalman_fit_recovers_the_accelerometer_bias_and_the_channel_spreads() -> None:
-    logs = [make_log(seed=s, duration_s=40.0, stand_s=10.0).chunks for s in (31, 32)]
+    logs = [make_arx_log(seed=s, duration_s=40.0, stand_s=10.0).chunks for s in (31, 32)]
     cal = OdometryKalmanDetector.fit(CalibrationData(logs))
     true_bias = np.array([0.03, -0.02, 0.05])
     err = np.abs(np.asarray(cal["accel_bias_m_s2"]) - true_bias)
@@ -170,11 +170,11 @@ def test_kalman_fit_recovers_the_accelerometer_bias_and_the_channel_spreads() ->
     assert cal["vx_driving_sigma"] > cal["vx_standing_sigma"]
     det = OdometryKalmanDetector(calibration=cal)
     assert det.settings()["calibrated"] is True
-    assert not run(det, make_log(seed=33).chunks).alarm.any()
+    assert not run(det, make_arx_log(seed=33).chunks).alarm.any()
 
 
 def test_kalman_fit_without_a_standing_segment_names_what_is_missing() -> None:
-    log = make_log(seed=3, duration_s=10.0, stand_s=0.2).chunks
+    log = make_arx_log(seed=3, duration_s=10.0, stand_s=0.2).chunks
     with pytest.raises(CalibrationError, match="standing-still"):
         OdometryKalmanDetector.fit(CalibrationData([log]))
 

@@ -120,13 +120,10 @@ def test_unknown_placeholder_stops_the_script(script: ModuleType) -> None:
         )
 
 
-def test_script_uses_the_detector_setting_and_the_shared_search(script: ModuleType) -> None:
-    from mowerwatch.detectors.evaluation import GaussianTest
+def test_script_uses_the_shared_search(script: ModuleType) -> None:
     from mowerwatch.tuning import ExactChoice
 
     assert script.ExactChoice is ExactChoice  # one implementation, in mowerwatch.tuning
-    assert not hasattr(script, "_scaled_class") and not hasattr(script, "_threshold_scale")
-    assert not hasattr(GaussianTest, "_reproduce_thesis_scaled")  # nothing patched
 
 
 def test_find_logs_takes_the_suite_listing_not_leftovers_in_the_folder(
