@@ -250,3 +250,19 @@ class MowerGeometry:
     def units(self) -> dict[str, str]:
         """Unit of every field."""
         return dict.fromkeys(self.to_dict(), "m")
+
+
+def settings_markdown(settings_type: type[Settings]) -> str:
+    """A markdown table of every setting of ``settings_type``: key, default, unit, allowed
+    (docs/detectors.md holds one per detector, checked by the tests)."""
+    lines = ["| setting | default | unit | allowed |", "|---|---|---|---|"]
+    for f in dataclasses.fields(settings_type):
+        meta = f.metadata
+        default = "derived" if f.default is None else f"`{f.default!r}`".replace("'", '"')
+        if isinstance(f.default, bool):
+            default = f"`{str(f.default).lower()}`"
+        lines.append(
+            f"| `{f.name}` | {default} | {meta['unit'] or '-'} | "
+            f"{_allowed(meta, f.default is None)} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -310,3 +310,18 @@ def test_the_profile_geometry_reaches_the_detectors_unless_the_config_overrides_
     assert (det.geometry.wheel_radius_m, det.geometry.track_width_m) == (0.15, 0.4)
     over = mower_geometry({"mower": {"track_width_m": 0.5}}, profile)
     assert (over.wheel_radius_m, over.track_width_m) == (0.15, 0.5)
+
+
+def test_the_settings_reference_in_the_docs_is_the_one_the_code_declares() -> None:
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location(
+        "settings_ref", root / "scripts/settings_reference.py"
+    )
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    doc = (root / "docs" / "detectors.md").read_text(encoding="utf-8")
+    assert mod.reference() in doc, "run: python scripts/settings_reference.py --write"
