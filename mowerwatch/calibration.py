@@ -1,7 +1,8 @@
 """Calibrating every detector from fault-free logs of one mower into a ``mower.toml``.
 
-Every registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the same :class:`CalibrationData` (every log's full
-group chunks, and the mower mass if given) and returns its table. Standing and driving
+Every registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the
+same :class:`CalibrationData` (every log's full group chunks, and the mower mass if given)
+and returns its table. Standing and driving
 segments are found by each fit with :mod:`mowerwatch.detectors.segments`.
 """
 
