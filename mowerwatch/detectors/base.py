@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Self, TypeVar
 
 import numpy as np
 
-from mowerwatch.detectors.common import MowerGeometry, Settings, SettingValue
+from mowerwatch.detectors.common import Calibration, MowerGeometry, Settings, SettingValue
 
 __all__ = [
     "REGISTRY",
@@ -105,6 +105,9 @@ class Detector(ABC):
     integrator, which drifts) sets it False; its own alarms are still logged and reported.
     ``settings_type``: the detector's frozen, keyword-only settings dataclass (a
     :class:`~mowerwatch.detectors.common.Settings`), validated once when it is built.
+    ``calibration_type``: its calibration dataclass (a
+    :class:`~mowerwatch.detectors.common.Calibration`, read from and written to the
+    detector's ``mower.toml`` table).
     ``warmup_s``: seconds of input the detector needs before its statistics are valid
     (bias windows, reference windows, filter start-up, window lengths), counted from the
     first sample it sees under default settings; a clip of a log should start at least
@@ -122,6 +125,7 @@ class Detector(ABC):
     thesis_ref: ClassVar[str] = ""
     in_combined: ClassVar[bool] = True
     settings_type: ClassVar[type[Settings]]
+    calibration_type: ClassVar[type[Calibration]]
     config: Settings
     """The settings in force (each subclass narrows the type to its own dataclass)."""
     warmup_s: ClassVar[float]
@@ -140,13 +144,16 @@ class Detector(ABC):
     def __init__(
         self,
         *,
-        calibration: Mapping[str, Any] | None = None,
+        calibration: Mapping[str, Any] | Calibration | None = None,
         geometry: MowerGeometry | None = None,
         **settings: Any,
     ) -> None:
         self.config = self.settings_type.build(self.name, settings)
         self.geometry = geometry if geometry is not None else MowerGeometry()
+        if isinstance(calibration, Calibration):
+            calibration = calibration.to_table()
         self.calibration: dict[str, Any] | None = None if calibration is None else dict(calibration)
+        """The calibration table as given (read through ``calibration_type``)."""
 
     @property
     def calibrated(self) -> bool:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Self
@@ -266,3 +267,124 @@ def settings_markdown(settings_type: type[Settings]) -> str:
             f"{_allowed(meta, f.default is None)} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def param(default: Any, unit: str = "", *, kind: type = float, required: bool = False) -> Any:
+    """A calibration field: uncalibrated default, unit, Python type (float, int, or tuple of
+    floats), and whether a calibration table must hold it."""
+    meta = {"unit": unit, "kind": kind, "required": required}
+    if isinstance(default, (list, dict)):
+        raise TypeError("use a tuple default")
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Calibration:
+    """Base of every detector's calibration: the parameters its constructor reads from its
+    ``mower.toml`` table (what its ``fit`` wrote), one field each, defaulting to the
+    uncalibrated value. :meth:`from_table` reads a table (type-checked: a non-number raises
+    ConfigError naming the detector and the key), keeping every other key (units, standard
+    errors, fit quality) in ``extra``; :meth:`to_table` writes it back, so that
+    ``from_table(t).to_table() == t`` for a table ``fit`` wrote."""
+
+    detector: ClassVar[str] = "detector"
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    """Every key of the table that is not a parameter, as read."""
+    given: frozenset[str] = frozenset()
+    """Parameters the table held (the others are the uncalibrated defaults)."""
+
+    @classmethod
+    def params(cls) -> tuple[dataclasses.Field[Any], ...]:
+        """The parameter fields (all but ``extra`` and ``given``)."""
+        return tuple(f for f in dataclasses.fields(cls) if f.name not in ("extra", "given"))
+
+    @classmethod
+    def _coerce(cls, key: str, value: Any, kind: type) -> Any:
+        try:
+            if isinstance(value, bool):
+                raise TypeError("a boolean")
+            if kind is tuple:
+                return tuple(float(v) for v in value)
+            if kind is int:
+                if float(value) != int(value):
+                    raise ValueError("not an integer")
+                return int(value)
+            if kind is str:
+                return str(value)
+            return float(value)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(
+                f"[{cls.detector}] calibration {key} = {value!r} is not a "
+                f"{'list of numbers' if kind is tuple else kind.__name__}"
+            ) from err
+
+    @classmethod
+    def parse(cls, table: Mapping[str, Any]) -> dict[str, Any]:
+        """Field values read from ``table`` (only the keys it holds), for :meth:`from_table`."""
+        values: dict[str, Any] = {}
+        for f in cls.params():
+            if f.name in table:
+                values[f.name] = cls._coerce(f.name, table[f.name], f.metadata["kind"])
+            elif f.metadata["required"]:
+                raise ConfigError(f"[{cls.detector}] calibration table lacks {f.name!r}")
+        return values
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any] | None) -> Self:
+        """A calibration from a detector table; None gives the uncalibrated defaults."""
+        if table is None:
+            return cls()
+        values = cls.parse(table)
+        extra = {k: v for k, v in table.items() if k not in cls.param_keys()}
+        return cls(**values, extra=extra, given=frozenset(values))
+
+    @classmethod
+    def param_keys(cls) -> frozenset[str]:
+        """Table keys the parameter fields are read from."""
+        return frozenset(f.name for f in cls.params())
+
+    def to_table(self) -> dict[str, Any]:
+        """The TOML table: the parameters the table held, then ``extra``."""
+        out: dict[str, Any] = {}
+        for f in self.params():
+            value = getattr(self, f.name)
+            if f.name in self.given and value is not None:
+                out[f.name] = list(value) if isinstance(value, tuple) else value
+        out.update(self.extra)
+        return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class KeyedCalibration(Calibration):
+    """A calibration that also holds a family of numbers whose keys follow a pattern (one per
+    channel, mode or window: ``gyro_x_sigma``, ``vx_driving_peak``, ``left_w10_sigma_ln``),
+    in ``keyed`` (key -> value, the table's own keys)."""
+
+    keyed_pattern: ClassVar[str] = ""
+    """Regular expression a key of ``keyed`` matches in full."""
+    keyed: Mapping[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def params(cls) -> tuple[dataclasses.Field[Any], ...]:
+        return tuple(f for f in super().params() if f.name != "keyed")
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any] | None) -> Self:
+        if table is None:
+            return cls()
+        values = cls.parse(table)
+        keyed = {
+            k: cls._coerce(k, v, float)
+            for k, v in table.items()
+            if re.fullmatch(cls.keyed_pattern, k) is not None
+        }
+        extra = {k: v for k, v in table.items() if k not in cls.param_keys() and k not in keyed}
+        return cls(**values, keyed=keyed, extra=extra, given=frozenset(values))
+
+    def to_table(self) -> dict[str, Any]:
+        out = super().to_table()
+        return {**dict(self.keyed), **out}
+
+    def value(self, key: str, default: float) -> float:
+        """``keyed[key]``, or ``default`` when the table did not hold it."""
+        return float(self.keyed.get(key, default))

@@ -38,7 +38,15 @@ from mowerwatch.detectors.base import (
     SettingValue,
     register,
 )
-from mowerwatch.detectors.common import MowerGeometry, ResidualTest, Settings, Settle, setting
+from mowerwatch.detectors.common import (
+    Calibration,
+    KeyedCalibration,
+    MowerGeometry,
+    ResidualTest,
+    Settings,
+    Settle,
+    setting,
+)
 from mowerwatch.detectors.evaluation import (
     Evaluator,
     long_run_sigma,
@@ -125,6 +133,18 @@ def _key(wheel: str, window: int) -> str:
 
 
 @dataclass(frozen=True, kw_only=True)
+class FrequencyCalibration(KeyedCalibration):
+    """Calibration of :class:`FrequencyDetector` (what its ``fit`` writes): per wheel and
+    window ``<wheel>_w<N>_mean_ln_a2``, ``_sigma_ln``, ``_sigma_long_run_ln`` and
+    ``_peak_drop_ln`` (else the DEFAULT_* values of this module)."""
+
+    detector: ClassVar[str] = "frequency"
+    keyed_pattern: ClassVar[str] = (
+        r"(?:left|right)_w\d+_(?:mean_ln_a2|sigma_ln|sigma_long_run_ln|peak_drop_ln)"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
 class FrequencySettings(ResidualTest, Settle):
     """Settings of :class:`FrequencyDetector` (see the module docstring)."""
 
@@ -152,7 +172,8 @@ class FrequencyDetector(Detector):
 
     name: ClassVar[str] = "frequency"
     calibration_keys: ClassVar[str] = (
-        r"hf_low_hz|(?:left|right)_w\d+_(?:mean_ln_a2|sigma_ln|sigma_long_run_ln|peak_drop_ln)"
+        r"hf_low_hz|(?:left|right)_w\d+_(?:mean_ln_a2|sigma_ln|sigma_long_run_ln|"
+        r"peak_drop_ln)"
     )
     title: ClassVar[str] = "Motor-current high-band energy drop, windows 10/20/30 (thesis §4.3)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -162,6 +183,7 @@ class FrequencyDetector(Detector):
     thesis_ref: ClassVar[str] = "Norin 2017 §4.3, §5.1.3"
 
     settings_type: ClassVar[type[Settings]] = FrequencySettings
+    calibration_type: ClassVar[type[Calibration]] = FrequencyCalibration
     config: FrequencySettings
     warmup_s: ClassVar[float] = 2.7
     """``settle_s`` of driving plus the longest window (30 wheel samples, 1.7 s)."""
@@ -169,7 +191,7 @@ class FrequencyDetector(Detector):
     def __init__(
         self,
         *,
-        calibration: Mapping[str, Any] | None = None,
+        calibration: Mapping[str, Any] | Calibration | None = None,
         geometry: MowerGeometry | None = None,
         **settings: Any,
     ) -> None:
@@ -178,20 +200,21 @@ class FrequencyDetector(Detector):
         self._windows = parse_windows(c.windows)
         self.wheel_rate_hz = c.wheel_rate_hz
         self.hf_low_hz = c.hf_low_hz
-        cal = self.calibration or {}
+        cal = FrequencyCalibration.from_table(self.calibration)
+        self.cal = cal
         self.means: dict[str, float] = {}
         self.sigmas: dict[str, float] = {}
         self.scales: dict[str, float] = {}
         for w in WHEELS:
             for n in self._windows:
                 k = _key(w, n)
-                self.means[k] = float(cal.get(f"{k}_mean_ln_a2", DEFAULT_MEAN_LN_A2))
-                self.sigmas[k] = float(cal.get(f"{k}_sigma_ln", DEFAULT_SIGMA_LN))
+                self.means[k] = cal.value(f"{k}_mean_ln_a2", DEFAULT_MEAN_LN_A2)
+                self.sigmas[k] = cal.value(f"{k}_sigma_ln", DEFAULT_SIGMA_LN)
                 self.scales[k] = effective_sigma(
                     c.evaluation,
                     self.sigmas[k],
-                    float(cal.get(f"{k}_sigma_long_run_ln", DEFAULT_LONG_RUN_FACTOR * n)),
-                    float(cal.get(f"{k}_peak_drop_ln", DEFAULT_PEAK_DROP_LN)),
+                    cal.value(f"{k}_sigma_long_run_ln", DEFAULT_LONG_RUN_FACTOR * n),
+                    cal.value(f"{k}_peak_drop_ln", DEFAULT_PEAK_DROP_LN),
                     c.tail_margin,
                     c.alpha,
                     c.false_alarms_per_hour,

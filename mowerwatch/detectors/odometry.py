@@ -80,11 +80,14 @@ from mowerwatch.detectors.base import (
 )
 from mowerwatch.detectors.common import (
     EVALUATIONS,
+    Calibration,
+    KeyedCalibration,
     Labels,
     MowerGeometry,
     ResidualTest,
     Settings,
     Settle,
+    param,
     setting,
 )
 from mowerwatch.detectors.evaluation import (
@@ -249,6 +252,19 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     impact_accel_m_s2: float = setting(4.0, "m/s^2", gt=0.0)
 
 
+@dataclass(frozen=True, kw_only=True)
+class OdometryCalibration(Calibration):
+    """Calibration of :class:`OdometryDetector` (what its ``fit`` writes). Without an
+    ``accel_bias_m_s2`` the bias is measured at rest in the log."""
+
+    detector: ClassVar[str] = "odometry"
+    accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
+    vy_sigma_m_s: float = param(0.05, "m/s")
+    vz_sigma_m_s: float = param(0.05, "m/s")
+    vy_mean_m_s: float = param(0.0, "m/s")
+    vz_mean_m_s: float = param(0.0, "m/s")
+
+
 # --------------------------------------------------------------------------- plain integrator
 
 
@@ -271,6 +287,7 @@ class OdometryDetector(Detector):
     DEFAULT_SIGMA_M_S: ClassVar[float] = 0.05
 
     settings_type: ClassVar[type[Settings]] = OdometrySettings
+    calibration_type: ClassVar[type[Calibration]] = OdometryCalibration
     config: OdometrySettings
     warmup_s: ClassVar[float] = 2.5
     """``settle_s + bias_window_s`` of standing before the bias is known; residuals are NaN
@@ -279,23 +296,18 @@ class OdometryDetector(Detector):
     def __init__(
         self,
         *,
-        calibration: Mapping[str, Any] | None = None,
+        calibration: Mapping[str, Any] | Calibration | None = None,
         geometry: MowerGeometry | None = None,
         **settings: Any,
     ) -> None:
         super().__init__(calibration=calibration, geometry=geometry, **settings)
         cfg = self.config
-        cal = self.calibration or {}
-        bias = cal.get("accel_bias_m_s2")
+        cal = OdometryCalibration.from_table(self.calibration)
+        self.cal = cal
+        bias = cal.accel_bias_m_s2
         self._cal_bias = None if bias is None else np.asarray(bias, dtype=np.float64)
-        self.sigma_m_s = {
-            "vy": float(cal.get("vy_sigma_m_s", self.DEFAULT_SIGMA_M_S)),
-            "vz": float(cal.get("vz_sigma_m_s", self.DEFAULT_SIGMA_M_S)),
-        }
-        self.mean_m_s = {
-            "vy": float(cal.get("vy_mean_m_s", 0.0)),
-            "vz": float(cal.get("vz_mean_m_s", 0.0)),
-        }
+        self.sigma_m_s = {"vy": cal.vy_sigma_m_s, "vz": cal.vz_sigma_m_s}
+        self.mean_m_s = {"vy": cal.vy_mean_m_s, "vz": cal.vz_mean_m_s}
         self._lambda = (
             1.0 if cfg.leak_tau_s == 0 else float(np.exp(-1.0 / (cfg.imu_rate_hz * cfg.leak_tau_s)))
         )
@@ -528,6 +540,18 @@ DEFAULT_KF_PEAK: dict[str, tuple[float, float]] = {
 CHANNEL_UNITS: dict[str, str] = {"vx": "m/s", "vy": "m/s", "dz": "m", "yaw_rate": "rad/s"}
 
 
+@dataclass(frozen=True, kw_only=True)
+class OdometryKalmanCalibration(KeyedCalibration):
+    """Calibration of :class:`OdometryKalmanDetector` (what its ``fit`` writes): the
+    accelerometer bias the filter starts from (else zero) and each channel's fault-free
+    ``<channel>_<mode>_mean`` / ``_sigma`` / ``_peak`` (else :data:`DEFAULT_KF_SIGMA` and
+    :data:`DEFAULT_KF_PEAK`)."""
+
+    detector: ClassVar[str] = "odometry_kf"
+    keyed_pattern: ClassVar[str] = r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
+    accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
+
+
 def kf_label(
     ratios: dict[str, float],
     d_pitch_rad: float,
@@ -560,7 +584,8 @@ class OdometryKalmanDetector(Detector):
 
     name: ClassVar[str] = "odometry_kf"
     calibration_keys: ClassVar[str] = (
-        r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
+        r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
+        r"yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -572,6 +597,7 @@ class OdometryKalmanDetector(Detector):
     CHANNELS: ClassVar[tuple[str, ...]] = ("vx", "vy", "dz", "yaw_rate")
 
     settings_type: ClassVar[type[Settings]] = OdometryKalmanSettings
+    calibration_type: ClassVar[type[Calibration]] = OdometryKalmanCalibration
     config: OdometryKalmanSettings
     warmup_s: ClassVar[float] = 5.0
     """``bias_learn_s``: the filter learns the accelerometer bias in the first seconds and
@@ -580,39 +606,33 @@ class OdometryKalmanDetector(Detector):
     def __init__(
         self,
         *,
-        calibration: Mapping[str, Any] | None = None,
+        calibration: Mapping[str, Any] | Calibration | None = None,
         geometry: MowerGeometry | None = None,
         **settings: Any,
     ) -> None:
         super().__init__(calibration=calibration, geometry=geometry, **settings)
         cfg = self.config
-        cal = self.calibration or {}
+        cal = OdometryKalmanCalibration.from_table(self.calibration)
+        self.cal = cal
         self.wheel_rate_hz = cfg.wheel_rate_hz
         self.wheel_radius_m = self.geometry.wheel_radius_m
         self.track_width_m = self.geometry.track_width_m
         self._lambda = float(np.exp(-1.0 / (self.wheel_rate_hz * cfg.accumulate_tau_s)))
-        bias = cal.get("accel_bias_m_s2")
+        bias = cal.accel_bias_m_s2
         self._bias0 = np.zeros(3) if bias is None else np.asarray(bias, dtype=np.float64)
         # mean and sigma of each channel's residual per mode: [standing, driving]
         self.means = {
-            c: np.array([float(cal.get(f"{c}_{m}_mean", 0.0)) for m in MODES])
-            for c in self.CHANNELS
+            c: np.array([cal.value(f"{c}_{m}_mean", 0.0) for m in MODES]) for c in self.CHANNELS
         }
         self.sigmas = {
             c: np.array(
-                [
-                    float(cal.get(f"{c}_{m}_sigma", DEFAULT_KF_SIGMA[c][i]))
-                    for i, m in enumerate(MODES)
-                ]
+                [cal.value(f"{c}_{m}_sigma", DEFAULT_KF_SIGMA[c][i]) for i, m in enumerate(MODES)]
             )
             for c in self.CHANNELS
         }
         self.peaks = {
             c: np.array(
-                [
-                    float(cal.get(f"{c}_{m}_peak", DEFAULT_KF_PEAK[c][i]))
-                    for i, m in enumerate(MODES)
-                ]
+                [cal.value(f"{c}_{m}_peak", DEFAULT_KF_PEAK[c][i]) for i, m in enumerate(MODES)]
             )
             for c in self.CHANNELS
         }

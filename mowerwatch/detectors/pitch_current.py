@@ -61,11 +61,13 @@ from mowerwatch.detectors.base import (
 )
 from mowerwatch.detectors.common import (
     EVALUATIONS,
+    Calibration,
     Labels,
     MowerGeometry,
     ResidualTest,
     Settings,
     Settle,
+    param,
     setting,
 )
 from mowerwatch.detectors.evaluation import (
@@ -130,6 +132,22 @@ class PitchCurrentStaticSettings(ResidualTest, Settle, Labels):
     mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
     inertia_kg: float | None = setting(None, "kg", kind=float, ge=0.0)
     pitch_filter_s: float | None = setting(None, "s", kind=float, ge=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PitchCurrentStaticCalibration(Calibration):
+    """Calibration of :class:`PitchCurrentStatic` (what :meth:`PitchCurrentStatic.fit`
+    writes); defaults: the thesis fit (module docstring). ``residual_sigma_long_run`` left
+    out: ``residual_sigma``; ``mass_kg`` left out: 11 kg."""
+
+    detector: ClassVar[str] = "pitch_current_static"
+    a: float = param(DEFAULT_A_A_PER_N, "A/N", required=True)
+    f: float = param(DEFAULT_F_A, "A", required=True)
+    residual_mean: float = param(0.0, "A")
+    residual_sigma: float = param(DEFAULT_SIGMA_A, "A")
+    residual_sigma_long_run: float | None = param(None, "A")
+    mass_kg: float | None = param(None, "kg")
+    pitch_filter_s: float = param(DEFAULT_PITCH_FILTER_S, "s")
 
 
 class PitchFilter:
@@ -198,7 +216,8 @@ class PitchCurrentStatic(Detector):
 
     name: ClassVar[str] = "pitch_current_static"
     calibration_keys: ClassVar[str] = (
-        r"a|f|mass|residual_mean|residual_sigma|residual_sigma_long_run|pitch_span_deg|pitch_filter_s|mass_kg"
+        r"a|f|mass|residual_mean|residual_sigma|residual_sigma_long_run|"
+        r"pitch_span_deg|pitch_filter_s|mass_kg"
     )
     title: ClassVar[str] = "Static pitch-current residual (mean current vs m*g*sin(pitch))"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -208,6 +227,7 @@ class PitchCurrentStatic(Detector):
     thesis_ref: ClassVar[str] = "Norin 2017 §4.2.1, §5.1.2"
 
     settings_type: ClassVar[type[Settings]] = PitchCurrentStaticSettings
+    calibration_type: ClassVar[type[Calibration]] = PitchCurrentStaticCalibration
     config: PitchCurrentStaticSettings
     warmup_s: ClassVar[float] = 1.0
     """``settle_s``: a straight run is evaluated once the wheel speed has followed the command
@@ -216,7 +236,7 @@ class PitchCurrentStatic(Detector):
     def __init__(
         self,
         *,
-        calibration: Mapping[str, Any] | None = None,
+        calibration: Mapping[str, Any] | Calibration | None = None,
         geometry: MowerGeometry | None = None,
         **settings: Any,
     ) -> None:
@@ -230,25 +250,22 @@ class PitchCurrentStatic(Detector):
             wheel_radius_m=self.geometry.wheel_radius_m,
             track_width_m=self.geometry.track_width_m,
         )
-        cal = self.calibration or {}
-        try:
-            self.a_a_per_n = float(cal.get("a", DEFAULT_A_A_PER_N))
-            self.f_a = float(cal.get("f", DEFAULT_F_A))
-            self.residual_mean_a = float(cal.get("residual_mean", 0.0))
-            self.residual_sigma_a = float(cal.get("residual_sigma", DEFAULT_SIGMA_A))
-            lr = cal.get("residual_sigma_long_run", self.residual_sigma_a)
-            self.residual_sigma_long_run_a = float(lr)
-            cal_mass = cal.get("mass_kg")
-            cal_tau = float(cal.get("pitch_filter_s", DEFAULT_PITCH_FILTER_S))
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"[{self.name}] calibration table has a non-number: {err}") from err
-        if calibration is not None and ("a" not in cal or "f" not in cal):
-            raise ConfigError(f"[{self.name}] calibration table lacks 'a' or 'f'")
+        cal = PitchCurrentStaticCalibration.from_table(self.calibration)
+        self.cal = cal
+        self.a_a_per_n = cal.a
+        self.f_a = cal.f
+        self.residual_mean_a = cal.residual_mean
+        self.residual_sigma_a = cal.residual_sigma
+        self.residual_sigma_long_run_a = (
+            cal.residual_sigma
+            if cal.residual_sigma_long_run is None
+            else cal.residual_sigma_long_run
+        )
         self.mass_kg = float(
             c.mass_kg
             if c.mass_kg is not None
-            else cal_mass
-            if cal_mass is not None
+            else cal.mass_kg
+            if cal.mass_kg is not None
             else DEFAULT_MASS_KG
         )
         if not (self.mass_kg > 0 and self.residual_sigma_a > 0):
@@ -268,7 +285,9 @@ class PitchCurrentStatic(Detector):
             drift_sigma=c.drift_sigma,
             threshold_scale=c.threshold_scale,
         )
-        self.pitch_filter_s = float(c.pitch_filter_s if c.pitch_filter_s is not None else cal_tau)
+        self.pitch_filter_s = float(
+            c.pitch_filter_s if c.pitch_filter_s is not None else cal.pitch_filter_s
+        )
         self._pitch_filter = PitchFilter(self.pitch_filter_s)
         self._debounce = Debounce(round(c.min_alarm_s * NS_PER_S))
         self._hold = Hold(round(c.hold_s * NS_PER_S))

@@ -47,11 +47,13 @@ from mowerwatch.detectors.base import (
     register,
 )
 from mowerwatch.detectors.common import (
+    Calibration,
     Labels,
     MowerGeometry,
     ResidualTest,
     Settings,
     Settle,
+    param,
     setting,
 )
 from mowerwatch.detectors.evaluation import (
@@ -74,7 +76,7 @@ from mowerwatch.detectors.pitch_current import (
     mean_current_a,
 )
 from mowerwatch.detectors.segments import MotionState, SegmentRules
-from mowerwatch.errors import CalibrationError
+from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_roll_rad
 from mowerwatch.signals import Batch, BoolArray, F64Array, Fault, Group, I64Array, fault_code
 
@@ -103,6 +105,27 @@ class PitchCurrentArxSettings(ResidualTest, Settle, Labels):
     mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
     wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
     tail_margin: float = setting(1.25, "1", ge=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PitchCurrentArxCalibration(Calibration):
+    """Calibration of :class:`PitchCurrentArxDetector` (what its ``fit`` writes); defaults:
+    the static-equivalent model of the thesis fit (module docstring)."""
+
+    detector: ClassVar[str] = "pitch_current_arx"
+    na: int = param(0, "1", kind=int)
+    nb: int = param(1, "1", kind=int)
+    nk: int = param(0, "1", kind=int)
+    a: tuple[float, ...] = param((), "1", kind=tuple)
+    b_a_per_n: tuple[float, ...] = param((DEFAULT_A_A_PER_N,), "A/N", kind=tuple)
+    c_a: float = param(DEFAULT_F_A, "A")
+    residual_sigma_a: float = param(DEFAULT_SIGMA_A, "A")
+    residual_mean_a: float = param(0.0, "A")
+    residual_peak_a: float = param(DEFAULT_PEAK_A, "A")
+    current_diff_mean_a: float = param(0.0, "A")
+    current_diff_sigma_a: float = param(DEFAULT_DIFF_SIGMA_A, "A")
+    residual_sigma_long_run_a: float | None = param(None, "A")
+    mass_kg: float | None = param(None, "kg")
 
 
 def effective_sigma(
@@ -170,7 +193,9 @@ class PitchCurrentArxDetector(Detector):
 
     name: ClassVar[str] = "pitch_current_arx"
     calibration_keys: ClassVar[str] = (
-        r"na|nb|nk|a|b_a_per_n|c_a|static_gain_a_per_n|mass_kg|residual_(?:sigma|mean|peak|sigma_long_run)_a|current_diff_(?:mean|sigma)_a|validation_rms_a"
+        r"na|nb|nk|a|b_a_per_n|c_a|static_gain_a_per_n|mass_kg|residual_(?:sigma|"
+        r"mean|peak|sigma_long_run)_a|current_diff_(?:mean|sigma)_a|"
+        r"validation_rms_a"
     )
     title: ClassVar[str] = "Pitch-current ARX prediction error, mean motor current (thesis §4.2.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -185,6 +210,7 @@ class PitchCurrentArxDetector(Detector):
     DEFAULT_SIGMA_A: ClassVar[float] = DEFAULT_SIGMA_A
 
     settings_type: ClassVar[type[Settings]] = PitchCurrentArxSettings
+    calibration_type: ClassVar[type[Calibration]] = PitchCurrentArxCalibration
     config: PitchCurrentArxSettings
     warmup_s: ClassVar[float] = 1.9
     """``settle_s`` of straight driving plus the model's lags (none uncalibrated, at most 15
@@ -193,31 +219,39 @@ class PitchCurrentArxDetector(Detector):
     def __init__(
         self,
         *,
-        calibration: Mapping[str, Any] | None = None,
+        calibration: Mapping[str, Any] | Calibration | None = None,
         geometry: MowerGeometry | None = None,
         **settings: Any,
     ) -> None:
         super().__init__(calibration=calibration, geometry=geometry, **settings)
         c = self.config
-        cal = self.calibration or {}
+        cal = PitchCurrentArxCalibration.from_table(self.calibration)
+        self.cal = cal
         self.mass_kg = float(
-            c.mass_kg if c.mass_kg is not None else cal.get("mass_kg", DEFAULT_MASS_KG)
+            c.mass_kg
+            if c.mass_kg is not None
+            else cal.mass_kg
+            if cal.mass_kg is not None
+            else DEFAULT_MASS_KG
         )
-        self.na = int(cal.get("na", 0))
-        self.nb = int(cal.get("nb", 1))
-        self.nk = int(cal.get("nk", 0))
-        self.a = np.asarray(cal.get("a", []), dtype=np.float64).reshape(self.na)
-        self.b_a_per_n = np.asarray(
-            cal.get("b_a_per_n", [self.DEFAULT_B_A_PER_N]), dtype=np.float64
-        ).reshape(self.nb)
-        self.c_a = float(cal.get("c_a", self.DEFAULT_C_A))
-        self.residual_sigma_a = float(cal.get("residual_sigma_a", self.DEFAULT_SIGMA_A))
-        self.residual_mean_a = float(cal.get("residual_mean_a", 0.0))
-        self.residual_peak_a = float(cal.get("residual_peak_a", DEFAULT_PEAK_A))
-        self.current_diff_mean_a = float(cal.get("current_diff_mean_a", 0.0))
-        self.current_diff_sigma_a = float(cal.get("current_diff_sigma_a", DEFAULT_DIFF_SIGMA_A))
-        self.residual_sigma_long_run_a = float(
-            cal.get("residual_sigma_long_run_a", self.residual_sigma_a)
+        self.na, self.nb, self.nk = cal.na, cal.nb, cal.nk
+        try:
+            self.a = np.asarray(cal.a, dtype=np.float64).reshape(self.na)
+            self.b_a_per_n = np.asarray(cal.b_a_per_n, dtype=np.float64).reshape(self.nb)
+        except ValueError as err:
+            raise ConfigError(
+                f"[{self.name}] calibration a / b_a_per_n do not have na / nb entries"
+            ) from err
+        self.c_a = cal.c_a
+        self.residual_sigma_a = cal.residual_sigma_a
+        self.residual_mean_a = cal.residual_mean_a
+        self.residual_peak_a = cal.residual_peak_a
+        self.current_diff_mean_a = cal.current_diff_mean_a
+        self.current_diff_sigma_a = cal.current_diff_sigma_a
+        self.residual_sigma_long_run_a = (
+            cal.residual_sigma_a
+            if cal.residual_sigma_long_run_a is None
+            else cal.residual_sigma_long_run_a
         )
         self.scale_a = effective_sigma(
             c.evaluation,

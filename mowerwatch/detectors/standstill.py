@@ -78,6 +78,8 @@ from mowerwatch.detectors.base import (
 )
 from mowerwatch.detectors.common import (
     EVALUATIONS,
+    Calibration,
+    KeyedCalibration,
     MowerGeometry,
     ResidualTest,
     Settings,
@@ -97,7 +99,7 @@ from mowerwatch.detectors.segments import (
     mask_segments,
     motion_flags,
 )
-from mowerwatch.errors import CalibrationError, ConfigError
+from mowerwatch.errors import CalibrationError
 from mowerwatch.geometry import pitch_rad, roll_rad
 from mowerwatch.signals import (
     Batch,
@@ -226,6 +228,16 @@ class StandstillSettings(ResidualTest, Settle):
     wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
     min_alarm_s: float = setting(0.0, "s", ge=0.0)
     hold_s: float = setting(0.5, "s", ge=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StandstillCalibration(KeyedCalibration):
+    """Calibration of :class:`Standstill`: the rest noise sigma per channel
+    (``<channel>_sigma`` in the channel's unit; a channel left out learns its sigma from the
+    log's own reference windows)."""
+
+    detector: ClassVar[str] = "standstill"
+    keyed_pattern: ClassVar[str] = "(?:" + "|".join(CHANNELS) + ")_sigma"
 
 
 def imu_channels(imu: GroupChunk) -> F64Array:
@@ -460,6 +472,7 @@ class Standstill(Detector):
     thesis_ref: ClassVar[str] = "Norin 2017 §3.1, §5.2"
 
     settings_type: ClassVar[type[Settings]] = StandstillSettings
+    calibration_type: ClassVar[type[Calibration]] = StandstillCalibration
     config: StandstillSettings
     warmup_s: ClassVar[float] = 2.0
     """``settle_s + learn_s`` of standing before the first reference window closes (and the
@@ -468,7 +481,7 @@ class Standstill(Detector):
     def __init__(
         self,
         *,
-        calibration: Mapping[str, Any] | None = None,
+        calibration: Mapping[str, Any] | Calibration | None = None,
         geometry: MowerGeometry | None = None,
         **settings: Any,
     ) -> None:
@@ -480,14 +493,10 @@ class Standstill(Detector):
             wheel_radius_m=self.geometry.wheel_radius_m,
             track_width_m=self.geometry.track_width_m,
         )
-        self.calibrated_sigma: dict[str, float] = {}
-        for c in CHANNELS:
-            key = f"{c}_sigma"
-            if calibration is not None and key in calibration:
-                try:
-                    self.calibrated_sigma[c] = float(calibration[key])
-                except (TypeError, ValueError) as err:
-                    raise ConfigError(f"[{self.name}] {key} is not a number") from err
+        self.cal = StandstillCalibration.from_table(self.calibration)
+        self.calibrated_sigma: dict[str, float] = {
+            c: self.cal.keyed[f"{c}_sigma"] for c in CHANNELS if f"{c}_sigma" in self.cal.keyed
+        }
         self._imu = _ChannelGroup(self, IMU_CHANNELS, cfg.imu_rate_hz, zero_reference=False)
         self._wheels = _ChannelGroup(self, WHEEL_CHANNELS, cfg.wheel_rate_hz, zero_reference=True)
         self._debounce = Debounce(round(cfg.min_alarm_s * NS_PER_S))

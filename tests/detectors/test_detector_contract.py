@@ -106,6 +106,7 @@ def test_detector_declares_its_interface(name: str) -> None:
     assert all(isinstance(v, float | int | str | bool) for v in det.settings().values())
     assert det.alarm is False
     assert isinstance(cls.warmup_s, float) and 0.0 <= cls.warmup_s < 60.0
+    assert cls.calibration_type.detector == name == cls.settings_type.detector
     assert det.residual_names and det.statistic_names
     assert set(det.setting_units()) <= set(cls.settings_type.names()) | set(det.settings())
 
@@ -260,10 +261,14 @@ def test_fit_on_fault_free_data_gives_a_table_the_detector_reads(name: str) -> N
     doc = tomllib.loads(dumps_toml({name: table}))
     cal, settings = split_detector_table(doc[name], name)  # every key is known
     assert cal is not None
-    det = cls(calibration=cal, **settings)
+    typed = cls.calibration_type.from_table(cal)
+    assert typed.to_table() == cal  # the dataclass round-trips the table
+    assert typed.given or getattr(typed, "keyed", None)  # and read parameters from it
+    det = cls(calibration=typed, **settings)
     assert det.calibrated and det.settings()["calibrated"] is True
     out = run(det, _synth("lift_front", 12.0))
     _check_shape(out)
+    assert_identical(out, run(cls(calibration=cal, **settings), _synth("lift_front", 12.0)))
 
 
 @pytest.mark.parametrize("name", NAMES)

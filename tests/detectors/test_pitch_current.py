@@ -123,7 +123,7 @@ def test_calibration_table_is_used_and_checked() -> None:
     s = det.settings()
     assert (s["a_a_per_n"], s["f_a"], s["residual_sigma_a"]) == (0.012, 0.3, 0.04)
     assert PitchCurrentStatic().settings()["f_a"] == DEFAULT_F_A
-    with pytest.raises(ConfigError, match="lacks 'a' or 'f'"):
+    with pytest.raises(ConfigError, match="lacks 'a'"):
         PitchCurrentStatic(calibration={"residual_sigma": 0.04})
     with pytest.raises(ValueError, match="must be one of"):
         PitchCurrentStatic(evaluation="fuzzy")
