@@ -330,3 +330,22 @@ def test_the_settings_reference_in_the_docs_is_the_one_the_code_declares() -> No
     spec.loader.exec_module(mod)
     doc = (root / "docs" / "detectors.md").read_text(encoding="utf-8")
     assert mod.reference() in doc, "run: python scripts/settings_reference.py --write"
+
+
+def test_a_log_source_hands_its_profile_geometry_to_make_detectors() -> None:
+    from pathlib import Path
+
+    from mowerwatch.engine.setup import source_profile
+    from mowerwatch.sources.rosbag_source import open_log
+
+    sample = Path(__file__).resolve().parents[2] / "samples" / "collision_driving.bag"
+    source = open_log(sample, None)
+    try:
+        profile = source_profile(source)
+        assert profile is not None and profile.wheel_radius_m > 0
+        dets, _ = make_detectors(source.available, None, profile=profile)
+        assert all(d.geometry.wheel_radius_m == profile.wheel_radius_m for d in dets)
+    finally:
+        close = getattr(source, "close", None)
+        if callable(close):
+            close()
