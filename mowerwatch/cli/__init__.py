@@ -42,6 +42,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("calibrate", "Fit every detector's parameters from fault-free logs."),
     "evaluate": ("evaluate", "Score every detector against the ground truth of labelled logs."),
     "diff": ("diff", "Compare two recordings (.rrd) column by column on the log clock."),
+    "clip": ("clip", "Cut one alarm or moment of a log into a bundle for a bug report."),
 }
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mowerwatch.errors import LogReadError
-from mowerwatch.sources.mcap import MCAP_MAGIC, McapScan
+from mowerwatch.sources.mcap import MCAP_MAGIC, McapScan, mcap_profile
 from mowerwatch.sources.rawbase import (
     READ_ERRORS,
     BreakInfo,
@@ -104,6 +104,8 @@ def open_raw(path: Path, *, salvage: bool = False) -> RawLog:
         return Ros1Scan(path, salvage=salvage)
     if kind == "ros2-mcap" and not path.is_dir() and path.suffix != ".mcap":
         return McapScan(path, salvage=salvage)  # rosbags picks MCAP by suffix too
+    if kind == "ros2-mcap" and not path.is_dir() and mcap_profile(path) == "ros1":
+        return McapScan(path, salvage=salvage)  # ROS1 messages in MCAP: rosbags reads ROS2 only
     try:
         if kind == "ros1":
             stream = Ros1Stream(path)
