@@ -23,7 +23,7 @@ Two registered detectors:
     ``-omega x v``, ``vx`` held over each wheel period), and updated at every wheel sample
     (18 Hz) with the velocity that valid motion implies: ``[r (w_l + w_r) / 2, 0, 0]``. The
     updates bound the integration drift and learn the accelerometer bias online (in the
-    first seconds; ``warmup_s`` of no alarms). With the wheels trusted (small measurement
+    first seconds; ``bias_learn_s`` of no alarms). With the wheels trusted (small measurement
     noise) each innovation is the velocity change the IMU saw during one wheel period and the
     wheels did not, so the test channels accumulate them with time constant
     ``accumulate_tau_s`` (leaky sums, exact across batches):
