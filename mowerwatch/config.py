@@ -48,6 +48,11 @@ from mowerwatch.errors import ConfigError
 META_TABLE = "meta"
 MOWER_TABLE = "mower"
 """Table of the mower's geometry (see :class:`~mowerwatch.detectors.common.MowerGeometry`)."""
+IMU_MOUNT_TABLE = "imu_mount"
+"""Table of the IMU mounting (:data:`mowerwatch.sources.mounting.MOUNT_TABLE`; named here so
+that reading a config does not import the mounting code)."""
+RESERVED_TABLES: tuple[str, ...] = (META_TABLE, MOWER_TABLE, IMU_MOUNT_TABLE)
+"""Tables of a ``mower.toml`` that are not detector tables."""
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mowerwatch import __version__
-from mowerwatch.config import META_TABLE, MOWER_TABLE, geometry_table, split_detector_table
+from mowerwatch.config import RESERVED_TABLES, geometry_table, split_detector_table
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector
 from mowerwatch.detectors.common import MowerGeometry, SettingValue
@@ -70,7 +70,7 @@ def make_detectors(
         raise ConfigError(
             f"unknown detector {', '.join(unknown)}; known: {', '.join(sorted(REGISTRY))}"
         )
-    reserved = (META_TABLE, MOWER_TABLE)
+    reserved = RESERVED_TABLES
     stray = [k for k in config if k not in REGISTRY and k not in reserved]
     if stray:
         raise ConfigError(

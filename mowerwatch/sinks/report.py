@@ -5,6 +5,7 @@ Schema id ``mowerwatch.report/1``. Fields are only ever added, never renamed.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict
 from pathlib import Path
@@ -24,8 +25,10 @@ def build_report(
     sha256: str | None,
     message_counts: dict[str, int] | None = None,
     recording: Path | None = None,
+    config: Path | None = None,
 ) -> dict[str, Any]:
-    """The report as a JSON-ready dict."""
+    """The report as a JSON-ready dict. ``config``: the calibration file in force (None: the
+    built-in defaults of the simulated reference mower)."""
     counts = message_counts
     if counts is None:
         counts = {s.topic: s.read for s in result.topic_stats}
@@ -66,6 +69,8 @@ def build_report(
                 "read": s.read,
                 "decoded": s.decoded,
                 "rejected": dict(sorted(s.rejected.items())),
+                "clock_offset_s": round(s.clock_offset_ns * 1e-9, 9),
+                "clock_jumps": s.clock_jumps,
             }
             for s in result.topic_stats
         ],
@@ -76,6 +81,19 @@ def build_report(
         "warnings": list(result.warnings),
         "interrupted": result.interrupted,
         "recording": str(recording) if recording is not None else None,
+        "calibration": calibration_info(config),
+    }
+
+
+def calibration_info(config: Path | None) -> dict[str, Any]:
+    """report.json ``calibration``: the config file's name, path and sha256, or null fields
+    when the built-in defaults (the simulated reference mower) are in force."""
+    if config is None:
+        return {"name": None, "path": None, "sha256": None}
+    return {
+        "name": config.name,
+        "path": str(config),
+        "sha256": hashlib.sha256(config.read_bytes()).hexdigest(),
     }
 
 

@@ -349,3 +349,12 @@ def test_a_log_source_hands_its_profile_geometry_to_make_detectors() -> None:
         close = getattr(source, "close", None)
         if callable(close):
             close()
+
+
+def test_the_imu_mount_table_is_not_taken_for_a_detector_table() -> None:
+    from mowerwatch.config import IMU_MOUNT_TABLE
+    from mowerwatch.sources.mounting import MOUNT_TABLE
+
+    assert IMU_MOUNT_TABLE == MOUNT_TABLE
+    dets, _ = make_detectors(_available(), {MOUNT_TABLE: {"apply": False}, "meta": {}})
+    assert dets
