@@ -12,7 +12,7 @@ import numpy as np
 from mowerwatch.alarms import AlarmInterval, intervals_from_codes
 from mowerwatch.detectors.base import Detector, DetectorOutput
 from mowerwatch.engine.batching import cut_batches
-from mowerwatch.scoring import FalseAlarm, MatchRules, match_event, score_log
+from mowerwatch.evaluation.matching import FalseAlarm, MatchRules, match_event, score_log
 from mowerwatch.signals import Group, GroupChunk
 from mowerwatch.truth import TruthEvent
 
@@ -74,8 +74,8 @@ def detections(
     out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS
 ) -> list[tuple[TruthEvent, AlarmInterval | None]]:
     """For each event, the alarm interval the evaluation's matching rule
-    (:func:`mowerwatch.scoring.match_event`) takes as its detection: the first one starting
-    in ``[start - 0.1 s, end + grace]``; None when it was missed."""
+    (:func:`mowerwatch.evaluation.matching.match_event`) takes as its detection: the first
+    one starting in ``[start - 0.1 s, end + grace]``; None when it was missed."""
     rules = MatchRules(grace_ns=grace_ns)
     ivs = intervals(out)
     found: list[tuple[TruthEvent, AlarmInterval | None]] = []
@@ -91,8 +91,8 @@ def detections(
 def false_onsets(
     out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS
 ) -> list[FalseAlarm]:
-    """False alarms by the evaluation's matching rule (:func:`mowerwatch.scoring.score_log`):
-    alarm episodes (intervals merged over gaps < 0.5 s) starting outside every event window
+    """False alarms by the evaluation's matching rule
+    (:func:`mowerwatch.evaluation.matching.score_log`): alarm episodes (intervals merged over gaps < 0.5 s) starting outside every event window
     ``[start - 0.1 s, end + grace]``."""
     if not len(out):
         return []
