@@ -92,8 +92,8 @@ def false_onsets(
     out: DetectorOutput, truth: Iterable[TruthEvent], grace_ns: int = NS
 ) -> list[FalseAlarm]:
     """False alarms by the evaluation's matching rule
-    (:func:`mowerwatch.evaluation.matching.score_log`): alarm episodes (intervals merged over gaps < 0.5 s) starting outside every event window
-    ``[start - 0.1 s, end + grace]``."""
+    (:func:`mowerwatch.evaluation.matching.score_log`): alarm episodes (intervals merged over
+    gaps < 0.5 s) starting outside every event window ``[start - 0.1 s, end + grace]``."""
     if not len(out):
         return []
     score = score_log(
