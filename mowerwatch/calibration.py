@@ -1,8 +1,8 @@
 """Calibrating every detector from fault-free logs of one mower into a ``mower.toml``.
 
-Each registered detector class with a ``fit`` classmethod (see the calibration contract in
-:mod:`mowerwatch.detectors.base`) gets the same :class:`CalibrationData` (every log's full
-group chunks, and the mower mass if given) and returns its table. Standing and driving
+Every registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the
+same :class:`CalibrationData` (every log's full group chunks, and the mower mass if given)
+and returns its table. Standing and driving
 segments are found by each fit with :mod:`mowerwatch.detectors.segments`.
 """
 
@@ -70,9 +70,6 @@ def calibrate_logs(
     reasons: dict[str, str] = {}
     carried = carried_inputs(logs)
     for name in wanted:
-        fit = getattr(REGISTRY[name], "fit", None)
-        if fit is None:
-            continue
         missing = [
             f"{g.value}.{f}"
             for g, fields in REGISTRY[name].requires.items()
@@ -83,7 +80,7 @@ def calibrate_logs(
             reasons[name] = "missing input " + ", ".join(missing)
             continue
         try:
-            tables[name] = dict(fit(data))
+            tables[name] = dict(REGISTRY[name].fit(data))
         except CalibrationError as err:
             if strict:
                 raise CalibrationError(

@@ -181,7 +181,12 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         from mowerwatch.engine.replay import file_sha256, replay
-        from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
+        from mowerwatch.engine.setup import (
+            make_detectors,
+            recording_id,
+            recording_properties,
+            source_profile,
+        )
         from mowerwatch.sinks.report import build_report, write_report
         from mowerwatch.stopping import current_stop
 
@@ -211,7 +216,9 @@ def register(app: typer.Typer) -> None:
             table = cfg.get(MOUNT_TABLE)
             if table is not None and table.get("apply"):
                 source.set_mount(Mount.from_table(table))
-        detectors, skipped = make_detectors(source.available, cfg, detector or None)
+        detectors, skipped = make_detectors(
+            source.available, cfg, detector or None, profile=source_profile(source)
+        )
         sha = file_sha256(path) if path is not None else None
         props = recording_properties(
             input_name=path.name if path else log,
