@@ -44,6 +44,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "diff": ("diff", "Compare two recordings (.rrd) column by column on the log clock."),
     "clip": ("clip", "Cut one alarm or moment of a log into a bundle for a bug report."),
     "watch": ("watch", "Run the detectors live on a robot's Foxglove bridge; print alarms."),
+    "scan": ("scan", "Scan many logs in parallel into a Parquet index of every alarm."),
 }
 
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
 
-from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
+from mowerwatch.detectors.base import CalibrationData, Detector, DetectorOutput, SettingValue
+from mowerwatch.errors import CalibrationError
 from mowerwatch.evaluation.ratios import scaled_alarms
 from mowerwatch.evaluation.runs import NoTruthError, run_source, score_runs
 from mowerwatch.evaluation.tuning import tune_scales
@@ -41,6 +42,18 @@ class StepDetector(Detector):
 
     def settings(self) -> dict[str, SettingValue]:
         return {"threshold_sigma": 3.0}
+
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return ()
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return ("z",)
+
+    @classmethod
+    def fit(cls, data: CalibrationData) -> dict[str, Any]:
+        raise CalibrationError(f"{cls.name} is a test double: nothing to fit")
 
     def reset(self) -> None:
         self._alarm = False
