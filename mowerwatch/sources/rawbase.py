@@ -29,7 +29,13 @@ from rosbags.typesys.store import Typestore
 
 from mowerwatch.errors import LogReadError
 
+
+class RecordCut(Exception):
+    """The stream ended inside a record (or a record does not parse)."""
+
+
 READ_ERRORS: tuple[type[BaseException], ...] = (
+    RecordCut,
     AnyReaderError,
     Reader1Error,
     Reader2Error,
@@ -128,10 +134,6 @@ class RawLog(Protocol):
     def close(self) -> None:
         """Release the file."""
         ...
-
-
-class RecordCut(Exception):
-    """The stream ended inside a record (or a record does not parse)."""
 
 
 SCAN_ERRORS: tuple[type[BaseException], ...] = (

@@ -50,3 +50,15 @@ def test_a_file_holding_only_a_magic_is_one_error_line(tmp_path: Path, content: 
     path = tmp_path / f"m{suffix}"
     path.write_bytes(content)
     assert check_replay(path, tmp_path / "r.json") is None
+
+
+def test_a_swapped_block_that_makes_a_record_length_huge_is_one_error_line(
+    base_logs: list[Path], tmp_path: Path
+) -> None:
+    # found by hypothesis: the swap puts ~2.4 GB into a ROS1 record's data length
+    b = bytearray(base_logs[0].read_bytes())
+    size, i, j = 1770, 3272, 322994
+    b[i : i + size], b[j : j + size] = b[j : j + size], b[i : i + size]
+    path = tmp_path / "swapped.bag"
+    path.write_bytes(bytes(b))
+    assert check_replay(path, tmp_path / "r.json") is None
