@@ -101,11 +101,9 @@ def dumps_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
 
 def write_config(path: Path, tables: Mapping[str, Mapping[str, Any]]) -> None:
     """Write ``tables`` to ``path`` as TOML (read back with :func:`load_config`)."""
-    text = dumps_toml(tables)
-    try:
-        path.write_text(text, encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"cannot write {path}: {err.strerror or err}") from err
+    from mowerwatch.outputs import atomic_write_text
+
+    atomic_write_text(path, dumps_toml(tables))  # whole or not at all: the old file survives
 
 
 def load_config(path: Path) -> dict[str, dict[str, Any]]:
@@ -120,6 +118,11 @@ def load_config(path: Path) -> dict[str, dict[str, Any]]:
         raise ConfigError(f"cannot read config file {path}: {err.strerror or err}") from err
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config file {path} is not valid TOML: {err}") from err
+    except UnicodeDecodeError as err:  # binary, UTF-16, Latin-1: TOML is UTF-8
+        raise ConfigError(
+            f"config file {path} is not UTF-8 text (TOML must be UTF-8; byte {err.start} "
+            f"is 0x{err.object[err.start]:02x})"
+        ) from err
     bad = [k for k, v in doc.items() if not isinstance(v, dict)]
     if bad:
         raise ConfigError(

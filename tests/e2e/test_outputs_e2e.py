@@ -79,3 +79,25 @@ def test_strict_turns_a_warning_into_exit_1_and_a_clean_log_passes(
     broken.write_bytes(data[: len(data) * 2 // 3])
     code, _, stderr = run("replay", str(broken), "--salvage", "--strict")
     assert code == 1 and "--strict" in stderr, stderr
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        (b"\xff\xfe[\x00a\x00]\x00", "not UTF-8"),  # UTF-16
+        (bytes(range(256)), "not UTF-8"),  # binary
+        (b"[standstill]\nthreshold_scale = nan\n", "threshold_scale"),
+        (b"[standstill]\nthreshold_scale = -1.0\n", "threshold_scale"),
+        (b"[standstill]\nno_such_key = 1\n", "no_such_key"),
+        (b"[no_such_table]\nx = 1\n", "no_such_table"),
+    ],
+)
+def test_a_bad_config_is_one_error_line_naming_what_is_wrong(
+    sim_bag: Path, tmp_path: Path, content: bytes, needle: str
+) -> None:
+    cfg = tmp_path / "mower.toml"
+    cfg.write_bytes(content)
+    code, stdout, stderr = run("replay", str(sim_bag), "--config", str(cfg))
+    lines = [x for x in stderr.splitlines() if x.strip()]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("ERROR: "), stderr
+    assert needle in lines[0] and "Traceback" not in stdout + stderr
