@@ -77,7 +77,14 @@ def test_an_orphan_is_found_by_its_session_tag_and_ended() -> None:
     subprocess.run(["sh", "-c", "sleep 300 >/dev/null 2>&1 &"], env=env, check=True)
     deadline = time.monotonic() + 5
     found = tagged_processes(token)
-    while not found and time.monotonic() < deadline:
+
+    def settled() -> bool:  # the forked shell has become `sleep` (exec can lag the fork)
+        try:
+            return [p.name() for p in found] == ["sleep"]
+        except psutil.NoSuchProcess:
+            return False
+
+    while not settled() and time.monotonic() < deadline:
         time.sleep(0.05)
         found = tagged_processes(token)
     assert [p.name() for p in found] == ["sleep"]
