@@ -288,9 +288,9 @@ class OdometryDetector(Detector):
     settings_type: ClassVar[type[Settings]] = OdometrySettings
     calibration_type: ClassVar[type[Calibration]] = OdometryCalibration
     config: OdometrySettings
-    warmup_s: ClassVar[float] = 2.5
-    """``settle_s + bias_window_s`` of standing before the bias is known; residuals are NaN
-    until then."""
+    warmup_s: ClassVar[float] = 3.0
+    """3.0 s measured by scripts/clip_warmup.py (2.5 s by the formula below): ``settle_s +
+    bias_window_s`` of standing before the bias is known; residuals are NaN until then."""
 
     def __init__(
         self,

@@ -229,9 +229,10 @@ class PitchCurrentStatic(Detector):
     settings_type: ClassVar[type[Settings]] = PitchCurrentStaticSettings
     calibration_type: ClassVar[type[Calibration]] = PitchCurrentStaticCalibration
     config: PitchCurrentStaticSettings
-    warmup_s: ClassVar[float] = 1.0
-    """``settle_s``: a straight run is evaluated once the wheel speed has followed the command
-    for ``settle_s`` (the residual needs no history)."""
+    warmup_s: ClassVar[float] = 4.0
+    """4.0 s measured by scripts/clip_warmup.py on the shipped samples (1.0 s by the formula below):
+    ``settle_s``: a straight run is evaluated once the wheel speed has followed the command for
+    ``settle_s`` (the residual needs no history)."""
 
     def __init__(
         self,

@@ -474,9 +474,10 @@ class Standstill(Detector):
     settings_type: ClassVar[type[Settings]] = StandstillSettings
     calibration_type: ClassVar[type[Calibration]] = StandstillCalibration
     config: StandstillSettings
-    warmup_s: ClassVar[float] = 2.0
-    """``settle_s + learn_s`` of standing before the first reference window closes (and the
-    same after every stop): nothing is evaluated before."""
+    warmup_s: ClassVar[float] = 3.0
+    """3.0 s measured by scripts/clip_warmup.py (2.0 s by the formula below):
+    ``settle_s + learn_s`` of standing before the first reference window closes (and the same
+    after every stop): nothing is evaluated before."""
 
     def __init__(
         self,
