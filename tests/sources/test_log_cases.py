@@ -300,3 +300,25 @@ def test_source_state_does_not_depend_on_how_the_log_is_chunked(
         np.testing.assert_array_equal(got[g][1], ref[g][1])
     assert ref[Group.IMU][0].shape[0] == 400 and np.isfinite(ref[Group.IMU][1][:, 6:10]).all()
     assert np.all(np.diff(ref[Group.IMU][0]) > 0)  # the 30 s jump back was re-anchored
+
+
+def test_one_stamp_far_in_the_future_neither_blinds_the_replay_nor_stretches_the_log(
+    tmp_path: Path,
+) -> None:
+    """Issue 9: one IMU stamp 400 Ms in the future used to make the rest `out_of_order` and
+    report a 400,000,005 s duration. Now it is two clock jumps (out and back) and no loss."""
+    c = Classes(typestore("ros1"))
+    n_imu = 20 * 100
+
+    def stamp(k: int, t: int) -> int:
+        return t - 1_000_000 + (400_000_000 * S if k == 300 else 0)
+
+    msgs = _imu_msgs(c, 20, 100, stamp) + _odom_msgs(c, 20, 10)
+    msgs.sort(key=lambda m: m.log_ns)
+    path = write_log(tmp_path / "future.bag", "ros1", {"/imu/data": IMU_T, "/odom": ODOM_T}, msgs)
+    result, _sink = _replay(path)
+    imu = result.streams[Group.IMU]
+    assert imu.received == n_imu
+    assert imu.accepted + sum(imu.rejected.values()) == n_imu
+    assert imu.accepted >= n_imu - 1  # at most the one bad sample is lost
+    assert result.t_end_ns - result.t_start_ns < 21 * S
