@@ -608,6 +608,8 @@ class RerunSink:
         self._lanes: dict[str, _StateLane] = {}
         self._texts: dict[str, _TextBuffer] = {}
         self._buffered_rows = 0
+        self._event_paths = {EVENTS_PATH}
+        self._variant_infos: dict[str, list[DetectorInfo]] = {}
         self._first_t_ns: int | None = None
         self.rows_sent: dict[str, int] = {}
         """Rows sent per entity path so far (for tests and the report)."""
@@ -621,6 +623,16 @@ class RerunSink:
         detectors: list[DetectorInfo],
     ) -> None:
         """Send the recording name and properties, static styling and the blueprint."""
+        self._begin_common(properties, groups)
+        self._register_detectors(DETECTORS_ROOT, detectors)
+        self._rec.send_blueprint(
+            build_blueprint(groups, detectors), make_active=True, make_default=True
+        )
+
+    def _begin_common(
+        self, properties: Mapping[str, str], groups: Mapping[Group, Sequence[str]]
+    ) -> None:
+        """Recording name, properties, input styling, combined-alarm and truth lanes."""
         if self._begun:
             raise RuntimeError("RerunSink.begin() called twice")
         self._begun = True
@@ -643,11 +655,7 @@ class RerunSink:
                 ),
                 static=True,
             )
-        fault_config = rr.StateConfiguration(
-            values=list(FAULT_CODES),
-            labels=[_FAULT_TEXT.get(c, c) for c in FAULT_CODES],
-            colors=[_FAULT_COLORS[c] for c in FAULT_CODES],
-        )
+        fault_config = self._fault_config()
         rec.log(ALARMS_PATH, fault_config, static=True)
         rec.log(
             TRUTH_PATH,
@@ -660,29 +668,41 @@ class RerunSink:
         )
         for path in (ALARMS_PATH, TRUTH_PATH):
             self._lanes[path] = _StateLane(path)
+
+    def _fault_config(self) -> rr.StateConfiguration:
+        return rr.StateConfiguration(
+            values=list(FAULT_CODES),
+            labels=[_FAULT_TEXT.get(c, c) for c in FAULT_CODES],
+            colors=[_FAULT_COLORS[c] for c in FAULT_CODES],
+        )
+
+    def _register_detectors(self, root: str, detectors: Sequence[DetectorInfo]) -> None:
+        """Static styling and buffers of detectors logged under ``root/<name>``."""
+        rec = self._rec
+        fault_config = self._fault_config()
         for d in detectors:
-            self._outputs[d.name] = []
-            self._lanes[alarm_path(d.name)] = _StateLane(alarm_path(d.name))
-            rec.log(alarm_path(d.name), fault_config, static=True)
+            base = f"{root}/{d.name}"
+            self._outputs[base] = []
+            self._lanes[f"{base}/alarm"] = _StateLane(f"{base}/alarm")
+            rec.log(f"{base}/alarm", fault_config, static=True)
             for i, r in enumerate(d.residuals):
                 color = (_BLUE, _GREEN, _PURPLE, _ORANGE)[i % 4]
                 rec.log(
-                    residual_path(d.name, r), rr.SeriesLines(names=[r], colors=[color]), static=True
+                    f"{base}/residual/{r}", rr.SeriesLines(names=[r], colors=[color]), static=True
                 )
             for s in d.statistics:
                 rec.log(
-                    statistic_path(d.name, s),
+                    f"{base}/statistic/{s}",
                     rr.SeriesLines(names=[s], colors=[_BLUE]),
                     static=True,
                 )
                 rec.log(
-                    threshold_path(d.name, s),
+                    f"{base}/threshold/{s}",
                     rr.SeriesLines(
                         names=[f"threshold of {s}"], colors=[_RED], interpolation_mode="StepAfter"
                     ),
                     static=True,
                 )
-        rec.send_blueprint(build_blueprint(groups, detectors), make_active=True, make_default=True)
 
     def log_inputs(self, chunk: GroupChunk) -> None:
         """Buffer accepted input rows of one group (only available fields are sent)."""
@@ -699,11 +719,15 @@ class RerunSink:
 
     def log_detector(self, name: str, out: DetectorOutput) -> None:
         """Buffer one detector's output; the alarm lane keeps only its transitions."""
+        self._log_detector_at(detector_path(name), out)
+
+    def _log_detector_at(self, base: str, out: DetectorOutput) -> None:
+        """Buffer a detector's output logged under the entity ``base``."""
         self._require_begun()
         if len(out) == 0:
             return
-        self._outputs.setdefault(name, []).append(out)
-        lane = self._lanes.setdefault(alarm_path(name), _StateLane(alarm_path(name)))
+        self._outputs.setdefault(base, []).append(out)
+        lane = self._lanes.setdefault(f"{base}/alarm", _StateLane(f"{base}/alarm"))
         lane.feed(out.t_ns, _labels(out.fault_code))
         self._add_rows(len(out))
 
@@ -838,7 +862,7 @@ class RerunSink:
         for path, buf in self._texts.items():
             if len(buf):
                 t = np.asarray(buf.t_ns, dtype=np.int64)
-                if path == EVENTS_PATH and self._first_t_ns is not None:
+                if path in self._event_paths and self._first_t_ns is not None:
                     # events stamped before the log (e.g. t=0 for "detector skipped") are
                     # shown at its first sample, not decades earlier on the time axis
                     t = np.maximum(t, self._first_t_ns)
@@ -858,6 +882,58 @@ class RerunSink:
             # (and the process's memory) does not grow with the length of the log
             self._rec.flush(timeout_sec=60.0)
             self._sends_since_drain = 0
+
+    # -- comparison of variants (``mowerwatch compare``) -----------------------------
+
+    def begin_compare(
+        self, properties: Mapping[str, str], groups: Mapping[Group, Sequence[str]]
+    ) -> None:
+        """Start a comparison recording: properties, inputs, truth (once). Each variant
+        then logs through its own :meth:`variant_view`; finish with
+        :meth:`send_compare_blueprint`, :meth:`log_difference` and :meth:`close`."""
+        self._begin_common(properties, groups)
+
+    def variant_view(self, name: str, *, baseline: bool) -> VariantView:
+        """A Sink that logs one variant's detectors under :func:`variant_path`; the
+        ``baseline`` view also logs the inputs, stream issues and truth (once)."""
+        return VariantView(self, name, baseline)
+
+    def _begin_variant(self, name: str, detectors: Sequence[DetectorInfo]) -> None:
+        if name in self._variant_infos:
+            raise ValueError(f"variant {name!r} registered twice")
+        self._variant_infos[name] = list(detectors)
+        root = variant_path(name)
+        self._register_detectors(f"{root}/detectors", detectors)
+        self._rec.log(f"{root}/alarms", self._fault_config(), static=True)
+        self._lanes[f"{root}/alarms"] = _StateLane(f"{root}/alarms")
+        self._event_paths.add(f"{root}/events")
+
+    def log_difference(self, name: str, t_ns: Sequence[int], states: Sequence[str]) -> None:
+        """The difference lane of variant ``name`` against the baseline: transitions
+        between ``none``, ``only in <name>``, ``only in baseline`` and ``both``."""
+        self._require_begun()
+        path = f"{variant_path(name)}/difference"
+        values = [NO_FAULT, f"only in {name}", "only in baseline", "both"]
+        self._rec.log(
+            path,
+            rr.StateConfiguration(
+                values=values,
+                labels=["no alarm in either", *values[1:]],
+                colors=[(120, 170, 120), _ORANGE, _BLUE, _GREY],
+            ),
+            static=True,
+        )
+        lane = self._lanes.setdefault(path, _StateLane(path))
+        lane.add(np.asarray(list(t_ns), dtype=np.int64), list(states))
+        self._add_rows(len(states))
+
+    def send_compare_blueprint(self, groups: Mapping[Group, Sequence[str]]) -> None:
+        """The comparison layout (:func:`build_compare_blueprint`) of the variants begun."""
+        self._rec.send_blueprint(
+            build_compare_blueprint(groups, self._variant_infos),
+            make_active=True,
+            make_default=True,
+        )
 
     # -- internals -----------------------------------------------------------------
 
@@ -888,17 +964,160 @@ class RerunSink:
         for ent, idx in self._entities.get(group, []):
             self._send_scalars(ent.path, t, values[:, idx])
 
-    def _send_detector(self, name: str, out: DetectorOutput) -> None:
+    def _send_detector(self, base: str, out: DetectorOutput) -> None:
         t = out.t_ns
         for r, v in out.residuals.items():
             keep = nan_run_heads(v)
-            self._send_scalars(residual_path(name, r), t[keep], v[keep])
+            self._send_scalars(f"{base}/residual/{r}", t[keep], v[keep])
         for s, v in out.statistics.items():
             keep = nan_run_heads(v)
-            self._send_scalars(statistic_path(name, s), t[keep], v[keep])
+            self._send_scalars(f"{base}/statistic/{s}", t[keep], v[keep])
         for s, v in out.thresholds.items():
             keep = step_points(v)
-            self._send_scalars(threshold_path(name, s), t[keep], v[keep])
+            self._send_scalars(f"{base}/threshold/{s}", t[keep], v[keep])
+
+
+class VariantView:
+    """The Sink of one variant of a comparison: writes into a shared :class:`RerunSink`.
+
+    Detectors go to ``/variants/<name>/detectors/<d>/...``, the combined decision to
+    ``/variants/<name>/alarms``, events to ``/variants/<name>/events``. Only the baseline
+    view logs inputs, stream issues, truth and final properties (they are the same for every
+    variant). :meth:`close` does nothing: the shared sink is closed by its owner.
+    """
+
+    def __init__(self, parent: RerunSink, name: str, baseline: bool) -> None:
+        self.parent = parent
+        self.name = name
+        self.baseline = baseline
+        self.root = variant_path(name)
+
+    def begin(
+        self,
+        properties: dict[str, str],
+        groups: dict[Group, tuple[str, ...]],
+        detectors: list[DetectorInfo],
+    ) -> None:
+        self.parent._begin_variant(self.name, detectors)
+
+    def log_inputs(self, chunk: GroupChunk) -> None:
+        if self.baseline:
+            self.parent.log_inputs(chunk)
+
+    def log_detector(self, name: str, out: DetectorOutput) -> None:
+        self.parent._log_detector_at(f"{self.root}/detectors/{name}", out)
+
+    def log_combined(self, t_ns: I64Array, fault_code: I8Array) -> None:
+        parent = self.parent
+        parent._require_begun()
+        parent._add_rows(parent._lanes[f"{self.root}/alarms"].feed(t_ns, _labels(fault_code)))
+
+    def log_issues(self, issues: StreamIssues) -> None:
+        if self.baseline:
+            self.parent.log_issues(issues)
+
+    def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
+        self.parent._require_begun()
+        self.parent._text(f"{self.root}/events").add(t_ns, texts, levels)
+        self.parent._add_rows(len(t_ns))
+
+    def log_truth(self, events: list[TruthEvent]) -> None:
+        if self.baseline:
+            self.parent.log_truth(events)
+
+    def log_properties(self, properties: dict[str, str]) -> None:
+        if self.baseline:
+            self.parent.log_properties(properties)
+
+    def close(self) -> None:
+        """Nothing: the shared recording is closed by its owner."""
+
+
+VARIANTS_ROOT = "/variants"
+
+
+def variant_path(name: str) -> str:
+    """Root entity of one variant of a comparison."""
+    return f"{VARIANTS_ROOT}/{name}"
+
+
+def build_compare_blueprint(
+    groups: Mapping[Group, Sequence[str]], variants: Mapping[str, Sequence[DetectorInfo]]
+) -> rrb.Blueprint:
+    """The comparison layout: one column per variant (the first is the baseline), one row
+    per detector (the same detector in the same row; a variant without it shows an empty
+    plot), all on one linked time axis.
+
+    Top row: per variant its combined alarms, its difference lane against the baseline and
+    the ground truth; then per variant its detectors' alarm lanes. Then per detector its
+    statistics against their thresholds, per variant. Bottom: the inputs (logged once).
+    """
+    names = list(variants)
+    order: list[tuple[str, str]] = []
+    for infos in variants.values():
+        for d in infos:
+            if d.name not in (n for n, _ in order):
+                order.append((d.name, d.title))
+    decisions = rrb.Horizontal(
+        *[
+            rrb.StateTimelineView(
+                name=f"{v}: alarms" + ("" if i == 0 else " vs baseline"),
+                origin="/",
+                contents=[
+                    f"{variant_path(v)}/alarms",
+                    *([f"{variant_path(v)}/difference"] if i else []),
+                    TRUTH_PATH,
+                ],
+                time_view=_time_axis(),
+            )
+            for i, v in enumerate(names)
+        ],
+        name="Decisions",
+    )
+    lanes = rrb.Horizontal(
+        *[
+            rrb.StateTimelineView(
+                name=f"{v}: detector alarms",
+                origin=f"{variant_path(v)}/detectors",
+                contents=["$origin/*/alarm"],
+                time_view=_time_axis(),
+            )
+            for v in names
+        ],
+        name="Detector alarms",
+    )
+    rows: list[rrb.Container] = [decisions, lanes]
+    shares = [2.0, 1.0 + 0.5 * len(order)]
+    for det, title in order:
+        rows.append(
+            rrb.Horizontal(
+                *[
+                    rrb.TimeSeriesView(
+                        name=f"{v}: {title}",
+                        origin=f"{variant_path(v)}/detectors/{det}",
+                        contents=["$origin/statistic/**", "$origin/threshold/**"],
+                        axis_x=_time_axis(),
+                    )
+                    for v in names
+                ],
+                name=det,
+            )
+        )
+        shares.append(2.0)
+    inputs: list[rrb.View] = [
+        rrb.TimeSeriesView(name=title, origin="/", contents=paths, axis_x=_time_axis())
+        for title, paths in input_views(groups)
+    ]
+    if inputs:
+        rows.append(rrb.Grid(*inputs, grid_columns=min(3, len(inputs)), name="Inputs"))
+        shares.append(2.0)
+    return rrb.Blueprint(
+        rrb.Vertical(*rows, row_shares=shares),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        auto_layout=False,
+        auto_views=False,
+    )
 
 
 # -- reading recordings back ---------------------------------------------------------
