@@ -42,6 +42,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("calibrate", "Fit every detector's parameters from fault-free logs."),
     "evaluate": ("evaluate", "Score every detector against the ground truth of labelled logs."),
     "diff": ("diff", "Compare two recordings (.rrd) column by column on the log clock."),
+    "compare": ("compare", "Compare detector variants side by side on the same logs."),
 }
 
 

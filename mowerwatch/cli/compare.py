@@ -1,0 +1,150 @@
+"""``mowerwatch compare``: detector variants side by side on the same logs (one pass each).
+
+Module level stays light (see :mod:`mowerwatch.cli`); the work is in
+:mod:`mowerwatch.apps.compare`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from mowerwatch.cli import fail, guarded
+from mowerwatch.errors import MowerwatchError
+
+
+def recording_paths(save: Path | None, logs: list[Path]) -> dict[Path, Path | None]:
+    """Where each log's recording goes: ``save`` itself for one log, else
+    ``<save stem>.<log stem>.rrd`` beside it."""
+    if save is None:
+        return dict.fromkeys(logs)
+    if len(logs) == 1:
+        return {logs[0]: save}
+    return {log: save.with_name(f"{save.stem}.{log.stem}.rrd") for log in logs}
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``compare`` command."""
+
+    @app.command(
+        "compare",
+        help=(
+            "Compare detector variants side by side on the same logs (each log read once).\n\n"
+            "SPEC is `default` or a mower.toml, optionally followed by ,DETECTOR.KEY=VALUE "
+            "overrides and ,detectors=a+b. The first variant is the baseline. Exit codes: 0 "
+            "same or better, 1 worse (with --fail-if-worse), 2 error.\n\n"
+            "Example:\n\n"
+            "  mowerwatch compare lift.bag --variant A=default "
+            "--variant B=default,odometry_kf.threshold_scale=2 --save cmp.rrd --report cmp.json"
+        ),
+    )
+    @guarded
+    def compare_cmd(
+        logs: list[Path] = typer.Argument(..., help="Log files/folders."),
+        variant: list[str] = typer.Option(
+            [], "--variant", "-V", help="NAME=SPEC (repeatable; the first is the baseline)."
+        ),
+        save: Path | None = typer.Option(
+            None, "--save", help="Recording (.rrd); with several logs one per log beside it."
+        ),
+        report: Path | None = typer.Option(None, "--report", help="Write compare.json here."),
+        markdown_out: Path | None = typer.Option(
+            None, "--markdown", help="Write the table as Markdown here."
+        ),
+        profile: str | None = typer.Option(None, "--profile", help="Profile; default: detect."),
+        fail_if_worse: bool = typer.Option(
+            False, "--fail-if-worse", help="Exit 1 when a variant is worse than the baseline."
+        ),
+    ) -> None:
+        from rich.console import Console
+        from rich.table import Table
+
+        from mowerwatch.apps import compare as cmp
+        from mowerwatch.engine.replay import file_sha256
+        from mowerwatch.outputs import atomic_write_text, check_outputs
+        from mowerwatch.scoring import MatchRules
+        from mowerwatch.sources.rosbag_source import open_log
+
+        variants = cmp.parse_variants(variant)
+        if save is not None and save.suffix != ".rrd":
+            raise fail(f"--save expects a .rrd file name, got {save}")
+        rec_paths = recording_paths(save, logs)
+        configs = [v.config_path for v in variants if v.config_path is not None]
+        outputs: dict[str, Path | None] = {"--report": report, "--markdown": markdown_out}
+        outputs.update({f"--save ({log.name})": p for log, p in rec_paths.items()})
+        check_outputs([*logs, *configs], outputs)
+        rules = MatchRules()
+        result = cmp.Comparison(variants)
+        for log in logs:
+            source = open_log(log, profile)
+            runs = cmp.build_runs(source, variants)
+            sha = file_sha256(log)
+            target = rec_paths[log]
+            sinks: list[object] = [None] * len(runs)
+            parent = None
+            if target is not None:
+                from mowerwatch.sinks.rerun_sink import RerunSink
+
+                try:
+                    parent = RerunSink(recording_name=f"compare {log.name}", save=target)
+                except (OSError, ValueError, RuntimeError) as err:
+                    raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
+                props = cmp.variant_properties(
+                    runs, input_name=log.name, sha256=sha, profile=source.profile_name
+                )
+                parent.begin_compare(props, source.available)
+                sinks = [
+                    parent.variant_view(r.variant.name, baseline=i == 0) for i, r in enumerate(runs)
+                ]
+            try:
+                per_props = [{"variant": r.variant.name, "spec": r.variant.spec} for r in runs]
+                cmp.replay_variants(source, runs, sinks, per_props)  # type: ignore[arg-type]
+                if parent is not None:
+                    parent.send_compare_blueprint(source.available)
+                    base = runs[0].result
+                    assert base is not None
+                    t0 = base.t_start_ns or 0
+                    for r in runs[1:]:
+                        assert r.result is not None
+                        t, s = cmp.difference_lane(r.variant.name, base.alarms, r.result.alarms, t0)
+                        parent.log_difference(r.variant.name, t, s)
+                    parent.close()
+            except BaseException:
+                if parent is not None:
+                    parent.abort()
+                raise
+            for name, why in runs[0].skipped.items():
+                typer.echo(f"skipped detector {name}: {why}", err=True)
+            result.add_log(log.name, runs, rules)
+            if target is not None:
+                result.recordings[log.name] = str(target)
+        console = Console(width=160)
+        head, rows = cmp.table_rows(result)
+        table = Table(*head, title=f"compare (baseline {variants[0].name})")
+        for row in rows:
+            table.add_row(*row)
+        console.print(table)
+        drows = cmp.diff_rows(result)
+        if drows:
+            dtable = Table(*cmp.DIFF_HEAD, title="differences against the baseline")
+            for row in drows:
+                dtable.add_row(*row)
+            console.print(dtable)
+        else:
+            typer.echo("no alarm differs from the baseline")
+        if report is not None:
+            import json
+
+            atomic_write_text(report, json.dumps(result.to_dict(rules), indent=2) + "\n")
+            typer.echo(f"report written to {report}")
+        if markdown_out is not None:
+            atomic_write_text(markdown_out, cmp.markdown(result))
+            typer.echo(f"markdown written to {markdown_out}")
+        for log_name, path in result.recordings.items():
+            typer.echo(f"recording of {log_name} saved to {path}")
+        worse = result.worse()
+        for why in worse:
+            typer.echo(f"worse: {why}")
+        if fail_if_worse and worse:
+            raise typer.Exit(1)
