@@ -1,0 +1,143 @@
+"""End to end: `mowerwatch compare` on a simulated front lift.
+
+Variant B (odometry_kf with a five times higher threshold) misses the lift that A (the
+built-in settings) finds: the table, compare.json and the Markdown list exactly that
+difference; the recording holds both variants' lanes with the rows of their own single
+replays; --fail-if-worse exits 1 for B against A and 0 for A against itself; bad variants
+are one ERROR line, exit 2, and no output file.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from mowerwatch.cli import get_app
+from mowerwatch.sim.writer import write_log as write_sim_log
+from tests import rrdutil
+
+runner = CliRunner()
+DET = "odometry_kf"
+A = f"A=default,detectors={DET}"
+B = f"B=default,detectors={DET},{DET}.threshold_scale=5"
+
+
+def run(*args: str) -> tuple[int, str, str]:
+    result = runner.invoke(get_app(), list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+@pytest.fixture(scope="module")
+def lift(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("sim") / "lift.bag"
+    write_sim_log(path, "lift_front_driving", 20.0, seed=5)
+    return path
+
+
+@pytest.fixture(scope="module")
+def compared(lift: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("cmp")
+    rrd, rep, md = out / "cmp.rrd", out / "cmp.json", out / "cmp.md"
+    code, stdout, stderr = run(
+        "compare", str(lift), "-V", A, "-V", B, "--save", str(rrd), "--report", str(rep),
+        "--markdown", str(md), "--fail-if-worse",
+    )  # fmt: skip
+    return {
+        "code": code,
+        "stdout": stdout,
+        "stderr": stderr,
+        "rrd": rrd,
+        "report": json.loads(rep.read_text()),
+        "markdown": md.read_text(),
+        "out": out,
+    }
+
+
+def test_b_misses_the_lift_that_a_finds_and_that_is_the_only_difference(
+    compared: dict[str, Any],
+) -> None:
+    rep = compared["report"]
+    assert rep["schema"] == "mowerwatch.compare/1" and rep["baseline"] == "A"
+    summary = {v["name"]: v["summary"] for v in rep["variants"]}
+    assert summary["A"]["events"] == summary["B"]["events"] == 1
+    assert summary["A"]["detected"] == 1 and summary["B"]["detected"] == 0
+    a_alarms = rep["variants"][0]["logs"]["lift.bag"]["alarms"]
+    assert a_alarms and not rep["variants"][1]["logs"]["lift.bag"]["alarms"]
+    diffs = rep["differences"]
+    # every alarm episode of A (merged as in scoring) is missing in B, nothing else differs
+    assert diffs and all(d["variant"] == "B" and d["present"] == "only in baseline" for d in diffs)
+    assert all(d["truth"].startswith("lift_front/driving at 7.00 s") for d in diffs)
+    assert {round(d["start_s"], 3) for d in diffs} <= {round(a["start_s"], 3) for a in a_alarms}
+    assert rep["variants"][1]["settings"][DET]["threshold_scale"] == 5.0
+    assert rep["variants"][0]["settings"][DET]["threshold_scale"] == 1.0
+    for text in (compared["stdout"], compared["markdown"]):
+        assert text.count("only in baseline") == len(diffs)
+        assert "only in B" not in text
+
+
+def test_fail_if_worse_exits_1_for_b_against_a_and_0_for_a_against_itself(
+    compared: dict[str, Any], lift: Path
+) -> None:
+    assert compared["code"] == 1, compared["stderr"]
+    assert "worse: B detects 0 of 1 events" in compared["stdout"]
+    code, stdout, stderr = run("compare", str(lift), "-V", A, "-V", "A2" + A[1:], "--fail-if-worse")
+    assert code == 0, stderr
+    assert "no alarm differs" in stdout
+
+
+def test_the_recording_holds_each_variant_with_the_rows_of_its_own_replay(
+    compared: dict[str, Any], lift: Path
+) -> None:
+    out: Path = compared["out"]
+    (out / "b.toml").write_text(f"[{DET}]\nthreshold_scale = 5.0\n")
+    rows = rrdutil.entity_row_counts(compared["rrd"])
+    for name, extra in (("A", []), ("B", ["--config", str(out / "b.toml")])):
+        single = out / f"{name}.rrd"
+        code, _, stderr = run("replay", str(lift), "-d", DET, "--save", str(single), *extra)
+        assert code == 0, stderr
+        own = rrdutil.entity_row_counts(single)
+        mine = {
+            k.replace(f"/variants/{name}", "", 1): n
+            for k, n in rows.items()
+            if k.startswith(f"/variants/{name}/") and not k.endswith(("/events", "/difference"))
+        }
+        theirs = {k: n for k, n in own.items() if k.startswith(("/detectors/", "/alarms"))}
+        assert mine and mine == theirs
+        for path in ("/signals/imu/accel", "/signals/wheels/speed", "/truth"):
+            assert rows[path] == own[path]
+    assert rrdutil.state_changes(compared["rrd"], "/variants/B/difference")
+    names = rrdutil.blueprint_view_names(compared["rrd"])
+    assert "A: alarms" in names and "B: alarms vs baseline" in names
+    props = rrdutil.properties(compared["rrd"])
+    assert any("variant.B" in k and "threshold_scale" in k for k in props), props
+
+
+@pytest.mark.parametrize(
+    ("variants", "needle"),
+    [
+        (["A=default,nosuch=1"], "unknown variant key"),
+        (["A=default", "A=default"], "two variants are named 'A'"),
+        ([f"A=default,{DET}.no_such_setting=1"], "no setting 'no_such_setting'"),
+        (["A=default,nosuch.threshold_scale=2"], "unknown detector 'nosuch'"),
+        (["A=bad.toml"], "not valid TOML"),
+        ([f"A=default,{DET}.threshold_scale=-1"], "threshold_scale"),
+    ],
+)
+def test_a_bad_variant_is_one_error_line_exit_2_and_nothing_written(
+    variants: list[str], needle: str, lift: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.toml").write_text("[odometry_kf\nthreshold_scale = 2\n")
+    args = ["compare", str(lift)]
+    for v in variants:
+        args += ["-V", v]
+    code, stdout, stderr = run(*args, "--save", "c.rrd", "--report", "c.json", "--markdown", "c.md")
+    lines = [x for x in stderr.splitlines() if x.strip()]
+    assert code == 2
+    assert len(lines) == 1 and lines[0].startswith("ERROR: ") and needle in lines[0], stderr
+    assert "Traceback" not in stdout + stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
