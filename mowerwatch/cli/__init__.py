@@ -43,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("evaluate", "Score every detector against the ground truth of labelled logs."),
     "diff": ("diff", "Compare two recordings (.rrd) column by column on the log clock."),
     "compare": ("compare", "Compare detector variants side by side on the same logs."),
+    "clip": ("clip", "Cut one alarm or moment of a log into a bundle for a bug report."),
 }
 
 

@@ -99,10 +99,14 @@ class RawLog(Protocol):
 
     path: Path
     kind: str
-    """``ros1``, ``ros2-sqlite3``, ``ros2-mcap``."""
+    """``ros1``, ``ros2-sqlite3``, ``ros2-mcap``, ``ros1-mcap`` (an MCAP file of ROS1 messages)."""
     cdr: bool
     """True for ROS2 (CDR) serialization, False for ROS1."""
     connections: list[ConnInfo]
+    definitions: dict[int, tuple[str, str, str]]
+    """Connection id -> (format ``msg``/``idl``/``""``, definition text as stored in the log,
+    msgtype): the log's own message definitions, for writing its messages elsewhere as they
+    are (``mowerwatch clip``)."""
     typestore: Typestore
     start_ns: int
     end_ns: int
@@ -179,6 +183,8 @@ class ScanState:
 
     conns: dict[int, ConnInfo] = field(default_factory=dict)
     defs: dict[int, tuple[str, str, str]] = field(default_factory=dict)
+    cdr: bool | None = None
+    """MCAP only: False when the channels hold ROS1 messages (encoding ``ros1``)."""
 
 
 class SequentialScan:
@@ -207,6 +213,10 @@ class SequentialScan:
             ConnInfo(c.id, c.topic, c.msgtype, counts.get(c.id, 0)) for c in state.conns.values()
         ]
         self.typestore = typestore_from_defs(list(state.defs.values()))
+        self.definitions = dict(state.defs)
+        if state.cdr is not None:  # an MCAP file says per channel how it is serialized
+            self.cdr = state.cdr
+            self.kind = "ros2-mcap" if state.cdr else "ros1-mcap"
         self.start_ns = t_lo if counts else 0
         self.end_ns = t_hi if counts else 0
 

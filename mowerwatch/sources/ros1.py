@@ -294,6 +294,7 @@ class Ros1Stream:
         ]
         self._objs = {c.id: c for c in self.connections}
         self.typestore = typestore_from_defs(list(state.defs.values()))
+        self.definitions = dict(state.defs)
         self.start_ns = min((c.start_ns for c in infos), default=0)
         self.end_ns = max((c.end_ns for c in infos), default=0)
         self.ordered = all(b.start_ns >= a.end_ns for a, b in itertools.pairwise(infos))
