@@ -27,6 +27,10 @@ Entity tree (see ``docs/recording.md``)::
     /events                       TextLog  alarm on/off, skipped detectors, damage (with level)
     /streams/<group>/issues       TextLog  one line per out_of_order/duplicate/late/gap sample
 
+A comparison (``mowerwatch compare``, :class:`VariantView`) logs the inputs and truth once
+and each variant ``v`` under ``/variants/<v>/detectors/<d>/...``, ``/variants/<v>/alarms``,
+``/variants/<v>/events`` and (all but the baseline) ``/variants/<v>/difference``.
+
 Logging is columnar only (``send_columns``): rows are buffered and sent in batches of about
 ``flush_rows`` rows, never one ``log`` call per sample.
 """
