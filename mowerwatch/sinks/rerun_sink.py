@@ -615,6 +615,8 @@ class RerunSink:
         self._texts: dict[str, _TextBuffer] = {}
         self._buffered_rows = 0
         self._event_paths = {EVENTS_PATH}
+        self._last_nan: dict[str, bool] = {}
+        self._held_steps: dict[str, tuple[int, float, bool]] = {}
         self._variant_infos: dict[str, list[DetectorInfo]] = {}
         self._first_t_ns: int | None = None
         self.rows_sent: dict[str, int] = {}
@@ -796,6 +798,7 @@ class RerunSink:
                 lane.start_at(self._first_t_ns)
             self._rec.send_recording_start_time_nanos(self._first_t_ns)
         self.flush()
+        self._release_held_steps()
         failure: RuntimeError | None = None
         try:
             self._rec.flush(timeout_sec=60.0 if self._streaming else 1e38)
@@ -971,16 +974,51 @@ class RerunSink:
             self._send_scalars(ent.path, t, values[:, idx])
 
     def _send_detector(self, base: str, out: DetectorOutput) -> None:
+        """Send a detector's series. What is kept does not depend on how the rows were cut
+        into blocks: a NaN run continues across blocks, and the last row of a threshold is
+        held back until the next block (or :meth:`close`) tells whether it is needed."""
         t = out.t_ns
         for r, v in out.residuals.items():
-            keep = nan_run_heads(v)
-            self._send_scalars(f"{base}/residual/{r}", t[keep], v[keep])
+            self._send_nan_heads(f"{base}/residual/{r}", t, v)
         for s, v in out.statistics.items():
-            keep = nan_run_heads(v)
-            self._send_scalars(f"{base}/statistic/{s}", t[keep], v[keep])
+            self._send_nan_heads(f"{base}/statistic/{s}", t, v)
         for s, v in out.thresholds.items():
-            keep = step_points(v)
-            self._send_scalars(f"{base}/threshold/{s}", t[keep], v[keep])
+            self._send_steps(f"{base}/threshold/{s}", t, v)
+
+    def _send_nan_heads(self, path: str, t: I64Array, v: F64Array) -> None:
+        keep = nan_run_heads(v)
+        if v.shape[0] and self._last_nan.get(path, False) and np.isnan(v[0]):
+            keep[0] = False
+        if v.shape[0]:
+            self._last_nan[path] = bool(np.isnan(v[-1]))
+        self._send_scalars(path, t[keep], v[keep])
+
+    def _send_steps(self, path: str, t: I64Array, v: F64Array) -> None:
+        held = self._held_steps.pop(path, None)
+        if held is not None:
+            t = np.concatenate([[held[0]], t])
+            v = np.concatenate([[held[1]], v])
+        n = v.shape[0]
+        if n == 0:
+            return
+        changed = np.ones(n, dtype=bool)
+        same = (v[1:] == v[:-1]) | (np.isnan(v[1:]) & np.isnan(v[:-1]))
+        changed[1:] = ~same
+        if held is not None:
+            changed[0] = held[2]
+        keep = changed.copy()
+        keep[:-1] |= changed[1:]
+        self._held_steps[path] = (int(t[-1]), float(v[-1]), bool(changed[-1]))
+        keep[-1] = False
+        self._send_scalars(path, t[keep], v[keep])
+
+    def _release_held_steps(self) -> None:
+        """Send the held last row of every threshold series (the end of the data)."""
+        for path, (t, v, _) in self._held_steps.items():
+            self._send_scalars(
+                path, np.asarray([t], dtype=np.int64), np.asarray([v], dtype=np.float64)
+            )
+        self._held_steps = {}
 
 
 class VariantView:

@@ -141,3 +141,26 @@ def test_a_bad_variant_is_one_error_line_exit_2_and_nothing_written(
     assert len(lines) == 1 and lines[0].startswith("ERROR: ") and needle in lines[0], stderr
     assert "Traceback" not in stdout + stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_recorded_rows_do_not_depend_on_how_the_sink_cut_them_into_blocks(
+    lift: Path, tmp_path: Path
+) -> None:
+    """So a variant's lanes equal its own replay's however many variants share the sink."""
+    from mowerwatch.engine.replay import replay
+    from mowerwatch.engine.setup import make_detectors
+    from mowerwatch.sinks.rerun_sink import RerunSink
+    from mowerwatch.sources.rosbag_source import open_log
+
+    paths = []
+    for flush_rows in (97, 10**9):
+        source = open_log(lift)
+        dets, skipped = make_detectors(source.available, None, None)
+        path = tmp_path / f"f{flush_rows}.rrd"
+        sink = RerunSink(recording_name="x", save=path, flush_rows=flush_rows, recording_id="r")
+        replay(source, dets, sink, skipped=skipped, batch_rows=256)
+        paths.append(path)
+    small, whole = (rrdutil.entity_row_counts(p) for p in paths)
+    assert small == whole
+    code, stdout, stderr = run("diff", str(paths[0]), str(paths[1]))
+    assert code == 0, stdout + stderr
