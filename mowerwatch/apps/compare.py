@@ -449,15 +449,26 @@ class Comparison:
 
     def add_log(self, log: str, runs: Sequence[VariantRun], rules: MatchRules) -> None:
         """Score one log's runs and note their differences against the first."""
-        self.logs.append(log)
-        base = runs[0].result
-        assert base is not None
-        t0 = base.t_start_ns or 0
+        entries = []
         for run in runs:
-            res = run.result
-            assert res is not None
-            name = run.variant.name
-            self.settings.setdefault(name, {d.name: d.settings() for d in run.detectors})
+            assert run.result is not None
+            settings = {d.name: d.settings() for d in run.detectors}
+            entries.append((run.variant.name, run.result, settings))
+        self.add_results(log, entries, rules)
+
+    def add_results(
+        self,
+        log: str,
+        entries: Sequence[tuple[str, ReplayResult, dict[str, dict[str, Any]]]],
+        rules: MatchRules,
+    ) -> None:
+        """Score one log's (variant name, result, settings per detector), the first being
+        the baseline, and note the differences against it."""
+        self.logs.append(log)
+        base = entries[0][1]
+        t0 = base.t_start_ns or 0
+        for i, (name, res, settings) in enumerate(entries):
+            self.settings.setdefault(name, settings)
             s = summarize(res, rules)
             self.per_log.setdefault(name, {})[log] = s
             self.totals.setdefault(name, LogSummary()).add(s)
@@ -469,7 +480,7 @@ class Comparison:
                 }
                 for a in res.alarms
             ]
-            if run is not runs[0]:
+            if i:
                 self.diffs.extend(
                     differences(log, name, base.alarms, res.alarms, res.truth, t0, rules)
                 )
@@ -590,3 +601,94 @@ def markdown(cmp: Comparison) -> str:
     drows = diff_rows(cmp)
     out += table(DIFF_HEAD, drows) if drows else ["No alarm differs."]
     return "\n".join(out) + "\n"
+
+
+# --------------------------------------------------------------------------- stored runs
+
+
+REPORT_SCHEMA = "mowerwatch.report/1"
+
+
+def _load_report(path: Path) -> dict[str, Any]:
+    import json
+
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"report {path} not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"{path} is not a readable report.json: {err}") from None
+    if not isinstance(doc, dict) or doc.get("schema") != REPORT_SCHEMA:
+        raise ConfigError(f"{path} is not a report.json (schema {REPORT_SCHEMA})")
+    return doc
+
+
+def result_from_report(doc: Mapping[str, Any], path: Path) -> ReplayResult:
+    """The parts of a ReplayResult that scoring needs, from a report.json document."""
+    try:
+        inp = doc["input"]
+        alarms = [
+            AlarmInterval(int(a["start_ns"]), int(a["end_ns"]), str(a["fault"]))
+            for a in doc["alarms"]
+        ]
+        truth = [TruthEvent.from_dict(e) for e in doc.get("truth", [])]
+        return ReplayResult(
+            source_name=str(inp["name"]),
+            profile_name=str(inp.get("profile", "")),
+            t_start_ns=None if inp["start_ns"] is None else int(inp["start_ns"]),
+            t_end_ns=None if inp["end_ns"] is None else int(inp["end_ns"]),
+            streams={},
+            topic_stats=[],
+            detectors={},
+            detector_alarms={},
+            alarms=alarms,
+            skipped=dict(doc.get("skipped_detectors", {})),
+            warnings=list(doc.get("warnings", [])),
+            truth=truth,
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"{path}: report.json without the field {err}") from None
+
+
+def stored_names(paths: Sequence[Path]) -> list[str]:
+    """Variant names of stored runs: the file stems, made unique (``a``, ``a-2``)."""
+    names: list[str] = []
+    for p in paths:
+        name = re.sub(r"[^A-Za-z0-9_-]", "_", p.stem) or "run"
+        base, k = name, 2
+        while name in names:
+            name, k = f"{base}-{k}", k + 1
+        names.append(name)
+    return names
+
+
+def compare_reports(paths: Sequence[Path], rules: MatchRules) -> Comparison:
+    """Compare report.json files of one log (the first is the baseline), no replay.
+
+    Raises ConfigError when a file is not a report or the reports are of different logs
+    (sha256, else name and time span, differ)."""
+    if len(paths) < 2:
+        raise ConfigError("compare needs at least two report.json files")
+    docs = [_load_report(p) for p in paths]
+    names = stored_names(paths)
+
+    def identity(doc: Mapping[str, Any]) -> tuple[Any, ...]:
+        inp = doc.get("input", {})
+        if inp.get("sha256"):
+            return ("sha256", inp["sha256"])
+        return ("name", inp.get("name"), inp.get("start_ns"), inp.get("end_ns"))
+
+    first = identity(docs[0])
+    for p, d in zip(paths[1:], docs[1:], strict=True):
+        if identity(d) != first:
+            raise ConfigError(
+                f"{p} is a report of another log than {paths[0]} ({identity(d)[-1]} vs {first[-1]})"
+            )
+    variants = [Variant(n, str(p), {}, None) for n, p in zip(names, paths, strict=True)]
+    cmp = Comparison(variants)
+    entries = []
+    for n, p, d in zip(names, paths, docs, strict=True):
+        settings = {k: dict(v.get("settings", {})) for k, v in d.get("detectors", {}).items()}
+        entries.append((n, result_from_report(d, p), settings))
+    cmp.add_results(str(docs[0]["input"].get("name", paths[0].name)), entries, rules)
+    return cmp

@@ -7,11 +7,16 @@ Module level stays light (see :mod:`mowerwatch.cli`); the work is in
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from mowerwatch.cli import fail, guarded
 from mowerwatch.errors import MowerwatchError
+
+if TYPE_CHECKING:
+    from mowerwatch.apps.compare import Comparison
+    from mowerwatch.scoring import MatchRules
 
 
 def recording_paths(save: Path | None, logs: list[Path]) -> dict[Path, Path | None]:
@@ -22,6 +27,53 @@ def recording_paths(save: Path | None, logs: list[Path]) -> dict[Path, Path | No
     if len(logs) == 1:
         return {logs[0]: save}
     return {log: save.with_name(f"{save.stem}.{log.stem}.rrd") for log in logs}
+
+
+def emit(
+    result: Comparison,
+    rules: MatchRules,
+    report: Path | None,
+    markdown_out: Path | None,
+    fail_if_worse: bool,
+) -> None:
+    """Print the table and the differences, write compare.json / Markdown, exit 1 when a
+    variant is worse and ``fail_if_worse``."""
+    import json
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from mowerwatch.apps import compare as cmp
+    from mowerwatch.outputs import atomic_write_text
+
+    variants = result.variants
+    console = Console(width=160)
+    head, rows = cmp.table_rows(result)
+    table = Table(*head, title=f"compare (baseline {variants[0].name})")
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+    drows = cmp.diff_rows(result)
+    if drows:
+        dtable = Table(*cmp.DIFF_HEAD, title="differences against the baseline")
+        for row in drows:
+            dtable.add_row(*row)
+        console.print(dtable)
+    else:
+        typer.echo("no alarm differs from the baseline")
+    if report is not None:
+        atomic_write_text(report, json.dumps(result.to_dict(rules), indent=2) + "\n")
+        typer.echo(f"report written to {report}")
+    if markdown_out is not None:
+        atomic_write_text(markdown_out, cmp.markdown(result))
+        typer.echo(f"markdown written to {markdown_out}")
+    for log_name, path in result.recordings.items():
+        typer.echo(f"recording of {log_name} saved to {path}")
+    worse = result.worse()
+    for why in worse:
+        typer.echo(f"worse: {why}")
+    if fail_if_worse and worse:
+        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:
@@ -57,13 +109,21 @@ def register(app: typer.Typer) -> None:
             False, "--fail-if-worse", help="Exit 1 when a variant is worse than the baseline."
         ),
     ) -> None:
-        from rich.console import Console
-        from rich.table import Table
-
         from mowerwatch.apps import compare as cmp
-        from mowerwatch.engine.replay import file_sha256
-        from mowerwatch.outputs import atomic_write_text, check_outputs
+        from mowerwatch.outputs import check_outputs
         from mowerwatch.scoring import MatchRules
+
+        rules = MatchRules()
+        kinds = {"json" if p.suffix == ".json" else "log" for p in logs}
+        if kinds == {"json"}:
+            if variant or save is not None:
+                raise fail("comparing report.json files takes no --variant and no --save")
+            check_outputs(logs, {"--report": report, "--markdown": markdown_out})
+            emit(cmp.compare_reports(logs, rules), rules, report, markdown_out, fail_if_worse)
+            return
+        if len(kinds) > 1:
+            raise fail("give either logs or report.json files, not both")
+        from mowerwatch.engine.replay import file_sha256
         from mowerwatch.sources.rosbag_source import open_log
 
         variants = cmp.parse_variants(variant)
@@ -74,7 +134,6 @@ def register(app: typer.Typer) -> None:
         outputs: dict[str, Path | None] = {"--report": report, "--markdown": markdown_out}
         outputs.update({f"--save ({log.name})": p for log, p in rec_paths.items()})
         check_outputs([*logs, *configs], outputs)
-        rules = MatchRules()
         result = cmp.Comparison(variants)
         for log in logs:
             source = open_log(log, profile)
@@ -119,32 +178,4 @@ def register(app: typer.Typer) -> None:
             result.add_log(log.name, runs, rules)
             if target is not None:
                 result.recordings[log.name] = str(target)
-        console = Console(width=160)
-        head, rows = cmp.table_rows(result)
-        table = Table(*head, title=f"compare (baseline {variants[0].name})")
-        for row in rows:
-            table.add_row(*row)
-        console.print(table)
-        drows = cmp.diff_rows(result)
-        if drows:
-            dtable = Table(*cmp.DIFF_HEAD, title="differences against the baseline")
-            for row in drows:
-                dtable.add_row(*row)
-            console.print(dtable)
-        else:
-            typer.echo("no alarm differs from the baseline")
-        if report is not None:
-            import json
-
-            atomic_write_text(report, json.dumps(result.to_dict(rules), indent=2) + "\n")
-            typer.echo(f"report written to {report}")
-        if markdown_out is not None:
-            atomic_write_text(markdown_out, cmp.markdown(result))
-            typer.echo(f"markdown written to {markdown_out}")
-        for log_name, path in result.recordings.items():
-            typer.echo(f"recording of {log_name} saved to {path}")
-        worse = result.worse()
-        for why in worse:
-            typer.echo(f"worse: {why}")
-        if fail_if_worse and worse:
-            raise typer.Exit(1)
+        emit(result, rules, report, markdown_out, fail_if_worse)

@@ -89,17 +89,26 @@ def test_fail_if_worse_exits_1_for_b_against_a_and_0_for_a_against_itself(
     assert "no alarm differs" in stdout
 
 
-def test_the_recording_holds_each_variant_with_the_rows_of_its_own_replay(
-    compared: dict[str, Any], lift: Path
-) -> None:
-    out: Path = compared["out"]
+@pytest.fixture(scope="module")
+def singles(lift: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A and B replayed on their own: A.rrd, A.json, B.rrd, B.json (B from a mower.toml)."""
+    out = tmp_path_factory.mktemp("single")
     (out / "b.toml").write_text(f"[{DET}]\nthreshold_scale = 5.0\n")
-    rows = rrdutil.entity_row_counts(compared["rrd"])
     for name, extra in (("A", []), ("B", ["--config", str(out / "b.toml")])):
-        single = out / f"{name}.rrd"
-        code, _, stderr = run("replay", str(lift), "-d", DET, "--save", str(single), *extra)
+        code, _, stderr = run(
+            "replay", str(lift), "-d", DET, "--save", str(out / f"{name}.rrd"),
+            "--report", str(out / f"{name}.json"), *extra,
+        )  # fmt: skip
         assert code == 0, stderr
-        own = rrdutil.entity_row_counts(single)
+    return {f"{n}.{e}": out / f"{n}.{e}" for n in "AB" for e in ("rrd", "json")}
+
+
+def test_the_recording_holds_each_variant_with_the_rows_of_its_own_replay(
+    compared: dict[str, Any], singles: dict[str, Path]
+) -> None:
+    rows = rrdutil.entity_row_counts(compared["rrd"])
+    for name in "AB":
+        own = rrdutil.entity_row_counts(singles[f"{name}.rrd"])
         mine = {
             k.replace(f"/variants/{name}", "", 1): n
             for k, n in rows.items()
@@ -114,6 +123,36 @@ def test_the_recording_holds_each_variant_with_the_rows_of_its_own_replay(
     assert "A: alarms" in names and "B: alarms vs baseline" in names
     props = rrdutil.properties(compared["rrd"])
     assert any("variant.B" in k and "threshold_scale" in k for k in props), props
+
+
+def test_two_reports_of_the_log_compare_like_the_replay(
+    compared: dict[str, Any], singles: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "r.json"
+    code, _, stderr = run(
+        "compare", str(singles["A.json"]), str(singles["B.json"]), "--report", str(out),
+        "--fail-if-worse",
+    )  # fmt: skip
+    assert code == 1, stderr
+    rep = json.loads(out.read_text())
+    assert [v["name"] for v in rep["variants"]] == ["A", "B"]
+    replayed = compared["report"]
+    key = ("present", "start_s", "end_s", "label", "baseline_label", "truth")
+    assert [[d[k] for k in key] for d in rep["differences"]] == [
+        [d[k] for k in key] for d in replayed["differences"]
+    ]
+    for mine, theirs in zip(rep["variants"], replayed["variants"], strict=True):
+        assert mine["summary"] == theirs["summary"]
+        assert mine["settings"] == theirs["settings"]
+
+
+def test_reports_of_different_logs_are_refused(singles: dict[str, Path], tmp_path: Path) -> None:
+    other = json.loads(singles["B.json"].read_text())
+    other["input"]["sha256"] = "0" * 64
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    code, _, stderr = run("compare", str(singles["A.json"]), str(tmp_path / "other.json"))
+    assert code == 2 and stderr.startswith("ERROR: ") and "another log" in stderr
+    assert len(stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize(
