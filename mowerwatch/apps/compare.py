@@ -692,3 +692,63 @@ def compare_reports(paths: Sequence[Path], rules: MatchRules) -> Comparison:
         entries.append((n, result_from_report(d, p), settings))
     cmp.add_results(str(docs[0]["input"].get("name", paths[0].name)), entries, rules)
     return cmp
+
+
+def intervals_from_lane(lane: Sequence[tuple[int, str]], t_end_ns: int) -> list[AlarmInterval]:
+    """Alarm intervals from a state lane's transitions (``none`` = no alarm); an alarm
+    still on at the last transition ends at ``t_end_ns``."""
+    out: list[AlarmInterval] = []
+    for k, (t, state) in enumerate(lane):
+        if state == "none":
+            continue
+        end = lane[k + 1][0] if k + 1 < len(lane) else max(t_end_ns, t)
+        out.append(AlarmInterval(t, end, state))
+    return out
+
+
+def compare_recordings(paths: Sequence[Path], save: Path, rules: MatchRules) -> Comparison:
+    """Put recordings of one log side by side in ``save`` (the first is the baseline) and
+    compare their combined alarms (truth figures need report.json: a recording keeps the
+    truth as a lane, not as events). Raises MowerwatchError for unreadable recordings or
+    recordings of different logs."""
+    from mowerwatch.sinks.rerun_sink import merge_recordings
+
+    if len(paths) < 2:
+        raise ConfigError("compare needs at least two recordings")
+    names = stored_names(paths)
+    merged = merge_recordings(
+        list(zip(names, paths, strict=True)), save, recording_name=f"compare {paths[0].name}"
+    )
+    sink = merged.sink
+    try:
+        entries: list[tuple[str, ReplayResult, dict[str, dict[str, Any]]]] = []
+        for name in names:
+            alarms = intervals_from_lane(merged.alarms[name], merged.t_end_ns)
+            result = ReplayResult(
+                source_name=paths[0].name,
+                profile_name="",
+                t_start_ns=merged.t_start_ns,
+                t_end_ns=merged.t_end_ns,
+                streams={},
+                topic_stats=[],
+                detectors={},
+                detector_alarms={},
+                alarms=alarms,
+                skipped={},
+                warnings=[],
+                truth=[],
+            )
+            entries.append((name, result, {}))
+        cmp = Comparison([Variant(n, str(p), {}, None) for n, p in zip(names, paths, strict=True)])
+        cmp.add_results(paths[0].name, entries, rules)
+        base = entries[0][1].alarms
+        for name, res, _ in entries[1:]:
+            t, states = difference_lane(name, base, res.alarms, merged.t_start_ns)
+            sink.log_difference(name, t, states)
+        sink.send_compare_blueprint(merged.groups)
+    except BaseException:
+        sink.abort()
+        raise
+    sink.close()
+    cmp.recordings[paths[0].name] = str(save)
+    return cmp

@@ -114,15 +114,25 @@ def register(app: typer.Typer) -> None:
         from mowerwatch.scoring import MatchRules
 
         rules = MatchRules()
-        kinds = {"json" if p.suffix == ".json" else "log" for p in logs}
+        kinds = {p.suffix if p.suffix in (".json", ".rrd") else "log" for p in logs}
+        kinds = {k.lstrip(".") for k in kinds}
         if kinds == {"json"}:
             if variant or save is not None:
                 raise fail("comparing report.json files takes no --variant and no --save")
             check_outputs(logs, {"--report": report, "--markdown": markdown_out})
             emit(cmp.compare_reports(logs, rules), rules, report, markdown_out, fail_if_worse)
             return
+        if kinds == {"rrd"}:
+            if variant:
+                raise fail("comparing recordings takes no --variant (names: the file stems)")
+            if save is None or save.suffix != ".rrd":
+                raise fail("comparing recordings needs --save BOTH.rrd")
+            check_outputs(logs, {"--save": save, "--report": report, "--markdown": markdown_out})
+            result = cmp.compare_recordings(logs, save, rules)
+            emit(result, rules, report, markdown_out, fail_if_worse)
+            return
         if len(kinds) > 1:
-            raise fail("give either logs or report.json files, not both")
+            raise fail("give either logs, report.json files or recordings (.rrd), not a mix")
         from mowerwatch.engine.replay import file_sha256
         from mowerwatch.sources.rosbag_source import open_log
 

@@ -1164,6 +1164,127 @@ def build_compare_blueprint(
     )
 
 
+# -- recordings of one log side by side (``compare a.rrd b.rrd --save both.rrd``) -----
+
+
+@dataclass
+class MergedRecordings:
+    """Recordings put side by side in one (still open) comparison recording.
+
+    ``sink``: the output, begun, with every input's chunks sent; add difference lanes with
+    :meth:`RerunSink.log_difference`, then :meth:`RerunSink.send_compare_blueprint` and
+    :meth:`RerunSink.close`. ``alarms``: per variant the combined decision's transitions
+    ``(t_ns, state)``. ``t_start_ns``/``t_end_ns``: the baseline's first and last row time.
+    ``groups``: the input fields the baseline recording shows.
+    """
+
+    sink: RerunSink
+    alarms: dict[str, list[tuple[int, str]]]
+    t_start_ns: int
+    t_end_ns: int
+    groups: dict[Group, tuple[str, ...]]
+
+
+def _variant_entity(path: str, name: str, baseline: bool) -> str | None:
+    """Where an entity of a single replay goes in the comparison (None: left out, as the
+    inputs, truth and recording info are taken from the baseline only)."""
+    props = "/__properties"
+    if path.startswith(f"{DETECTORS_ROOT}/") or path in (ALARMS_PATH, EVENTS_PATH):
+        return f"{variant_path(name)}{path}"
+    if path.startswith(f"{props}/detector."):
+        return f"{props}/variant.{name}.{path[len(props) + 1 :]}"
+    if path == f"{props}/{GENERAL_PROPERTY}" and not baseline:
+        return f"{props}/variant.{name}"
+    return path if baseline else None
+
+
+def _general_value(batch: pa.RecordBatch, key: str) -> str | None:
+    if key not in batch.schema.names:
+        return None
+    values = batch.column(key).to_pylist()
+    last = values[-1] if values else None
+    if isinstance(last, list):
+        last = last[-1] if last else None
+    return None if last is None else str(last)
+
+
+def merge_recordings(
+    inputs: Sequence[tuple[str, Path]], save: Path, *, recording_name: str
+) -> MergedRecordings:
+    """Put single-replay recordings of one log side by side under
+    ``/variants/<name>/...`` (the first is the baseline; its inputs and truth are kept
+    once), with Rerun's own chunk tools (``RrdReader``, ``Chunk.with_entity_path``,
+    ``RecordingStream.send_chunks``). Raises MowerwatchError when a file is not a
+    readable recording or the recordings are of different logs (``input_sha256``)."""
+    from rerun.chunk import RrdReader
+
+    loaded: list[tuple[str, Path, list[Any]]] = []
+    sha: dict[str, str | None] = {}
+    for name, path in inputs:
+        try:
+            chunks = list(RrdReader(path).stream())
+        except Exception as err:  # rerun raises plain exceptions on bad files
+            raise MowerwatchError(f"{path}: not a readable Rerun recording ({err})") from None
+        loaded.append((name, path, chunks))
+        general = [c for c in chunks if c.entity_path == f"/__properties/{GENERAL_PROPERTY}"]
+        values = [_general_value(c.to_record_batch(), "input_sha256") for c in general]
+        sha[name] = next((v for v in reversed(values) if v is not None), None)
+    first_name, first_path, _ = loaded[0]
+    for name, path, _ in loaded[1:]:
+        if sha[name] != sha[first_name]:
+            raise MowerwatchError(
+                f"{path} is a recording of another log than {first_path} "
+                f"(input_sha256 {sha[name]} vs {sha[first_name]})"
+            )
+    sink = RerunSink(recording_name=recording_name, save=save)
+    sink._begun = True
+    alarms: dict[str, list[tuple[int, str]]] = {}
+    t_lo: int | None = None
+    t_hi: int | None = None
+    signal_paths: set[str] = set()
+    try:
+        for i, (name, _, chunks) in enumerate(loaded):
+            detectors: dict[str, None] = {}
+            lane: list[tuple[int, str]] = []
+            for chunk in chunks:
+                entity = chunk.entity_path
+                target = _variant_entity(entity, name, i == 0)
+                if target is None:
+                    continue
+                sink._rec.send_chunks(chunk if target == entity else chunk.with_entity_path(target))
+                if entity.startswith(f"{DETECTORS_ROOT}/"):
+                    detectors[entity.split("/")[2]] = None
+                if i == 0 and entity.startswith(f"{SIGNALS_ROOT}/"):
+                    signal_paths.add(entity)
+                if chunk.is_static:
+                    continue
+                batch = chunk.to_record_batch()
+                if TIMELINE not in batch.schema.names:
+                    continue
+                times = batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
+                if i == 0 and times.shape[0]:
+                    lo, hi = int(times.min()), int(times.max())
+                    t_lo = lo if t_lo is None else min(t_lo, lo)
+                    t_hi = hi if t_hi is None else max(t_hi, hi)
+                if entity == ALARMS_PATH and "StateChange:state" in batch.schema.names:
+                    for t, st in zip(
+                        times.tolist(), batch.column("StateChange:state").to_pylist(), strict=True
+                    ):
+                        lane.append((int(t), str(st[-1] if isinstance(st, list) else st)))
+            sink._variant_infos[name] = [DetectorInfo(d, d, (), ()) for d in detectors]
+            sink._event_paths.add(f"{variant_path(name)}/events")
+            alarms[name] = sorted(lane)
+    except BaseException:
+        sink.abort()
+        raise
+    groups: dict[Group, tuple[str, ...]] = {}
+    for ent in SIGNAL_ENTITIES:
+        if ent.path in signal_paths:
+            groups[ent.group] = groups.get(ent.group, ()) + ent.fields
+    sink._first_t_ns = t_lo
+    return MergedRecordings(sink, alarms, t_lo or 0, t_hi or 0, groups)
+
+
 # -- reading recordings back ---------------------------------------------------------
 
 

@@ -203,3 +203,25 @@ def test_recorded_rows_do_not_depend_on_how_the_sink_cut_them_into_blocks(
     assert small == whole
     code, stdout, stderr = run("diff", str(paths[0]), str(paths[1]))
     assert code == 0, stdout + stderr
+
+
+def test_two_recordings_are_put_side_by_side_like_the_one_pass_comparison(
+    compared: dict[str, Any], singles: dict[str, Path], tmp_path: Path
+) -> None:
+    both, rep = tmp_path / "both.rrd", tmp_path / "both.json"
+    code, stdout, stderr = run(
+        "compare", str(singles["A.rrd"]), str(singles["B.rrd"]), "--save", str(both),
+        "--report", str(rep),
+    )  # fmt: skip
+    assert code == 0, stderr
+    assert f"saved to {both}" in stdout
+    # the same entities with the same rows as the recording of `compare LOG`
+    assert rrdutil.entity_row_counts(both) == rrdutil.entity_row_counts(compared["rrd"])
+    assert rrdutil.verify(both).returncode == 0
+    props = rrdutil.properties(both)
+    assert any(k.startswith("variant.B.detector.") and "threshold_scale" in k for k in props)
+    key = ("present", "start_s", "end_s", "label", "baseline_label")
+    replayed = compared["report"]["differences"]
+    assert [[d[k] for k in key] for d in json.loads(rep.read_text())["differences"]] == [
+        [d[k] for k in key] for d in replayed
+    ]
