@@ -1133,7 +1133,7 @@ def build_compare_blueprint(
             rrb.StateTimelineView(
                 name=f"{v}: detector alarms",
                 origin=f"{variant_path(v)}/detectors",
-                contents=["$origin/*/alarm"],
+                contents=[f"$origin/{d.name}/alarm" for d in variants[v]],
                 time_view=_time_axis(),
             )
             for v in names
