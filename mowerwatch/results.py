@@ -32,6 +32,8 @@ class StreamCounts:
     gaps: int = 0
     largest_gap_s: float = 0.0
     nominal_period_s: float | None = None
+    clock_jumps: int = 0
+    """Header-clock jumps the source found and re-anchored (no row lost)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The report.json form."""
@@ -46,6 +48,7 @@ class StreamCounts:
             "nominal_rate_hz": (
                 round(1.0 / self.nominal_period_s, 3) if self.nominal_period_s else None
             ),
+            "clock_jumps": self.clock_jumps,
         }
 
 
