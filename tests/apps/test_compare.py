@@ -225,3 +225,26 @@ def test_two_recordings_are_put_side_by_side_like_the_one_pass_comparison(
     assert [[d[k] for k in key] for d in json.loads(rep.read_text())["differences"]] == [
         [d[k] for k in key] for d in replayed
     ]
+
+
+def test_several_logs_get_one_recording_each_and_an_all_row(lift: Path, tmp_path: Path) -> None:
+    other = tmp_path / "again.bag"
+    other.write_bytes(lift.read_bytes())
+    (tmp_path / "again.bag.truth.json").write_bytes(
+        lift.with_name("lift.bag.truth.json").read_bytes()
+    )
+    save, rep = tmp_path / "cmp.rrd", tmp_path / "cmp.json"
+    code, stdout, stderr = run(
+        "compare", str(lift), str(other), "-V", A, "-V", B, "--save", str(save),
+        "--report", str(rep),
+    )  # fmt: skip
+    assert code == 0, stderr
+    for stem in ("lift", "again"):
+        assert (tmp_path / f"cmp.{stem}.rrd").exists()
+        assert f"saved to {tmp_path / f'cmp.{stem}.rrd'}" in stdout
+    assert not save.exists()
+    doc = json.loads(rep.read_text())
+    b = doc["variants"][1]
+    assert set(b["logs"]) == {"lift.bag", "again.bag"}
+    assert b["summary"]["events"] == 2 and b["summary"]["detected"] == 0
+    assert "│ all " in stdout
