@@ -720,12 +720,13 @@ def compare_recordings(paths: Sequence[Path], save: Path, rules: MatchRules) -> 
         list(zip(names, paths, strict=True)), save, recording_name=f"compare {paths[0].name}"
     )
     sink = merged.sink
+    log = merged.input_name or paths[0].name
     try:
         entries: list[tuple[str, ReplayResult, dict[str, dict[str, Any]]]] = []
         for name in names:
             alarms = intervals_from_lane(merged.alarms[name], merged.t_end_ns)
             result = ReplayResult(
-                source_name=paths[0].name,
+                source_name=log,
                 profile_name="",
                 t_start_ns=merged.t_start_ns,
                 t_end_ns=merged.t_end_ns,
@@ -740,7 +741,7 @@ def compare_recordings(paths: Sequence[Path], save: Path, rules: MatchRules) -> 
             )
             entries.append((name, result, {}))
         cmp = Comparison([Variant(n, str(p), {}, None) for n, p in zip(names, paths, strict=True)])
-        cmp.add_results(paths[0].name, entries, rules)
+        cmp.add_results(log, entries, rules)
         base = entries[0][1].alarms
         for name, res, _ in entries[1:]:
             t, states = difference_lane(name, base, res.alarms, merged.t_start_ns)
@@ -750,5 +751,5 @@ def compare_recordings(paths: Sequence[Path], save: Path, rules: MatchRules) -> 
         sink.abort()
         raise
     sink.close()
-    cmp.recordings[paths[0].name] = str(save)
+    cmp.recordings[log] = str(save)
     return cmp

@@ -153,15 +153,20 @@ def register(app: typer.Typer) -> None:
             sinks: list[object] = [None] * len(runs)
             parent = None
             if target is not None:
+                from mowerwatch.engine.setup import recording_id
                 from mowerwatch.sinks.rerun_sink import RerunSink
 
-                try:
-                    parent = RerunSink(recording_name=f"compare {log.name}", save=target)
-                except (OSError, ValueError, RuntimeError) as err:
-                    raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
                 props = cmp.variant_properties(
                     runs, input_name=log.name, sha256=sha, profile=source.profile_name
                 )
+                try:  # the same comparison of the same log gets the same recording id
+                    parent = RerunSink(
+                        recording_name=f"compare {log.name}",
+                        save=target,
+                        recording_id=recording_id(props),
+                    )
+                except (OSError, ValueError, RuntimeError) as err:
+                    raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
                 parent.begin_compare(props, source.available)
                 sinks = [
                     parent.variant_view(r.variant.name, baseline=i == 0) for i, r in enumerate(runs)

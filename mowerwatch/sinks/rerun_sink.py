@@ -1196,6 +1196,8 @@ class MergedRecordings:
     t_start_ns: int
     t_end_ns: int
     groups: dict[Group, tuple[str, ...]]
+    input_name: str = ""
+    """The log's file name (property ``input_file`` of the baseline), if recorded."""
 
 
 def _variant_entity(path: str, name: str, baseline: bool) -> str | None:
@@ -1232,6 +1234,7 @@ def merge_recordings(
     from rerun.chunk import RrdReader
 
     loaded: list[tuple[str, Path, list[Any]]] = []
+    input_name = ""
     sha: dict[str, str | None] = {}
     for name, path in inputs:
         try:
@@ -1242,6 +1245,9 @@ def merge_recordings(
         general = [c for c in chunks if c.entity_path == f"/__properties/{GENERAL_PROPERTY}"]
         values = [_general_value(c.to_record_batch(), "input_sha256") for c in general]
         sha[name] = next((v for v in reversed(values) if v is not None), None)
+        if not loaded[1:]:
+            files = [_general_value(c.to_record_batch(), "input_file") for c in general]
+            input_name = next((v for v in reversed(files) if v is not None), "")
     first_name, first_path, _ = loaded[0]
     for name, path, _ in loaded[1:]:
         if sha[name] != sha[first_name]:
@@ -1295,7 +1301,7 @@ def merge_recordings(
         if ent.path in signal_paths:
             groups[ent.group] = groups.get(ent.group, ()) + ent.fields
     sink._first_t_ns = t_lo
-    return MergedRecordings(sink, alarms, t_lo or 0, t_hi or 0, groups)
+    return MergedRecordings(sink, alarms, t_lo or 0, t_hi or 0, groups, input_name)
 
 
 # -- reading recordings back ---------------------------------------------------------
