@@ -19,7 +19,7 @@ from __future__ import annotations
 import inspect
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -176,9 +176,14 @@ def replay_variants(
     max_lag_ns: int = 1_000_000_000,
     batch_ns: int = 10_000_000_000,
     batch_rows: int = 16_384,
-) -> None:
+    stop: Callable[[], str | None] | None = None,
+) -> str | None:
     """Read ``source`` once and step every variant's detectors over the same batches;
-    fills each run's :attr:`VariantRun.result`."""
+    fills each run's :attr:`VariantRun.result`.
+
+    ``stop`` is asked after every chunk read (as in :func:`~mowerwatch.engine.replay.replay`):
+    when it gives a reason, the pass ends there as if the log ended, and that reason is
+    returned (results marked ``interrupted``); else None."""
     merger = Merger(
         getattr(source, "group_topics", {}),
         source.available,
@@ -189,21 +194,30 @@ def replay_variants(
     steppers = [Stepper(r.detectors, s) for r, s in zip(runs, sinks, strict=True)]
     for st, run, props in zip(steppers, runs, properties, strict=True):
         st.begin(props, source.available, run.skipped)
+    interrupted: str | None = None
     for chunk in source.chunks():
         issues, batch = merger.push(chunk)
         for st in steppers:
             st.log_issues(issues)
             if batch is not None:
                 st.step(batch)
+        if stop is not None and (interrupted := stop()) is not None:
+            break
     last = merger.finish()
     if last is not None:
         for st in steppers:
             st.step(last)
     t_start, t_end = merger.t_start_ns, merger.t_end_ns
     warnings = list(source.warnings())
+    if interrupted is not None:
+        warnings.append(
+            f"interrupted by {interrupted}: the log was compared only up to its sample at "
+            f"{t_end} ns"
+        )
     truth = list(source.truth)
+    final = {"interrupted": interrupted or ""}
     for st, run in zip(steppers, runs, strict=True):
-        det_alarms, alarms = st.finish(t_start, t_end, warnings, truth, {"interrupted": ""})
+        det_alarms, alarms = st.finish(t_start, t_end, warnings, truth, final)
         run.result = ReplayResult(
             source_name=source.name,
             profile_name=source.profile_name,
@@ -218,7 +232,9 @@ def replay_variants(
             warnings=warnings,
             truth=truth,
             n_batches=merger.n_batches,
+            interrupted=interrupted,
         )
+    return interrupted
 
 
 def variant_properties(
@@ -446,6 +462,8 @@ class Comparison:
     totals: dict[str, LogSummary] = field(default_factory=dict)
     diffs: list[Difference] = field(default_factory=list)
     recordings: dict[str, str] = field(default_factory=dict)
+    interrupted: str | None = None
+    """The signal that ended the comparison early (its last log only partly compared)."""
 
     def add_log(self, log: str, runs: Sequence[VariantRun], rules: MatchRules) -> None:
         """Score one log's runs and note their differences against the first."""
@@ -534,6 +552,7 @@ class Comparison:
                 for v in self.variants
             ],
             "differences": [d.to_dict() for d in self.diffs],
+            "interrupted": self.interrupted,
         }
 
 

@@ -135,6 +135,10 @@ def register(app: typer.Typer) -> None:
             raise fail("give either logs, report.json files or recordings (.rrd), not a mix")
         from mowerwatch.engine.replay import file_sha256
         from mowerwatch.sources.rosbag_source import open_log
+        from mowerwatch.stopping import current_stop
+
+        stop = current_stop().defer()  # SIGINT/SIGTERM: finish what was read, then exit
+        interrupted: str | None = None
 
         variants = cmp.parse_variants(variant)
         if save is not None and save.suffix != ".rrd":
@@ -173,7 +177,13 @@ def register(app: typer.Typer) -> None:
                 ]
             try:
                 per_props = [{"variant": r.variant.name, "spec": r.variant.spec} for r in runs]
-                cmp.replay_variants(source, runs, sinks, per_props)  # type: ignore[arg-type]
+                interrupted = cmp.replay_variants(
+                    source,
+                    runs,
+                    sinks,  # type: ignore[arg-type]
+                    per_props,
+                    stop=stop,
+                )
                 if parent is not None:
                     parent.send_compare_blueprint(source.available)
                     base = runs[0].result
@@ -193,4 +203,10 @@ def register(app: typer.Typer) -> None:
             result.add_log(log.name, runs, rules)
             if target is not None:
                 result.recordings[log.name] = str(target)
-        emit(result, rules, report, markdown_out, fail_if_worse)
+            if interrupted is not None:
+                typer.echo(f"interrupted by {interrupted} in {log.name}", err=True)
+                result.interrupted = interrupted
+                break
+        emit(result, rules, report, markdown_out, fail_if_worse and interrupted is None)
+        if interrupted is not None:
+            raise typer.Exit(stop.exit_code)
