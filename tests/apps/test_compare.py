@@ -10,6 +10,12 @@ are one ERROR line, exit 2, and no output file.
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -248,3 +254,33 @@ def test_several_logs_get_one_recording_each_and_an_all_row(lift: Path, tmp_path
     assert set(b["logs"]) == {"lift.bag", "again.bag"}
     assert b["summary"]["events"] == 2 and b["summary"]["detected"] == 0
     assert "│ all " in stdout
+
+
+@pytest.mark.slow
+def test_sigterm_mid_compare_leaves_valid_outputs_marked_interrupted(
+    tmp_path: Path, start_process: Callable[..., subprocess.Popen[str]]
+) -> None:
+    log = tmp_path / "long.bag"
+    write_sim_log(log, "fault_free_mixed", 600.0, seed=1)
+    rrd, rep = tmp_path / "cmp.rrd", tmp_path / "cmp.json"
+    partial = tmp_path / ".cmp.rrd.partial"
+    proc = start_process(  # ended with its process group when the test ends
+        [str(Path(sys.executable).with_name("mowerwatch")), "compare", str(log),
+         "-V", "A=default", "-V", "B=default,standstill.threshold_scale=2",
+         "--save", str(rrd), "--report", str(rep)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (partial.exists() and partial.stat().st_size > 1_000_000):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 143, stderr
+    assert "Traceback" not in stdout + stderr
+    doc = json.loads(rep.read_text())
+    assert doc["interrupted"] == "SIGTERM"
+    assert 0 < doc["variants"][0]["summary"]["duration_s"] < 599
+    assert rrdutil.verify(rrd).returncode == 0
+    assert not partial.exists()
