@@ -10,7 +10,7 @@ is the baseline.
 view of the one recording (:class:`~mowerwatch.sinks.rerun_sink.VariantView`). K variants
 cost one decode plus K times the detector work.
 
-Scoring uses :mod:`mowerwatch.scoring` (the rules of ``mowerwatch evaluate``) on the
+Scoring uses :mod:`mowerwatch.evaluation.matching` (the rules of ``mowerwatch evaluate``) on the
 combined decision. Times in the output are seconds from the log's first sample.
 """
 
@@ -35,15 +35,20 @@ from mowerwatch.engine.merge import Merger
 from mowerwatch.engine.setup import make_detectors, recording_properties
 from mowerwatch.engine.step import Stepper
 from mowerwatch.errors import ConfigError
+from mowerwatch.evaluation.matching import (
+    NS_PER_H,
+    NS_PER_S,
+    MatchRules,
+    event_window,
+    merge_alarms,
+    score_log,
+)
 from mowerwatch.results import ReplayResult
-from mowerwatch.scoring import MatchRules, event_window, merge_alarms, score_log
 from mowerwatch.sinks.base import Sink
 from mowerwatch.sources.base import Source
 from mowerwatch.truth import TruthEvent
 
 COMPARE_SCHEMA = "mowerwatch.compare/1"
-NS_PER_S = 1_000_000_000
-NS_PER_H = 3600 * NS_PER_S
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 

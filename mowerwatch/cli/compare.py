@@ -16,7 +16,7 @@ from mowerwatch.errors import MowerwatchError
 
 if TYPE_CHECKING:
     from mowerwatch.apps.compare import Comparison
-    from mowerwatch.scoring import MatchRules
+    from mowerwatch.evaluation.matching import MatchRules
 
 
 def recording_paths(save: Path | None, logs: list[Path]) -> dict[Path, Path | None]:
@@ -110,8 +110,8 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         from mowerwatch.apps import compare as cmp
+        from mowerwatch.evaluation.matching import MatchRules
         from mowerwatch.outputs import check_outputs
-        from mowerwatch.scoring import MatchRules
 
         rules = MatchRules()
         kinds = {p.suffix if p.suffix in (".json", ".rrd") else "log" for p in logs}
