@@ -16,7 +16,6 @@ combined decision. Times in the output are seconds from the log's first sample.
 
 from __future__ import annotations
 
-import inspect
 import re
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
@@ -28,7 +27,7 @@ import numpy as np
 
 from mowerwatch import __version__
 from mowerwatch.alarms import AlarmInterval
-from mowerwatch.config import SETTING_KEYS, load_config
+from mowerwatch.config import load_config
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector
 from mowerwatch.engine.merge import Merger
@@ -72,13 +71,13 @@ def _parse_value(text: str) -> Any:
 
 
 def _settable(detector: str, config: Mapping[str, Any]) -> set[str]:
-    """Keys an override may set for ``detector``: the setting keys its constructor takes,
-    and the calibration values the config already holds for it."""
-    params = inspect.signature(REGISTRY[detector]).parameters
-    keys = {k for k in SETTING_KEYS if k in params}
+    """Keys an override may set for ``detector``: every field of its settings dataclass,
+    and the calibration parameters the config already holds for it."""
+    cls = REGISTRY[detector]
+    keys = set(cls.settings_type.names())
     table = config.get(detector)
     if isinstance(table, Mapping):
-        keys |= set(table)
+        keys |= {k for k in table if cls.is_calibration_key(k)}
     return keys
 
 
