@@ -28,6 +28,10 @@ Entity tree (see ``docs/recording.md``)::
     /streams/<group>/issues       TextLog  one line per out_of_order/duplicate/late/gap/
                                            superseded sample and clock_jump
 
+A comparison (``mowerwatch compare``, :class:`VariantView`) logs the inputs and truth once
+and each variant ``v`` under ``/variants/<v>/detectors/<d>/...``, ``/variants/<v>/alarms``,
+``/variants/<v>/events`` and (all but the baseline) ``/variants/<v>/difference``.
+
 Logging is columnar only (``send_columns``): rows are buffered and sent in batches of about
 ``flush_rows`` rows, never one ``log`` call per sample.
 """
@@ -623,6 +627,10 @@ class RerunSink:
         self._lanes: dict[str, _StateLane] = {}
         self._texts: dict[str, _TextBuffer] = {}
         self._buffered_rows = 0
+        self._event_paths = {EVENTS_PATH}
+        self._last_nan: dict[str, bool] = {}
+        self._held_steps: dict[str, tuple[int, float, bool]] = {}
+        self._variant_infos: dict[str, list[DetectorInfo]] = {}
         self._first_t_ns: int | None = None
         self.rows_sent: dict[str, int] = {}
         """Rows sent per entity path so far (for tests and the report)."""
@@ -636,6 +644,16 @@ class RerunSink:
         detectors: list[DetectorInfo],
     ) -> None:
         """Send the recording name and properties, static styling and the blueprint."""
+        self._begin_common(properties, groups)
+        self._register_detectors(DETECTORS_ROOT, detectors)
+        self._rec.send_blueprint(
+            build_blueprint(groups, detectors), make_active=True, make_default=True
+        )
+
+    def _begin_common(
+        self, properties: Mapping[str, str], groups: Mapping[Group, Sequence[str]]
+    ) -> None:
+        """Recording name, properties, input styling, combined-alarm and truth lanes."""
         if self._begun:
             raise RuntimeError("RerunSink.begin() called twice")
         self._begun = True
@@ -658,11 +676,7 @@ class RerunSink:
                 ),
                 static=True,
             )
-        fault_config = rr.StateConfiguration(
-            values=list(FAULT_CODES),
-            labels=[_FAULT_TEXT.get(c, c) for c in FAULT_CODES],
-            colors=[_FAULT_COLORS[c] for c in FAULT_CODES],
-        )
+        fault_config = self._fault_config()
         rec.log(ALARMS_PATH, fault_config, static=True)
         rec.log(
             TRUTH_PATH,
@@ -675,29 +689,41 @@ class RerunSink:
         )
         for path in (ALARMS_PATH, TRUTH_PATH):
             self._lanes[path] = _StateLane(path)
+
+    def _fault_config(self) -> rr.StateConfiguration:
+        return rr.StateConfiguration(
+            values=list(FAULT_CODES),
+            labels=[_FAULT_TEXT.get(c, c) for c in FAULT_CODES],
+            colors=[_FAULT_COLORS[c] for c in FAULT_CODES],
+        )
+
+    def _register_detectors(self, root: str, detectors: Sequence[DetectorInfo]) -> None:
+        """Static styling and buffers of detectors logged under ``root/<name>``."""
+        rec = self._rec
+        fault_config = self._fault_config()
         for d in detectors:
-            self._outputs[d.name] = []
-            self._lanes[alarm_path(d.name)] = _StateLane(alarm_path(d.name))
-            rec.log(alarm_path(d.name), fault_config, static=True)
+            base = f"{root}/{d.name}"
+            self._outputs[base] = []
+            self._lanes[f"{base}/alarm"] = _StateLane(f"{base}/alarm")
+            rec.log(f"{base}/alarm", fault_config, static=True)
             for i, r in enumerate(d.residuals):
                 color = (_BLUE, _GREEN, _PURPLE, _ORANGE)[i % 4]
                 rec.log(
-                    residual_path(d.name, r), rr.SeriesLines(names=[r], colors=[color]), static=True
+                    f"{base}/residual/{r}", rr.SeriesLines(names=[r], colors=[color]), static=True
                 )
             for s in d.statistics:
                 rec.log(
-                    statistic_path(d.name, s),
+                    f"{base}/statistic/{s}",
                     rr.SeriesLines(names=[s], colors=[_BLUE]),
                     static=True,
                 )
                 rec.log(
-                    threshold_path(d.name, s),
+                    f"{base}/threshold/{s}",
                     rr.SeriesLines(
                         names=[f"threshold of {s}"], colors=[_RED], interpolation_mode="StepAfter"
                     ),
                     static=True,
                 )
-        rec.send_blueprint(build_blueprint(groups, detectors), make_active=True, make_default=True)
 
     def log_inputs(self, chunk: GroupChunk) -> None:
         """Buffer accepted input rows of one group (only available fields are sent)."""
@@ -714,11 +740,15 @@ class RerunSink:
 
     def log_detector(self, name: str, out: DetectorOutput) -> None:
         """Buffer one detector's output; the alarm lane keeps only its transitions."""
+        self._log_detector_at(detector_path(name), out)
+
+    def _log_detector_at(self, base: str, out: DetectorOutput) -> None:
+        """Buffer a detector's output logged under the entity ``base``."""
         self._require_begun()
         if len(out) == 0:
             return
-        self._outputs.setdefault(name, []).append(out)
-        lane = self._lanes.setdefault(alarm_path(name), _StateLane(alarm_path(name)))
+        self._outputs.setdefault(base, []).append(out)
+        lane = self._lanes.setdefault(f"{base}/alarm", _StateLane(f"{base}/alarm"))
         lane.feed(out.t_ns, _labels(out.fault_code))
         self._add_rows(len(out))
 
@@ -781,6 +811,7 @@ class RerunSink:
                 lane.start_at(self._first_t_ns)
             self._rec.send_recording_start_time_nanos(self._first_t_ns)
         self.flush()
+        self._release_held_steps()
         failure: RuntimeError | None = None
         try:
             self._rec.flush(timeout_sec=60.0 if self._streaming else 1e38)
@@ -853,7 +884,7 @@ class RerunSink:
         for path, buf in self._texts.items():
             if len(buf):
                 t = np.asarray(buf.t_ns, dtype=np.int64)
-                if path == EVENTS_PATH and self._first_t_ns is not None:
+                if path in self._event_paths and self._first_t_ns is not None:
                     # events stamped before the log (e.g. t=0 for "detector skipped") are
                     # shown at its first sample, not decades earlier on the time axis
                     t = np.maximum(t, self._first_t_ns)
@@ -873,6 +904,58 @@ class RerunSink:
             # (and the process's memory) does not grow with the length of the log
             self._rec.flush(timeout_sec=60.0)
             self._sends_since_drain = 0
+
+    # -- comparison of variants (``mowerwatch compare``) -----------------------------
+
+    def begin_compare(
+        self, properties: Mapping[str, str], groups: Mapping[Group, Sequence[str]]
+    ) -> None:
+        """Start a comparison recording: properties, inputs, truth (once). Each variant
+        then logs through its own :meth:`variant_view`; finish with
+        :meth:`send_compare_blueprint`, :meth:`log_difference` and :meth:`close`."""
+        self._begin_common(properties, groups)
+
+    def variant_view(self, name: str, *, baseline: bool) -> VariantView:
+        """A Sink that logs one variant's detectors under :func:`variant_path`; the
+        ``baseline`` view also logs the inputs, stream issues and truth (once)."""
+        return VariantView(self, name, baseline)
+
+    def _begin_variant(self, name: str, detectors: Sequence[DetectorInfo]) -> None:
+        if name in self._variant_infos:
+            raise ValueError(f"variant {name!r} registered twice")
+        self._variant_infos[name] = list(detectors)
+        root = variant_path(name)
+        self._register_detectors(f"{root}/detectors", detectors)
+        self._rec.log(f"{root}/alarms", self._fault_config(), static=True)
+        self._lanes[f"{root}/alarms"] = _StateLane(f"{root}/alarms")
+        self._event_paths.add(f"{root}/events")
+
+    def log_difference(self, name: str, t_ns: Sequence[int], states: Sequence[str]) -> None:
+        """The difference lane of variant ``name`` against the baseline: transitions
+        between ``none``, ``only in <name>``, ``only in baseline`` and ``both``."""
+        self._require_begun()
+        path = f"{variant_path(name)}/difference"
+        values = [NO_FAULT, f"only in {name}", "only in baseline", "both"]
+        self._rec.log(
+            path,
+            rr.StateConfiguration(
+                values=values,
+                labels=["no alarm in either", *values[1:]],
+                colors=[(120, 170, 120), _ORANGE, _BLUE, _GREY],
+            ),
+            static=True,
+        )
+        lane = self._lanes.setdefault(path, _StateLane(path))
+        lane.add(np.asarray(list(t_ns), dtype=np.int64), list(states))
+        self._add_rows(len(states))
+
+    def send_compare_blueprint(self, groups: Mapping[Group, Sequence[str]]) -> None:
+        """The comparison layout (:func:`build_compare_blueprint`) of the variants begun."""
+        self._rec.send_blueprint(
+            build_compare_blueprint(groups, self._variant_infos),
+            make_active=True,
+            make_default=True,
+        )
 
     # -- internals -----------------------------------------------------------------
 
@@ -903,17 +986,322 @@ class RerunSink:
         for ent, idx in self._entities.get(group, []):
             self._send_scalars(ent.path, t, values[:, idx])
 
-    def _send_detector(self, name: str, out: DetectorOutput) -> None:
+    def _send_detector(self, base: str, out: DetectorOutput) -> None:
+        """Send a detector's series. What is kept does not depend on how the rows were cut
+        into blocks: a NaN run continues across blocks, and the last row of a threshold is
+        held back until the next block (or :meth:`close`) tells whether it is needed."""
         t = out.t_ns
         for r, v in out.residuals.items():
-            keep = nan_run_heads(v)
-            self._send_scalars(residual_path(name, r), t[keep], v[keep])
+            self._send_nan_heads(f"{base}/residual/{r}", t, v)
         for s, v in out.statistics.items():
-            keep = nan_run_heads(v)
-            self._send_scalars(statistic_path(name, s), t[keep], v[keep])
+            self._send_nan_heads(f"{base}/statistic/{s}", t, v)
         for s, v in out.thresholds.items():
-            keep = step_points(v)
-            self._send_scalars(threshold_path(name, s), t[keep], v[keep])
+            self._send_steps(f"{base}/threshold/{s}", t, v)
+
+    def _send_nan_heads(self, path: str, t: I64Array, v: F64Array) -> None:
+        keep = nan_run_heads(v)
+        if v.shape[0] and self._last_nan.get(path, False) and np.isnan(v[0]):
+            keep[0] = False
+        if v.shape[0]:
+            self._last_nan[path] = bool(np.isnan(v[-1]))
+        self._send_scalars(path, t[keep], v[keep])
+
+    def _send_steps(self, path: str, t: I64Array, v: F64Array) -> None:
+        held = self._held_steps.pop(path, None)
+        if held is not None:
+            t = np.concatenate([[held[0]], t])
+            v = np.concatenate([[held[1]], v])
+        n = v.shape[0]
+        if n == 0:
+            return
+        changed = np.ones(n, dtype=bool)
+        same = (v[1:] == v[:-1]) | (np.isnan(v[1:]) & np.isnan(v[:-1]))
+        changed[1:] = ~same
+        if held is not None:
+            changed[0] = held[2]
+        keep = changed.copy()
+        keep[:-1] |= changed[1:]
+        self._held_steps[path] = (int(t[-1]), float(v[-1]), bool(changed[-1]))
+        keep[-1] = False
+        self._send_scalars(path, t[keep], v[keep])
+
+    def _release_held_steps(self) -> None:
+        """Send the held last row of every threshold series (the end of the data)."""
+        for path, (t, v, _) in self._held_steps.items():
+            self._send_scalars(
+                path, np.asarray([t], dtype=np.int64), np.asarray([v], dtype=np.float64)
+            )
+        self._held_steps = {}
+
+
+class VariantView:
+    """The Sink of one variant of a comparison: writes into a shared :class:`RerunSink`.
+
+    Detectors go to ``/variants/<name>/detectors/<d>/...``, the combined decision to
+    ``/variants/<name>/alarms``, events to ``/variants/<name>/events``. Only the baseline
+    view logs inputs, stream issues, truth and final properties (they are the same for every
+    variant). :meth:`close` does nothing: the shared sink is closed by its owner.
+    """
+
+    def __init__(self, parent: RerunSink, name: str, baseline: bool) -> None:
+        self.parent = parent
+        self.name = name
+        self.baseline = baseline
+        self.root = variant_path(name)
+
+    def begin(
+        self,
+        properties: dict[str, str],
+        groups: dict[Group, tuple[str, ...]],
+        detectors: list[DetectorInfo],
+    ) -> None:
+        self.parent._begin_variant(self.name, detectors)
+
+    def log_inputs(self, chunk: GroupChunk) -> None:
+        if self.baseline:
+            self.parent.log_inputs(chunk)
+
+    def log_detector(self, name: str, out: DetectorOutput) -> None:
+        self.parent._log_detector_at(f"{self.root}/detectors/{name}", out)
+
+    def log_combined(self, t_ns: I64Array, fault_code: I8Array) -> None:
+        parent = self.parent
+        parent._require_begun()
+        parent._add_rows(parent._lanes[f"{self.root}/alarms"].feed(t_ns, _labels(fault_code)))
+
+    def log_issues(self, issues: StreamIssues) -> None:
+        if self.baseline:
+            self.parent.log_issues(issues)
+
+    def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
+        self.parent._require_begun()
+        self.parent._text(f"{self.root}/events").add(t_ns, texts, levels)
+        self.parent._add_rows(len(t_ns))
+
+    def log_truth(self, events: list[TruthEvent]) -> None:
+        if self.baseline:
+            self.parent.log_truth(events)
+
+    def log_properties(self, properties: dict[str, str]) -> None:
+        if self.baseline:
+            self.parent.log_properties(properties)
+
+    def close(self) -> None:
+        """Nothing: the shared recording is closed by its owner."""
+
+
+VARIANTS_ROOT = "/variants"
+
+
+def variant_path(name: str) -> str:
+    """Root entity of one variant of a comparison."""
+    return f"{VARIANTS_ROOT}/{name}"
+
+
+def build_compare_blueprint(
+    groups: Mapping[Group, Sequence[str]], variants: Mapping[str, Sequence[DetectorInfo]]
+) -> rrb.Blueprint:
+    """The comparison layout: one column per variant (the first is the baseline), one row
+    per detector (the same detector in the same row; a variant without it shows an empty
+    plot), all on one linked time axis.
+
+    Top row: per variant its combined alarms, its difference lane against the baseline and
+    the ground truth; then per variant its detectors' alarm lanes. Then per detector its
+    statistics against their thresholds, per variant. Bottom: the inputs (logged once).
+    """
+    names = list(variants)
+    order: list[tuple[str, str]] = []
+    for infos in variants.values():
+        for d in infos:
+            if d.name not in (n for n, _ in order):
+                order.append((d.name, d.title))
+    decisions = rrb.Horizontal(
+        *[
+            rrb.StateTimelineView(
+                name=f"{v}: alarms" + ("" if i == 0 else " vs baseline"),
+                origin="/",
+                contents=[
+                    f"{variant_path(v)}/alarms",
+                    *([f"{variant_path(v)}/difference"] if i else []),
+                    TRUTH_PATH,
+                ],
+                time_view=_time_axis(),
+            )
+            for i, v in enumerate(names)
+        ],
+        name="Decisions",
+    )
+    lanes = rrb.Horizontal(
+        *[
+            rrb.StateTimelineView(
+                name=f"{v}: detector alarms",
+                origin=f"{variant_path(v)}/detectors",
+                contents=[f"$origin/{d.name}/alarm" for d in variants[v]],
+                time_view=_time_axis(),
+            )
+            for v in names
+        ],
+        name="Detector alarms",
+    )
+    rows: list[rrb.Container] = [decisions, lanes]
+    shares = [2.0, 1.0 + 0.5 * len(order)]
+    for det, title in order:
+        rows.append(
+            rrb.Horizontal(
+                *[
+                    rrb.TimeSeriesView(
+                        name=f"{v}: {title}",
+                        origin=f"{variant_path(v)}/detectors/{det}",
+                        contents=["$origin/statistic/**", "$origin/threshold/**"],
+                        axis_x=_time_axis(),
+                    )
+                    for v in names
+                ],
+                name=det,
+            )
+        )
+        shares.append(2.0)
+    inputs: list[rrb.View] = [
+        rrb.TimeSeriesView(name=title, origin="/", contents=paths, axis_x=_time_axis())
+        for title, paths in input_views(groups)
+    ]
+    if inputs:
+        rows.append(rrb.Grid(*inputs, grid_columns=min(3, len(inputs)), name="Inputs"))
+        shares.append(2.0)
+    return rrb.Blueprint(
+        rrb.Vertical(*rows, row_shares=shares),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        auto_layout=False,
+        auto_views=False,
+    )
+
+
+# -- recordings of one log side by side (``compare a.rrd b.rrd --save both.rrd``) -----
+
+
+@dataclass
+class MergedRecordings:
+    """Recordings put side by side in one (still open) comparison recording.
+
+    ``sink``: the output, begun, with every input's chunks sent; add difference lanes with
+    :meth:`RerunSink.log_difference`, then :meth:`RerunSink.send_compare_blueprint` and
+    :meth:`RerunSink.close`. ``alarms``: per variant the combined decision's transitions
+    ``(t_ns, state)``. ``t_start_ns``/``t_end_ns``: the baseline's first and last row time.
+    ``groups``: the input fields the baseline recording shows.
+    """
+
+    sink: RerunSink
+    alarms: dict[str, list[tuple[int, str]]]
+    t_start_ns: int
+    t_end_ns: int
+    groups: dict[Group, tuple[str, ...]]
+    input_name: str = ""
+    """The log's file name (property ``input_file`` of the baseline), if recorded."""
+
+
+def _variant_entity(path: str, name: str, baseline: bool) -> str | None:
+    """Where an entity of a single replay goes in the comparison (None: left out, as the
+    inputs, truth and recording info are taken from the baseline only)."""
+    props = "/__properties"
+    if path.startswith(f"{DETECTORS_ROOT}/") or path in (ALARMS_PATH, EVENTS_PATH):
+        return f"{variant_path(name)}{path}"
+    if path.startswith(f"{props}/detector."):
+        return f"{props}/variant.{name}.{path[len(props) + 1 :]}"
+    if path == f"{props}/{GENERAL_PROPERTY}" and not baseline:
+        return f"{props}/variant.{name}"
+    return path if baseline else None
+
+
+def _general_value(batch: pa.RecordBatch, key: str) -> str | None:
+    if key not in batch.schema.names:
+        return None
+    values = batch.column(key).to_pylist()
+    last = values[-1] if values else None
+    if isinstance(last, list):
+        last = last[-1] if last else None
+    return None if last is None else str(last)
+
+
+def merge_recordings(
+    inputs: Sequence[tuple[str, Path]], save: Path, *, recording_name: str
+) -> MergedRecordings:
+    """Put single-replay recordings of one log side by side under
+    ``/variants/<name>/...`` (the first is the baseline; its inputs and truth are kept
+    once), with Rerun's own chunk tools (``RrdReader``, ``Chunk.with_entity_path``,
+    ``RecordingStream.send_chunks``). Raises MowerwatchError when a file is not a
+    readable recording or the recordings are of different logs (``input_sha256``)."""
+    from rerun.chunk import RrdReader
+
+    loaded: list[tuple[str, Path, list[Any]]] = []
+    input_name = ""
+    sha: dict[str, str | None] = {}
+    for name, path in inputs:
+        try:
+            chunks = list(RrdReader(path).stream())
+        except Exception as err:  # rerun raises plain exceptions on bad files
+            raise MowerwatchError(f"{path}: not a readable Rerun recording ({err})") from None
+        loaded.append((name, path, chunks))
+        general = [c for c in chunks if c.entity_path == f"/__properties/{GENERAL_PROPERTY}"]
+        values = [_general_value(c.to_record_batch(), "input_sha256") for c in general]
+        sha[name] = next((v for v in reversed(values) if v is not None), None)
+        if not loaded[1:]:
+            files = [_general_value(c.to_record_batch(), "input_file") for c in general]
+            input_name = next((v for v in reversed(files) if v is not None), "")
+    first_name, first_path, _ = loaded[0]
+    for name, path, _ in loaded[1:]:
+        if sha[name] != sha[first_name]:
+            raise MowerwatchError(
+                f"{path} is a recording of another log than {first_path} "
+                f"(input_sha256 {sha[name]} vs {sha[first_name]})"
+            )
+    sink = RerunSink(recording_name=recording_name, save=save)
+    sink._begun = True
+    alarms: dict[str, list[tuple[int, str]]] = {}
+    t_lo: int | None = None
+    t_hi: int | None = None
+    signal_paths: set[str] = set()
+    try:
+        for i, (name, _, chunks) in enumerate(loaded):
+            detectors: dict[str, None] = {}
+            lane: list[tuple[int, str]] = []
+            for chunk in chunks:
+                entity = chunk.entity_path
+                target = _variant_entity(entity, name, i == 0)
+                if target is None:
+                    continue
+                sink._rec.send_chunks(chunk if target == entity else chunk.with_entity_path(target))
+                if entity.startswith(f"{DETECTORS_ROOT}/"):
+                    detectors[entity.split("/")[2]] = None
+                if i == 0 and entity.startswith(f"{SIGNALS_ROOT}/"):
+                    signal_paths.add(entity)
+                if chunk.is_static:
+                    continue
+                batch = chunk.to_record_batch()
+                if TIMELINE not in batch.schema.names:
+                    continue
+                times = batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
+                if i == 0 and times.shape[0]:
+                    lo, hi = int(times.min()), int(times.max())
+                    t_lo = lo if t_lo is None else min(t_lo, lo)
+                    t_hi = hi if t_hi is None else max(t_hi, hi)
+                if entity == ALARMS_PATH and "StateChange:state" in batch.schema.names:
+                    for t, st in zip(
+                        times.tolist(), batch.column("StateChange:state").to_pylist(), strict=True
+                    ):
+                        lane.append((int(t), str(st[-1] if isinstance(st, list) else st)))
+            sink._variant_infos[name] = [DetectorInfo(d, d, (), ()) for d in detectors]
+            sink._event_paths.add(f"{variant_path(name)}/events")
+            alarms[name] = sorted(lane)
+    except BaseException:
+        sink.abort()
+        raise
+    groups: dict[Group, tuple[str, ...]] = {}
+    for ent in SIGNAL_ENTITIES:
+        if ent.path in signal_paths:
+            groups[ent.group] = groups.get(ent.group, ()) + ent.fields
+    sink._first_t_ns = t_lo
+    return MergedRecordings(sink, alarms, t_lo or 0, t_hi or 0, groups, input_name)
 
 
 # -- reading recordings back ---------------------------------------------------------
