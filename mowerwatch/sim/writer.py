@@ -234,6 +234,9 @@ class _BagSink:
             os.replace(self._partial, self.path)
         if self._tmpdir is not None:
             inner = self._tmpdir / _INNER / f"{_INNER}.mcap"
+            from mowerwatch.sources.mcap import fill_chunk_crcs
+
+            fill_chunk_crcs(inner)  # readers can then tell an altered chunk
             os.replace(inner, self.path)  # same folder: an atomic rename
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 
@@ -289,7 +292,7 @@ def write_log(
     """Simulate ``scenario`` and write it to ``path`` (+ its sidecar truth file).
 
     ``compression``: ``"lz4"`` or ``"bz2"`` chunk compression for ROS1 bags (about 3-4x
-    smaller); MCAP output is written uncompressed.
+    smaller); MCAP output is written uncompressed, with every chunk's CRC32 filled in.
 
     Streams: at most ~10 s of messages are in memory at a time. Raises SimulationError for a
     bad scenario/parameter/format or an existing output (unless ``overwrite``).

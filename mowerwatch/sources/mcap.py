@@ -9,6 +9,7 @@ parse, reporting where. A chunk is read with :func:`decompress_chunk` and
 from __future__ import annotations
 
 import struct
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -60,7 +61,8 @@ def decompress_chunk(compression: str, data: memoryview) -> bytes | memoryview:
 
 def parse_chunk(mv: memoryview, cut: bool) -> list[tuple[int, memoryview]]:
     """The (op, body) records inside a chunk record; of a cut, uncompressed chunk the
-    complete ones (RecordCut for a cut, compressed one)."""
+    complete ones (RecordCut for a cut, compressed one, or a chunk whose CRC, when the
+    writer set one, does not match its records)."""
     if len(mv) < 32:
         raise RecordCut("chunk header cut short")
     comp, pos = _string(mv, 28)
@@ -68,6 +70,9 @@ def parse_chunk(mv: memoryview, cut: bool) -> list[tuple[int, memoryview]]:
     if cut and comp:
         raise RecordCut(f"compressed ({comp}) chunk cut short")
     buf = memoryview(decompress_chunk(comp, mv[pos + 8 : pos + 8 + csize]))
+    (crc,) = struct.unpack_from("<I", mv, 24)
+    if crc and not cut and zlib.crc32(buf) != crc:
+        raise RecordCut("chunk checksum mismatch (the chunk's bytes were altered)")
     out: list[tuple[int, memoryview]] = []
     p = 0
     while p + 9 <= len(buf):
@@ -80,6 +85,43 @@ def parse_chunk(mv: memoryview, cut: bool) -> list[tuple[int, memoryview]]:
     if p != len(buf) and not cut:
         raise RecordCut("chunk record cut short")
     return out
+
+
+def fill_chunk_crcs(path: Path) -> int:
+    """Write the CRC32 of every chunk's records into its ``uncompressed_crc`` field, in place.
+
+    rosbags' MCAP writer leaves the field 0 ("not computed"), so a flipped byte inside a
+    chunk goes unnoticed by every reader; with the CRC set, rosbags' reader and
+    :class:`McapScan` both refuse the altered chunk. Returns the number of chunks filled.
+    A few lines of format knowledge instead of re-writing the file with another library:
+    the file's bytes stay rosbags' own except these fields.
+    """
+    filled = 0
+    with path.open("r+b") as fh:
+        if fh.read(8) != MCAP_MAGIC:
+            raise RecordCut(f"{path} is not an MCAP file")
+        while True:
+            start = fh.tell()
+            head = fh.read(9)
+            if len(head) < 9:
+                break
+            op, size = head[0], struct.unpack_from("<Q", head, 1)[0]
+            if op in (OP_DATA_END, OP_FOOTER):
+                break
+            if op != OP_CHUNK:
+                fh.seek(start + 9 + size)
+                continue
+            body = memoryview(read_at_most(fh, size))
+            if len(body) < size or len(body) < 32:
+                raise RecordCut(f"{path}: chunk at byte {start} cut short")
+            comp, pos = _string(body, 28)
+            (csize,) = struct.unpack_from("<Q", body, pos)
+            records = decompress_chunk(comp, body[pos + 8 : pos + 8 + csize])
+            fh.seek(start + 9 + 24)
+            fh.write(struct.pack("<I", zlib.crc32(records)))
+            fh.seek(start + 9 + size)
+            filled += 1
+    return filled
 
 
 class McapScan(SequentialScan):

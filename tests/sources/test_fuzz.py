@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from typer.testing import CliRunner
 
+from mowerwatch.cli import get_app
 from tests.fuzzing import check_replay, corrupt, make_base_logs
 
 
@@ -62,3 +64,26 @@ def test_a_swapped_block_that_makes_a_record_length_huge_is_one_error_line(
     path = tmp_path / "swapped.bag"
     path.write_bytes(bytes(b))
     assert check_replay(path, tmp_path / "r.json") is None
+
+
+def test_the_simulators_mcap_has_chunk_crcs_so_an_altered_payload_byte_is_refused(
+    base_logs: list[Path], tmp_path: Path
+) -> None:
+    mcap = base_logs[1]
+    b = bytearray(mcap.read_bytes())
+    pos, crcs, first_chunk = 8, [], None
+    while pos + 9 <= len(b):
+        op, size = b[pos], int.from_bytes(b[pos + 1 : pos + 9], "little")
+        if op == 0x06:
+            crcs.append(int.from_bytes(b[pos + 33 : pos + 37], "little"))
+            first_chunk = first_chunk if first_chunk is not None else pos
+        if op in (0x0F, 0x02):
+            break
+        pos += 9 + size
+    assert crcs and all(crcs), crcs  # every chunk carries its CRC32
+    assert first_chunk is not None
+    b[first_chunk + 9 + 24 + 4 + 300] ^= 0x10  # one bit inside the chunk's records
+    path = tmp_path / "altered.mcap"
+    path.write_bytes(bytes(b))
+    result = CliRunner().invoke(get_app(), ["replay", str(path)])
+    assert result.exit_code == 2 and "checksum" in result.stderr, result.stderr
