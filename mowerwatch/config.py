@@ -51,7 +51,10 @@ MOWER_TABLE = "mower"
 IMU_MOUNT_TABLE = "imu_mount"
 """Table of the IMU mounting (:data:`mowerwatch.sources.mounting.MOUNT_TABLE`; named here so
 that reading a config does not import the mounting code)."""
-RESERVED_TABLES: tuple[str, ...] = (META_TABLE, MOWER_TABLE, IMU_MOUNT_TABLE)
+LIMITS_TABLE = "limits"
+"""Table of per-field magnitude limits that override :data:`mowerwatch.signals.SAMPLE_LIMITS`
+(e.g. ``accel_x_m_s2 = 78.5`` for an 8 g accelerometer)."""
+RESERVED_TABLES: tuple[str, ...] = (META_TABLE, MOWER_TABLE, IMU_MOUNT_TABLE, LIMITS_TABLE)
 """Tables of a ``mower.toml`` that are not detector tables."""
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -174,3 +177,24 @@ def detector_table(config: Mapping[str, Any] | None, name: str) -> dict[str, Any
         return None
     table = config.get(name)
     return dict(table) if isinstance(table, Mapping) else None
+
+
+def sample_limits(config: Mapping[str, Any] | None) -> dict[str, float]:
+    """The sample limits in force: :data:`~mowerwatch.signals.SAMPLE_LIMITS` with the
+    config's ``[limits]`` table over it. ConfigError for an unknown field or a value that is
+    not a positive number."""
+    from mowerwatch.signals import SAMPLE_LIMITS
+
+    table = dict((config or {}).get(LIMITS_TABLE, {}) or {})
+    unknown = sorted(set(table) - set(SAMPLE_LIMITS))
+    if unknown:
+        raise ConfigError(
+            f"[{LIMITS_TABLE}] unknown field {', '.join(unknown)}; known: "
+            f"{', '.join(SAMPLE_LIMITS)}"
+        )
+    out = dict(SAMPLE_LIMITS)
+    for key, value in table.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise ConfigError(f"[{LIMITS_TABLE}] {key} = {value!r}: must be a number > 0")
+        out[key] = float(value)
+    return out

@@ -231,6 +231,9 @@ def register(app: typer.Typer) -> None:
         orientation = str(getattr(source, "orientation_source", ""))
         if orientation:
             props["imu.orientation"] = orientation
+        from mowerwatch.config import sample_limits
+
+        limits = sample_limits(cfg)  # checked before any output is opened (one ERROR line)
         sink: RerunSink | None = None
         if save is not None or spawn or connect is not None:
             from mowerwatch.sinks.rerun_sink import RerunSink
@@ -258,6 +261,7 @@ def register(app: typer.Typer) -> None:
                     skipped=skipped,
                     progress=tick if bar is not None else None,
                     stop=stop,
+                    limits=limits,
                     **kwargs,
                 )
         except BaseException:

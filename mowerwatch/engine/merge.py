@@ -235,8 +235,9 @@ class Merger:
         max_lag_ns: int,
         batch_ns: int,
         batch_rows: int,
+        limits: Mapping[str, float] = SAMPLE_LIMITS,
     ) -> None:
-        self.streams = {g: GroupStream(g, tuple(topics.get(g, ()))) for g in GROUP_FIELDS}
+        self.streams = {g: GroupStream(g, tuple(topics.get(g, ())), limits) for g in GROUP_FIELDS}
         self.released_ns: int | None = None
         """End of the last released batch, ns."""
         self.n_batches = 0

@@ -8,7 +8,7 @@ them together.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ from mowerwatch.engine.coverage import coverage_warnings
 from mowerwatch.engine.merge import GAP_FACTOR, GroupStream, Merger
 from mowerwatch.engine.step import GROUP_ORDER, Combiner, Stepper, detector_info, missing_inputs
 from mowerwatch.results import ReplayResult, StreamCounts
-from mowerwatch.signals import GROUP_FIELDS, Batch, Group, GroupChunk
+from mowerwatch.signals import GROUP_FIELDS, SAMPLE_LIMITS, Batch, Group, GroupChunk
 from mowerwatch.sinks.base import Sink
 from mowerwatch.sources.base import Source
 
@@ -51,6 +51,7 @@ def replay(
     progress: Callable[[int], None] | None = None,
     on_batch: Callable[[Batch], None] | None = None,
     stop: Callable[[], str | None] | None = None,
+    limits: Mapping[str, float] | None = None,
 ) -> ReplayResult:
     """Replay a source through detectors into a sink; return counts and alarm intervals.
 
@@ -61,7 +62,9 @@ def replay(
     with the newest sample time, ns; ``on_batch`` with every batch before the detectors.
     ``stop`` is asked after every chunk read; when it returns a reason (e.g. ``"SIGTERM"``)
     the replay ends there as if the log ended: what was read is processed, open alarms are
-    closed at the last sample, and the result is marked ``interrupted``.
+    closed at the last sample, and the result is marked ``interrupted``. ``limits``: per-field
+    magnitude limits (default :data:`~mowerwatch.signals.SAMPLE_LIMITS`); a sample beyond
+    one is rejected as ``out_of_range``.
     """
     skipped = dict(skipped or {})
     merger = Merger(
@@ -70,6 +73,7 @@ def replay(
         max_lag_ns=max_lag_ns,
         batch_ns=batch_ns,
         batch_rows=batch_rows,
+        limits=SAMPLE_LIMITS if limits is None else limits,
     )
     stepper = Stepper(detectors, sink)
     stepper.begin(properties or {}, source.available, skipped)

@@ -3,6 +3,7 @@ two replays of one log give recordings that `mowerwatch diff` calls equal."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -101,3 +102,19 @@ def test_a_bad_config_is_one_error_line_naming_what_is_wrong(
     lines = [x for x in stderr.splitlines() if x.strip()]
     assert code == 2 and len(lines) == 1 and lines[0].startswith("ERROR: "), stderr
     assert needle in lines[0] and "Traceback" not in stdout + stderr
+
+
+def test_sample_limits_come_from_the_config_and_a_bad_one_is_refused(
+    sim_bag: Path, tmp_path: Path
+) -> None:
+    cfg = tmp_path / "mower.toml"
+    cfg.write_bytes(b"[limits]\naccel_z_m_s2 = 5.0\n")  # below gravity: every IMU row is out
+    report = tmp_path / "r.json"
+    code, _, stderr = run("replay", str(sim_bag), "--config", str(cfg), "--report", str(report))
+    assert code == 0, stderr
+    rep = json.loads(report.read_text())
+    imu = next(s for s in rep["streams"] if s["group"] == "imu")
+    assert imu["rejected"].get("out_of_range", 0) == imu["received"] > 0
+    cfg.write_bytes(b"[limits]\nno_such_field = 5.0\n")
+    code, _, stderr = run("replay", str(sim_bag), "--config", str(cfg))
+    assert code == 2 and "no_such_field" in stderr, stderr
