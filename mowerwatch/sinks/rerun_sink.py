@@ -293,6 +293,28 @@ MAX_STACKED_DETECTORS = 3
 """Up to this many detectors get one row each; more go into one row of tabs."""
 
 
+def _input_grid(groups: Mapping[Group, Sequence[str]]) -> rrb.Grid | None:
+    """The grid of input plots (one per input entity group), None when there are none."""
+    inputs: list[rrb.View] = [
+        rrb.TimeSeriesView(name=title, origin="/", contents=paths, axis_x=_time_axis())
+        for title, paths in input_views(groups)
+    ]
+    if not inputs:
+        return None
+    return rrb.Grid(*inputs, grid_columns=min(3, len(inputs)), name="Inputs")
+
+
+def _layout(rows: list[Any], shares: list[float]) -> rrb.Blueprint:
+    """The blueprint around stacked ``rows``: time panel and selection panel collapsed."""
+    return rrb.Blueprint(
+        rrb.Vertical(*rows, row_shares=shares),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        auto_layout=False,
+        auto_views=False,
+    )
+
+
 def build_blueprint(
     groups: Mapping[Group, Sequence[str]], detectors: Sequence[DetectorInfo]
 ) -> rrb.Blueprint:
@@ -358,20 +380,11 @@ def build_blueprint(
     else:
         rows.extend(per_detector)
         shares.extend([2.0] * n_det)
-    inputs: list[rrb.View] = [
-        rrb.TimeSeriesView(name=title, origin="/", contents=paths, axis_x=_time_axis())
-        for title, paths in input_views(groups)
-    ]
-    if inputs:
-        rows.append(rrb.Grid(*inputs, grid_columns=min(3, len(inputs)), name="Inputs"))
+    grid = _input_grid(groups)
+    if grid is not None:
+        rows.append(grid)
         shares.append(3.0)
-    return rrb.Blueprint(
-        rrb.Vertical(*rows, row_shares=shares),
-        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        auto_layout=False,
-        auto_views=False,
-    )
+    return _layout(rows, shares)
 
 
 def save_blueprint(
@@ -1161,20 +1174,11 @@ def build_compare_blueprint(
             )
         )
         shares.append(2.0)
-    inputs: list[rrb.View] = [
-        rrb.TimeSeriesView(name=title, origin="/", contents=paths, axis_x=_time_axis())
-        for title, paths in input_views(groups)
-    ]
-    if inputs:
-        rows.append(rrb.Grid(*inputs, grid_columns=min(3, len(inputs)), name="Inputs"))
+    grid = _input_grid(groups)
+    if grid is not None:
+        rows.append(grid)
         shares.append(2.0)
-    return rrb.Blueprint(
-        rrb.Vertical(*rows, row_shares=shares),
-        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        auto_layout=False,
-        auto_views=False,
-    )
+    return _layout(rows, shares)
 
 
 # -- recordings of one log side by side (``compare a.rrd b.rrd --save both.rrd``) -----
