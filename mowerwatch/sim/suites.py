@@ -58,11 +58,24 @@ MOWING_TERRAINS = ("gentle", "slopes", "rough", "bumpy", "steep_rough")
 """Terrains of the ``mowing`` suite: each fault case and the fault-free mowing on each."""
 
 
-def _mowing(duration_s: float, fault_free_s: float) -> list[SuiteEntry]:
-    """Each ``mowing_<case>`` on each of :data:`MOWING_TERRAINS` (one held-out seed each), and
-    ``fault_free_mowing`` on each terrain twice: calibration (100+) and held out (200+)."""
+MOWING_TUNE_SEEDS_FROM = 50
+"""Fault logs of the ``mowing_tune`` suite use seeds 50, 51, ...: the suite to tune detectors
+and labels on, so that the ``mowing`` suite's seeds stay held out."""
+MOWING_TUNE_HELD_OUT_FROM = 300
+"""Fault-free held-out logs of the ``mowing_tune`` suite use seeds 300, 301, ..."""
+
+
+def _mowing(
+    duration_s: float,
+    fault_free_s: float,
+    fault_from: int = MOWING_SEEDS_FROM,
+    held_out_from: int = HELD_OUT_SEEDS_FROM,
+) -> list[SuiteEntry]:
+    """Each ``mowing_<case>`` on each of :data:`MOWING_TERRAINS` (one seed each from
+    ``fault_from``), and ``fault_free_mowing`` on each terrain twice: calibration (100+) and
+    held out (``held_out_from``+)."""
     out = [
-        SuiteEntry(f"mowing_{kind.value}", MOWING_SEEDS_FROM + i, duration_s, terrain)
+        SuiteEntry(f"mowing_{kind.value}", fault_from + i, duration_s, terrain)
         for kind in FAULT_CASES
         for i, terrain in enumerate(MOWING_TERRAINS)
     ]
@@ -70,7 +83,7 @@ def _mowing(duration_s: float, fault_free_s: float) -> list[SuiteEntry]:
         out.append(
             SuiteEntry("fault_free_mowing", CALIBRATION_SEEDS_FROM + i, fault_free_s, terrain)
         )
-        out.append(SuiteEntry("fault_free_mowing", HELD_OUT_SEEDS_FROM + i, fault_free_s, terrain))
+        out.append(SuiteEntry("fault_free_mowing", held_out_from + i, fault_free_s, terrain))
     return out
 
 
@@ -106,6 +119,11 @@ SUITES: dict[str, tuple[str, list[SuiteEntry]]] = {
         "ground + 10 min of fault-free mowing per terrain to calibrate (100+) and 10 min held "
         "out (200+)",
         _mowing(150.0, 600.0),
+    ),
+    "mowing_tune": (
+        "the mowing suite with other seeds (fault logs 50+, held-out fault-free 300+): tune "
+        "detectors and labels on it, report on `mowing`",
+        _mowing(150.0, 600.0, MOWING_TUNE_SEEDS_FROM, MOWING_TUNE_HELD_OUT_FROM),
     ),
     "thesis": (
         "5 seeds of each case (120 s) + 2 h mixed (1 h calibration, 1 h held out), "

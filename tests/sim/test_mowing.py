@@ -112,3 +112,12 @@ def test_mowing_suite_seeds_are_held_out_and_names_unique() -> None:
     held = {e.seed for e in free if e.seed >= 200}
     assert len(cal) == len(held) == len(MOWING_TERRAINS)
     assert not cal & held and not (cal | held) & fault
+
+
+def test_mowing_tune_suite_shares_no_fault_or_held_out_seed_with_mowing() -> None:
+    _, mowing = SUITES["mowing"]
+    _, tune = SUITES["mowing_tune"]
+    assert [e.scenario for e in tune] == [e.scenario for e in mowing]
+    held = {e.seed for e in mowing if e.seed < 100 or e.seed >= 200}
+    tune_own = {e.seed for e in tune if e.seed < 100 or e.seed >= 200}
+    assert tune_own and not held & tune_own
