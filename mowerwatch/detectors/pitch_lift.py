@@ -1,0 +1,273 @@
+"""Front and back lifts from the body pitch change over short windows (beyond the thesis).
+
+A person lifting the front rotates the mower nose up about the rear axle; lifting the back
+rotates it nose down about the caster line (docs/simulator.md). The body pitch rate
+``gyro_y`` measures that rotation directly, and on a plane it is zero even in turns and
+across slopes: turning rotates the body about its own z axis, so only the terrain's
+curvature (bumps, slope changes) and a lift pitch the body. For every window length ``W``
+(default 0.25, 0.5 and 1.0 s) the residual is the pitch change over the last ``W``::
+
+    r_W(t) = sum over the samples in (t - W, t] of gyro_y * dt          (rad, + = nose down)
+
+with ``dt`` the IMU sample interval (from the stamps, at most two nominal intervals). The
+terrain part is not modelled: its size is measured. :meth:`PitchLiftDetector.fit` takes
+each window's fault-free mean, spread and largest ``|r_W - mean|`` over the calibration logs
+(driving over rough ground and bumps, turning on slopes, standing), and the Gaussian test's
+threshold is raised until it clears ``tail_margin`` times that peak (as the other
+detectors do with ``false_alarms_per_hour``). A lift of a few degrees within a second
+passes it long before its hold ends; the terrain of the calibration logs never does.
+
+Labels: the window alarming with the pitch going nose up -> ``lift_front``; nose down ->
+``lift_back`` (when both, the window furthest beyond its threshold decides).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from mowerwatch.detectors.base import (
+    CalibrationData,
+    Detector,
+    DetectorOutput,
+    SettingValue,
+    register,
+)
+from mowerwatch.detectors.common import (
+    Calibration,
+    KeyedCalibration,
+    MowerGeometry,
+    ResidualTest,
+    Settings,
+    setting,
+)
+from mowerwatch.detectors.evaluation import Evaluator, make_evaluator
+from mowerwatch.detectors.odometry import whole_log_batch
+from mowerwatch.detectors.pitch_current_arx import effective_sigma
+from mowerwatch.detectors.running import WindowSums
+from mowerwatch.errors import CalibrationError
+from mowerwatch.signals import Batch, F64Array, Fault, Group, I64Array, fault_code
+
+DEFAULT_SIGMA_RAD = 0.01
+"""Uncalibrated fault-free spread of each window's pitch change, rad."""
+DEFAULT_PEAK_RAD = 0.07
+"""Uncalibrated largest fault-free pitch change (about 4 deg, rough ground), rad."""
+MIN_SIGMA_RAD = 1e-5
+"""Floor of a fitted spread, rad (a perfectly quiet log must not give a zero sigma)."""
+
+
+def parse_windows_s(spec: str) -> tuple[float, ...]:
+    """Window lengths in s from a comma-separated setting such as ``"0.25,0.5,1.0"``."""
+    try:
+        windows = tuple(sorted({float(w) for w in spec.split(",") if w.strip()}))
+    except ValueError as err:
+        raise ValueError(f"windows_s={spec!r} must be comma-separated numbers") from err
+    if not windows or min(windows) <= 0 or not all(math.isfinite(w) for w in windows):
+        raise ValueError(f"windows_s={spec!r} needs at least one window > 0 s")
+    return windows
+
+
+def window_key(window_s: float) -> str:
+    """Channel key of a window, e.g. ``dpitch_250ms``."""
+    return f"dpitch_{round(window_s * 1000)}ms"
+
+
+@dataclass(frozen=True, kw_only=True)
+class PitchLiftCalibration(KeyedCalibration):
+    """Calibration of :class:`PitchLiftDetector` (what its ``fit`` writes): per window
+    ``dpitch_<ms>ms_mean_rad``, ``_sigma_rad`` and ``_peak_rad`` (else the DEFAULT_* values
+    of this module)."""
+
+    detector: ClassVar[str] = "pitch_lift"
+    keyed_pattern: ClassVar[str] = r"dpitch_\d+ms_(?:mean|sigma|peak)_rad"
+
+
+@dataclass(frozen=True, kw_only=True)
+class PitchLiftSettings(ResidualTest):
+    """Settings of :class:`PitchLiftDetector` (see the module docstring)."""
+
+    detector: ClassVar[str] = "pitch_lift"
+    evaluation: str = setting("gaussian", choices=("gaussian",))
+    windows_s: str = setting("0.25,0.5,1.0", "s", doc="comma-separated window lengths")
+    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
+    tail_margin: float = setting(1.25, "1", ge=0.0)
+
+    def check(self) -> None:
+        try:
+            windows = parse_windows_s(self.windows_s)
+        except ValueError as err:
+            raise self.error(str(err)) from err
+        if round(min(windows) * self.imu_rate_hz) < 1:
+            raise self.error(
+                f"windows_s={self.windows_s!r}: every window must hold at least one IMU sample"
+            )
+
+
+@register
+class PitchLiftDetector(Detector):
+    """Nose-up / nose-down pitch change over short windows beyond what the terrain gives."""
+
+    name: ClassVar[str] = "pitch_lift"
+    title: ClassVar[str] = "Pitch change over 0.25/0.5/1 s beyond the terrain's (front/back lift)"
+    calibration_keys: ClassVar[str] = r"windows_s|dpitch_\d+ms_(?:mean|sigma|peak)_rad"
+    requires: ClassVar[dict[Group, tuple[str, ...]]] = {Group.IMU: ("gyro_y_rad_s",)}
+    thesis_ref: ClassVar[str] = "beyond the thesis (issue 12)"
+    settings_type: ClassVar[type[Settings]] = PitchLiftSettings
+    calibration_type: ClassVar[type[Calibration]] = PitchLiftCalibration
+    config: PitchLiftSettings
+    warmup_s: ClassVar[float] = 1.0
+    """The longest default window."""
+
+    def __init__(
+        self,
+        *,
+        calibration: Mapping[str, Any] | Calibration | None = None,
+        geometry: MowerGeometry | None = None,
+        **settings: Any,
+    ) -> None:
+        super().__init__(calibration=calibration, geometry=geometry, **settings)
+        c = self.config
+        self._windows = parse_windows_s(c.windows_s)
+        self._n = {window_key(w): max(1, round(w * c.imu_rate_hz)) for w in self._windows}
+        self._dt_max_s = 2.0 / c.imu_rate_hz
+        cal = PitchLiftCalibration.from_table(self.calibration)
+        self.means: dict[str, float] = {}
+        self.sigmas: dict[str, float] = {}
+        self.peaks: dict[str, float] = {}
+        self.scales: dict[str, float] = {}
+        for k in self._n:
+            self.means[k] = cal.value(f"{k}_mean_rad", 0.0)
+            self.sigmas[k] = max(cal.value(f"{k}_sigma_rad", DEFAULT_SIGMA_RAD), MIN_SIGMA_RAD)
+            self.peaks[k] = cal.value(f"{k}_peak_rad", DEFAULT_PEAK_RAD)
+            self.scales[k] = effective_sigma(
+                "gaussian",
+                self.sigmas[k],
+                0.0,
+                self.peaks[k],
+                c.tail_margin,
+                c.alpha,
+                c.false_alarms_per_hour,
+                c.imu_rate_hz,
+            )
+        self._sums = WindowSums(max(self._n.values()))
+        self.reset()
+
+    @property
+    def residual_names(self) -> tuple[str, ...]:
+        return tuple(f"{k}_rad" for k in self._n)
+
+    @property
+    def statistic_names(self) -> tuple[str, ...]:
+        return tuple(self._n)
+
+    def derived(self) -> dict[str, SettingValue]:
+        out: dict[str, SettingValue] = {}
+        for k in self._n:
+            out[f"{k}_mean_rad"] = self.means[k]
+            out[f"{k}_sigma_rad"] = self.sigmas[k]
+            out[f"{k}_peak_rad"] = self.peaks[k]
+            out[f"{k}_scale_rad"] = self.scales[k]
+        return out
+
+    def reset(self) -> None:
+        c = self.config
+        self._sums.reset()
+        self._last_t_ns: int | None = None
+        self._tests: dict[str, Evaluator] = {
+            k: make_evaluator(
+                "gaussian",
+                sigma=self.scales[k],
+                sample_rate_hz=c.imu_rate_hz,
+                mean=self.means[k],
+                alpha=c.alpha,
+                false_alarms_per_hour=c.false_alarms_per_hour,
+                threshold_scale=c.threshold_scale,
+            )
+            for k in self._n
+        }
+        self._alarm = False
+
+    @property
+    def alarm(self) -> bool:
+        return self._alarm
+
+    def pitch_changes(self, batch: Batch) -> tuple[I64Array, dict[str, F64Array]]:
+        """Per IMU sample: t_ns and the pitch change over each window, rad (+ = nose down;
+        NaN until the window is full or while it holds a missing rate)."""
+        imu = batch[Group.IMU]
+        t = imu.t_ns
+        if not len(imu):
+            return t, {k: np.empty(0) for k in self._n}
+        prev = np.concatenate(([t[0] if self._last_t_ns is None else self._last_t_ns], t[:-1]))
+        dt = (t - prev).astype(np.float64) / 1e9
+        if self._last_t_ns is None:
+            dt[0] = 1.0 / self.config.imu_rate_hz
+        dt = np.minimum(dt, self._dt_max_s)
+        self._last_t_ns = int(t[-1])
+        c_all, k_all = self._sums.extend(imu.col("gyro_y_rad_s") * dt)
+        return t, {k: self._sums.windows(c_all, k_all, n)[:, 0] for k, n in self._n.items()}
+
+    def update(self, batch: Batch) -> DetectorOutput:
+        t, changes = self.pitch_changes(batch)
+        m = t.shape[0]
+        if m == 0:
+            return DetectorOutput.empty()
+        residuals: dict[str, F64Array] = {}
+        stats: dict[str, F64Array] = {}
+        thr: dict[str, F64Array] = {}
+        best = np.zeros(m)  # largest statistic / threshold among alarming windows
+        side = np.zeros(m, dtype=np.int8)
+        for k, r in changes.items():
+            ev = self._tests[k].update(r)
+            residuals[f"{k}_rad"] = r
+            stats[k], thr[k] = ev.statistic, ev.threshold
+            ratio = np.where(ev.alarm, ev.statistic / ev.threshold, 0.0)
+            take = ratio > best
+            best = np.where(take, ratio, best)
+            side = np.where(take, ev.side, side).astype(np.int8)
+        codes = np.where(
+            side < 0,
+            fault_code(Fault.LIFT_FRONT),
+            np.where(side > 0, fault_code(Fault.LIFT_BACK), 0),
+        ).astype(np.int8)
+        self._alarm = bool(codes[-1] > 0)
+        return DetectorOutput(
+            t_ns=t.copy(), residuals=residuals, statistics=stats, thresholds=thr, fault_code=codes
+        )
+
+    @classmethod
+    def fit(cls, data: CalibrationData, *, windows_s: str = "0.25,0.5,1.0") -> dict[str, Any]:
+        """Fault-free mean, spread and largest deviation of each window's pitch change."""
+        vals: dict[str, list[F64Array]] = {}
+        for log in data.logs:
+            det = cls(windows_s=windows_s)
+            _, changes = det.pitch_changes(whole_log_batch(log))
+            for k, v in changes.items():
+                vals.setdefault(k, []).append(v[np.isfinite(v)])
+        out: dict[str, Any] = {"windows_s": windows_s, "windows_s_unit": "s"}
+        n_min: int | None = None
+        for k, parts in vals.items():
+            v = np.concatenate(parts) if parts else np.empty(0)
+            n_min = v.size if n_min is None else min(n_min, v.size)
+            if v.size < 100:
+                raise CalibrationError(
+                    f"{cls.name}: too few IMU pitch-rate samples for {k} ({v.size}; need a "
+                    "log with gyro_y of at least a few seconds)"
+                )
+            mean = float(v.mean())
+            out[f"{k}_mean_rad"] = mean
+            out[f"{k}_mean_rad_unit"] = "rad"
+            out[f"{k}_mean_rad_stderr"] = float(v.std() / np.sqrt(v.size))
+            out[f"{k}_sigma_rad"] = float(max(v.std(), MIN_SIGMA_RAD))
+            out[f"{k}_sigma_rad_unit"] = "rad"
+            out[f"{k}_peak_rad"] = float(np.abs(v - mean).max())
+            out[f"{k}_peak_rad_unit"] = "rad"
+        if n_min is None:
+            raise CalibrationError(f"{cls.name}: no log with an IMU pitch rate")
+        out["n_samples"] = int(n_min)
+        out["residual_sigma"] = max(out[f"{k}_sigma_rad"] for k in vals)
+        return out
