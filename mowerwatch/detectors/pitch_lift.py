@@ -11,11 +11,13 @@ curvature (bumps, slope changes) and a lift pitch the body. For every window len
 
 with ``dt`` the IMU sample interval (from the stamps, at most two nominal intervals). The
 terrain part is not modelled: its size is measured. :meth:`PitchLiftDetector.fit` takes
-each window's fault-free mean, spread and largest ``|r_W - mean|`` over the calibration logs
-(driving over rough ground and bumps, turning on slopes, standing), and the Gaussian test's
-threshold is raised until it clears ``tail_margin`` times that peak (as the other
-detectors do with ``false_alarms_per_hour``). A lift of a few degrees within a second
-passes it long before its hold ends; the terrain of the calibration logs never does.
+each window's fault-free mean, spread and largest deviation on each side (nose up, nose
+down: a root lifts the nose slowly and drops it fast, so the sides differ) over the
+calibration logs (driving over rough ground and bumps, turning on slopes, standing), and
+each side's Gaussian test threshold is raised until it clears ``tail_margin`` times that
+side's peak (as the other detectors do with ``false_alarms_per_hour``). A lift of a few
+degrees within a second passes it long before its hold ends; the terrain of the
+calibration logs stays below it by construction (``tail_margin`` > 1).
 
 Labels: the window alarming with the pitch going nose up -> ``lift_front``; nose down ->
 ``lift_back`` (when both, the window furthest beyond its threshold decides).
@@ -56,6 +58,8 @@ DEFAULT_SIGMA_RAD = 0.01
 """Uncalibrated fault-free spread of each window's pitch change, rad."""
 DEFAULT_PEAK_RAD = 0.07
 """Uncalibrated largest fault-free pitch change (about 4 deg, rough ground), rad."""
+SIDES: tuple[str, ...] = ("up", "down")
+"""The two sides of a pitch change: nose up (front lift, pitch falls) and nose down (back lift)."""
 MIN_SIGMA_RAD = 1e-5
 """Floor of a fitted spread, rad (a perfectly quiet log must not give a zero sigma)."""
 
@@ -79,11 +83,12 @@ def window_key(window_s: float) -> str:
 @dataclass(frozen=True, kw_only=True)
 class PitchLiftCalibration(KeyedCalibration):
     """Calibration of :class:`PitchLiftDetector` (what its ``fit`` writes): per window
-    ``dpitch_<ms>ms_mean_rad``, ``_sigma_rad`` and ``_peak_rad`` (else the DEFAULT_* values
-    of this module)."""
+    ``dpitch_<ms>ms_mean_rad``, ``_sigma_rad``, ``_peak_up_rad`` (largest nose-up change
+    below the mean) and ``_peak_down_rad`` (largest nose-down change above it), else the
+    DEFAULT_* values of this module."""
 
     detector: ClassVar[str] = "pitch_lift"
-    keyed_pattern: ClassVar[str] = r"dpitch_\d+ms_(?:mean|sigma|peak)_rad"
+    keyed_pattern: ClassVar[str] = r"dpitch_\d+ms_(?:mean|sigma|peak_up|peak_down)_rad"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,7 +99,7 @@ class PitchLiftSettings(ResidualTest):
     evaluation: str = setting("gaussian", choices=("gaussian",))
     windows_s: str = setting("0.25,0.5,1.0", "s", doc="comma-separated window lengths")
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
-    tail_margin: float = setting(1.25, "1", ge=0.0)
+    tail_margin: float = setting(1.5, "1", ge=0.0)
 
     def check(self) -> None:
         try:
@@ -113,7 +118,7 @@ class PitchLiftDetector(Detector):
 
     name: ClassVar[str] = "pitch_lift"
     title: ClassVar[str] = "Pitch change over 0.25/0.5/1 s beyond the terrain's (front/back lift)"
-    calibration_keys: ClassVar[str] = r"windows_s|dpitch_\d+ms_(?:mean|sigma|peak)_rad"
+    calibration_keys: ClassVar[str] = r"windows_s|dpitch_\d+ms_(?:mean|sigma|peak_up|peak_down)_rad"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {Group.IMU: ("gyro_y_rad_s",)}
     thesis_ref: ClassVar[str] = "beyond the thesis (issue 12)"
     settings_type: ClassVar[type[Settings]] = PitchLiftSettings
@@ -138,21 +143,25 @@ class PitchLiftDetector(Detector):
         self.means: dict[str, float] = {}
         self.sigmas: dict[str, float] = {}
         self.peaks: dict[str, float] = {}
+        """``<window>_<side>`` -> largest fault-free deviation on that side, rad."""
         self.scales: dict[str, float] = {}
+        """``<window>_<side>`` -> spread the side's test standardises with, rad."""
         for k in self._n:
             self.means[k] = cal.value(f"{k}_mean_rad", 0.0)
             self.sigmas[k] = max(cal.value(f"{k}_sigma_rad", DEFAULT_SIGMA_RAD), MIN_SIGMA_RAD)
-            self.peaks[k] = cal.value(f"{k}_peak_rad", DEFAULT_PEAK_RAD)
-            self.scales[k] = effective_sigma(
-                "gaussian",
-                self.sigmas[k],
-                0.0,
-                self.peaks[k],
-                c.tail_margin,
-                c.alpha,
-                c.false_alarms_per_hour,
-                c.imu_rate_hz,
-            )
+            for side in SIDES:
+                ks = f"{k}_{side}"
+                self.peaks[ks] = cal.value(f"{k}_peak_{side}_rad", DEFAULT_PEAK_RAD)
+                self.scales[ks] = effective_sigma(
+                    "gaussian",
+                    self.sigmas[k],
+                    0.0,
+                    self.peaks[ks],
+                    c.tail_margin,
+                    c.alpha,
+                    c.false_alarms_per_hour,
+                    c.imu_rate_hz,
+                )
         self._sums = WindowSums(max(self._n.values()))
         self.reset()
 
@@ -162,15 +171,16 @@ class PitchLiftDetector(Detector):
 
     @property
     def statistic_names(self) -> tuple[str, ...]:
-        return tuple(self._n)
+        return tuple(f"{k}_{side}" for k in self._n for side in SIDES)
 
     def derived(self) -> dict[str, SettingValue]:
         out: dict[str, SettingValue] = {}
         for k in self._n:
             out[f"{k}_mean_rad"] = self.means[k]
             out[f"{k}_sigma_rad"] = self.sigmas[k]
-            out[f"{k}_peak_rad"] = self.peaks[k]
-            out[f"{k}_scale_rad"] = self.scales[k]
+            for side in SIDES:
+                out[f"{k}_peak_{side}_rad"] = self.peaks[f"{k}_{side}"]
+                out[f"{k}_scale_{side}_rad"] = self.scales[f"{k}_{side}"]
         return out
 
     def reset(self) -> None:
@@ -178,9 +188,9 @@ class PitchLiftDetector(Detector):
         self._sums.reset()
         self._last_t_ns: int | None = None
         self._tests: dict[str, Evaluator] = {
-            k: make_evaluator(
+            ks: make_evaluator(
                 "gaussian",
-                sigma=self.scales[k],
+                sigma=self.scales[ks],
                 sample_rate_hz=c.imu_rate_hz,
                 mean=self.means[k],
                 alpha=c.alpha,
@@ -188,6 +198,7 @@ class PitchLiftDetector(Detector):
                 threshold_scale=c.threshold_scale,
             )
             for k in self._n
+            for ks in (f"{k}_{side}" for side in SIDES)
         }
         self._alarm = False
 
@@ -222,13 +233,17 @@ class PitchLiftDetector(Detector):
         best = np.zeros(m)  # largest statistic / threshold among alarming windows
         side = np.zeros(m, dtype=np.int8)
         for k, r in changes.items():
-            ev = self._tests[k].update(r)
             residuals[f"{k}_rad"] = r
-            stats[k], thr[k] = ev.statistic, ev.threshold
-            ratio = np.where(ev.alarm, ev.statistic / ev.threshold, 0.0)
-            take = ratio > best
-            best = np.where(take, ratio, best)
-            side = np.where(take, ev.side, side).astype(np.int8)
+            mean = self.means[k]
+            for name, sign in zip(SIDES, (-1, 1), strict=True):
+                # each side's test sees only its own side of the residual
+                one_sided = np.minimum(r, mean) if sign < 0 else np.maximum(r, mean)
+                ev = self._tests[f"{k}_{name}"].update(one_sided)
+                stats[f"{k}_{name}"], thr[f"{k}_{name}"] = ev.statistic, ev.threshold
+                ratio = np.where(ev.alarm, ev.statistic / ev.threshold, 0.0)
+                take = ratio > best
+                best = np.where(take, ratio, best)
+                side = np.where(take, sign, side).astype(np.int8)
         codes = np.where(
             side < 0,
             fault_code(Fault.LIFT_FRONT),
@@ -264,8 +279,10 @@ class PitchLiftDetector(Detector):
             out[f"{k}_mean_rad_stderr"] = float(v.std() / np.sqrt(v.size))
             out[f"{k}_sigma_rad"] = float(max(v.std(), MIN_SIGMA_RAD))
             out[f"{k}_sigma_rad_unit"] = "rad"
-            out[f"{k}_peak_rad"] = float(np.abs(v - mean).max())
-            out[f"{k}_peak_rad_unit"] = "rad"
+            out[f"{k}_peak_up_rad"] = float(max(mean - v.min(), 0.0))
+            out[f"{k}_peak_up_rad_unit"] = "rad"
+            out[f"{k}_peak_down_rad"] = float(max(v.max() - mean, 0.0))
+            out[f"{k}_peak_down_rad_unit"] = "rad"
         if n_min is None:
             raise CalibrationError(f"{cls.name}: no log with an IMU pitch rate")
         out["n_samples"] = int(n_min)
