@@ -4,23 +4,29 @@ A person lifting the front rotates the mower nose up about the rear axle; liftin
 rotates it nose down about the caster line (docs/simulator.md). The body pitch rate
 ``gyro_y`` measures that rotation directly, and on a plane it is zero even in turns and
 across slopes: turning rotates the body about its own z axis, so only the terrain's
-curvature (bumps, slope changes) and a lift pitch the body. For every window length ``W``
-(default 0.25, 0.5 and 1.0 s) the residual is the pitch change over the last ``W``::
+curvature (bumps, roots, slope changes) and a lift pitch the body. For every window length
+``W`` (default 0.25, 0.5 and 1.0 s) the residual is the pitch change over the last ``W``::
 
     r_W(t) = sum over the samples in (t - W, t] of gyro_y * dt          (rad, + = nose down)
 
-with ``dt`` the IMU sample interval (from the stamps, at most two nominal intervals). The
-terrain part is not modelled: its size is measured. :meth:`PitchLiftDetector.fit` takes
-each window's fault-free mean, spread and largest deviation on each side (nose up, nose
-down: a root lifts the nose slowly and drops it fast, so the sides differ) over the
-calibration logs (driving over rough ground and bumps, turning on slopes, standing), and
-each side's Gaussian test threshold is raised until it clears ``tail_margin`` times that
-side's peak (as the other detectors do with ``false_alarms_per_hour``). A lift of a few
-degrees within a second passes it long before its hold ends; the terrain of the
-calibration logs stays below it by construction (``tail_margin`` > 1).
+with ``dt`` the IMU sample interval (from the stamps, at most two nominal intervals). Each
+side of it is tested on its own: the nose-up deviation ``u = max(mean - r_W, 0)`` and the
+nose-down deviation ``d = max(r_W - mean, 0)`` (rad), in two tiers:
 
-Labels: the window alarming with the pitch going nose up -> ``lift_front``; nose down ->
-``lift_back`` (when both, the window furthest beyond its threshold decides).
+* **fast**: ``u`` (``d``) itself, against ``tail_margin`` times its fault-free peak;
+* **held**: the smallest ``u`` (``d``) over the last ``hold_s``, against ``hold_margin``
+  times its fault-free peak. A root under a caster tilts the nose up like a small front lift
+  (thesis §3.2.1), but only while the caster climbs it: the nose drops again within a few
+  tenths of a second. A lift holds, so the held tier can use a lower threshold.
+
+The terrain part is not modelled: its size is measured. :meth:`PitchLiftDetector.fit`
+takes each window's fault-free mean and spread and each side's and tier's largest deviation
+over the calibration logs (driving over rough ground and roots, turning on slopes,
+standing); each test's Gaussian threshold (from ``false_alarms_per_hour``) is raised until it
+clears its margin times that peak, as the other detectors do.
+
+Labels: nose up -> ``lift_front``; nose down -> ``lift_back`` (when both alarm, the test
+furthest beyond its threshold decides).
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ from mowerwatch.detectors.common import (
 from mowerwatch.detectors.evaluation import Evaluator, make_evaluator
 from mowerwatch.detectors.odometry import whole_log_batch
 from mowerwatch.detectors.pitch_current_arx import effective_sigma
-from mowerwatch.detectors.running import WindowSums
+from mowerwatch.detectors.running import WindowMin, WindowSums
 from mowerwatch.errors import CalibrationError
 from mowerwatch.signals import Batch, F64Array, Fault, Group, I64Array, fault_code
 
@@ -60,6 +66,8 @@ DEFAULT_PEAK_RAD = 0.07
 """Uncalibrated largest fault-free pitch change (about 4 deg, rough ground), rad."""
 SIDES: tuple[str, ...] = ("up", "down")
 """The two sides of a pitch change: nose up (front lift, pitch falls) and nose down (back lift)."""
+TIERS: tuple[str, ...] = ("", "_held")
+"""Suffixes of the two tiers' tests: fast and held (see the module docstring)."""
 MIN_SIGMA_RAD = 1e-5
 """Floor of a fitted spread, rad (a perfectly quiet log must not give a zero sigma)."""
 
@@ -80,15 +88,20 @@ def window_key(window_s: float) -> str:
     return f"dpitch_{round(window_s * 1000)}ms"
 
 
+PEAK_KEYS = r"dpitch_\d+ms_(?:mean|sigma|peak_up|peak_down|peak_up_held|peak_down_held)_rad"
+"""Pattern of the per-window calibration keys."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class PitchLiftCalibration(KeyedCalibration):
     """Calibration of :class:`PitchLiftDetector` (what its ``fit`` writes): per window
-    ``dpitch_<ms>ms_mean_rad``, ``_sigma_rad``, ``_peak_up_rad`` (largest nose-up change
-    below the mean) and ``_peak_down_rad`` (largest nose-down change above it), else the
-    DEFAULT_* values of this module."""
+    ``dpitch_<ms>ms_mean_rad``, ``_sigma_rad``, ``_peak_up_rad`` (largest nose-up deviation),
+    ``_peak_down_rad`` (largest nose-down deviation) and the same held over ``hold_s``
+    (``_peak_up_held_rad``, ``_peak_down_held_rad``), else the DEFAULT_* values of this
+    module."""
 
     detector: ClassVar[str] = "pitch_lift"
-    keyed_pattern: ClassVar[str] = r"dpitch_\d+ms_(?:mean|sigma|peak_up|peak_down)_rad"
+    keyed_pattern: ClassVar[str] = PEAK_KEYS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -99,7 +112,9 @@ class PitchLiftSettings(ResidualTest):
     evaluation: str = setting("gaussian", choices=("gaussian",))
     windows_s: str = setting("0.25,0.5,1.0", "s", doc="comma-separated window lengths")
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
-    tail_margin: float = setting(1.5, "1", ge=0.0)
+    tail_margin: float = setting(1.75, "1", ge=0.0, doc="fast tier")
+    hold_s: float = setting(0.3, "s", ge=0.0)
+    hold_margin: float = setting(1.5, "1", ge=0.0, doc="held tier")
 
     def check(self) -> None:
         try:
@@ -118,14 +133,14 @@ class PitchLiftDetector(Detector):
 
     name: ClassVar[str] = "pitch_lift"
     title: ClassVar[str] = "Pitch change over 0.25/0.5/1 s beyond the terrain's (front/back lift)"
-    calibration_keys: ClassVar[str] = r"windows_s|dpitch_\d+ms_(?:mean|sigma|peak_up|peak_down)_rad"
+    calibration_keys: ClassVar[str] = r"windows_s|hold_s|" + PEAK_KEYS
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {Group.IMU: ("gyro_y_rad_s",)}
     thesis_ref: ClassVar[str] = "beyond the thesis (issue 12)"
     settings_type: ClassVar[type[Settings]] = PitchLiftSettings
     calibration_type: ClassVar[type[Calibration]] = PitchLiftCalibration
     config: PitchLiftSettings
-    warmup_s: ClassVar[float] = 1.0
-    """The longest default window."""
+    warmup_s: ClassVar[float] = 1.3
+    """The longest default window plus ``hold_s``."""
 
     def __init__(
         self,
@@ -146,22 +161,25 @@ class PitchLiftDetector(Detector):
         """``<window>_<side>`` -> largest fault-free deviation on that side, rad."""
         self.scales: dict[str, float] = {}
         """``<window>_<side>`` -> spread the side's test standardises with, rad."""
+        self._hold_n = max(1, round(c.hold_s * c.imu_rate_hz) + 1)
         for k in self._n:
             self.means[k] = cal.value(f"{k}_mean_rad", 0.0)
             self.sigmas[k] = max(cal.value(f"{k}_sigma_rad", DEFAULT_SIGMA_RAD), MIN_SIGMA_RAD)
             for side in SIDES:
-                ks = f"{k}_{side}"
-                self.peaks[ks] = cal.value(f"{k}_peak_{side}_rad", DEFAULT_PEAK_RAD)
-                self.scales[ks] = effective_sigma(
-                    "gaussian",
-                    self.sigmas[k],
-                    0.0,
-                    self.peaks[ks],
-                    c.tail_margin,
-                    c.alpha,
-                    c.false_alarms_per_hour,
-                    c.imu_rate_hz,
-                )
+                for tier, margin in zip(TIERS, (c.tail_margin, c.hold_margin), strict=True):
+                    ks = f"{k}_{side}{tier}"
+                    self.peaks[ks] = cal.value(f"{k}_peak_{side}{tier}_rad", DEFAULT_PEAK_RAD)
+                    self.scales[ks] = effective_sigma(
+                        "gaussian",
+                        self.sigmas[k],
+                        0.0,
+                        self.peaks[ks],
+                        margin,
+                        c.alpha,
+                        c.false_alarms_per_hour,
+                        c.imu_rate_hz,
+                    )
+        self._held = WindowMin(self._hold_n, 2 * len(self._n))
         self._sums = WindowSums(max(self._n.values()))
         self.reset()
 
@@ -171,7 +189,10 @@ class PitchLiftDetector(Detector):
 
     @property
     def statistic_names(self) -> tuple[str, ...]:
-        return tuple(f"{k}_{side}" for k in self._n for side in SIDES)
+        return tuple(self._test_keys())
+
+    def _test_keys(self) -> list[str]:
+        return [f"{k}_{side}{tier}" for k in self._n for side in SIDES for tier in TIERS]
 
     def derived(self) -> dict[str, SettingValue]:
         out: dict[str, SettingValue] = {}
@@ -179,26 +200,27 @@ class PitchLiftDetector(Detector):
             out[f"{k}_mean_rad"] = self.means[k]
             out[f"{k}_sigma_rad"] = self.sigmas[k]
             for side in SIDES:
-                out[f"{k}_peak_{side}_rad"] = self.peaks[f"{k}_{side}"]
-                out[f"{k}_scale_{side}_rad"] = self.scales[f"{k}_{side}"]
+                for tier in TIERS:
+                    out[f"{k}_peak_{side}{tier}_rad"] = self.peaks[f"{k}_{side}{tier}"]
+                    out[f"{k}_scale_{side}{tier}_rad"] = self.scales[f"{k}_{side}{tier}"]
         return out
 
     def reset(self) -> None:
         c = self.config
         self._sums.reset()
+        self._held.reset()
         self._last_t_ns: int | None = None
         self._tests: dict[str, Evaluator] = {
             ks: make_evaluator(
                 "gaussian",
                 sigma=self.scales[ks],
                 sample_rate_hz=c.imu_rate_hz,
-                mean=self.means[k],
+                mean=0.0,
                 alpha=c.alpha,
                 false_alarms_per_hour=c.false_alarms_per_hour,
                 threshold_scale=c.threshold_scale,
             )
-            for k in self._n
-            for ks in (f"{k}_{side}" for side in SIDES)
+            for ks in self._test_keys()
         }
         self._alarm = False
 
@@ -222,28 +244,40 @@ class PitchLiftDetector(Detector):
         c_all, k_all = self._sums.extend(imu.col("gyro_y_rad_s") * dt)
         return t, {k: self._sums.windows(c_all, k_all, n)[:, 0] for k, n in self._n.items()}
 
-    def update(self, batch: Batch) -> DetectorOutput:
+    def deviations(self, batch: Batch) -> tuple[I64Array, dict[str, F64Array], dict[str, F64Array]]:
+        """Per IMU sample: t_ns, the pitch change of each window (rad, key ``dpitch_<ms>ms``)
+        and each test's one-sided deviation (rad >= 0, key ``dpitch_<ms>ms_<side><tier>``;
+        NaN where undefined)."""
         t, changes = self.pitch_changes(batch)
+        fast: list[F64Array] = []
+        for k, r in changes.items():
+            mean = self.means[k]
+            with np.errstate(invalid="ignore"):
+                fast += [np.maximum(mean - r, 0.0), np.maximum(r - mean, 0.0)]
+        cols = np.column_stack(fast) if t.shape[0] else np.empty((0, 2 * len(self._n)))
+        held = self._held.update(cols)
+        dev: dict[str, F64Array] = {}
+        for i, (k, side) in enumerate((k, side) for k in self._n for side in SIDES):
+            dev[f"{k}_{side}"] = cols[:, i]
+            dev[f"{k}_{side}_held"] = held[:, i]
+        return t, changes, dev
+
+    def update(self, batch: Batch) -> DetectorOutput:
+        t, changes, dev = self.deviations(batch)
         m = t.shape[0]
         if m == 0:
             return DetectorOutput.empty()
-        residuals: dict[str, F64Array] = {}
         stats: dict[str, F64Array] = {}
         thr: dict[str, F64Array] = {}
-        best = np.zeros(m)  # largest statistic / threshold among alarming windows
+        best = np.zeros(m)  # largest statistic / threshold among alarming tests
         side = np.zeros(m, dtype=np.int8)
-        for k, r in changes.items():
-            residuals[f"{k}_rad"] = r
-            mean = self.means[k]
-            for name, sign in zip(SIDES, (-1, 1), strict=True):
-                # each side's test sees only its own side of the residual
-                one_sided = np.minimum(r, mean) if sign < 0 else np.maximum(r, mean)
-                ev = self._tests[f"{k}_{name}"].update(one_sided)
-                stats[f"{k}_{name}"], thr[f"{k}_{name}"] = ev.statistic, ev.threshold
-                ratio = np.where(ev.alarm, ev.statistic / ev.threshold, 0.0)
-                take = ratio > best
-                best = np.where(take, ratio, best)
-                side = np.where(take, sign, side).astype(np.int8)
+        for ks in self._test_keys():
+            ev = self._tests[ks].update(dev[ks])
+            stats[ks], thr[ks] = ev.statistic, ev.threshold
+            ratio = np.where(ev.alarm, ev.statistic / ev.threshold, 0.0)
+            take = ratio > best
+            best = np.where(take, ratio, best)
+            side = np.where(take, -1 if "_up" in ks else 1, side).astype(np.int8)
         codes = np.where(
             side < 0,
             fault_code(Fault.LIFT_FRONT),
@@ -251,19 +285,30 @@ class PitchLiftDetector(Detector):
         ).astype(np.int8)
         self._alarm = bool(codes[-1] > 0)
         return DetectorOutput(
-            t_ns=t.copy(), residuals=residuals, statistics=stats, thresholds=thr, fault_code=codes
+            t_ns=t.copy(),
+            residuals={f"{k}_rad": r for k, r in changes.items()},
+            statistics=stats,
+            thresholds=thr,
+            fault_code=codes,
         )
 
     @classmethod
-    def fit(cls, data: CalibrationData, *, windows_s: str = "0.25,0.5,1.0") -> dict[str, Any]:
-        """Fault-free mean, spread and largest deviation of each window's pitch change."""
+    def fit(
+        cls, data: CalibrationData, *, windows_s: str = "0.25,0.5,1.0", hold_s: float = 0.3
+    ) -> dict[str, Any]:
+        """Fault-free mean and spread of each window's pitch change, and the largest
+        deviation of each side and tier (two passes: the deviations need the mean)."""
         vals: dict[str, list[F64Array]] = {}
         for log in data.logs:
-            det = cls(windows_s=windows_s)
-            _, changes = det.pitch_changes(whole_log_batch(log))
+            _, changes = cls(windows_s=windows_s, hold_s=hold_s).pitch_changes(whole_log_batch(log))
             for k, v in changes.items():
                 vals.setdefault(k, []).append(v[np.isfinite(v)])
-        out: dict[str, Any] = {"windows_s": windows_s, "windows_s_unit": "s"}
+        out: dict[str, Any] = {
+            "windows_s": windows_s,
+            "windows_s_unit": "s",
+            "hold_s": hold_s,
+            "hold_s_unit": "s",
+        }
         n_min: int | None = None
         for k, parts in vals.items():
             v = np.concatenate(parts) if parts else np.empty(0)
@@ -273,18 +318,25 @@ class PitchLiftDetector(Detector):
                     f"{cls.name}: too few IMU pitch-rate samples for {k} ({v.size}; need a "
                     "log with gyro_y of at least a few seconds)"
                 )
-            mean = float(v.mean())
-            out[f"{k}_mean_rad"] = mean
+            out[f"{k}_mean_rad"] = float(v.mean())
             out[f"{k}_mean_rad_unit"] = "rad"
             out[f"{k}_mean_rad_stderr"] = float(v.std() / np.sqrt(v.size))
             out[f"{k}_sigma_rad"] = float(max(v.std(), MIN_SIGMA_RAD))
             out[f"{k}_sigma_rad_unit"] = "rad"
-            out[f"{k}_peak_up_rad"] = float(max(mean - v.min(), 0.0))
-            out[f"{k}_peak_up_rad_unit"] = "rad"
-            out[f"{k}_peak_down_rad"] = float(max(v.max() - mean, 0.0))
-            out[f"{k}_peak_down_rad_unit"] = "rad"
         if n_min is None:
             raise CalibrationError(f"{cls.name}: no log with an IMU pitch rate")
+        det = cls(calibration=out, windows_s=windows_s, hold_s=hold_s)
+        peaks: dict[str, float] = {}
+        for log in data.logs:
+            det.reset()
+            _, _, dev = det.deviations(whole_log_batch(log))
+            for ks, d in dev.items():
+                ok = d[np.isfinite(d)]
+                peaks[ks] = max(peaks.get(ks, 0.0), float(ok.max()) if ok.size else 0.0)
+        for k in vals:
+            for test in (f"{side}{tier}" for side in SIDES for tier in TIERS):
+                out[f"{k}_peak_{test}_rad"] = peaks[f"{k}_{test}"]
+                out[f"{k}_peak_{test}_rad_unit"] = "rad"
         out["n_samples"] = int(n_min)
         out["residual_sigma"] = max(out[f"{k}_sigma_rad"] for k in vals)
         return out

@@ -65,3 +65,29 @@ class WindowSums:
         k_old = k_all[d - n : k_all.shape[0] - n]
         ok = (k_old >= 0) & (k_all[d:] == k_old)
         return np.where(ok[:, None], new - old, np.nan)
+
+
+class WindowMin:
+    """Minimum over the last ``n`` samples of a ``width``-column stream, carried across
+    batches (NaN until ``n`` samples have been seen, and while the window holds a NaN)."""
+
+    def __init__(self, n: int, width: int = 1) -> None:
+        if n < 1 or width < 1:
+            raise ValueError("n and width must be >= 1")
+        self.n = n
+        self.width = width
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self._hist = np.full((self.n - 1, self.width), np.nan)
+
+    def update(self, x: F64Array) -> F64Array:
+        """(m, width) minima over the last ``n`` samples ending at each new sample."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1, self.width)
+        if self.n == 1 or x.shape[0] == 0:
+            return x.copy()
+        allx = np.vstack((self._hist, x))
+        out = np.lib.stride_tricks.sliding_window_view(allx, self.n, axis=0).min(axis=2)
+        self._hist = allx[-(self.n - 1) :].copy()
+        return np.asarray(out, dtype=np.float64)
