@@ -24,6 +24,13 @@ Examples:
   mowerwatch simulate fault_free_mixed --duration 3600 --out hour.mcap --mass 12.5
   mowerwatch simulate collision_standing --duration 40 --out c.bag --terrain rough
   mowerwatch simulate --suite quick --out suite/
+  mowerwatch simulate mowing_lift_front --duration 150 --out v.bag --mower variant.toml
+  mowerwatch simulate fault_free_mowing --out v.bag --param imu_offset_x_m=0.10
+
+A mower variant file is a TOML table [sim] of simulator parameters (MowerParams fields, see
+docs/simulator.md), e.g. mass_kg = 14.3, torque_constant_nm_a = 5.6, imu_offset_x_m = 0.10,
+wheel_ticks_per_rev = 512. --param NAME=VALUE (repeatable) overrides single fields after the
+file; --mass, --noise-scale and --terrain-scale override both.
 """
 
 
@@ -53,7 +60,22 @@ def simulate_cmd(
         help="bag (ROS1) or mcap (ROS2); default from the suffix.",
         show_default=False,
     ),
-    mass: float = typer.Option(None, "--mass", help="Mower mass, kg (9-13; default 11)."),
+    mass: float = typer.Option(
+        None, "--mass", help="Mower mass, kg (7.7-14.3; default 11).", show_default=False
+    ),
+    mower: Path = typer.Option(
+        None,
+        "--mower",
+        help="Mower variant: a TOML file with a [sim] table of simulator parameters.",
+        show_default=False,
+    ),
+    param: list[str] = typer.Option(
+        None,
+        "--param",
+        "-p",
+        help="Simulator parameter NAME=VALUE (repeatable), e.g. imu_offset_x_m=0.1.",
+        show_default=False,
+    ),
     terrain: str = typer.Option(
         None,
         "--terrain",
@@ -61,10 +83,16 @@ def simulate_cmd(
         show_default=False,
     ),
     noise_scale: float = typer.Option(
-        1.0, "--noise-scale", help="Multiply all sensor noise, bias and vibration (0 = ideal)."
+        None,
+        "--noise-scale",
+        help="Multiply all sensor noise, bias and vibration (0 = ideal; default 1).",
+        show_default=False,
     ),
     terrain_scale: float = typer.Option(
-        1.0, "--terrain-scale", help="Multiply bump heights and grass-load fluctuation."
+        None,
+        "--terrain-scale",
+        help="Multiply bump heights and grass-load fluctuation (default 1).",
+        show_default=False,
     ),
     suite: str = typer.Option(
         None,
@@ -83,6 +111,7 @@ def simulate_cmd(
 ) -> None:
     """Simulate the thesis mower and write a log with ground truth."""
     from mowerwatch.sim.core import LOG_EPOCH_NS
+    from mowerwatch.sim.params import MowerParams, load_variant, parse_param_assignments
     from mowerwatch.sim.scenarios import REGISTRY
     from mowerwatch.sim.suites import SUITES, write_suite
     from mowerwatch.sim.terrain import TERRAINS
@@ -97,9 +126,18 @@ def simulate_cmd(
         for name, (desc, entries) in SUITES.items():
             typer.echo(f"  {name:8s} {len(entries):3d} logs  {desc}")
         return
-    overrides: dict[str, float] = {"noise_scale": noise_scale, "terrain_scale": terrain_scale}
-    if mass is not None:
-        overrides["mass_kg"] = mass
+    overrides: dict[str, object] = {"noise_scale": 1.0, "terrain_scale": 1.0}
+    if mower is not None:
+        overrides.update(load_variant(mower))
+    overrides.update(parse_param_assignments(param or []))
+    for name, value in (
+        ("mass_kg", mass),
+        ("noise_scale", noise_scale),
+        ("terrain_scale", terrain_scale),
+    ):
+        if value is not None:
+            overrides[name] = value
+    MowerParams().with_overrides(**overrides)  # bad values fail before anything is written
     if suite is not None:
         if out is None:
             raise SimulationError("--suite needs --out DIR")

@@ -1,7 +1,7 @@
 """The mower simulator: physics loop, pose, sensors, chunked output.
 
-Model (units SI, REP-103 body axes at the IMU = middle of the rear axle, positive pitch = nose
-down, positive roll = left side up):
+Model (units SI, REP-103 body axes at the middle of the rear axle, positive pitch = nose
+down, positive roll = left side up; the IMU sits there unless ``imu_offset_*_m`` moves it):
 
 * **Planar rigid body** with forward speed ``v``, lateral speed ``vy`` and yaw rate ``wz`` at
   the rear-axle midpoint, and two wheel speeds ``wl``, ``wr``. Forces: motor torque
@@ -18,10 +18,12 @@ down, positive roll = left side up):
   speed; its output is the motor current, limited to ``current_limit_a``.
 * **Pose**: pitch, roll and height follow the terrain under the four contacts; a lift adds
   its tilt/height about the physically right pivot (:mod:`mowerwatch.sim.events`).
-* **IMU** (180 Hz): specific force ``R^T (a + [0,0,g])`` from the second difference of the
-  IMU's world position (+9.82 m/s^2 on z at rest, REP-145), body angular rate from the
-  Euler-angle rates, orientation quaternion (w, x, y, z) of the IMU's own filter (small noise,
-  slow yaw drift); bias, white noise and blade-motor vibration.
+* **IMU** (180 Hz), at ``r = imu_offset_*_m`` from the rear-axle midpoint (body axes): specific
+  force ``R^T (a + [0,0,g])`` from the second difference of the IMU's world position
+  ``p_axle + R r``, so ``a = a_axle + dw/dt x r + w x (w x r)`` (+9.82 m/s^2 on z at rest,
+  REP-145); gyro and orientation are the body's wherever the IMU sits: body angular rate
+  from the Euler-angle rates, orientation quaternion (w, x, y, z) of the IMU's own filter
+  (small noise, slow yaw drift); bias, white noise and blade-motor vibration.
 * **Wheels** (18 Hz): speed from tick counts over the period (hall-sensor quantisation, plus
   small timing jitter while moving); current = the controller's output with sensor noise,
   quantised to ``current_lsb_a``.
@@ -81,6 +83,9 @@ STATE_FIELDS: tuple[str, ...] = (
     "x_m",
     "y_m",
     "z_m",
+    "imu_x_m",
+    "imu_y_m",
+    "imu_z_m",
     "yaw_rad",
     "pitch_rad",
     "roll_rad",
@@ -90,7 +95,9 @@ STATE_FIELDS: tuple[str, ...] = (
     "ground_pitch_rad",
     "ground_roll_rad",
 )
-"""True states recorded at the IMU times."""
+"""True states recorded at the IMU times. ``x_m``/``y_m``/``z_m`` are the rear-axle midpoint
+(the body reference point, at wheel-centre height); ``imu_*_m`` the IMU's own position (the
+same point unless ``imu_offset_*_m`` is set)."""
 
 WHEEL_STATE_FIELDS: tuple[str, ...] = (
     "true_speed_left_rad_s",
@@ -590,17 +597,7 @@ class Simulator:
             z = z + dz
             xw += cy * dxb - sy * dyb
             yw += sy * dxb + cy * dyb
-        pos = np.column_stack([xw, yw, z])
-        ang = np.column_stack([roll, pitch, yaw])
-        prev_pos = self._prev_pos if self._prev_pos is not None else np.repeat(pos[:1], 2, axis=0)
-        prev_ang = self._prev_ang if self._prev_ang is not None else ang[:1]
-        pos_ext = np.vstack([prev_pos, pos])
-        ang_ext = np.vstack([prev_ang, ang])
-        self._prev_pos = pos[-2:].copy()
-        self._prev_ang = ang[-1:].copy()
-        acc_w = (pos_ext[2:] - 2.0 * pos_ext[1:-1] + pos_ext[:-2]) / (dt * dt)
-        acc_w[:, 2] += G_M_S2
-        rates = np.diff(ang_ext, axis=0) / dt  # roll', pitch', yaw'
+        # body-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll), columns = body axes in world
         phi, th = roll, pitch
         cph, sph, cth, sth = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th)
         cps, sps = cy, sy
@@ -611,6 +608,23 @@ class Simulator:
         r02 = cps * sth * cph + sps * sph
         r12 = sps * sth * cph - cps * sph
         r22 = cth * cph
+        # the IMU is a point of the rigid body: p_imu = p_axle + R r. Its second difference
+        # below is then a_axle + dw/dt x r + w x (w x r) (exactly, to the discretisation).
+        ox, oy, oz = p.imu_offset_m
+        xi = xw + r00 * ox + r01 * oy + r02 * oz
+        yi = yw + r10 * ox + r11 * oy + r12 * oz
+        zi = z + r20 * ox + r21 * oy + r22 * oz
+        pos = np.column_stack([xi, yi, zi])
+        ang = np.column_stack([roll, pitch, yaw])
+        prev_pos = self._prev_pos if self._prev_pos is not None else np.repeat(pos[:1], 2, axis=0)
+        prev_ang = self._prev_ang if self._prev_ang is not None else ang[:1]
+        pos_ext = np.vstack([prev_pos, pos])
+        ang_ext = np.vstack([prev_ang, ang])
+        self._prev_pos = pos[-2:].copy()
+        self._prev_ang = ang[-1:].copy()
+        acc_w = (pos_ext[2:] - 2.0 * pos_ext[1:-1] + pos_ext[:-2]) / (dt * dt)
+        acc_w[:, 2] += G_M_S2
+        rates = np.diff(ang_ext, axis=0) / dt  # roll', pitch', yaw'
         ax, ay, az = acc_w[:, 0], acc_w[:, 1], acc_w[:, 2]
         f_b = np.column_stack(
             [
@@ -662,6 +676,9 @@ class Simulator:
             "x_m": xw,
             "y_m": yw,
             "z_m": z,
+            "imu_x_m": xi,
+            "imu_y_m": yi,
+            "imu_z_m": zi,
             "yaw_rad": yaw,
             "pitch_rad": pitch,
             "roll_rad": roll,

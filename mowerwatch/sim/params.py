@@ -21,7 +21,10 @@ Both numbers follow from the drive physics rather than being imposed on the outp
 from __future__ import annotations
 
 import math
+import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from mowerwatch.errors import SimulationError
@@ -36,18 +39,26 @@ CAL_FLAT_CURRENT_A = 0.2827
 CRUISE_SPEED_M_S = 0.3
 """Commanded forward speed of the thesis mower, m/s (§2.1)."""
 
-MASS_RANGE_KG = (9.0, 13.0)
-"""Allowed mower mass, kg."""
+MASS_RANGE_KG = (7.7, 14.3)
+"""Allowed mower mass, kg: the thesis's 11 kg +-30 % (its own range is 9-13 kg). Over this
+range the drive stays inside its current limit on 20 deg slopes (14.3 kg: ~0.95 A of 2.5 A),
+the share of grip used on a slope barely changes (gravity and grip both scale with the mass)
+and the explicit contact/obstacle integration stays stable (obstacle spring at 7.7 kg:
+51 rad/s, 0.28 rad per 1/180 s step). See docs/simulator.md, Mower variants."""
+
+IMU_OFFSET_LIMIT_M = 0.5
+"""Largest modelled distance of the IMU from the rear-axle midpoint per axis, m."""
 
 
 @dataclass(frozen=True)
 class MowerParams:
     """Everything the physics and the sensor models need. Units are in the names.
 
-    ``mass_kg`` is the only parameter the thesis leaves open (9-13 kg); the resistance terms
-    are calibrated at :attr:`calibration_mass_kg` so that the flat-ground current matches the
-    thesis there. A heavier mower needs a little more current on flat ground (rolling
-    resistance grows with weight) and proportionally more on slopes.
+    ``mass_kg`` is the only parameter the thesis leaves open (9-13 kg; modelled here 7.7-14.3
+    kg, 11 kg +-30 %); the resistance terms are calibrated at :attr:`calibration_mass_kg` so
+    that the flat-ground current matches the thesis there. A heavier mower needs a little more
+    current on flat ground (rolling resistance grows with weight) and proportionally more on
+    slopes.
     """
 
     mass_kg: float = 11.0
@@ -62,9 +73,18 @@ class MowerParams:
     caster_weight_fraction: float = 0.30
     """Share of the weight carried by the front casters on level ground."""
     imu_height_above_ground_m: float = WHEEL_RADIUS_M
-    """The IMU sits on the rear axle line (thesis Fig. 2.1), so at wheel-centre height."""
+    """Height of the rear-axle midpoint (the body reference point) above the ground, m: the
+    wheel-centre height. The thesis's IMU sits there (Fig. 2.1); see ``imu_offset_*_m``."""
+    imu_offset_x_m: float = 0.0
+    """IMU position from the rear-axle midpoint along body x (forward, REP-103), m."""
+    imu_offset_y_m: float = 0.0
+    """IMU position from the rear-axle midpoint along body y (left), m."""
+    imu_offset_z_m: float = 0.0
+    """IMU position from the rear-axle midpoint along body z (up), m."""
 
     # --- motor and gearbox, per wheel, referred to the wheel shaft ---
+    # the motor constant: torque per ampere at the wheel (gearbox included); the thesis's
+    # current-per-newton slope is r/(2 kt), so a different kt changes the calibration
     torque_constant_nm_a: float = WHEEL_RADIUS_M / (2.0 * CAL_SLOPE_A_PER_N)
     coulomb_friction_nm: float = 0.16
     viscous_damping_nm_s_rad: float = 0.05
@@ -108,6 +128,8 @@ class MowerParams:
     blade_vibration_m_s2: float = 0.25
     blade_vibration_gyro_rad_s: float = 0.01
     wheel_ticks_per_rev: int = 2048
+    """Encoder resolution: hall/encoder edges per wheel revolution (speed steps of
+    2 pi / ticks * 18 Hz rad/s)."""
     wheel_speed_noise_rad_s: float = 0.01
     current_noise_a: float = 0.010
     current_lsb_a: float = 0.002
@@ -122,6 +144,36 @@ class MowerParams:
             raise SimulationError(f"mass {self.mass_kg} kg outside the modelled {lo}-{hi} kg")
         if self.noise_scale < 0 or self.terrain_scale < 0:
             raise SimulationError("noise_scale and terrain_scale must be >= 0")
+        for name in ("imu_offset_x_m", "imu_offset_y_m", "imu_offset_z_m"):
+            if abs(getattr(self, name)) > IMU_OFFSET_LIMIT_M:
+                raise SimulationError(
+                    f"{name} {getattr(self, name)} m outside the modelled +-{IMU_OFFSET_LIMIT_M} m"
+                )
+        if not isinstance(self.wheel_ticks_per_rev, int) or self.wheel_ticks_per_rev < 1:
+            raise SimulationError(
+                f"wheel_ticks_per_rev must be a whole number >= 1, got {self.wheel_ticks_per_rev}"
+            )
+        positive = ("torque_constant_nm_a", "control_rate_hz", "imu_rate_hz", "current_limit_a")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise SimulationError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("pid_kp_a_s_rad", "pid_ki_a_rad", "pid_kd_a_s2_rad"):
+            if getattr(self, name) < 0:
+                raise SimulationError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+    @property
+    def imu_offset_m(self) -> tuple[float, float, float]:
+        """IMU position from the rear-axle midpoint in body axes (x fwd, y left, z up), m."""
+        return self.imu_offset_x_m, self.imu_offset_y_m, self.imu_offset_z_m
+
+    def differences(self) -> dict[str, Any]:
+        """The fields that differ from the defaults (name -> value), in field order."""
+        base = MowerParams()
+        return {
+            name: getattr(self, name)
+            for name in self.__dataclass_fields__
+            if getattr(self, name) != getattr(base, name)
+        }
 
     @property
     def free_spin_torque_nm(self) -> float:
@@ -149,6 +201,77 @@ class MowerParams:
                 f"unknown simulator parameter(s) {', '.join(bad)}; known: {known}"
             )
         return replace(self, **overrides)
+
+
+def coerce_overrides(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """Check and convert ``{field: value}`` overrides of :class:`MowerParams` read from a
+    file or the command line (``source`` names it in errors): unknown names and values of the
+    wrong type raise SimulationError with one line. Integers are accepted for float fields;
+    numeric strings (``--param mass_kg=12``) are converted."""
+    fields = MowerParams.__dataclass_fields__
+    bad = sorted(set(raw) - set(fields))
+    if bad:
+        raise SimulationError(
+            f"{source}: unknown simulator parameter(s) {', '.join(bad)} "
+            f"(known: {', '.join(fields)})"
+        )
+    out: dict[str, Any] = {}
+    for name, value in raw.items():
+        want = type(getattr(MowerParams(), name))
+        try:
+            if isinstance(value, bool):
+                raise TypeError
+            if want is int:
+                number = float(value) if isinstance(value, str) else value
+                if not isinstance(number, (int, float)) or number != int(number):
+                    raise TypeError
+                out[name] = int(number)
+            else:
+                if not isinstance(value, (int, float, str)):
+                    raise TypeError
+                out[name] = float(value)
+        except (TypeError, ValueError):
+            kind = "a whole number" if want is int else "a number"
+            raise SimulationError(f"{source}: {name} must be {kind}, got {value!r}") from None
+        if not math.isfinite(out[name]):
+            raise SimulationError(f"{source}: {name} must be finite, got {value!r}")
+    return out
+
+
+def parse_param_assignments(items: Sequence[str]) -> dict[str, Any]:
+    """``["mass_kg=12.5", "imu_offset_x_m=0.1"]`` -> checked overrides (``--param``)."""
+    raw: dict[str, str] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise SimulationError(f"--param {item!r}: expected NAME=VALUE, e.g. mass_kg=12.5")
+        raw[name.strip()] = value.strip()
+    return coerce_overrides(raw, "--param")
+
+
+def load_variant(path: Path) -> dict[str, Any]:
+    """Read a mower variant file: a TOML table ``[sim]`` of :class:`MowerParams` overrides,
+    e.g. ``[sim]\nmass_kg = 14.3\nimu_offset_x_m = 0.10``; returns the checked overrides.
+    Raises SimulationError (one line) for a missing/unreadable file, bad TOML, a missing
+    ``[sim]`` table, other tables, unknown names or bad values."""
+    try:
+        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as err:
+        raise SimulationError(f"cannot read mower variant {path}: {err.strerror or err}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise SimulationError(f"{path}: not valid TOML: {err}") from None
+    extra = sorted(set(doc) - {"sim"})
+    if extra:
+        raise SimulationError(f"{path}: unknown table(s) or key(s) {', '.join(extra)}; use [sim]")
+    table = doc.get("sim")
+    if not isinstance(table, dict):
+        raise SimulationError(f"{path}: no [sim] table of simulator parameters")
+    overrides = coerce_overrides(table, str(path))
+    try:
+        MowerParams().with_overrides(**overrides)  # range checks now, with the file's name
+    except SimulationError as err:
+        raise SimulationError(f"{path}: {err}") from None
+    return overrides
 
 
 def gravity_load_n(p: MowerParams, pitch_rad: float) -> float:

@@ -43,6 +43,10 @@ IMU_TOPIC = "/imu/data"
 WHEELS_TOPIC = "/wheels/state"
 CMD_TOPIC = "/cmd_vel"
 IMU_FRAME = "imu_link"
+TF_STATIC_TOPIC = "/tf_static"
+"""Where a log whose IMU is off the rear-axle midpoint states the mounting (tf2_msgs/TFMessage,
+``base_link`` -> ``imu_link``, one message at the start). Logs with the IMU on the axle (the
+default) have no such topic, so they stay byte-identical to earlier versions."""
 WHEEL_NAMES = ("left_wheel", "right_wheel")
 FORMATS = ("bag", "mcap")
 _INNER = "mowerwatch_sim"
@@ -141,6 +145,14 @@ class _Serialisers:
 
         self.ros2 = ros2
         self.store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+        if "tf2_msgs/msg/TFMessage" not in self.store.types:  # ROS1 noetic's store lacks it
+            from rosbags.typesys import get_types_from_msg
+
+            self.store.register(
+                get_types_from_msg(
+                    "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+                )
+            )
         t = self.store.types
         self.Header = t["std_msgs/msg/Header"]
         self.Time = t["builtin_interfaces/msg/Time"]
@@ -168,6 +180,20 @@ class _Serialisers:
         )
         return bytes(self._ser(msg, "sensor_msgs/msg/JointState"))
 
+    def tf_static(self, t_ns: int, offset_m: tuple[float, float, float]) -> bytes:
+        """One tf2_msgs/TFMessage: base_link -> imu_link translated by ``offset_m``."""
+        t = self.store.types
+        tf = t["geometry_msgs/msg/TransformStamped"](
+            header=self.header(t_ns, "base_link", 0),
+            child_frame_id=IMU_FRAME,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=self.Vector3(x=offset_m[0], y=offset_m[1], z=offset_m[2]),
+                rotation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+        )
+        msg = t["tf2_msgs/msg/TFMessage"](transforms=[tf])
+        return bytes(self._ser(msg, "tf2_msgs/msg/TFMessage"))
+
     def twist(self, row: np.ndarray) -> bytes:
         msg = self.Twist(
             linear=self.Vector3(x=float(row[0]), y=0.0, z=0.0),
@@ -184,7 +210,12 @@ class _BagSink:
     """A rosbags writer (ROS1 bag, or ROS2 mcap written into a temp dir and moved)."""
 
     def __init__(
-        self, path: Path, fmt: str, ser: _Serialisers, compression: str | None = None
+        self,
+        path: Path,
+        fmt: str,
+        ser: _Serialisers,
+        compression: str | None = None,
+        tf_static: bool = False,
     ) -> None:
         self.path = path
         self.fmt = fmt
@@ -224,6 +255,10 @@ class _BagSink:
                 TRUTH_TOPIC, "std_msgs/msg/String", typestore=st
             ),
         }
+        if tf_static:
+            self.conn[TF_STATIC_TOPIC] = self.writer.add_connection(
+                TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", typestore=st
+            )
 
     def write(self, topic: str, log_ns: int, data: bytes) -> None:
         self.writer.write(self.conn[topic], log_ns, data)
@@ -312,7 +347,8 @@ def write_log(
         raise SimulationError(f"output folder {path.parent} does not exist")
     ser = _Serialisers(ros2=(fmt == "mcap"))
     try:
-        sink = _BagSink(path, fmt, ser, compression)
+        offset = params.imu_offset_m
+        sink = _BagSink(path, fmt, ser, compression, tf_static=any(offset))
     except OSError as err:
         raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
     summary = WriteSummary(path, fmt, scenario, seed, duration_s)
@@ -320,6 +356,9 @@ def write_log(
     seqs = dict.fromkeys((IMU_TOPIC, WHEELS_TOPIC), 0)
     pending: list[tuple[int, int, str, bytes]] = []
     try:
+        if any(offset):
+            sink.write(TF_STATIC_TOPIC, t0_ns, ser.tf_static(t0_ns, offset))
+            counts[TF_STATIC_TOPIC] = 1
         for chunk in chunks:
             msgs = pending + chunk_messages(chunk, params, ser, seqs)
             msgs.sort(key=lambda m: (m[0], m[1]))
@@ -357,6 +396,8 @@ def write_log(
         "mass_kg": params.mass_kg,
         "noise_scale": params.noise_scale,
         "terrain_scale": params.terrain_scale,
+        "imu_offset_m": list(params.imu_offset_m),
+        "params": params.differences(),
         "event_details": [ev.details() for ev in plan.events],
     }
     save_truth(sidecar_path(path), summary.truth, meta)
