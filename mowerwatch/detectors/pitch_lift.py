@@ -14,10 +14,11 @@ side of it is tested on its own: the nose-up deviation ``u = max(mean - r_W, 0)`
 nose-down deviation ``d = max(r_W - mean, 0)`` (rad), in two tiers:
 
 * **fast**: ``u`` (``d``) itself, against ``tail_margin`` times its fault-free peak;
-* **held**: the smallest ``u`` (``d``) over the last ``hold_s``, against ``hold_margin``
-  times its fault-free peak. A root under a caster tilts the nose up like a small front lift
-  (thesis §3.2.1), but only while the caster climbs it: the nose drops again within a few
-  tenths of a second. A lift holds, so the held tier can use a lower threshold.
+* **held** (longest window only): the smallest ``u`` (``d``) over the last ``hold_s``,
+  against ``hold_margin`` times its fault-free peak. A root under a caster tilts the nose
+  up like a small front lift (thesis §3.2.1), but only while the caster climbs it: the nose
+  drops again within a few tenths of a second. A lift holds, so the held tier can use a
+  lower threshold.
 
 The terrain part is not modelled: its size is measured. :meth:`PitchLiftDetector.fit`
 takes each window's fault-free mean and spread and each side's and tier's largest deviation
@@ -113,7 +114,7 @@ class PitchLiftSettings(ResidualTest):
     windows_s: str = setting("0.25,0.5,1.0", "s", doc="comma-separated window lengths")
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
     tail_margin: float = setting(1.75, "1", ge=0.0, doc="fast tier")
-    hold_s: float = setting(0.3, "s", ge=0.0)
+    hold_s: float = setting(0.5, "s", ge=0.0)
     hold_margin: float = setting(1.5, "1", ge=0.0, doc="held tier")
 
     def check(self) -> None:
@@ -139,7 +140,7 @@ class PitchLiftDetector(Detector):
     settings_type: ClassVar[type[Settings]] = PitchLiftSettings
     calibration_type: ClassVar[type[Calibration]] = PitchLiftCalibration
     config: PitchLiftSettings
-    warmup_s: ClassVar[float] = 1.3
+    warmup_s: ClassVar[float] = 1.5
     """The longest default window plus ``hold_s``."""
 
     def __init__(
@@ -162,11 +163,15 @@ class PitchLiftDetector(Detector):
         self.scales: dict[str, float] = {}
         """``<window>_<side>`` -> spread the side's test standardises with, rad."""
         self._hold_n = max(1, round(c.hold_s * c.imu_rate_hz) + 1)
+        self._held_key = window_key(max(self._windows))
+        """The held tier tests the longest window only (a held lift has no pitch rate)."""
         for k in self._n:
             self.means[k] = cal.value(f"{k}_mean_rad", 0.0)
             self.sigmas[k] = max(cal.value(f"{k}_sigma_rad", DEFAULT_SIGMA_RAD), MIN_SIGMA_RAD)
             for side in SIDES:
                 for tier, margin in zip(TIERS, (c.tail_margin, c.hold_margin), strict=True):
+                    if tier and k != self._held_key:
+                        continue
                     ks = f"{k}_{side}{tier}"
                     self.peaks[ks] = cal.value(f"{k}_peak_{side}{tier}_rad", DEFAULT_PEAK_RAD)
                     self.scales[ks] = effective_sigma(
@@ -179,7 +184,7 @@ class PitchLiftDetector(Detector):
                         c.false_alarms_per_hour,
                         c.imu_rate_hz,
                     )
-        self._held = WindowMin(self._hold_n, 2 * len(self._n))
+        self._held = WindowMin(self._hold_n, len(SIDES))
         self._sums = WindowSums(max(self._n.values()))
         self.reset()
 
@@ -192,7 +197,13 @@ class PitchLiftDetector(Detector):
         return tuple(self._test_keys())
 
     def _test_keys(self) -> list[str]:
-        return [f"{k}_{side}{tier}" for k in self._n for side in SIDES for tier in TIERS]
+        return [
+            f"{k}_{side}{tier}"
+            for k in self._n
+            for side in SIDES
+            for tier in TIERS
+            if not tier or k == self._held_key
+        ]
 
     def derived(self) -> dict[str, SettingValue]:
         out: dict[str, SettingValue] = {}
@@ -200,7 +211,7 @@ class PitchLiftDetector(Detector):
             out[f"{k}_mean_rad"] = self.means[k]
             out[f"{k}_sigma_rad"] = self.sigmas[k]
             for side in SIDES:
-                for tier in TIERS:
+                for tier in TIERS if k == self._held_key else TIERS[:1]:
                     out[f"{k}_peak_{side}{tier}_rad"] = self.peaks[f"{k}_{side}{tier}"]
                     out[f"{k}_scale_{side}{tier}_rad"] = self.scales[f"{k}_{side}{tier}"]
         return out
@@ -255,10 +266,12 @@ class PitchLiftDetector(Detector):
             with np.errstate(invalid="ignore"):
                 fast += [np.maximum(mean - r, 0.0), np.maximum(r - mean, 0.0)]
         cols = np.column_stack(fast) if t.shape[0] else np.empty((0, 2 * len(self._n)))
-        held = self._held.update(cols)
         dev: dict[str, F64Array] = {}
         for i, (k, side) in enumerate((k, side) for k in self._n for side in SIDES):
             dev[f"{k}_{side}"] = cols[:, i]
+        k = self._held_key
+        held = self._held.update(np.column_stack([dev[f"{k}_{side}"] for side in SIDES]))
+        for i, side in enumerate(SIDES):
             dev[f"{k}_{side}_held"] = held[:, i]
         return t, changes, dev
 
@@ -294,7 +307,7 @@ class PitchLiftDetector(Detector):
 
     @classmethod
     def fit(
-        cls, data: CalibrationData, *, windows_s: str = "0.25,0.5,1.0", hold_s: float = 0.3
+        cls, data: CalibrationData, *, windows_s: str = "0.25,0.5,1.0", hold_s: float = 0.5
     ) -> dict[str, Any]:
         """Fault-free mean and spread of each window's pitch change, and the largest
         deviation of each side and tier (two passes: the deviations need the mean)."""
@@ -335,6 +348,8 @@ class PitchLiftDetector(Detector):
                 peaks[ks] = max(peaks.get(ks, 0.0), float(ok.max()) if ok.size else 0.0)
         for k in vals:
             for test in (f"{side}{tier}" for side in SIDES for tier in TIERS):
+                if f"{k}_{test}" not in peaks:
+                    continue
                 out[f"{k}_peak_{test}_rad"] = peaks[f"{k}_{test}"]
                 out[f"{k}_peak_{test}_rad_unit"] = "rad"
         out["n_samples"] = int(n_min)
