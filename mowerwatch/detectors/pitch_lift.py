@@ -113,9 +113,9 @@ class PitchLiftSettings(ResidualTest):
     evaluation: str = setting("gaussian", choices=("gaussian",))
     windows_s: str = setting("0.25,0.5,1.0", "s", doc="comma-separated window lengths")
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
-    tail_margin: float = setting(1.75, "1", ge=0.0, doc="fast tier")
+    tail_margin: float = setting(2.0, "1", ge=0.0, doc="fast tier")
     hold_s: float = setting(0.5, "s", ge=0.0)
-    hold_margin: float = setting(1.5, "1", ge=0.0, doc="held tier")
+    hold_margin: float = setting(1.75, "1", ge=0.0, doc="held tier")
 
     def check(self) -> None:
         try:

@@ -151,8 +151,8 @@ def test_window_min_matches_a_direct_minimum_for_any_cut() -> None:
 
 def test_a_short_root_like_nose_up_passes_only_the_fast_tier_threshold() -> None:
     """A 0.3 s nose-up of 4 deg that drops again at once: over the held tier's threshold
-    (1.5 x 0.02 rad) while it lasts, but never for ``hold_s``; the fast tier's threshold
-    (1.75 x 0.06 rad) is above it. Held, the same tilt alarms as a front lift."""
+    (1.75 x 0.02 rad) while it lasts, but never for ``hold_s``; the fast tier's threshold
+    (2 x 0.06 rad) is above it. Held, the same tilt alarms as a front lift."""
     cal = {
         **{f"dpitch_{ms}ms_peak_{s}_rad": 0.06 for ms in (250, 500, 1000) for s in ("up", "down")},
         **{f"dpitch_1000ms_peak_{s}_held_rad": 0.02 for s in ("up", "down")},
