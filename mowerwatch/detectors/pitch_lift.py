@@ -26,6 +26,11 @@ over the calibration logs (driving over rough ground and roots, turning on slope
 standing); each test's Gaussian threshold (from ``false_alarms_per_hour``) is raised until it
 clears its margin times that peak, as the other detectors do.
 
+Turns on the spot: a drive wheel climbing a root while the body pivots tilts it about y for
+longer than a caster does on a straight leg. While the commanded forward speed is at most
+``spin_max_speed_m_s`` and ``|gyro_z|`` exceeds ``spin_rate_rad_s``, and for
+``spin_settle_s`` after, every deviation is 0 (no test; the calibration sees the same).
+
 Labels: nose up -> ``lift_front``; nose down -> ``lift_back`` (when both alarm, the test
 furthest beyond its threshold decides).
 """
@@ -59,7 +64,7 @@ from mowerwatch.detectors.odometry import whole_log_batch
 from mowerwatch.detectors.pitch_current_arx import effective_sigma
 from mowerwatch.detectors.running import WindowMin, WindowSums
 from mowerwatch.errors import CalibrationError
-from mowerwatch.signals import Batch, F64Array, Fault, Group, I64Array, fault_code
+from mowerwatch.signals import Batch, BoolArray, F64Array, Fault, Group, I64Array, fault_code
 
 DEFAULT_SIGMA_RAD = 0.01
 """Uncalibrated fault-free spread of each window's pitch change, rad."""
@@ -116,6 +121,9 @@ class PitchLiftSettings(ResidualTest):
     tail_margin: float = setting(2.0, "1", ge=0.0, doc="fast tier")
     hold_s: float = setting(0.5, "s", ge=0.0)
     hold_margin: float = setting(1.75, "1", ge=0.0, doc="held tier")
+    spin_rate_rad_s: float = setting(0.2, "rad/s", gt=0.0)
+    spin_settle_s: float = setting(0.5, "s", ge=0.0)
+    spin_max_speed_m_s: float = setting(0.05, "m/s", ge=0.0)
 
     def check(self) -> None:
         try:
@@ -135,7 +143,9 @@ class PitchLiftDetector(Detector):
     name: ClassVar[str] = "pitch_lift"
     title: ClassVar[str] = "Pitch change over 0.25/0.5/1 s beyond the terrain's (front/back lift)"
     calibration_keys: ClassVar[str] = r"windows_s|hold_s|" + PEAK_KEYS
-    requires: ClassVar[dict[Group, tuple[str, ...]]] = {Group.IMU: ("gyro_y_rad_s",)}
+    requires: ClassVar[dict[Group, tuple[str, ...]]] = {
+        Group.IMU: ("gyro_y_rad_s", "gyro_z_rad_s"),
+    }
     thesis_ref: ClassVar[str] = "beyond the thesis (issue 12)"
     settings_type: ClassVar[type[Settings]] = PitchLiftSettings
     calibration_type: ClassVar[type[Calibration]] = PitchLiftCalibration
@@ -185,6 +195,7 @@ class PitchLiftDetector(Detector):
                         c.imu_rate_hz,
                     )
         self._held = WindowMin(self._hold_n, len(SIDES))
+        self._spin = WindowSums(max(1, round(c.spin_settle_s * c.imu_rate_hz) + 1))
         self._sums = WindowSums(max(self._n.values()))
         self.reset()
 
@@ -220,6 +231,8 @@ class PitchLiftDetector(Detector):
         c = self.config
         self._sums.reset()
         self._held.reset()
+        self._spin.reset()
+        self._cmd_v = math.nan
         self._last_t_ns: int | None = None
         self._tests: dict[str, Evaluator] = {
             ks: make_evaluator(
@@ -255,16 +268,47 @@ class PitchLiftDetector(Detector):
         c_all, k_all = self._sums.extend(imu.col("gyro_y_rad_s") * dt)
         return t, {k: self._sums.windows(c_all, k_all, n)[:, 0] for k, n in self._n.items()}
 
+    def spinning(self, batch: Batch) -> BoolArray:
+        """Per IMU sample: whether the mower turned on the spot (commanded forward speed at
+        most ``spin_max_speed_m_s`` and ``|gyro_z|`` above ``spin_rate_rad_s``) within the
+        last ``spin_settle_s``. A wheel climbing a root while the body pivots tilts it about y
+        for longer than a caster does on a straight leg; the tests are off then (a lift
+        during a turn on the spot is left to the other detectors). Without commands: never."""
+        imu = batch[Group.IMU]
+        cmd = batch[Group.CMD]
+        if not len(imu):
+            return np.empty(0, dtype=np.bool_)
+        v_cmd = cmd.col("linear_m_s")
+        j = np.searchsorted(cmd.t_ns, imu.t_ns, side="right") - 1  # command before IMU at ties
+        v = np.where(j >= 0, v_cmd[np.maximum(j, 0)] if len(cmd) else 0.0, self._cmd_v)
+        if len(cmd):
+            self._cmd_v = float(v_cmd[-1])
+        c = self.config
+        with np.errstate(invalid="ignore"):
+            spin = (np.abs(v) <= c.spin_max_speed_m_s) & (
+                np.abs(imu.col("gyro_z_rad_s")) > c.spin_rate_rad_s
+            )
+        c_all, _ = self._spin.extend(spin.astype(np.float64))
+        d, m = self._spin.depth, spin.shape[0]
+        # turns on the spot among the last `depth` samples (before the first sample the
+        # carried cumulative count is NaN: nothing was seen, i.e. 0)
+        counts = c_all[d:, 0] - np.nan_to_num(c_all[:m, 0])
+        return np.asarray(counts > 0.5, dtype=np.bool_)
+
     def deviations(self, batch: Batch) -> tuple[I64Array, dict[str, F64Array], dict[str, F64Array]]:
         """Per IMU sample: t_ns, the pitch change of each window (rad, key ``dpitch_<ms>ms``)
         and each test's one-sided deviation (rad >= 0, key ``dpitch_<ms>ms_<side><tier>``;
         NaN where undefined)."""
         t, changes = self.pitch_changes(batch)
+        spun = self.spinning(batch)
         fast: list[F64Array] = []
         for k, r in changes.items():
             mean = self.means[k]
             with np.errstate(invalid="ignore"):
-                fast += [np.maximum(mean - r, 0.0), np.maximum(r - mean, 0.0)]
+                fast += [
+                    np.where(spun, 0.0, np.maximum(mean - r, 0.0)),
+                    np.where(spun, 0.0, np.maximum(r - mean, 0.0)),
+                ]
         cols = np.column_stack(fast) if t.shape[0] else np.empty((0, 2 * len(self._n)))
         dev: dict[str, F64Array] = {}
         for i, (k, side) in enumerate((k, side) for k in self._n for side in SIDES):

@@ -172,3 +172,28 @@ def test_a_short_root_like_nose_up_passes_only_the_fast_tier_threshold() -> None
     imu[:, 4] = gy
     out = run(det, {Group.IMU: GroupChunk(Group.IMU, t, imu)})
     assert set(out.fault_code[out.alarm].tolist()) == {FAULT_CODES.index("lift_front")}
+
+
+def test_a_nose_up_while_turning_on_the_spot_is_not_tested() -> None:
+    """The same held 10 deg nose-up alarms on a straight leg but not while the command is a
+    turn on the spot and the body yaws (a wheel climbing a root as the mower pivots)."""
+    n = 180 * 10
+    t = np.arange(n, dtype=np.int64) * NS // 180
+    imu = np.zeros((n, 10))
+    imu[900:954, 4] = -np.radians(10.0) / 0.3
+    imu[:, 6] = 1.0
+    ct = t[::18]
+    cmd = np.zeros((ct.shape[0], 2))
+    cmd[:, 0] = 0.3
+    straight = {
+        Group.IMU: GroupChunk(Group.IMU, t, imu.copy()),
+        Group.CMD: GroupChunk(Group.CMD, ct, cmd.copy()),
+    }
+    assert run(PitchLiftDetector(), straight).alarm.any()
+    cmd[:, 0] = 0.0
+    cmd[:, 1] = 0.8
+    imu[:, 5] = 0.8  # yawing at the commanded rate
+    spinning = {Group.IMU: GroupChunk(Group.IMU, t, imu), Group.CMD: GroupChunk(Group.CMD, ct, cmd)}
+    out = run(PitchLiftDetector(), spinning)
+    assert not out.alarm.any()
+    assert_identical(out, run(PitchLiftDetector(), spinning, random_cuts(spinning, seed=3)))
