@@ -23,6 +23,7 @@ Examples:
   mowerwatch simulate lift_front_driving --duration 30 --seed 1 --out lift.bag
   mowerwatch simulate fault_free_mixed --duration 3600 --out hour.mcap --mass 12.5
   mowerwatch simulate collision_standing --duration 40 --out c.bag --terrain rough
+  mowerwatch simulate lift_side_driving --imu-rate 30 --wheel-rate 10 --out husky_rates.bag
   mowerwatch simulate --suite quick --out suite/
 """
 
@@ -66,6 +67,18 @@ def simulate_cmd(
     terrain_scale: float = typer.Option(
         1.0, "--terrain-scale", help="Multiply bump heights and grass-load fluctuation."
     ),
+    imu_rate: float = typer.Option(
+        None,
+        "--imu-rate",
+        help="IMU sample rate, Hz (default 180; a whole multiple of --wheel-rate).",
+        show_default=False,
+    ),
+    wheel_rate: float = typer.Option(
+        None,
+        "--wheel-rate",
+        help="Wheel sample and speed-loop rate, Hz (default 18).",
+        show_default=False,
+    ),
     suite: str = typer.Option(
         None,
         "--suite",
@@ -82,6 +95,7 @@ def simulate_cmd(
     list_: bool = typer.Option(False, "--list", help="List scenarios, terrains and suites."),
 ) -> None:
     """Simulate the thesis mower and write a log with ground truth."""
+    from mowerwatch.sim.api import rate_overrides
     from mowerwatch.sim.core import LOG_EPOCH_NS
     from mowerwatch.sim.scenarios import REGISTRY
     from mowerwatch.sim.suites import SUITES, write_suite
@@ -100,6 +114,7 @@ def simulate_cmd(
     overrides: dict[str, float] = {"noise_scale": noise_scale, "terrain_scale": terrain_scale}
     if mass is not None:
         overrides["mass_kg"] = mass
+    overrides.update(rate_overrides(imu_rate, wheel_rate))
     if suite is not None:
         if out is None:
             raise SimulationError("--suite needs --out DIR")

@@ -5,7 +5,7 @@
 feeds the replay engine directly. See docs/simulator.md.
 """
 
-from mowerwatch.sim.api import SimResult, simulate, simulate_chunks
+from mowerwatch.sim.api import SimResult, rate_overrides, simulate, simulate_chunks
 from mowerwatch.sim.params import MowerParams
 from mowerwatch.sim.scenarios import REGISTRY, make_plan, scenario_names
 
@@ -14,6 +14,7 @@ __all__ = [
     "MowerParams",
     "SimResult",
     "make_plan",
+    "rate_overrides",
     "scenario_names",
     "simulate",
     "simulate_chunks",

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from mowerwatch.errors import SimulationError
 from mowerwatch.signals import GROUP_FIELDS, F64Array, Group, GroupChunk, I64Array
 from mowerwatch.sim.core import (
     LOG_EPOCH_NS,
@@ -25,6 +26,7 @@ from mowerwatch.sim.core import (
     WHEEL_STATE_FIELDS,
     SimChunk,
     Simulator,
+    physics_steps,
 )
 from mowerwatch.sim.params import MowerParams
 from mowerwatch.sim.scenarios import Plan, make_plan
@@ -60,6 +62,36 @@ class SimResult:
         return np.asarray((self.groups[group].t_ns - self.t0_ns) * 1e-9, dtype=np.float64)
 
 
+def rate_overrides(
+    imu_rate_hz: float | None = None, wheel_rate_hz: float | None = None
+) -> dict[str, float]:
+    """Simulator parameter overrides for other sensor rates: ``imu_rate_hz`` and
+    ``wheel_rate_hz`` (the wheel samples and the speed loop, ``control_rate_hz``), Hz; None
+    keeps the reference mower's (180 / 18 Hz). Raises SimulationError for a rate that is not
+    > 0, or an IMU rate that is not a whole multiple of the wheel rate.
+
+    >>> rate_overrides(30, 10)
+    {'imu_rate_hz': 30.0, 'control_rate_hz': 10.0}
+    >>> simulate("fault_free_standing", 2.0, seed=1, **rate_overrides(50, 50)).groups[
+    ...     "wheels"].values.shape
+    (100, 4)
+    """
+    out: dict[str, float] = {}
+    if imu_rate_hz is not None:
+        out["imu_rate_hz"] = float(imu_rate_hz)
+    if wheel_rate_hz is not None:
+        out["control_rate_hz"] = float(wheel_rate_hz)
+    for key, value in out.items():
+        if not value > 0:
+            what = "IMU" if key == "imu_rate_hz" else "wheel"
+            raise SimulationError(f"the {what} rate must be > 0 Hz, got {value:g}")
+    base = MowerParams()
+    physics_steps(
+        out.get("imu_rate_hz", base.imu_rate_hz), out.get("control_rate_hz", base.control_rate_hz)
+    )
+    return out
+
+
 def _setup(
     scenario: str,
     duration_s: float,
@@ -85,7 +117,8 @@ def simulate_chunks(
     """Plan and parameters of a run, plus the generator of its 10 s chunks.
 
     ``overrides`` are :class:`~mowerwatch.sim.params.MowerParams` fields (e.g.
-    ``mass_kg=12.0``, ``noise_scale=0``, ``terrain_scale=0``). Raises SimulationError on an
+    ``mass_kg=12.0``, ``noise_scale=0``, ``terrain_scale=0``; other sensor rates with
+    :func:`rate_overrides`, e.g. ``**rate_overrides(30, 10)``). Raises SimulationError on an
     unknown scenario, terrain or parameter.
     """
     sim = _setup(scenario, duration_s, seed, terrain, overrides, t0_ns)

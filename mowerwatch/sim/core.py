@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import lfilter
 
+from mowerwatch.errors import SimulationError
 from mowerwatch.geometry import quat_from_rpy
 from mowerwatch.signals import (
     G_M_S2,
@@ -62,10 +63,39 @@ LOG_EPOCH_NS = 1_700_000_000 * 1_000_000_000
 """Log clock at the start of every simulated run (2023-11-14T22:13:20Z), ns."""
 
 SUBSTEPS = 10
-"""Physics steps per control period (180 Hz / 18 Hz)."""
+"""Physics steps per control period at the reference rates (180 Hz / 18 Hz)."""
+
+PHYSICS_MIN_HZ = 180.0
+"""Least physics step rate, Hz: the contact and hand springs are integrated explicitly, so the
+step stays at or below that of the reference mower (1/180 s) whatever the sensor rates."""
 
 CHUNK_PERIODS = 180
-"""Control periods per chunk (10 s)."""
+"""Control periods per chunk at the reference rate (10 s at 18 Hz)."""
+
+CHUNK_S = 10.0
+"""Length of a chunk, s (rounded to whole control periods)."""
+
+
+def physics_steps(imu_rate_hz: float, control_rate_hz: float) -> tuple[int, int]:
+    """(physics steps per control period, physics steps per IMU sample) for the sensor rates.
+
+    The IMU rate must be a whole multiple of the control (wheel) rate; the physics runs at
+    the IMU rate times the smallest whole factor that reaches :data:`PHYSICS_MIN_HZ`, and
+    the IMU samples every that-many steps (1 at the reference 180/18 Hz: 10 steps per
+    period, every step an IMU sample). Raises SimulationError otherwise.
+
+    >>> physics_steps(180.0, 18.0), physics_steps(30.0, 10.0), physics_steps(50.0, 50.0)
+    ((10, 1), (18, 6), (4, 4))
+    """
+    ratio = imu_rate_hz / control_rate_hz
+    if not (control_rate_hz > 0 and imu_rate_hz > 0) or abs(ratio - round(ratio)) > 1e-9:
+        raise SimulationError(
+            f"imu_rate_hz = {imu_rate_hz:g} must be a whole multiple of control_rate_hz = "
+            f"{control_rate_hz:g} (the simulator samples the IMU on its physics steps)"
+        )
+    every = max(1, math.ceil(PHYSICS_MIN_HZ / imu_rate_hz - 1e-9))
+    return round(ratio) * every, every
+
 
 CMD_RATE_HZ = 10.0
 """Rate of the commanded-velocity messages (geometry_msgs/Twist), Hz."""
@@ -156,6 +186,9 @@ class Simulator:
         self.p = params
         self.seed = seed
         self.t0_ns = t0_ns
+        self.substeps, self.imu_every = physics_steps(params.imu_rate_hz, params.control_rate_hz)
+        self.physics_rate_hz = params.control_rate_hz * self.substeps
+        self.chunk_periods = max(1, round(CHUNK_S * params.control_rate_hz))
         scenario = plan.scenario
         self.terrain = Terrain(plan.terrain.scaled(params.terrain_scale), seed, scenario)
         # one independent stream per noise source, keyed by (seed, scenario): see seeding.py
@@ -237,7 +270,7 @@ class Simulator:
         """Simulate the whole plan, yielding 10 s chunks in time order."""
         k0 = 0
         while k0 < self.n_periods:
-            n = min(CHUNK_PERIODS, self.n_periods - k0)
+            n = min(self.chunk_periods, self.n_periods - k0)
             yield self._chunk(k0, n)
             k0 += n
 
@@ -286,7 +319,7 @@ class Simulator:
         p, s, plan = self.p, self._s, self.plan
         rate_c = p.control_rate_hz
         dtc = 1.0 / rate_c
-        dt = dtc / SUBSTEPS
+        dt = dtc / self.substeps
         m, inv_m = p.mass_kg, 1.0 / p.mass_kg
         izz = p.yaw_inertia_kg_m2
         r = p.wheel_radius_m
@@ -320,7 +353,7 @@ class Simulator:
         wnoise = self._rng_wheel.standard_normal((n, 2)).tolist()
         inoise = (self._rng_wheel.standard_normal((n, 2)) * cur_sigma).tolist()
 
-        n_imu = n * SUBSTEPS
+        n_imu = n * self.substeps
         xs = [0.0] * n_imu
         ys = [0.0] * n_imu
         yaws = [0.0] * n_imu
@@ -422,7 +455,7 @@ class Simulator:
             lim_l = mu_l * n_l * dt
             lim_r = mu_r * n_r * dt
             lim_y = (mu_l * n_l + mu_r * n_r) * dt
-            for j in range(SUBSTEPS):
+            for j in range(self.substeps):
                 cyw = math.cos(yaw)
                 syw = math.sin(yaw)
                 xs[idx] = x
@@ -559,10 +592,10 @@ class Simulator:
         self, k0: int, n: int, phys: dict[str, F64Array]
     ) -> tuple[I64Array, F64Array, dict[str, F64Array]]:
         p = self.p
-        rate = p.imu_rate_hz
+        rate = self.physics_rate_hz  # computed on every physics step, then sampled
         dt = 1.0 / rate
-        n0 = k0 * SUBSTEPS
-        n_imu = n * SUBSTEPS
+        n0 = k0 * self.substeps
+        n_imu = n * self.substeps
         idx = np.arange(n0, n0 + n_imu, dtype=np.int64)
         t_ns = self.t0_ns + (idx * 1_000_000_000) // round(rate)
         t_s: F64Array = idx.astype(np.float64) * dt
@@ -671,6 +704,9 @@ class Simulator:
             "ground_pitch_rad": ground_pitch,
             "ground_roll_rad": ground_roll,
         }
+        k = self.imu_every
+        if k > 1:  # the IMU samples every k-th physics step (n0 is a multiple of k)
+            return t_ns[::k], values[::k], {key: v[::k] for key, v in states.items()}
         return t_ns, values, states
 
     def _attitude_filter(
@@ -683,7 +719,7 @@ class Simulator:
         p = self.p
         if p.attitude_filter_s <= 0.0:
             return roll, pitch
-        dt = 1.0 / p.imu_rate_hz
+        dt = 1.0 / self.physics_rate_hz
         alpha = p.attitude_filter_s / (p.attitude_filter_s + dt)
         norm = np.maximum(np.linalg.norm(accel, axis=1), 1e-6)
         pitch_acc = np.arcsin(np.clip(-accel[:, 0] / norm, -1.0, 1.0))  # f_x = -g sin(pitch)
@@ -695,7 +731,7 @@ class Simulator:
         if self._att_prev is None:
             # the IMU has been running for a while: start at the filter's steady state
             # (gravity direction + time constant x gyro rate offset, from the first 0.5 s)
-            head = slice(0, max(1, round(0.5 * p.imu_rate_hz)))
+            head = slice(0, max(1, round(0.5 * self.physics_rate_hz)))
             tau = p.attitude_filter_s
             self._att_prev = np.array(
                 [
@@ -718,7 +754,7 @@ class Simulator:
         moving = np.array([c.linear_m_s != 0.0 or c.angular_rad_s != 0.0 for c in plan.cmd])
         seg = np.searchsorted(starts, t_s, side="right") - 1
         target = moving[np.clip(seg, 0, len(moving) - 1)].astype(np.float64)
-        pole = math.exp(-1.0 / (1.5 * self.p.imu_rate_hz))
+        pole = math.exp(-1.0 / (1.5 * self.physics_rate_hz))
         level, self._blade_zi = lfilter([1.0 - pole], [1.0, -pole], target, zi=self._blade_zi)
         return np.asarray(level, dtype=np.float64)
 
