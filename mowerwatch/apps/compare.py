@@ -31,7 +31,7 @@ from mowerwatch.config import load_config
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector
 from mowerwatch.engine.merge import Merger
-from mowerwatch.engine.setup import make_detectors, recording_properties
+from mowerwatch.engine.setup import make_detectors, recording_properties, source_rates
 from mowerwatch.engine.step import Stepper
 from mowerwatch.errors import ConfigError
 from mowerwatch.evaluation.matching import (
@@ -164,7 +164,9 @@ def build_runs(source: Source, variants: Sequence[Variant]) -> list[VariantRun]:
     runs = []
     for v in variants:
         try:
-            dets, skipped = make_detectors(source.available, v.config, v.detectors)
+            dets, skipped = make_detectors(
+                source.available, v.config, v.detectors, rates=source_rates(source)
+            )
         except ConfigError as err:
             raise ConfigError(f"variant {v.name}: {err}") from None
         runs.append(VariantRun(v, dets, skipped))

@@ -15,7 +15,12 @@ from typing import Any
 
 from mowerwatch.detectors.base import DetectorOutput
 from mowerwatch.engine.replay import ReplayResult, file_sha256, replay
-from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
+from mowerwatch.engine.setup import (
+    make_detectors,
+    recording_id,
+    recording_properties,
+    source_rates,
+)
 from mowerwatch.errors import MowerwatchError
 from mowerwatch.signals import Group, GroupChunk, I8Array, I64Array
 from mowerwatch.sinks.base import DetectorInfo, Sink, StreamIssues
@@ -56,7 +61,9 @@ def replay_file(
     from mowerwatch.sources.rosbag_source import open_log
 
     source = open_log(path, profile, salvage=salvage)
-    detectors, skipped = make_detectors(source.available, dict(config) if config else None)
+    detectors, skipped = make_detectors(
+        source.available, dict(config) if config else None, rates=source_rates(source)
+    )
     sha = sha256 or file_sha256(path)
     props = recording_properties(
         input_name=path.name,

@@ -183,9 +183,11 @@ def register(app: typer.Typer) -> None:
         from mowerwatch.engine.replay import file_sha256, replay
         from mowerwatch.engine.setup import (
             make_detectors,
+            rate_summary,
             recording_id,
             recording_properties,
             source_profile,
+            source_rates,
         )
         from mowerwatch.sinks.report import build_report, write_report
         from mowerwatch.stopping import current_stop
@@ -217,7 +219,11 @@ def register(app: typer.Typer) -> None:
             if table is not None and table.get("apply"):
                 source.set_mount(Mount.from_table(table))
         detectors, skipped = make_detectors(
-            source.available, cfg, detector or None, profile=source_profile(source)
+            source.available,
+            cfg,
+            detector or None,
+            profile=source_profile(source),
+            rates=source_rates(source),
         )
         sha = file_sha256(path) if path is not None else None
         props = recording_properties(
@@ -295,6 +301,7 @@ def register(app: typer.Typer) -> None:
                 "uncalibrated: defaults of the simulated reference mower "
                 "(fit this robot with: mowerwatch calibrate FAULT_FREE_LOGS --out mower.toml)",
             )
+        lines[1:1] = rate_summary(detectors)
         for line in lines:
             typer.echo(line)
         if result.interrupted is not None:

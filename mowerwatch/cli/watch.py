@@ -72,7 +72,12 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         from mowerwatch.apps.watch import live_report, watch
-        from mowerwatch.engine.setup import make_detectors, recording_id, recording_properties
+        from mowerwatch.engine.setup import (
+            make_detectors,
+            rate_summary,
+            recording_id,
+            recording_properties,
+        )
         from mowerwatch.errors import MowerwatchError
         from mowerwatch.outputs import check_outputs
         from mowerwatch.sinks.raw_recorder import RECORD_SUFFIXES
@@ -109,9 +114,19 @@ def register(app: typer.Typer) -> None:
             )
             for topic, why in sorted(source.unreadable.items()):
                 typer.echo(f"warning: {topic} left out: {why}", err=True)
+            # a live feed cannot measure its rates up front: the config's, else the
+            # calibration's fitted rates, else the reference mower's (said below)
             detectors, skipped = make_detectors(source.available, cfg, detector or None)
             for name, why in skipped.items():
                 typer.echo(f"skipped detector {name}: {why}", err=True)
+            for line in rate_summary(detectors) or [
+                "sample rates: imu 180 Hz, wheels 18 Hz (defaults of the simulated reference "
+                "mower; set imu_rate_hz / wheel_rate_hz in the config for this robot)"
+                if any(r.source == "default" for d in detectors for r in d.rates.values())
+                else ""
+            ]:
+                if line:
+                    typer.echo(line)
             props = recording_properties(
                 input_name=url,
                 sha256=None,

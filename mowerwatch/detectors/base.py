@@ -22,6 +22,7 @@ from typing import Any, ClassVar, Self, TypeVar
 import numpy as np
 
 from mowerwatch.detectors.common import Calibration, MowerGeometry, Settings, SettingValue
+from mowerwatch.rates import FIT_RATE_KEYS, RATE_SETTINGS, SampleRate
 
 __all__ = [
     "REGISTRY",
@@ -87,8 +88,14 @@ class DetectorOutput:
         )
 
 
-FIT_QUALITY_KEYS: tuple[str, ...] = ("n_samples", "n_segments", "residual_sigma")
-"""Fit-quality keys any calibration table may hold."""
+FIT_QUALITY_KEYS: tuple[str, ...] = (
+    "n_samples",
+    "n_segments",
+    "residual_sigma",
+    *FIT_RATE_KEYS.values(),
+    *(f"{k}_unit" for k in FIT_RATE_KEYS.values()),
+)
+"""Fit-quality keys any calibration table may hold (with the rates it was fitted at, Hz)."""
 
 
 class Detector(ABC):
@@ -129,6 +136,9 @@ class Detector(ABC):
     config: Settings
     """The settings in force (each subclass narrows the type to its own dataclass)."""
     warmup_s: ClassVar[float]
+    orders_in_samples: ClassVar[bool] = False
+    """Whether the calibrated model counts in samples (ARX orders): its calibration holds only
+    at the rate it was fitted at, and the engine refuses it at another rate."""
     calibration_keys: ClassVar[str] = ""
     """Regular expression of the calibration parameters :meth:`fit` writes (each may carry
     ``_unit``, ``_stderr`` or ``_source``), to tell them from settings and typos."""
@@ -154,6 +164,19 @@ class Detector(ABC):
             calibration = calibration.to_table()
         self.calibration: dict[str, Any] | None = None if calibration is None else dict(calibration)
         """The calibration table as given (read through ``calibration_type``)."""
+        self.rates: dict[str, SampleRate] = {
+            key: SampleRate(
+                float(getattr(self.config, key)),
+                "config" if key in settings else "default",
+                "constructor argument" if key in settings else "simulated reference mower",
+            )
+            for key in RATE_SETTINGS
+            if key in self.settings_type.names()
+        }
+        """Each rate setting's value and where it came from (set by
+        :func:`mowerwatch.engine.setup.make_detectors` from the log's rates)."""
+        self.rate_warnings: list[str] = []
+        """Rates in force far from the ones the calibration was fitted at (one line each)."""
 
     @property
     def calibrated(self) -> bool:
@@ -164,7 +187,10 @@ class Detector(ABC):
         """A new detector of the same class, calibration and geometry, with ``overrides``
         replacing some settings (validated like the constructor's)."""
         values = {**self.config.to_dict(), **overrides}
-        return type(self)(calibration=self.calibration, geometry=self.geometry, **values)
+        det = type(self)(calibration=self.calibration, geometry=self.geometry, **values)
+        det.rates.update({k: r for k, r in self.rates.items() if k not in overrides})
+        det.rate_warnings = list(self.rate_warnings)
+        return det
 
     def settings(self) -> dict[str, SettingValue]:
         """Every setting, the geometry, and the calibrated or derived parameters in force

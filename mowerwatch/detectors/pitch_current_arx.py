@@ -204,6 +204,7 @@ class PitchCurrentArxDetector(Detector):
         Group.CMD: ("linear_m_s", "angular_rad_s"),
     }
     thesis_ref: ClassVar[str] = "Norin 2017 §4.2.2, eq. 4.22-4.24"
+    orders_in_samples: ClassVar[bool] = True  # na, nb, nk count wheel samples
 
     DEFAULT_B_A_PER_N: ClassVar[float] = DEFAULT_A_A_PER_N
     DEFAULT_C_A: ClassVar[float] = DEFAULT_F_A

@@ -15,6 +15,13 @@ from mowerwatch.detectors.base import Detector
 from mowerwatch.detectors.common import MowerGeometry, SettingValue
 from mowerwatch.engine.replay import ReplayResult, missing_inputs, replay
 from mowerwatch.errors import ConfigError
+from mowerwatch.rates import (
+    DEFAULT_RATES_HZ,
+    FIT_RATE_KEYS,
+    RATE_SETTINGS,
+    SampleRate,
+    rate_mismatch,
+)
 from mowerwatch.signals import Group
 
 if TYPE_CHECKING:
@@ -43,6 +50,60 @@ def source_profile(source: Any) -> Any | None:
     return getattr(mapping, "profile", None)
 
 
+def source_rates(source: Any) -> dict[Group, SampleRate]:
+    """The sample rate of each group a source measured (a log file, a simulation); empty for
+    a source that cannot say (a live feed): the detectors then use their configured,
+    calibrated or default rates (see :mod:`mowerwatch.rates`)."""
+    measure = getattr(source, "sample_rates", None)
+    return dict(measure()) if callable(measure) else {}
+
+
+def rates_in_force(
+    cls: type[Detector],
+    table: Mapping[str, Any] | None,
+    settings: Mapping[str, Any],
+    overrides: Mapping[str, SettingValue],
+    rates: Mapping[Group, SampleRate],
+) -> dict[str, SampleRate]:
+    """The rate of each rate setting of ``cls`` and where it came from (the order of
+    :mod:`mowerwatch.rates`): its table's setting, an override, the source's measured rate,
+    the rate its calibration ``table`` was fitted at, else the reference mower's default."""
+    out: dict[str, SampleRate] = {}
+    known = cls.settings_type.names()
+    for key, group in RATE_SETTINGS.items():
+        if key not in known:
+            continue
+        fitted = (table or {}).get(FIT_RATE_KEYS[key])
+        if key in settings:
+            use = SampleRate(float(settings[key]), "config", f"[{cls.name}] {key}")
+        elif key in overrides:
+            use = SampleRate(float(overrides[key]), "config", "override")
+        elif group in rates:
+            use = rates[group]
+        elif isinstance(fitted, (int, float)) and not isinstance(fitted, bool) and fitted > 0:
+            use = SampleRate(float(fitted), "calibration", f"[{cls.name}] {FIT_RATE_KEYS[key]}")
+        else:
+            use = SampleRate(DEFAULT_RATES_HZ[group], "default", "simulated reference mower")
+        out[key] = use
+    return out
+
+
+def rate_problems(
+    cls: type[Detector], table: Mapping[str, Any] | None, use: Mapping[str, SampleRate]
+) -> list[str]:
+    """One line per rate in force that differs (by more than
+    :data:`~mowerwatch.rates.RATE_MISMATCH`) from the rate the calibration was fitted at."""
+    out = []
+    for key, rate in use.items():
+        fitted = (table or {}).get(FIT_RATE_KEYS[key])
+        if isinstance(fitted, (int, float)) and fitted > 0 and rate_mismatch(rate.hz, fitted):
+            out.append(
+                f"{cls.name}: calibrated at {key.removesuffix('_hz')} {float(fitted):g} Hz but "
+                f"runs at {rate.describe()}; recalibrate on logs at this rate"
+            )
+    return out
+
+
 def make_detectors(
     available: Mapping[Group, tuple[str, ...]],
     config: Mapping[str, Any] | None = None,
@@ -51,6 +112,7 @@ def make_detectors(
     geometry: MowerGeometry | None = None,
     profile: Any | None = None,
     overrides: Mapping[str, SettingValue] | None = None,
+    rates: Mapping[Group, SampleRate] | None = None,
 ) -> tuple[list[Detector], dict[str, str]]:
     """The one place detectors are built: every registered one (or ``names``) with its
     settings and calibration from its ``config`` table and the mower's ``geometry`` (None:
@@ -62,6 +124,12 @@ def make_detectors(
     given to every detector whose settings have those keys, under its own table's settings
     (a tuned table keeps the evaluation it was tuned with). Bad or unknown keys raise
     ConfigError.
+
+    ``rates``: each group's sample rate as the source measured it (:func:`source_rates`);
+    a detector's ``imu_rate_hz`` / ``wheel_rate_hz`` not set in its table take it (rule in
+    :mod:`mowerwatch.rates`). What each detector got is in its ``rates`` attribute; a rate
+    far from the one its calibration was fitted at is in its ``rate_warnings``, and a
+    detector whose model orders are in samples (``orders_in_samples``) is skipped then.
     """
     config = config or {}
     wanted = list(names) if names else list(REGISTRY)
@@ -91,11 +159,43 @@ def make_detectors(
         known = cls.settings_type.names()
         kwargs: dict[str, Any] = {k: v for k, v in (overrides or {}).items() if k in known}
         kwargs.update(settings)
+        use = rates_in_force(cls, table, settings, overrides or {}, rates or {})
+        kwargs.update({k: r.hz for k, r in use.items()})
+        problems = rate_problems(cls, table, use)
+        if problems and cls.orders_in_samples and table is not None:
+            skipped[name] = problems[0] + " (its model orders are in samples)"
+            continue
         try:
-            active.append(cls(calibration=table, geometry=geometry, **kwargs))
+            det = cls(calibration=table, geometry=geometry, **kwargs)
         except (TypeError, ValueError, KeyError) as err:
             raise ConfigError(f"bad settings for detector {name}: {err}") from err
+        det.rates = use
+        det.rate_warnings = problems
+        active.append(det)
     return active, skipped
+
+
+def rate_summary(detectors: Sequence[Detector]) -> list[str]:
+    """Summary lines for the rates the detectors run at, when any differs from the
+    reference mower's defaults (180 Hz IMU, 18 Hz wheels): one line per distinct rate, with
+    where it came from and which detectors use it."""
+    users: dict[tuple[str, SampleRate], list[str]] = {}
+    differs = False
+    for det in detectors:
+        for key, rate in det.rates.items():
+            group = RATE_SETTINGS[key]
+            differs |= rate.hz != DEFAULT_RATES_HZ[group]
+            users.setdefault((group.value, rate), []).append(det.name)
+    if not differs:
+        return []
+    return [
+        "sample rates differ from the reference mower's (imu 180 Hz, wheels 18 Hz); "
+        "the detectors run at:",
+        *(
+            f"  {group} {rate.describe()}: {', '.join(names)}"
+            for (group, rate), names in users.items()
+        ),
+    ]
 
 
 def recording_properties(
@@ -122,6 +222,9 @@ def recording_properties(
     for det in detectors:
         for key, value in det.settings().items():
             props[f"detector.{det.name}.{key}"] = str(value)
+        for key, rate in det.rates.items():
+            props[f"detector.{det.name}.{key}_source"] = rate.source
+            props[f"detector.{det.name}.{key}_detail"] = rate.detail
         for key, unit in det.setting_units().items():
             props[f"detector.{det.name}.units.{key}"] = unit
     for name, why in skipped.items():
@@ -188,7 +291,11 @@ def prepare_log_replay(
     source = open_log(Path(path), profile, salvage=salvage)
     try:
         detectors, skipped = make_detectors(
-            source.available, config, names, profile=source_profile(source)
+            source.available,
+            config,
+            names,
+            profile=source_profile(source),
+            rates=source_rates(source),
         )
     except BaseException:
         source.raw.close()

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from mowerwatch.errors import SimulationError
+from mowerwatch.rates import SampleRate
 from mowerwatch.signals import GROUP_FIELDS, Group
 from mowerwatch.sim.api import simulate_chunks
 from mowerwatch.sim.core import LOG_EPOCH_NS
@@ -120,6 +121,13 @@ class SimSource:
                         st.decoded += hi - lo[g]
                         yield RawChunk(g, gc.t_ns[sl], chunk.log_ns[g][sl], gc.values[sl])
                         lo[g] = hi
+
+    def sample_rates(self) -> dict[Group, SampleRate]:
+        """The simulated IMU and wheel rates (exact: the simulation's parameters)."""
+        return {
+            Group.IMU: SampleRate(float(self.params.imu_rate_hz), "log", "simulation"),
+            Group.WHEELS: SampleRate(float(self.params.control_rate_hz), "log", "simulation"),
+        }
 
     def topic_stats(self) -> list[TopicStats]:
         """Per-topic counters (every simulated message is decoded)."""

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from mowerwatch.errors import LogReadError, MowerwatchError, ProfileError
+from mowerwatch.rates import SampleRate
 from mowerwatch.signals import GROUP_FIELDS, Group
 from mowerwatch.sources.attitude import (
     METHOD,
@@ -138,6 +139,7 @@ class LogSource:
     _stats: dict[str, TopicStats] = field(default_factory=dict)
     _warnings: list[str] = field(default_factory=list)
     _consumed: bool = False
+    _rates: dict[Group, SampleRate] | None = None
 
     def __post_init__(self) -> None:
         self.name = self.path.name
@@ -250,6 +252,20 @@ class LogSource:
         for c in self.raw.connections:
             counts[c.topic] = counts.get(c.topic, 0) + int(c.count)
         return counts
+
+    def sample_rates(self) -> dict[Group, SampleRate]:
+        """Each group's sample rate measured from the log (rule in :mod:`mowerwatch.rates`),
+        computed once (call before :meth:`chunks`); groups without messages are left out."""
+        if self._rates is None:
+            from mowerwatch.sources.sample_rates import measured_rates
+
+            conns = {
+                g: set().union(*(self.topic_conns[t] for t in topics))
+                for g, topics in self.group_topics.items()
+                if topics
+            }
+            self._rates = measured_rates(self.raw, conns)
+        return dict(self._rates)
 
     # -- Source protocol ----------------------------------------------------------------------
 
