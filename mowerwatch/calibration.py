@@ -1,9 +1,15 @@
 """Calibrating every detector from fault-free logs of one mower into a ``mower.toml``.
 
 Every registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the
-same :class:`CalibrationData` (every log's full group chunks, and the mower mass if given)
-and returns its table. Standing and driving
+same :class:`CalibrationData` (every log's full group chunks, the logs' sample rates, and the
+mower mass if given) and returns its table. Standing and driving
 segments are found by each fit with :mod:`mowerwatch.detectors.segments`.
+
+Every fit runs at the logs' own sample rates (measured as replay measures them, see
+:mod:`mowerwatch.rates`), and each table records them (``fit_imu_rate_hz`` /
+``fit_wheel_rate_hz``, Hz) for the rate settings its detector has: a replay at another rate
+warns (and refuses a model whose orders are in samples), and a live ``watch``, which cannot
+measure its rates up front, runs at them. Logs of one calibration must share their rates.
 """
 
 from __future__ import annotations
@@ -17,20 +23,36 @@ import numpy as np
 from mowerwatch import __version__
 from mowerwatch.config import META_TABLE, write_config
 from mowerwatch.detectors import REGISTRY
-from mowerwatch.detectors.base import CalibrationData
+from mowerwatch.detectors.base import CalibrationData, Detector
 from mowerwatch.errors import CalibrationError
+from mowerwatch.rates import (
+    FIT_RATE_KEYS,
+    RATE_PROBE_MESSAGES,
+    RATE_SETTINGS,
+    rate_from_times,
+    rate_mismatch,
+)
 from mowerwatch.signals import GROUP_FIELDS, Group, GroupChunk
 from mowerwatch.sources.mounting import MOUNT_TABLE, Mount, fit_mount, mount_logs
 
 
 def read_log(path: Path, profile: str | None = None) -> dict[Group, GroupChunk]:
     """A whole log as one ordered chunk per group (via the engine's order checks)."""
+    return read_log_rates(path, profile)[0]
+
+
+def read_log_rates(
+    path: Path, profile: str | None = None
+) -> tuple[dict[Group, GroupChunk], dict[Group, float]]:
+    """A whole log as one ordered chunk per group, and each group's sample rate (Hz) as the
+    source measures it for replay."""
     from mowerwatch.engine.replay import collect
     from mowerwatch.sources.rosbag_source import open_log
 
     source = open_log(Path(path), profile)
     try:
-        return collect(source)
+        rates = {g: r.hz for g, r in source.sample_rates().items()}
+        return collect(source), rates
     finally:
         close = getattr(source, "close", None)
         if callable(close):
@@ -45,8 +67,13 @@ def calibrate_logs(
     detectors: Sequence[str] | None = None,
     strict: bool = True,
     not_fitted: dict[str, str] | None = None,
+    rates: Sequence[Mapping[Group, float]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Fit every calibratable detector (or ``detectors``) on already-read logs.
+
+    ``rates``: each log's sample rate per group, Hz (as :func:`read_log_rates` gives them);
+    None measures them from the chunks' sample times (:func:`chunk_rates`). The logs must
+    agree on them (CalibrationError naming the logs otherwise); every table records them.
 
     Returns ``{detector name: table}``. ``names`` label the logs in error messages. With
     ``strict`` a detector that cannot be fitted raises CalibrationError (naming the
@@ -59,7 +86,9 @@ def calibrate_logs(
     if mass_kg is not None and not mass_kg > 0:
         raise CalibrationError(f"mass must be > 0 kg, got {mass_kg}")
     labels = list(names) if names else [f"log {i + 1}" for i in range(len(logs))]
-    data = CalibrationData(logs=[dict(log) for log in logs], mass_kg=mass_kg)
+    per_log = list(rates) if rates is not None else [chunk_rates(log) for log in logs]
+    common = common_rates(per_log, labels)
+    data = CalibrationData(logs=[dict(log) for log in logs], mass_kg=mass_kg, rates_hz=common)
     wanted = list(detectors) if detectors else sorted(REGISTRY)
     unknown = [n for n in wanted if n not in REGISTRY]
     if unknown:
@@ -80,7 +109,7 @@ def calibrate_logs(
             reasons[name] = "missing input " + ", ".join(missing)
             continue
         try:
-            tables[name] = dict(REGISTRY[name].fit(data))
+            tables[name] = {**REGISTRY[name].fit(data), **fitted_rates(REGISTRY[name], data)}
         except CalibrationError as err:
             if strict:
                 raise CalibrationError(
@@ -93,6 +122,49 @@ def calibrate_logs(
         why = "; ".join(f"{n}: {r}" for n, r in reasons.items())
         raise CalibrationError(f"cannot calibrate any detector from {', '.join(labels)} ({why})")
     return tables
+
+
+def chunk_rates(log: Mapping[Group, GroupChunk]) -> dict[Group, float]:
+    """Each group's sample rate (Hz) from the sample times of its first messages, by the rule
+    replay measures a log file with (:func:`mowerwatch.rates.rate_from_times`)."""
+    out: dict[Group, float] = {}
+    for group in RATE_SETTINGS.values():
+        chunk = log.get(group)
+        if chunk is None:
+            continue
+        hz = rate_from_times(chunk.t_ns[:RATE_PROBE_MESSAGES].tolist())
+        if hz is not None:
+            out[group] = hz
+    return out
+
+
+def common_rates(
+    per_log: Sequence[Mapping[Group, float]], labels: Sequence[str]
+) -> dict[Group, float]:
+    """The rates all logs share (the first log's that has the group); CalibrationError when
+    two logs differ by more than :data:`~mowerwatch.rates.RATE_MISMATCH`."""
+    out: dict[Group, float] = {}
+    first: dict[Group, str] = {}
+    for label, rates in zip(labels, per_log, strict=False):
+        for group, hz in rates.items():
+            if group not in out:
+                out[group], first[group] = float(hz), label
+            elif rate_mismatch(float(hz), out[group]):
+                raise CalibrationError(
+                    f"the logs have different {group.value} rates ({first[group]}: "
+                    f"{out[group]:g} Hz, {label}: {hz:g} Hz); calibrate on logs recorded at "
+                    "one rate"
+                )
+    return out
+
+
+def fitted_rates(cls: type[Detector], data: CalibrationData) -> dict[str, Any]:
+    """The table keys that record the rates ``cls`` was fitted at (Hz, with units)."""
+    out: dict[str, Any] = {}
+    for key, hz in data.rate_settings(cls).items():
+        out[FIT_RATE_KEYS[key]] = float(hz)
+        out[f"{FIT_RATE_KEYS[key]}_unit"] = "Hz"
+    return out
 
 
 def carried_inputs(logs: Sequence[Mapping[Group, GroupChunk]]) -> dict[Group, set[str]]:
@@ -126,7 +198,8 @@ def calibrate(
     from mowerwatch.engine.replay import file_sha256
 
     paths = [Path(p) for p in paths]
-    logs = [read_log(p, profile) for p in paths]
+    read = [read_log_rates(p, profile) for p in paths]
+    logs = [log for log, _ in read]
     not_fitted: dict[str, str] = {}
     mount_table, logs = _mount(logs, not_fitted)
     tables = calibrate_logs(
@@ -136,6 +209,7 @@ def calibrate(
         detectors=detectors,
         strict=strict,
         not_fitted=not_fitted,
+        rates=[r for _, r in read],
     )
     meta: dict[str, Any] = {
         "tool": "mowerwatch",
@@ -146,6 +220,8 @@ def calibrate(
     }
     if mass_kg is not None:
         meta["mass_kg"] = float(mass_kg)
+    rates = common_rates([r for _, r in read], [p.name for p in paths])
+    meta["sample_rates_hz"] = {g.value: hz for g, hz in rates.items()}
     if not strict:
         meta["not_calibrated"] = [f"{n}: {why}" for n, why in not_fitted.items()]
     mount = {MOUNT_TABLE: mount_table} if mount_table else {}

@@ -153,7 +153,8 @@ def split_detector_table(
     if table is None:
         return None, {}
     known = cls.settings_type.names()
-    settings = {k: v for k, v in table.items() if k in known}
+    renamed = cls.settings_type.renamed
+    settings = {k: v for k, v in table.items() if k in known or k in renamed}
     cal = {k: v for k, v in table.items() if k not in known and cls.is_calibration_key(k)}
     unknown = [k for k in table if k not in settings and k not in cal]
     if unknown:

@@ -22,7 +22,7 @@ from typing import Any, ClassVar, Self, TypeVar
 import numpy as np
 
 from mowerwatch.detectors.common import Calibration, MowerGeometry, Settings, SettingValue
-from mowerwatch.rates import FIT_RATE_KEYS, RATE_SETTINGS, SampleRate
+from mowerwatch.rates import DEFAULT_RATES_HZ, FIT_RATE_KEYS, RATE_SETTINGS, SampleRate
 
 __all__ = [
     "REGISTRY",
@@ -271,3 +271,20 @@ class CalibrationData:
 
     logs: list[dict[Group, Any]]
     mass_kg: float | None = None
+    rates_hz: Mapping[Group, float] = field(default_factory=dict)
+    """The logs' sample rate per group, Hz (as measured from the logs); a group left out: the
+    settings' default (the reference mower's)."""
+
+    def rate_settings(self, cls: type[Detector]) -> dict[str, Any]:
+        """The rate settings (``imu_rate_hz`` / ``wheel_rate_hz``) of ``cls`` at the logs'
+        rates, for building the detector inside its ``fit``: ``cls(**data.rate_settings(cls))``."""
+        known = cls.settings_type.names()
+        return {
+            key: float(self.rates_hz[group])
+            for key, group in RATE_SETTINGS.items()
+            if key in known and group in self.rates_hz
+        }
+
+    def rate_hz(self, group: Group) -> float:
+        """The logs' rate of ``group``, Hz (else the reference mower's)."""
+        return float(self.rates_hz.get(group, DEFAULT_RATES_HZ[group]))

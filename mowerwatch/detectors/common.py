@@ -14,9 +14,13 @@ One meaning per name across detectors:
 * ``alpha``: the per-sample two-sided false-alarm probability of the Gaussian test, in
   (0, 1); None (the default, not written to TOML) derives it from ``false_alarms_per_hour``
   at the detector's sample rate. The CUSUM ignores it.
-* ``imu_rate_hz`` / ``wheel_rate_hz``: the nominal sample rate of the IMU / wheel stream that
-  turns ``false_alarms_per_hour`` into a per-sample budget and windows in seconds into
-  samples (formerly also called ``nominal_rate_hz`` and ``sample_rate_hz``).
+* ``imu_rate_hz`` / ``wheel_rate_hz``: the sample rate of the IMU / wheel stream that turns
+  ``false_alarms_per_hour`` into a per-sample budget and windows in seconds into samples
+  (formerly also called ``nominal_rate_hz`` and ``sample_rate_hz``). Left out of the
+  detector's table, the engine sets it to the rate the log has (rule in
+  :mod:`mowerwatch.rates`); the defaults (180 / 18 Hz) are the simulated reference mower's.
+* Windows and durations are in seconds (``_s``), never in samples: a detector turns them
+  into samples at its rate in force.
 * ``settle_s``: the time after a change of the drive command before a segment counts.
 * ``label_window_s`` / ``label_tilt_deg``: the attitude change used to label an alarm.
 """
@@ -31,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Self
 
 from mowerwatch.errors import ConfigError
+from mowerwatch.rates import RATE_SETTINGS
 from mowerwatch.signals import TRACK_WIDTH_M, WHEEL_RADIUS_M
 
 SettingValue = float | int | str | bool
@@ -96,6 +101,8 @@ class Settings:
 
     detector: ClassVar[str] = "detector"
     """Registry name of the detector these settings belong to (for error messages)."""
+    renamed: ClassVar[Mapping[str, str]] = {}
+    """Former keys -> what to write instead (a clear error, not "unknown setting")."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -162,6 +169,11 @@ class Settings:
         """Settings from a mapping (a ``mower.toml`` table's settings, keyword arguments);
         unknown keys raise SettingsError listing the known ones."""
         known = cls.names()
+        for old, hint in cls.renamed.items():
+            if old in values:
+                raise SettingsError(
+                    f"[{detector}] {old} = {values[old]!r} is no longer a setting: {hint}"
+                )
         unknown = sorted(k for k in values if k not in known)
         if unknown:
             raise SettingsError(
@@ -262,6 +274,8 @@ def settings_markdown(settings_type: type[Settings]) -> str:
         default = "derived" if f.default is None else f"`{f.default!r}`".replace("'", '"')
         if isinstance(f.default, bool):
             default = f"`{str(f.default).lower()}`"
+        if f.name in RATE_SETTINGS:
+            default = f"the log's (else {default})"
         lines.append(
             f"| `{f.name}` | {default} | {meta['unit'] or '-'} | "
             f"{_allowed(meta, f.default is None)} |"

@@ -2,8 +2,9 @@
 (Norin 2017 §4.3, §5.1.3).
 
 Rough ground makes each wheel's PID current fluctuate; a wheel off the ground turns freely
-and its current goes flat. For every wheel and every window length N (default 10, 20 and
-30 wheel samples, i.e. 0.56, 1.1 and 1.7 s at 18 Hz) the detector takes the last N currents,
+and its current goes flat. For every wheel and every window length (``windows_s``, default
+0.56, 1.11 and 1.67 s: N = 10, 20 and 30 samples at 18 Hz, 6, 11 and 17 at 10 Hz; N is the
+window times ``wheel_rate_hz``, rounded) the detector takes the last N currents,
 removes their mean and computes the periodogram ``|X_f|^2 / N`` (A^2, rectangular window);
 the residual is the natural log of its energy at frequencies ``>= hf_low_hz``::
 
@@ -71,15 +72,45 @@ DEFAULT_PEAK_DROP_LN = 3.5
 """Uncalibrated largest fault-free drop of ``ln E`` below its mean."""
 
 
-def parse_windows(spec: str) -> tuple[int, ...]:
-    """Window lengths from a comma-separated setting such as ``"10,20,30"``."""
+MIN_WINDOW_SAMPLES = 4
+"""Shortest window, samples (a shorter one has no band to speak of)."""
+
+DEFAULT_WINDOWS_S = "0.56,1.11,1.67"
+"""Default window lengths, s: 10, 20 and 30 samples at the reference mower's 18 Hz."""
+
+
+def parse_windows_s(spec: str) -> tuple[float, ...]:
+    """Window lengths in seconds from a comma-separated setting such as ``"0.56,1.11,1.67"``.
+
+    >>> parse_windows_s("1.11, 0.56")
+    (0.56, 1.11)
+    """
     try:
-        windows = tuple(sorted({int(w) for w in spec.split(",") if w.strip()}))
+        windows = tuple(sorted({float(w) for w in spec.split(",") if w.strip()}))
     except ValueError as err:
-        raise ValueError(f"windows={spec!r} must be comma-separated integers") from err
-    if not windows or min(windows) < 4:
-        raise ValueError(f"windows={spec!r} needs at least one window of >= 4 samples")
+        raise ValueError(f"windows_s={spec!r} must be comma-separated numbers of seconds") from err
+    if not windows or not all(w > 0 and np.isfinite(w) for w in windows):
+        raise ValueError(f"windows_s={spec!r} needs at least one window of > 0 s")
     return windows
+
+
+def window_samples(spec: str, rate_hz: float) -> tuple[int, ...]:
+    """Window lengths in samples at ``rate_hz``: each of ``windows_s`` times the rate,
+    rounded (windows that round alike are one); ValueError when one is shorter than
+    :data:`MIN_WINDOW_SAMPLES`.
+
+    >>> window_samples(DEFAULT_WINDOWS_S, 18.0), window_samples(DEFAULT_WINDOWS_S, 10.0)
+    ((10, 20, 30), (6, 11, 17))
+    """
+    windows = parse_windows_s(spec)
+    samples = tuple(sorted({round(w * rate_hz) for w in windows}))
+    if samples[0] < MIN_WINDOW_SAMPLES:
+        raise ValueError(
+            f"windows_s={spec!r}: {windows[0]:g} s is {samples[0]} sample(s) at "
+            f"{rate_hz:g} Hz; every window needs >= {MIN_WINDOW_SAMPLES} samples "
+            f"(>= {MIN_WINDOW_SAMPLES / rate_hz:.3g} s at this rate)"
+        )
+    return samples
 
 
 _BLOCK = 2048
@@ -149,14 +180,20 @@ class FrequencySettings(ResidualTest, Settle):
     """Settings of :class:`FrequencyDetector` (see the module docstring)."""
 
     detector: ClassVar[str] = "frequency"
-    windows: str = setting("10,20,30", "samples", doc="comma-separated window lengths")
+    renamed: ClassVar[Mapping[str, str]] = {
+        "windows": (
+            "the windows are in seconds now: write windows_s (e.g. windows_s = "
+            f'"{DEFAULT_WINDOWS_S}", the former windows = "10,20,30" at 18 Hz)'
+        )
+    }
+    windows_s: str = setting(DEFAULT_WINDOWS_S, "s", doc="comma-separated window lengths")
     hf_low_hz: float = setting(0.5, "Hz", gt=0.0)
     wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
     tail_margin: float = setting(1.25, "1", ge=0.0)
 
     def check(self) -> None:
         try:
-            parse_windows(self.windows)
+            window_samples(self.windows_s, self.wheel_rate_hz)
         except ValueError as err:
             raise self.error(str(err)) from err
         if not self.hf_low_hz < self.wheel_rate_hz / 2:
@@ -175,7 +212,9 @@ class FrequencyDetector(Detector):
         r"hf_low_hz|(?:left|right)_w\d+_(?:mean_ln_a2|sigma_ln|sigma_long_run_ln|"
         r"peak_drop_ln)"
     )
-    title: ClassVar[str] = "Motor-current high-band energy drop, windows 10/20/30 (thesis §4.3)"
+    title: ClassVar[str] = (
+        "Motor-current high-band energy drop, windows 0.56/1.11/1.67 s (thesis §4.3)"
+    )
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.WHEELS: ("current_left_a", "current_right_a"),
         Group.CMD: ("linear_m_s", "angular_rad_s"),
@@ -186,7 +225,7 @@ class FrequencyDetector(Detector):
     calibration_type: ClassVar[type[Calibration]] = FrequencyCalibration
     config: FrequencySettings
     warmup_s: ClassVar[float] = 2.7
-    """``settle_s`` of driving plus the longest window (30 wheel samples, 1.7 s)."""
+    """``settle_s`` of driving plus the longest window (1.67 s)."""
 
     def __init__(
         self,
@@ -197,7 +236,7 @@ class FrequencyDetector(Detector):
     ) -> None:
         super().__init__(calibration=calibration, geometry=geometry, **settings)
         c = self.config
-        self._windows = parse_windows(c.windows)
+        self._windows = window_samples(c.windows_s, c.wheel_rate_hz)
         self.wheel_rate_hz = c.wheel_rate_hz
         self.hf_low_hz = c.hf_low_hz
         cal = FrequencyCalibration.from_table(self.calibration)
@@ -318,13 +357,18 @@ class FrequencyDetector(Detector):
 
     @classmethod
     def fit(
-        cls, data: CalibrationData, *, windows: str = "10,20,30", hf_low_hz: float = 0.5
+        cls,
+        data: CalibrationData,
+        *,
+        windows_s: str = DEFAULT_WINDOWS_S,
+        hf_low_hz: float = 0.5,
     ) -> dict[str, Any]:
-        """Fault-free mean and spread of ``ln E_hf`` per wheel and window while driving."""
+        """Fault-free mean and spread of ``ln E_hf`` per wheel and window while driving, at
+        the logs' wheel rate (the keys' ``w<N>`` are the windows in samples at that rate)."""
         vals: dict[str, list[F64Array]] = {}
         runs: dict[str, list[F64Array]] = {}
         for log in data.logs:
-            det = cls(windows=windows, hf_low_hz=hf_low_hz)
+            det = cls(windows_s=windows_s, hf_low_hz=hf_low_hz, **data.rate_settings(cls))
             _, e = det.log_energies(whole_log_batch(log))
             for k, v in e.items():
                 ok = np.isfinite(v)
@@ -333,7 +377,11 @@ class FrequencyDetector(Detector):
                 runs.setdefault(k, []).extend(
                     r for r in np.split(v, edges) if r.size and np.isfinite(r[0])
                 )
-        out: dict[str, Any] = {"windows": windows, "hf_low_hz": hf_low_hz, "hf_low_hz_unit": "Hz"}
+        out: dict[str, Any] = {
+            "windows_s": windows_s,
+            "hf_low_hz": hf_low_hz,
+            "hf_low_hz_unit": "Hz",
+        }
         n_min = None
         for k, parts in vals.items():
             v = np.concatenate(parts) if parts else np.empty(0)
@@ -341,7 +389,7 @@ class FrequencyDetector(Detector):
             if v.size < 20:
                 raise CalibrationError(
                     f"{cls.name}: no usable driving segment for {k} (need a driving command "
-                    f"held for more than {1.0 + max(parse_windows(windows)) / 18.0:.1f} s with "
+                    f"held for more than {1.0 + max(parse_windows_s(windows_s)):.1f} s with "
                     "both motor currents)"
                 )
             out[f"{k}_mean_ln_a2"] = float(v.mean())

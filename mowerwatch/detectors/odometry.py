@@ -469,7 +469,7 @@ class OdometryDetector(Detector):
         Needs in at least one log a standing-still stretch (zero command) longer than
         ``settle_s + bias_window_s`` of the defaults.
         """
-        det = cls()
+        det = cls(**data.rate_settings(cls))
         cfg = det.config
         rows = []
         for log in data.logs:
@@ -498,7 +498,7 @@ class OdometryDetector(Detector):
         }
         vel: list[F64Array] = []
         for log in data.logs:
-            d = cls(calibration=out, **(settings or {}))  # type: ignore[arg-type]
+            d = cls(calibration=out, **{**data.rate_settings(cls), **(settings or {})})
             o = d.update(whole_log_batch(log))
             if len(o):
                 vel.append(np.column_stack((o.residuals["vy_m_s"], o.residuals["vz_m_s"])))
@@ -1050,7 +1050,7 @@ class OdometryKalmanDetector(Detector):
             keep &= np.all(np.isfinite(acc), axis=1)
             drive_rows.append(acc[keep] - np.asarray(base["accel_bias_m_s2"]))
         drive = np.concatenate(drive_rows) if drive_rows else np.empty((0, 3))
-        if drive.shape[0] < 180:
+        if drive.shape[0] < round(1.0 * data.rate_hz(Group.IMU)):  # 1 s of IMU samples
             raise CalibrationError(
                 f"{cls.name}: no driving segment (non-zero command for more than 1.5 s with "
                 "IMU accel and quaternion)"
@@ -1066,7 +1066,7 @@ class OdometryKalmanDetector(Detector):
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[BoolArray] = []
         for log in data.logs:
-            det = cls(calibration=out, **(settings or {}))  # type: ignore[arg-type]
+            det = cls(calibration=out, **{**data.rate_settings(cls), **(settings or {})})
             t_w, innov, _, yaw_res, _, driving = det._run(whole_log_batch(log))
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():

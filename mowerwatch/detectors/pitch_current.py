@@ -106,9 +106,9 @@ DEFAULT_PITCH_FILTER_S = 1.0
 DEFAULT_SIGMA_A = 0.062
 """Residual standard deviation without calibration, A (thesis eq. 5.3 read as sigma)."""
 
-HAC_LAG = 36
-"""Autocovariance lags (samples, 2 s at 18 Hz) used for the fit's standard errors and the
-residual's long-run sigma."""
+HAC_LAG_S = 2.0
+"""Autocovariance lags used for the fit's standard errors and the residual's long-run sigma,
+s (36 samples at 18 Hz; the fit turns it into samples at the logs' wheel rate)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -497,7 +497,7 @@ class PitchCurrentStatic(Detector):
         """Least-squares a and F (eq. 4.17) from the driving-straight segments
         (>= ``min_segment_s``) of fault-free logs, with standard errors from eq. 4.20,
         ``Cov = (H'H)^-1 H'RH (H'H)^-1``, where the noise covariance R is estimated from
-        the residual's own autocovariance up to :data:`HAC_LAG` samples (Bartlett weights,
+        the residual's own autocovariance up to :data:`HAC_LAG_S` (Bartlett weights,
         Newey-West; never across segments): grass load makes the residual autocorrelated,
         and R = sigma^2 I would understate the errors several-fold."""
         mass = data.mass_kg if data.mass_kg is not None else DEFAULT_MASS_KG
@@ -548,7 +548,8 @@ class PitchCurrentStatic(Detector):
             resid = cur - h @ theta
         p = h.shape[1]
         sigma = float(np.sqrt(resid @ resid / (n - p)))
-        cov = _sandwich_cov(h, resid, [seg.shape[0] for seg in loads], HAC_LAG)
+        hac_lag = max(1, round(HAC_LAG_S * data.rate_hz(Group.WHEELS)))
+        cov = _sandwich_cov(h, resid, [seg.shape[0] for seg in loads], hac_lag)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         if a_source == "fit":
             a, f = float(theta[0]), float(theta[1])
@@ -560,7 +561,7 @@ class PitchCurrentStatic(Detector):
         long_run = max(
             sigma,
             long_run_sigma(
-                [resid[lo:hi] for lo, hi in itertools.pairwise(bounds)], lag_max=HAC_LAG
+                [resid[lo:hi] for lo, hi in itertools.pairwise(bounds)], lag_max=hac_lag
             ),
         )
         return {

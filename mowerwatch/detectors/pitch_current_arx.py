@@ -428,7 +428,7 @@ class PitchCurrentArxDetector(Detector):
         val: list[tuple[F64Array, F64Array, I64Array]] = []
         diffs: list[F64Array] = []
         for log in data.logs:
-            det = cls(mass_kg=mass)
+            det = cls(mass_kg=mass, **data.rate_settings(cls))
             batch = whole_log_batch(log)
             _, i_a, u1, straight, _ = det.series(batch)
             w = batch[Group.WHEELS]
@@ -444,8 +444,8 @@ class PitchCurrentArxDetector(Detector):
         if n_rows < 50:
             raise CalibrationError(
                 f"{cls.name}: no usable straight-driving segment (need a straight command held "
-                f"for more than {1.0 + max_lag / 18.0:.1f} s with motor currents and IMU "
-                "quaternion)"
+                f"for more than {1.0 + max_lag / data.rate_hz(Group.WHEELS):.1f} s with motor "
+                "currents and IMU quaternion)"
             )
 
         def stack(
@@ -489,7 +489,8 @@ class PitchCurrentArxDetector(Detector):
             breaks = np.flatnonzero(np.diff(rows) > 1) + 1
             runs.extend(np.split(r_part, breaks))
             start += n_r
-        long_run = float(long_run_sigma(runs, lag_max=36)) or sigma
+        lag_2s = max(1, round(2.0 * data.rate_hz(Group.WHEELS)))  # 2 s, as pitch_current's
+        long_run = float(long_run_sigma(runs, lag_max=lag_2s)) or sigma
         # steady-state gain sum(b) / (1 + sum(a)): comparable with the static model's a
         grad = np.zeros(theta.size)
         den = 1.0 + float(np.sum(theta[:na]))

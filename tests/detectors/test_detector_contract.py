@@ -186,8 +186,8 @@ def _other_value(det: Detector, key: str) -> object:
         return next(c for c in meta["choices"] if c != default)
     if meta["kind"] is bool:
         return not default
-    if key == "windows":
-        return "8,16"
+    if key == "windows_s":
+        return "0.5,1.0"
     if key == "alpha":
         return 0.01
     if default is None:

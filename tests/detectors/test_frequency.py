@@ -5,9 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mowerwatch.config import split_detector_table
 from mowerwatch.detectors.base import CalibrationData
-from mowerwatch.detectors.frequency import FrequencyDetector, hf_log_energy, parse_windows
-from mowerwatch.errors import CalibrationError
+from mowerwatch.detectors.common import SettingsError
+from mowerwatch.detectors.frequency import (
+    FrequencyDetector,
+    hf_log_energy,
+    parse_windows_s,
+    window_samples,
+)
+from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.signals import FAULT_CODES
 from mowerwatch.sim import simulate
 from tests.detectors.detkit import assert_identical, random_cuts, run
@@ -32,10 +39,26 @@ def test_an_exactly_constant_window_has_no_residual() -> None:
     assert np.isnan(hf_log_energy(np.full(40, 0.3), 10, 18.0, 0.5)).all()
 
 
-def test_windows_setting_is_parsed_and_checked() -> None:
-    assert parse_windows("30, 10,20") == (10, 20, 30)
-    with pytest.raises(ValueError, match="windows"):
-        FrequencyDetector(windows="3")
+def test_windows_setting_is_in_seconds_and_checked_at_the_rate() -> None:
+    assert parse_windows_s("1.67, 0.56,1.11") == (0.56, 1.11, 1.67)
+    assert window_samples("0.56,1.11,1.67", 18.0) == (10, 20, 30)
+    assert window_samples("0.56,1.11,1.67", 50.0) == (28, 56, 84)
+    assert FrequencyDetector(wheel_rate_hz=10.0).statistic_names[:3] == (
+        "left_w6",
+        "left_w11",
+        "left_w17",
+    )
+    with pytest.raises(ValueError, match="windows_s"):
+        FrequencyDetector(windows_s="0.1")  # 2 samples at 18 Hz
+    with pytest.raises(ValueError, match="4 samples"):
+        FrequencyDetector(windows_s="0.3", wheel_rate_hz=10.0)
+
+
+def test_the_former_windows_key_in_samples_is_refused_naming_windows_s() -> None:
+    with pytest.raises(SettingsError, match="windows_s"):
+        FrequencyDetector(windows="10,20,30")
+    with pytest.raises(ConfigError, match=r"no longer a setting.*windows_s"):
+        split_detector_table({"windows": "10,20,30"}, "frequency")
 
 
 @pytest.fixture(scope="module")
