@@ -13,8 +13,9 @@ The rate in force is, first that applies:
 :func:`rate_from_times` is deterministic and does not depend on where a log starts or ends:
 the median, over the first :data:`RATE_PROBE_MESSAGES` messages of the group's topics, of the
 time spanned by :data:`RATE_SPAN_STEPS` consecutive steps (a median ignores gaps and bursts),
-rounded to three significant digits (:func:`quantize_rate`), so a clip of a steady stream
-measures the same rate as the whole log.
+snapped to a whole number of Hz within 0.5 %, else rounded to three significant digits
+(:func:`quantize_rate`), so a clip of a steady stream measures the same rate as the whole
+log.
 """
 
 from __future__ import annotations
@@ -67,14 +68,25 @@ class SampleRate:
         return {"hz": self.hz, "source": self.source, "detail": self.detail}
 
 
-def quantize_rate(hz: float) -> float:
-    """``hz`` rounded to three significant digits (29.97 -> 30.0, 179.96 -> 180.0).
+RATE_SNAP = 0.005
+"""A measured rate within this fraction of a whole number of Hz is that number."""
 
-    >>> quantize_rate(29.97), quantize_rate(179.96), quantize_rate(9.996), quantize_rate(1234.5)
-    (30.0, 180.0, 10.0, 1230.0)
+
+def quantize_rate(hz: float) -> float:
+    """``hz`` as a whole number of Hz when within :data:`RATE_SNAP` of one (receive-time
+    jitter: 9.99 -> 10.0, 179.6 -> 180.0), else rounded to three significant digits (33.33 ->
+    33.3, 12.5 stays).
+
+    >>> quantize_rate(29.97), quantize_rate(179.6), quantize_rate(9.99), quantize_rate(33.33)
+    (30.0, 180.0, 10.0, 33.3)
+    >>> quantize_rate(12.5), quantize_rate(0.4567)
+    (12.5, 0.457)
     """
     if not (hz > 0 and math.isfinite(hz)):
         raise ValueError(f"a rate must be a finite number > 0, got {hz!r}")
+    whole = round(hz)
+    if whole >= 1 and abs(hz - whole) <= RATE_SNAP * whole:
+        return float(whole)
     digits = 2 - math.floor(math.log10(hz))
     return float(round(hz, digits))
 

@@ -101,7 +101,7 @@ def replay(
         progress(t_end)
 
     warnings = list(source.warnings())
-    warnings += [w for d in detectors for w in d.rate_warnings]
+    warnings += [w for d in detectors for w in getattr(d, "rate_warnings", ())]
     warnings += coverage_warnings(
         {g: c.accepted for g, c in merger.counts().items()}, source.topic_stats(), detectors
     )

@@ -98,8 +98,8 @@ def rate_problems(
         fitted = (table or {}).get(FIT_RATE_KEYS[key])
         if isinstance(fitted, (int, float)) and fitted > 0 and rate_mismatch(rate.hz, fitted):
             out.append(
-                f"{cls.name}: calibrated at {key.removesuffix('_hz')} {float(fitted):g} Hz but "
-                f"runs at {rate.describe()}; recalibrate on logs at this rate"
+                f"{cls.name}: calibrated with {RATE_SETTINGS[key].value} at {float(fitted):g} Hz "
+                f"but runs at {rate.describe()}; recalibrate on logs at this rate"
             )
     return out
 
@@ -182,7 +182,7 @@ def rate_summary(detectors: Sequence[Detector]) -> list[str]:
     users: dict[tuple[str, SampleRate], list[str]] = {}
     differs = False
     for det in detectors:
-        for key, rate in det.rates.items():
+        for key, rate in getattr(det, "rates", {}).items():
             group = RATE_SETTINGS[key]
             differs |= rate.hz != DEFAULT_RATES_HZ[group]
             users.setdefault((group.value, rate), []).append(det.name)
@@ -222,7 +222,7 @@ def recording_properties(
     for det in detectors:
         for key, value in det.settings().items():
             props[f"detector.{det.name}.{key}"] = str(value)
-        for key, rate in det.rates.items():
+        for key, rate in getattr(det, "rates", {}).items():
             props[f"detector.{det.name}.{key}_source"] = rate.source
             props[f"detector.{det.name}.{key}_detail"] = rate.detail
         for key, unit in det.setting_units().items():

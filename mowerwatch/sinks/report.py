@@ -44,7 +44,7 @@ def build_report(
             "thesis_ref": det.thesis_ref,
             "settings": det.settings(),
             "setting_units": det.setting_units(),
-            "rates": {k: r.to_dict() for k, r in det.rates.items()},
+            "rates": {k: r.to_dict() for k, r in getattr(det, "rates", {}).items()},
             "in_combined": det.in_combined,
             "alarms": [a.to_dict() for a in result.detector_alarms.get(name, [])],
         }
