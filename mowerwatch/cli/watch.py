@@ -119,14 +119,14 @@ def register(app: typer.Typer) -> None:
             detectors, skipped = make_detectors(source.available, cfg, detector or None)
             for name, why in skipped.items():
                 typer.echo(f"skipped detector {name}: {why}", err=True)
-            for line in rate_summary(detectors) or [
-                "sample rates: imu 180 Hz, wheels 18 Hz (defaults of the simulated reference "
-                "mower; set imu_rate_hz / wheel_rate_hz in the config for this robot)"
-                if any(r.source == "default" for d in detectors for r in d.rates.values())
-                else ""
-            ]:
-                if line:
-                    typer.echo(line)
+            for line in rate_summary(detectors):
+                typer.echo(line)
+            if any(r.source == "default" for d in detectors for r in d.rates.values()):
+                typer.echo(
+                    "sample rates: the simulated reference mower's (imu 180 Hz, wheels 18 Hz) "
+                    "where neither the config nor its calibration gives one; a live feed is "
+                    "not measured (set imu_rate_hz / wheel_rate_hz, or calibrate)"
+                )
             props = recording_properties(
                 input_name=url,
                 sha256=None,

@@ -231,14 +231,18 @@ def config_with_settings(
 
 
 def build_detectors(
-    available: Mapping[Group, tuple[str, ...]], spec: RunSpec = RunSpec()
+    available: Mapping[Group, tuple[str, ...]],
+    spec: RunSpec = RunSpec(),
+    source: Source | None = None,
 ) -> tuple[list[Detector], dict[str, str]]:
     """The detectors of a run (:func:`mowerwatch.engine.setup.make_detectors` on the spec's
-    config with its settings filled in) and those skipped, with the reason."""
-    from mowerwatch.engine.setup import make_detectors
+    config with its settings filled in, at the ``source``'s sample rates) and those
+    skipped, with the reason."""
+    from mowerwatch.engine.setup import make_detectors, source_rates
 
     config = config_with_settings(spec.config, spec.settings, spec.names)
-    return make_detectors(available, config, spec.names)
+    rates = source_rates(source) if source is not None else None
+    return make_detectors(available, config, spec.names, rates=rates)
 
 
 def _truth_of(path: Path, from_source: list[TruthEvent], has_topic: bool) -> list[TruthEvent]:
@@ -297,7 +301,7 @@ def run_log(path: Path, spec: RunSpec = RunSpec()) -> LogRun:
     from mowerwatch.sources.rosbag_source import open_log
 
     source = open_log(path, spec.profile)
-    detectors, skipped = build_detectors(source.available, spec)
+    detectors, skipped = build_detectors(source.available, spec, source)
     return run_source(
         source,
         detectors,
