@@ -64,7 +64,7 @@ class SimResult:
 
 def rate_overrides(
     imu_rate_hz: float | None = None, wheel_rate_hz: float | None = None
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Simulator parameter overrides for other sensor rates: ``imu_rate_hz`` and
     ``wheel_rate_hz`` (the wheel samples and the speed loop, ``control_rate_hz``), Hz; None
     keeps the reference mower's (180 / 18 Hz). Raises SimulationError for a rate that is not
@@ -76,7 +76,7 @@ def rate_overrides(
     ...     "wheels"].values.shape
     (100, 4)
     """
-    out: dict[str, float] = {}
+    out: dict[str, Any] = {}
     if imu_rate_hz is not None:
         out["imu_rate_hz"] = float(imu_rate_hz)
     if wheel_rate_hz is not None:

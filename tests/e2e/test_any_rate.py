@@ -15,12 +15,14 @@ from mowerwatch.calibration import calibrate_logs, chunk_rates
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.engine.replay import collect, replay
 from mowerwatch.engine.setup import make_detectors, source_rates
+from mowerwatch.rates import SampleRate
 from mowerwatch.results import ReplayResult
-from mowerwatch.signals import Group
+from mowerwatch.signals import GROUP_FIELDS, Group
 from mowerwatch.sim import rate_overrides
 from mowerwatch.sim.source import SimSource
 from mowerwatch.sim.suites import CALIBRATION_SEEDS_FROM, FAULT_SEEDS_FROM, HELD_OUT_SEEDS_FROM
 from mowerwatch.sinks.memory import MemorySink
+from tests.detectors.detkit import assert_identical, random_cuts, run
 
 RATES: tuple[tuple[float, float], ...] = ((30.0, 10.0), (50.0, 50.0), (100.0, 20.0))
 """(IMU Hz, wheel Hz) replayed."""
@@ -113,3 +115,22 @@ def test_the_smoke_lifts_are_found_at_the_rate(
 def test_chunk_rates_are_those_the_simulation_ran_at() -> None:
     log = collect(SimSource("fault_free_standing", 5.0, seed=1, **rate_overrides(30, 10)))
     assert chunk_rates(log) == {Group.IMU: 30.0, Group.WHEELS: 10.0}
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_each_detector_at_other_rates_gives_the_same_output_however_the_log_is_cut(
+    name: str, rate_cal: tuple[tuple[float, float], dict[str, Any]]
+) -> None:
+    rates, cal = rate_cal
+    log = collect(
+        SimSource("lift_side_driving", 20.0, seed=FAULT_SEEDS_FROM, **rate_overrides(*rates))
+    )
+    (det,), _ = make_detectors(
+        {g: tuple(f) for g, f in GROUP_FIELDS.items()},
+        cal,
+        [name],
+        rates={Group.IMU: SampleRate(rates[0], "log"), Group.WHEELS: SampleRate(rates[1], "log")},
+    )
+    whole = run(det, log)
+    assert len(whole)
+    assert_identical(whole, run(det, log, random_cuts(log, seed=7)))

@@ -73,8 +73,11 @@ def test_rates_in_force_config_over_log_over_calibration_over_default() -> None:
     cfg = {"standstill": {"wheel_rate_hz": 12.0}}
     dets = {d.name: d for d in make_detectors(ALL, cfg, rates=log)[0]}
     st = dets["standstill"]
-    assert (st.config.imu_rate_hz, st.rates["imu_rate_hz"].source) == (30.0, "log")
-    assert (st.config.wheel_rate_hz, st.rates["wheel_rate_hz"].source) == (12.0, "config")
+    assert (getattr(st.config, "imu_rate_hz"), st.rates["imu_rate_hz"].source) == (30.0, "log")
+    assert (getattr(st.config, "wheel_rate_hz"), st.rates["wheel_rate_hz"].source) == (
+        12.0,
+        "config",
+    )
     assert dets["frequency"].config.wheel_rate_hz == 10.0
     # no measured rate (a live feed): the calibration's fitted rate, else the default
     cal = {"frequency": {"fit_wheel_rate_hz": 50.0, "fit_wheel_rate_hz_unit": "Hz"}}

@@ -48,6 +48,10 @@ def test_a_real_bag_replays_at_its_own_rates_and_calibrated_with_few_alarms(robo
         src.set_mount(Mount.from_table(mount))  # as `replay --config` does
     dets, skipped = make_detectors(src.available, doc, rates=source_rates(src))
     result = replay(src, dets, None, skipped=skipped)
-    assert all(d.config.imu_rate_hz == want[Group.IMU] for d in dets if "imu_rate_hz" in d.rates)
+    assert all(
+        getattr(d.config, "imu_rate_hz") == want[Group.IMU]
+        for d in dets
+        if "imu_rate_hz" in d.rates
+    )
     assert not [w for w in result.warnings if "calibrated with" in w]
     assert len(result.alarms) <= 3, [a.to_dict() for a in result.alarms]
