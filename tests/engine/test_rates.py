@@ -73,8 +73,8 @@ def test_rates_in_force_config_over_log_over_calibration_over_default() -> None:
     cfg = {"standstill": {"wheel_rate_hz": 12.0}}
     dets = {d.name: d for d in make_detectors(ALL, cfg, rates=log)[0]}
     st = dets["standstill"]
-    assert (getattr(st.config, "imu_rate_hz"), st.rates["imu_rate_hz"].source) == (30.0, "log")
-    assert (getattr(st.config, "wheel_rate_hz"), st.rates["wheel_rate_hz"].source) == (
+    assert (st.config.to_dict()["imu_rate_hz"], st.rates["imu_rate_hz"].source) == (30.0, "log")
+    assert (st.config.to_dict()["wheel_rate_hz"], st.rates["wheel_rate_hz"].source) == (
         12.0,
         "config",
     )

@@ -49,7 +49,7 @@ def test_a_real_bag_replays_at_its_own_rates_and_calibrated_with_few_alarms(robo
     dets, skipped = make_detectors(src.available, doc, rates=source_rates(src))
     result = replay(src, dets, None, skipped=skipped)
     assert all(
-        getattr(d.config, "imu_rate_hz") == want[Group.IMU]
+        d.config.to_dict()["imu_rate_hz"] == want[Group.IMU]
         for d in dets
         if "imu_rate_hz" in d.rates
     )
