@@ -78,7 +78,7 @@ def test_rates_in_force_config_over_log_over_calibration_over_default() -> None:
         12.0,
         "config",
     )
-    assert dets["frequency"].config.wheel_rate_hz == 10.0
+    assert dets["frequency"].config.to_dict()["wheel_rate_hz"] == 10.0
     # no measured rate (a live feed): the calibration's fitted rate, else the default
     cal = {"frequency": {"fit_wheel_rate_hz": 50.0, "fit_wheel_rate_hz_unit": "Hz"}}
     dets = {d.name: d for d in make_detectors(ALL, cal)[0]}
@@ -86,7 +86,7 @@ def test_rates_in_force_config_over_log_over_calibration_over_default() -> None:
         50.0, "calibration", "[frequency] fit_wheel_rate_hz"
     )
     assert dets["standstill"].rates["imu_rate_hz"].source == "default"
-    assert dets["standstill"].config.imu_rate_hz == 180.0
+    assert dets["standstill"].config.to_dict()["imu_rate_hz"] == 180.0
 
 
 def test_a_calibration_at_another_rate_warns_and_refuses_the_arx_model() -> None:
