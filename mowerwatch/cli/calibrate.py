@@ -72,6 +72,12 @@ def register(app: typer.Typer) -> None:
         write_calibration(out, doc)
         fitted = [k for k in doc if k != "meta"]
         typer.echo(f"wrote {out} ({len(fitted)} detector(s) calibrated from {len(logs)} log(s))")
+        rates = doc["meta"].get("sample_rates_hz") or {}
+        if isinstance(rates, dict) and rates:
+            typer.echo(
+                "  fitted at the logs' sample rates: "
+                + ", ".join(f"{g} {hz:g} Hz" for g, hz in rates.items())
+            )
         for line in _summary_lines(doc):
             typer.echo(line)
         for line in doc["meta"].get("not_calibrated", []):
