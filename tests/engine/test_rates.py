@@ -160,3 +160,18 @@ def test_logs_at_different_rates_are_refused_by_calibrate(
     )
     assert result.exit_code == 2
     assert "different imu rates" in result.stderr
+
+
+def test_simulate_writes_other_rates_and_refuses_ones_it_cannot_run(tmp_path: Path) -> None:
+    out = tmp_path / "jackal_rates.bag"
+    args = ["simulate", "fault_free_standing", "-d", "3", "--out", str(out)]
+    result = runner.invoke(get_app(), [*args, "--imu-rate", "50", "--wheel-rate", "50"])
+    assert result.exit_code == 0, result.output
+    src = open_log(out)
+    try:
+        assert {g: r.hz for g, r in src.sample_rates().items()}[Group.WHEELS] == 50.0
+    finally:
+        src.raw.close()
+    result = runner.invoke(get_app(), [*args, "--force", "--imu-rate", "30", "--wheel-rate", "7"])
+    assert result.exit_code == 2
+    assert result.stderr.startswith("ERROR: imu_rate_hz = 30 must be a whole multiple")
