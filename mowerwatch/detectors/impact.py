@@ -14,7 +14,9 @@ so ``r`` is the size of a sudden step or spike of acceleration in any horizontal
 whatever the turn, the slope or the speed. It is the same in turns and arcs as on straight
 legs (no motion model, no segment rule). :meth:`ImpactDetector.fit` takes its fault-free
 spread and largest value over the calibration logs; the Gaussian test's threshold is raised
-until it clears ``tail_margin`` times that peak. Every alarm is labelled ``collision``.
+until it clears ``tail_margin`` times that peak (``evaluation = "cusum"`` runs Page's test
+on the same standardised residual instead: not recommended, an impulse lasts a few samples).
+Every alarm is labelled ``collision``.
 
 What it does not see: an obstacle met at walking pace or less (a mower setting off against
 it, or turning on the spot beside it) gives no impulse; the odometry filter's wheel-versus-IMU
@@ -74,7 +76,6 @@ class ImpactSettings(ResidualTest):
     """Settings of :class:`ImpactDetector` (see the module docstring)."""
 
     detector: ClassVar[str] = "impact"
-    evaluation: str = setting("gaussian", choices=("gaussian",))
     reference_s: float = setting(0.5, "s", gt=0.0)
     impulse_s: float = setting(0.02, "s", gt=0.0)
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
@@ -156,7 +157,7 @@ class ImpactDetector(Detector):
         self._accel.reset()
         self._step.reset()
         self._test: Evaluator = make_evaluator(
-            "gaussian",
+            c.evaluation,
             sigma=self.scale_m_s2,
             sample_rate_hz=c.imu_rate_hz,
             mean=0.0,
@@ -210,7 +211,7 @@ class ImpactDetector(Detector):
         """Fault-free spread (about zero) and largest value of the impulse residual."""
         parts: list[F64Array] = []
         for log in data.logs:
-            _, r = cls().impulses(whole_log_batch(log))
+            _, r = cls(**data.rate_settings(cls)).impulses(whole_log_batch(log))
             parts.append(r[np.isfinite(r)])
         v = np.concatenate(parts) if parts else np.empty(0)
         if v.size < 100:

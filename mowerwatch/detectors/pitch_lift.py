@@ -31,6 +31,10 @@ longer than a caster does on a straight leg. While the commanded forward speed i
 ``spin_max_speed_m_s`` and ``|gyro_z|`` exceeds ``spin_rate_rad_s``, and for
 ``spin_settle_s`` after, every deviation is 0 (no test; the calibration sees the same).
 
+``evaluation = "cusum"`` (the shared setting) runs Page's test on the same standardised
+deviations; the scales are sized for the Gaussian test's single-sample threshold, so the
+CUSUM alarms sooner on terrain: not recommended.
+
 Labels: nose up -> ``lift_front``; nose down -> ``lift_back`` (when both alarm, the test
 furthest beyond its threshold decides).
 """
@@ -115,7 +119,6 @@ class PitchLiftSettings(ResidualTest):
     """Settings of :class:`PitchLiftDetector` (see the module docstring)."""
 
     detector: ClassVar[str] = "pitch_lift"
-    evaluation: str = setting("gaussian", choices=("gaussian",))
     windows_s: str = setting("0.25,0.5,1.0", "s", doc="comma-separated window lengths")
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
     tail_margin: float = setting(2.0, "1", ge=0.0, doc="fast tier")
@@ -236,7 +239,7 @@ class PitchLiftDetector(Detector):
         self._last_t_ns: int | None = None
         self._tests: dict[str, Evaluator] = {
             ks: make_evaluator(
-                "gaussian",
+                c.evaluation,
                 sigma=self.scales[ks],
                 sample_rate_hz=c.imu_rate_hz,
                 mean=0.0,
@@ -357,7 +360,8 @@ class PitchLiftDetector(Detector):
         deviation of each side and tier (two passes: the deviations need the mean)."""
         vals: dict[str, list[F64Array]] = {}
         for log in data.logs:
-            _, changes = cls(windows_s=windows_s, hold_s=hold_s).pitch_changes(whole_log_batch(log))
+            det0 = cls(windows_s=windows_s, hold_s=hold_s, **data.rate_settings(cls))
+            _, changes = det0.pitch_changes(whole_log_batch(log))
             for k, v in changes.items():
                 vals.setdefault(k, []).append(v[np.isfinite(v)])
         out: dict[str, Any] = {
@@ -382,7 +386,7 @@ class PitchLiftDetector(Detector):
             out[f"{k}_sigma_rad_unit"] = "rad"
         if n_min is None:
             raise CalibrationError(f"{cls.name}: no log with an IMU pitch rate")
-        det = cls(calibration=out, windows_s=windows_s, hold_s=hold_s)
+        det = cls(calibration=out, windows_s=windows_s, hold_s=hold_s, **data.rate_settings(cls))
         peaks: dict[str, float] = {}
         for log in data.logs:
             det.reset()
