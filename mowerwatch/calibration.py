@@ -1,8 +1,10 @@
 """Calibrating every detector from fault-free logs of one mower into a ``mower.toml``.
 
-Every registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the
-same :class:`CalibrationData` (every log's full group chunks, and the mower mass if given)
-and returns its table. Standing and driving
+First the IMU's mounting (:mod:`mowerwatch.sources.mounting`) and the mower's geometry
+(wheel radius, track, IMU lever arm: :mod:`mowerwatch.geometry_fit`) are fitted; then every
+registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the
+same :class:`CalibrationData` (every log's full group chunks, the mower mass if given and
+the fitted geometry) and returns its table. Standing and driving
 segments are found by each fit with :mod:`mowerwatch.detectors.segments`.
 """
 
@@ -15,22 +17,30 @@ from typing import Any
 import numpy as np
 
 from mowerwatch import __version__
-from mowerwatch.config import META_TABLE, write_config
+from mowerwatch.config import META_TABLE, MOWER_FIT_TABLE, MOWER_TABLE, write_config
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import CalibrationData
+from mowerwatch.detectors.common import MowerGeometry
 from mowerwatch.errors import CalibrationError
+from mowerwatch.geometry_fit import fit_geometry
 from mowerwatch.signals import GROUP_FIELDS, Group, GroupChunk
 from mowerwatch.sources.mounting import MOUNT_TABLE, Mount, fit_mount, mount_logs
 
 
 def read_log(path: Path, profile: str | None = None) -> dict[Group, GroupChunk]:
     """A whole log as one ordered chunk per group (via the engine's order checks)."""
+    return _read(path, profile)[0]
+
+
+def _read(path: Path, profile: str | None) -> tuple[dict[Group, GroupChunk], MowerGeometry]:
+    """A whole log (see :func:`read_log`) and the geometry its topic profile gives."""
     from mowerwatch.engine.replay import collect
+    from mowerwatch.engine.setup import mower_geometry, source_profile
     from mowerwatch.sources.rosbag_source import open_log
 
     source = open_log(Path(path), profile)
     try:
-        return collect(source)
+        return collect(source), mower_geometry(None, source_profile(source))
     finally:
         close = getattr(source, "close", None)
         if callable(close):
@@ -45,10 +55,13 @@ def calibrate_logs(
     detectors: Sequence[str] | None = None,
     strict: bool = True,
     not_fitted: dict[str, str] | None = None,
+    geometry: MowerGeometry | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Fit every calibratable detector (or ``detectors``) on already-read logs.
 
-    Returns ``{detector name: table}``. ``names`` label the logs in error messages. With
+    Returns ``{detector name: table}``. ``names`` label the logs in error messages.
+    ``geometry``: the mower's geometry the detectors are fitted with (as replay will use
+    it; None: the defaults). With
     ``strict`` a detector that cannot be fitted raises CalibrationError (naming the
     detector, the logs and what is missing); otherwise it is left out, its reason put in
     ``not_fitted`` (``missing input ...`` when no log carries one of its inputs), and
@@ -59,7 +72,7 @@ def calibrate_logs(
     if mass_kg is not None and not mass_kg > 0:
         raise CalibrationError(f"mass must be > 0 kg, got {mass_kg}")
     labels = list(names) if names else [f"log {i + 1}" for i in range(len(logs))]
-    data = CalibrationData(logs=[dict(log) for log in logs], mass_kg=mass_kg)
+    data = CalibrationData(logs=[dict(log) for log in logs], mass_kg=mass_kg, geometry=geometry)
     wanted = list(detectors) if detectors else sorted(REGISTRY)
     unknown = [n for n in wanted if n not in REGISTRY]
     if unknown:
@@ -121,14 +134,19 @@ def calibrate(
 
     Returns the whole ``mower.toml`` content: ``[meta]`` (tool version, inputs and their
     sha256, mass if given, and without ``strict`` ``not_calibrated``: one ``"name: reason"``
-    per detector that could not be fitted) plus one table per fitted detector.
+    per detector that could not be fitted), ``[imu_mount]``, the mower's geometry as far as
+    the logs show it (``[mower]``: the estimates kept; ``[mower_fit]``: every estimate with
+    its standard error and source, see :mod:`mowerwatch.geometry_fit`), plus one table per
+    fitted detector, fitted with that geometry.
     """
     from mowerwatch.engine.replay import file_sha256
 
     paths = [Path(p) for p in paths]
-    logs = [read_log(p, profile) for p in paths]
+    read = [_read(p, profile) for p in paths]
+    logs = [log for log, _ in read]
     not_fitted: dict[str, str] = {}
     mount_table, logs = _mount(logs, not_fitted)
+    geo = fit_geometry(logs, read[0][1])
     tables = calibrate_logs(
         logs,
         names=[p.name for p in paths],
@@ -136,6 +154,7 @@ def calibrate(
         detectors=detectors,
         strict=strict,
         not_fitted=not_fitted,
+        geometry=geo.geometry,
     )
     meta: dict[str, Any] = {
         "tool": "mowerwatch",
@@ -149,7 +168,8 @@ def calibrate(
     if not strict:
         meta["not_calibrated"] = [f"{n}: {why}" for n, why in not_fitted.items()]
     mount = {MOUNT_TABLE: mount_table} if mount_table else {}
-    return {META_TABLE: meta, **mount, **tables}
+    mower = {MOWER_TABLE: geo.mower_table()} if geo.mower_table() else {}
+    return {META_TABLE: meta, **mount, **mower, MOWER_FIT_TABLE: geo.fit_table(), **tables}
 
 
 def _mount(

@@ -2,8 +2,9 @@
 
 Layout: a ``[meta]`` table (tool, tool_version, inputs, input_sha256, mass_kg if given), an
 optional ``[mower]`` table (the geometry: ``wheel_radius_m``, ``track_width_m``,
-``imu_offset_x_m`` / ``_y_m`` / ``_z_m``; it overrides the topic profile's) and one table per
-detector, named by the detector's registry name. A detector table holds what its ``fit``
+``imu_offset_x_m`` / ``_y_m`` / ``_z_m``; it overrides the topic profile's; ``calibrate``
+writes there what it could estimate, with the standard errors in ``[mower_fit]``) and one
+table per detector, named by the detector's registry name. A detector table holds what its ``fit``
 returned (each parameter ``p`` with ``p_unit`` and, where meaningful, ``p_stderr``, plus fit
 quality: ``n_samples``, ``residual_sigma``...) and any of the detector's settings (every field
 of its settings dataclass, see docs/detectors.md), e.g.:
@@ -48,13 +49,22 @@ from mowerwatch.errors import ConfigError
 META_TABLE = "meta"
 MOWER_TABLE = "mower"
 """Table of the mower's geometry (see :class:`~mowerwatch.detectors.common.MowerGeometry`)."""
+MOWER_FIT_TABLE = "mower_fit"
+"""How ``calibrate`` fitted ``[mower]``: each estimate's value, ``_stderr`` and ``_source``
+(see :mod:`mowerwatch.geometry_fit`); read by nobody on replay, kept for the record."""
 IMU_MOUNT_TABLE = "imu_mount"
 """Table of the IMU mounting (:data:`mowerwatch.sources.mounting.MOUNT_TABLE`; named here so
 that reading a config does not import the mounting code)."""
 LIMITS_TABLE = "limits"
 """Table of per-field magnitude limits that override :data:`mowerwatch.signals.SAMPLE_LIMITS`
 (e.g. ``accel_x_m_s2 = 78.5`` for an 8 g accelerometer)."""
-RESERVED_TABLES: tuple[str, ...] = (META_TABLE, MOWER_TABLE, IMU_MOUNT_TABLE, LIMITS_TABLE)
+RESERVED_TABLES: tuple[str, ...] = (
+    META_TABLE,
+    MOWER_TABLE,
+    MOWER_FIT_TABLE,
+    IMU_MOUNT_TABLE,
+    LIMITS_TABLE,
+)
 """Tables of a ``mower.toml`` that are not detector tables."""
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 

@@ -88,3 +88,51 @@ def gravity_load_n(pitch: F64Array, mass_kg: float) -> F64Array:
     """Along-track gravity load the wheels must overcome, N: ``-m g sin(pitch)`` with pitch in
     rad (positive = nose down), so uphill (pitch < 0) gives a positive load (thesis ``A``)."""
     return -mass_kg * G_M_S2 * np.sin(pitch)
+
+
+class LeverArm:
+    """Moves accelerations measured at the IMU to the middle of the rear axle (rigid body).
+
+    An IMU at ``p`` m from the axle midpoint (body axes) reads, besides the axle's own
+    acceleration, ``dω/dt × p + ω × (ω × p)`` (tangential and centripetal terms, body
+    axes, ω the gyro's angular rate in rad/s). :meth:`to_axle` subtracts them. ``dω`` is the
+    change of the gyro since the previous row (carried across calls, so a stream cut
+    anywhere gives the same result, and ``(dω/dt) * dt`` sums to the exact change of ω over
+    any stretch); a row without a finite gyro uses the last finite one. With ``p = 0``
+    nothing is computed and the input is returned as is.
+    """
+
+    def __init__(self, offset_m: tuple[float, float, float]) -> None:
+        self.offset_m = np.asarray(offset_m, dtype=np.float64)
+        self.active = bool(np.any(self.offset_m != 0.0))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the carried gyro row."""
+        self._last: F64Array | None = None
+
+    def to_axle(self, accel_m_s2: F64Array, gyro_rad_s: F64Array, dt_s: F64Array) -> F64Array:
+        """(n, 3) accelerations, m/s^2, at the axle midpoint from (n, 3) ones at the IMU, the
+        (n, 3) gyro rows, rad/s, and the (n,) intervals, s, ending at each row (0: no
+        tangential term for that row)."""
+        n = accel_m_s2.shape[0]
+        if not self.active or n == 0:
+            return accel_m_s2
+        finite = np.isfinite(gyro_rad_s).all(axis=1)
+        rows = np.concatenate(
+            (np.zeros((1, 3)) if self._last is None else self._last[None], gyro_rad_s)
+        )
+        have = np.concatenate(([self._last is not None], finite))
+        idx = np.maximum.accumulate(np.where(have, np.arange(n + 1), 0))
+        known = have[idx]
+        filled = np.where(known[:, None], rows[idx], 0.0)  # forward-filled, 0 before any
+        omega = filled[1:]
+        prev = np.where(known[:-1, None], filled[:-1], omega)  # first row ever: no change
+        d_omega = omega - prev
+        p = self.offset_m
+        rate = np.zeros_like(d_omega)
+        np.divide(d_omega, dt_s[:, None], out=rate, where=dt_s[:, None] > 0)
+        centripetal = np.cross(omega, np.cross(omega, p))
+        if known[-1]:
+            self._last = filled[-1].copy()
+        return np.asarray(accel_m_s2 - np.cross(rate, p) - centripetal, dtype=np.float64)

@@ -241,7 +241,10 @@ class CalibrationData:
     ``logs``: one entry per input log, each group's full, time-ordered chunk (a log's clock
     is its own; never concatenate times across logs). ``mass_kg``: the mower's mass if the
     user gave it, else None (detectors that need it fit ``a*m`` jointly or use a default).
+    ``geometry``: the mower's geometry replay will use (``calibrate`` fits it first, see
+    :mod:`mowerwatch.geometry_fit`); None: the defaults.
     """
 
     logs: list[dict[Group, Any]]
     mass_kg: float | None = None
+    geometry: MowerGeometry | None = None

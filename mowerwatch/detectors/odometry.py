@@ -101,7 +101,7 @@ from mowerwatch.detectors.evaluation import (
 )
 from mowerwatch.detectors.segments import NS_PER_S, MotionState, SegmentRules, motion_flags
 from mowerwatch.errors import CalibrationError
-from mowerwatch.geometry import QUAT_FIELDS, gravity_free_accel, pitch_roll_rad
+from mowerwatch.geometry import QUAT_FIELDS, LeverArm, gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
     Batch,
     BoolArray,
@@ -323,6 +323,7 @@ class OdometryDetector(Detector):
             )
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.imu_rate_hz))
+        self._lever = lever_arm(self.geometry)
         self.reset()
 
     @property
@@ -346,6 +347,7 @@ class OdometryDetector(Detector):
     def reset(self) -> None:
         self._motion.reset()
         self._hist.reset()
+        self._lever.reset()
         self._last_t_ns: int | None = None
         self._v_m_s = np.zeros(3)
         self._bias = np.zeros(3) if self._cal_bias is None else self._cal_bias.copy()
@@ -394,6 +396,7 @@ class OdometryDetector(Detector):
         self._last_t_ns = int(t[-1])
         quat = imu.cols(*QUAT_FIELDS)
         acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
+        acc = self._lever.to_axle(acc, imu.cols(*GYRO_COLS), dt)
         bad = ~np.all(np.isfinite(acc), axis=1)
         acc = np.where(bad[:, None], 0.0, acc)  # a missing sample adds nothing
         standing = self._motion.update(batch, t).standing
@@ -469,14 +472,19 @@ class OdometryDetector(Detector):
         Needs in at least one log a standing-still stretch (zero command) longer than
         ``settle_s + bias_window_s`` of the defaults.
         """
-        det = cls()
+        det = cls(geometry=data.geometry)
         cfg = det.config
+        rules = SegmentRules(
+            settle_s=cfg.settle_s,
+            wheel_radius_m=det.geometry.wheel_radius_m,
+            track_width_m=det.geometry.track_width_m,
+        )
         rows = []
         for log in data.logs:
             imu = log.get(Group.IMU)
             if imu is None or not len(imu):
                 continue
-            flags = motion_flags(log, imu.t_ns, SegmentRules(settle_s=cfg.settle_s))
+            flags = motion_flags(log, imu.t_ns, rules)
             acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
             keep = flags.standing.copy()
             keep &= np.all(np.isfinite(acc), axis=1)
@@ -498,7 +506,7 @@ class OdometryDetector(Detector):
         }
         vel: list[F64Array] = []
         for log in data.logs:
-            d = cls(calibration=out, **(settings or {}))  # type: ignore[arg-type]
+            d = cls(calibration=out, geometry=data.geometry, **(settings or {}))
             o = d.update(whole_log_batch(log))
             if len(o):
                 vel.append(np.column_stack((o.residuals["vy_m_s"], o.residuals["vz_m_s"])))
@@ -511,6 +519,13 @@ class OdometryDetector(Detector):
             out[f"{key}_sigma_m_s_unit"] = "m/s"
         out["residual_sigma"] = max(out["vy_sigma_m_s"], out["vz_sigma_m_s"])
         return out
+
+
+def lever_arm(geometry: MowerGeometry) -> LeverArm:
+    """The IMU's lever arm from the rear-axle midpoint (``[mower]`` ``imu_offset_*_m``), by
+    which both detectors move the IMU's accelerations to the axle before comparing them
+    with the wheels (:class:`~mowerwatch.geometry.LeverArm`)."""
+    return LeverArm((geometry.imu_offset_x_m, geometry.imu_offset_y_m, geometry.imu_offset_z_m))
 
 
 def whole_log_batch(log: dict[Group, Any]) -> Batch:
@@ -693,6 +708,7 @@ class OdometryKalmanDetector(Detector):
             [cfg.wheel_speed_sigma_m_s**2, cfg.lateral_sigma_m_s**2, cfg.lateral_sigma_m_s**2]
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.wheel_rate_hz))
+        self._lever = lever_arm(self.geometry)
         self.reset()
 
     @property
@@ -725,6 +741,7 @@ class OdometryKalmanDetector(Detector):
 
     def reset(self) -> None:
         self._hist.reset()
+        self._lever.reset()
         self._last_t_ns: int | None = None
         self._x = np.concatenate((np.zeros(3), self._bias0))
         self._p = np.diag([0.1**2] * 3 + [self.config.bias_sigma0_m_s2**2] * 3)
@@ -877,8 +894,8 @@ class OdometryKalmanDetector(Detector):
         if len(imu):
             self._last_t_ns = int(t_imu[-1])
         quat = imu.cols(*QUAT_FIELDS)
-        acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
         gyro = imu.cols(*GYRO_COLS)
+        acc = self._lever.to_axle(gravity_free_accel(imu.cols(*ACCEL_COLS), quat), gyro, dt)
         ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
         rows = np.column_stack(
             (
@@ -1039,13 +1056,16 @@ class OdometryKalmanDetector(Detector):
         noise). Innovation mean/sigma per channel: from running the filter on the logs.
         """
         base = OdometryDetector.fit(data, settings={"evaluation": "gaussian"})
+        geo = data.geometry if data.geometry is not None else MowerGeometry()
+        rules = SegmentRules(wheel_radius_m=geo.wheel_radius_m, track_width_m=geo.track_width_m)
         drive_rows = []
         for log in data.logs:
             imu = log.get(Group.IMU)
             if imu is None or not len(imu):
                 continue
-            flags = motion_flags(log, imu.t_ns)
+            flags = motion_flags(log, imu.t_ns, rules)
             acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
+            acc = lever_arm(geo).to_axle(acc, imu.cols(*GYRO_COLS), dt_seconds(imu.t_ns, None))
             keep = flags.drive_active & ~flags.standing
             keep &= np.all(np.isfinite(acc), axis=1)
             drive_rows.append(acc[keep] - np.asarray(base["accel_bias_m_s2"]))
@@ -1066,7 +1086,7 @@ class OdometryKalmanDetector(Detector):
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[BoolArray] = []
         for log in data.logs:
-            det = cls(calibration=out, **(settings or {}))  # type: ignore[arg-type]
+            det = cls(calibration=out, geometry=data.geometry, **(settings or {}))
             t_w, innov, _, yaw_res, _, driving = det._run(whole_log_batch(log))
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():
