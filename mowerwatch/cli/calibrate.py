@@ -10,11 +10,33 @@ from mowerwatch.cli import guarded
 from mowerwatch.errors import CalibrationError
 
 
+def _geometry_lines(doc: dict[str, dict[str, object]]) -> list[str]:
+    """The fitted geometry (``[mower]`` with the standard errors of ``[mower_fit]``) and what
+    was not estimated, with why."""
+    from mowerwatch.config import MOWER_FIT_TABLE, MOWER_TABLE
+
+    mower, fit = doc.get(MOWER_TABLE, {}), doc.get(MOWER_FIT_TABLE, {})
+    parts = []
+    for key, value in mower.items():
+        se = fit.get(f"{key}_stderr")
+        se_txt = f" ± {se:.2g}" if isinstance(se, float) else ""
+        if isinstance(value, float):
+            parts.append(f"{key}={value:.4g}{se_txt} m")
+    lines = ["  mower geometry: " + (", ".join(parts) if parts else "nothing estimated")]
+    for key, value in fit.items():
+        if key.endswith("_source") and isinstance(value, str) and value.startswith("not "):
+            lines.append(f"    {key.removesuffix('_source')}: {value}")
+    return lines
+
+
 def _summary_lines(doc: dict[str, dict[str, object]]) -> list[str]:
-    """One line per fitted detector: its parameters with units and standard errors."""
-    lines = []
+    """One line per fitted detector: its parameters with units and standard errors; the
+    geometry first."""
+    from mowerwatch.config import MOWER_FIT_TABLE, MOWER_TABLE
+
+    lines = _geometry_lines(doc) if MOWER_FIT_TABLE in doc else []
     for name, table in doc.items():
-        if name == "meta":
+        if name in ("meta", MOWER_TABLE, MOWER_FIT_TABLE):
             continue
         parts = []
         for key, value in table.items():
@@ -39,10 +61,12 @@ def register(app: typer.Typer) -> None:
             "Fit every detector's parameters from fault-free logs of one mower and write "
             "them, with units and fit quality, to a TOML file for `replay --config`.\n\n"
             "The logs need standing periods (no drive command for a few seconds) and "
-            "straight driving of at least 5 s, ideally over slopes. Every detector whose "
-            "inputs the logs carry is fitted; the others are listed with the reason. It "
-            "fails only when nothing can be fitted (or, with --strict, when anything "
-            "cannot).\n\n"
+            "straight driving of at least 5 s, ideally over slopes; turns and speed changes "
+            "let it also fit the wheel radius, the track and the IMU's lever arm from the "
+            "rear axle ([mower], standard errors in [mower_fit]), which replay applies. "
+            "Every detector whose inputs the logs carry is fitted; the others are listed "
+            "with the reason. It fails only when nothing can be fitted (or, with --strict, "
+            "when anything cannot).\n\n"
             "Example:\n\n"
             "  mowerwatch calibrate lawn1.bag lawn2.mcap --out mower.toml --mass 11"
         ),
@@ -70,7 +94,7 @@ def register(app: typer.Typer) -> None:
             raise CalibrationError(f"--mass must be > 0 kg, got {mass}")
         doc = calibrate(logs, profile, mass, strict=strict and not partial)
         write_calibration(out, doc)
-        fitted = [k for k in doc if k != "meta"]
+        fitted = [k for k in doc if k not in ("meta", "mower", "mower_fit", "imu_mount")]
         typer.echo(f"wrote {out} ({len(fitted)} detector(s) calibrated from {len(logs)} log(s))")
         for line in _summary_lines(doc):
             typer.echo(line)
