@@ -1,0 +1,271 @@
+"""The geometry fit of ``calibrate`` (wheel radius, track, IMU lever arm) and its use on replay.
+
+Tolerances are from measurements (``.venv/bin/python`` on seeds 1-6 of 10-min
+``fault_free_mowing`` logs, docs/profiles.md "Geometry"): on that steep, rough terrain the
+radius and track come out 0.8-2.1 % high (the wheels roll along the slope, the position the
+IMU sees is longer), on flat ground within 0.3 %; the lever arm within 2 mm.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mowerwatch.calibration import calibrate, calibrate_logs
+from mowerwatch.config import MOWER_FIT_TABLE, MOWER_TABLE
+from mowerwatch.detectors.base import CalibrationData
+from mowerwatch.detectors.common import MowerGeometry
+from mowerwatch.detectors.odometry import OdometryKalmanDetector
+from mowerwatch.engine.batching import make_chunk
+from mowerwatch.engine.setup import make_detectors
+from mowerwatch.geometry_fit import attitude_filter_tau, fit_geometry
+from mowerwatch.signals import G_M_S2, GROUP_FIELDS, Group, GroupChunk
+from mowerwatch.sim import simulate
+from tests.detectors.detkit import intervals, run
+
+T0 = 1_000_000_000
+
+
+def _offset_log(
+    scenario: str, seconds: float, seed: int, x_m: float, y_m: float = 0.0, **overrides: Any
+) -> dict[Group, GroupChunk]:
+    """A simulated log whose IMU sits at ``(x_m, y_m)`` from the rear-axle midpoint: the
+    simulator's own ``imu_offset_*_m`` when it has them, else the axle IMU's specific force
+    plus the rigid-body terms of the true yaw rate (planar)."""
+    from mowerwatch.sim.params import MowerParams
+
+    if hasattr(MowerParams(), "imu_offset_x_m"):
+        res = simulate(
+            scenario, seconds, seed=seed, imu_offset_x_m=x_m, imu_offset_y_m=y_m, **overrides
+        )
+        return dict(res.groups)
+    res = simulate(scenario, seconds, seed=seed, attitude_filter_s=0.0, **overrides)
+    imu = res.groups[Group.IMU]
+    t_s = (imu.t_ns - imu.t_ns[0]) * 1e-9
+    wz = res.states["yaw_rate_rad_s"]
+    dwz = np.gradient(wz, t_s)
+    vals = imu.values.copy()
+    cols = GROUP_FIELDS[Group.IMU]
+    vals[:, cols.index("accel_x_m_s2")] += -dwz * y_m - wz * wz * x_m
+    vals[:, cols.index("accel_y_m_s2")] += dwz * x_m - wz * wz * y_m
+    return {**res.groups, Group.IMU: GroupChunk(Group.IMU, imu.t_ns, vals)}
+
+
+# -- synthetic arrays: the model itself ------------------------------------------------------
+
+
+def _synthetic(
+    *, r: float, b: float, x: float, y: float, turns: bool, tau_s: float | None = None
+) -> dict[Group, GroupChunk]:
+    """A noise-free differential-drive log, IMU at ``(x, y)``, level ground, 100 Hz IMU and
+    20 Hz wheels: speed and yaw-rate steps smoothed over ~1 s. ``tau_s``: the orientation is
+    pulled by the acceleration as a complementary filter of that time constant would."""
+    dt = 0.01
+    t = np.arange(0.0, 300.0, dt)
+    rng = np.random.default_rng(1)
+    k = np.ones(100) / 100
+
+    def steps(levels: np.ndarray) -> np.ndarray:
+        raw = np.repeat(levels, len(t) // len(levels) + 1)[: len(t)]
+        return np.convolve(np.convolve(raw, k, "same"), k, "same")
+
+    v = steps(rng.uniform(0.0, 0.5, 60))
+    wz = steps(rng.uniform(-1.0, 1.0, 60)) if turns else np.zeros_like(t)
+    dv, dwz = np.gradient(v, dt), np.gradient(wz, dt)
+    ax = dv - x * wz**2 - y * dwz
+    ay = v * wz + x * dwz - y * wz**2
+    roll = pitch = np.zeros_like(t)
+    if tau_s is not None:  # a complementary filter: gyro-propagated, pulled to the accel's tilt
+        alpha = tau_s / (tau_s + dt)
+        norm = np.sqrt(ax**2 + ay**2 + G_M_S2**2)
+        roll_acc, pitch_acc = np.arctan2(ay, G_M_S2), np.arcsin(-ax / norm)
+        roll, pitch = np.zeros_like(t), np.zeros_like(t)
+        ro, pi = float(roll_acc[0]), float(pitch_acc[0])
+        for i in range(t.shape[0]):
+            sr, cr = math.sin(ro), math.cos(ro)
+            ro_rate = wz[i] * cr * math.tan(pi)  # gyro (0, 0, wz) as Euler-angle rates
+            pi_rate = -wz[i] * sr
+            ro = alpha * (ro + ro_rate * dt) + (1 - alpha) * roll_acc[i]
+            pi = alpha * (pi + pi_rate * dt) + (1 - alpha) * pitch_acc[i]
+            roll[i], pitch[i] = ro, pi
+    from mowerwatch.geometry import quat_from_rpy
+
+    q = quat_from_rpy(roll, pitch, np.zeros_like(t))
+    t_ns = T0 + np.round(t * 1e9).astype(np.int64)
+    # true body tilt is zero: gravity stays on z, the accelerometer reads a + g up
+    wheel = slice(None, None, 5)
+    w_l = (v - wz * b / 2.0) / r
+    w_r = (v + wz * b / 2.0) / r
+    imu = make_chunk(
+        Group.IMU,
+        t_ns,
+        {
+            "accel_x_m_s2": ax,
+            "accel_y_m_s2": ay,
+            "accel_z_m_s2": np.full_like(t, G_M_S2),
+            "gyro_x_rad_s": np.zeros_like(t),
+            "gyro_y_rad_s": np.zeros_like(t),
+            "gyro_z_rad_s": wz,
+            "quat_w": q[:, 0],
+            "quat_x": q[:, 1],
+            "quat_y": q[:, 2],
+            "quat_z": q[:, 3],
+        },
+    )
+    wheels = make_chunk(
+        Group.WHEELS,
+        t_ns[wheel],
+        {"speed_left_rad_s": w_l[wheel], "speed_right_rad_s": w_r[wheel]},
+    )
+    return {Group.IMU: imu, Group.WHEELS: wheels}
+
+
+def test_fit_recovers_radius_track_and_lever_arm_of_an_exact_rigid_body() -> None:
+    fit = fit_geometry([_synthetic(r=0.15, b=0.55, x=0.12, y=-0.04, turns=True)])
+    e = fit.estimates
+    assert math.isinf(fit.tau_s)  # the orientation does not follow the accelerometer
+    assert e["wheel_radius_m"].value == pytest.approx(0.15, rel=0.003)
+    assert e["track_width_m"].value == pytest.approx(0.55, rel=0.003)
+    assert e["imu_offset_x_m"].value == pytest.approx(0.12, abs=0.002)
+    assert e["imu_offset_y_m"].value == pytest.approx(-0.04, abs=0.002)
+    assert all(e[k].kept for k in ("wheel_radius_m", "track_width_m", "imu_offset_x_m"))
+    assert fit.geometry.wheel_radius_m == e["wheel_radius_m"].value
+    assert not e["imu_offset_z_m"].kept
+
+
+def test_an_attitude_filter_that_takes_acceleration_for_tilt_is_identified_and_modelled() -> None:
+    log = _synthetic(r=0.15, b=0.55, x=0.1, y=0.0, turns=True, tau_s=1.5)
+    assert attitude_filter_tau([log]) == pytest.approx(1.5, rel=0.05)
+    fit = fit_geometry([log])
+    assert fit.estimates["wheel_radius_m"].value == pytest.approx(0.15, rel=0.01)
+    assert fit.estimates["imu_offset_x_m"].value == pytest.approx(0.1, abs=0.005)
+
+
+def test_a_robot_that_never_turns_keeps_the_default_track_and_lever_arm() -> None:
+    base = MowerGeometry(track_width_m=0.5, imu_offset_x_m=0.07)
+    fit = fit_geometry([_synthetic(r=0.15, b=0.55, x=0.0, y=0.0, turns=False)], base)
+    e = fit.estimates
+    assert e["wheel_radius_m"].kept
+    assert e["wheel_radius_m"].value == pytest.approx(0.15, rel=0.003)
+    for key in ("track_width_m", "imu_offset_x_m", "imu_offset_y_m"):
+        assert not e[key].kept and e[key].source.startswith("not estimated: "), key
+    assert "turn" in e["imu_offset_x_m"].source
+    assert fit.geometry.track_width_m == 0.5 and fit.geometry.imu_offset_x_m == 0.07
+    assert "track_width_m" not in fit.mower_table()
+    assert fit.fit_table()["imu_offset_x_m_source"].startswith("not estimated")
+
+
+def test_a_log_without_wheels_estimates_nothing_and_says_why() -> None:
+    log = _synthetic(r=0.15, b=0.55, x=0.0, y=0.0, turns=True)
+    fit = fit_geometry([{Group.IMU: log[Group.IMU]}])
+    assert not fit.mower_table()
+    assert all("not estimated" in e.source for e in fit.estimates.values())
+    assert fit.geometry == MowerGeometry()
+
+
+# -- the simulator ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def other_mower() -> dict[Group, GroupChunk]:
+    """10 min of fault-free mowing by a mower with bigger wheels and a wider track."""
+    res = simulate("fault_free_mowing", 600.0, seed=1, wheel_radius_m=0.15, track_width_m=0.55)
+    return dict(res.groups)
+
+
+def test_fit_recovers_the_simulated_wheel_radius_and_track_within_3_percent(
+    other_mower: dict[Group, GroupChunk],
+) -> None:
+    fit = fit_geometry([other_mower])
+    e = fit.estimates
+    assert fit.tau_s == pytest.approx(1.0, rel=0.05)  # the simulator's attitude filter
+    assert e["wheel_radius_m"].kept and e["track_width_m"].kept
+    assert e["wheel_radius_m"].value == pytest.approx(0.15, rel=0.03)
+    assert e["track_width_m"].value == pytest.approx(0.55, rel=0.03)
+    for key in ("wheel_radius_m", "track_width_m", "imu_offset_x_m"):
+        assert 0.0 < e[key].stderr < 0.01, key
+    assert e["imu_offset_x_m"].value == pytest.approx(0.0, abs=0.01)  # the IMU is on the axle
+    table = fit.fit_table()
+    assert table["wheel_radius_m_stderr"] == e["wheel_radius_m"].stderr
+
+
+def test_fit_finds_an_imu_10_cm_ahead_of_the_axle_within_2_cm() -> None:
+    fit = fit_geometry([_offset_log("fault_free_mowing", 600.0, 2, 0.10, 0.03)])
+    e = fit.estimates
+    assert e["imu_offset_x_m"].kept and e["imu_offset_y_m"].kept
+    assert e["imu_offset_x_m"].value == pytest.approx(0.10, abs=0.02)
+    assert e["imu_offset_y_m"].value == pytest.approx(0.03, abs=0.02)
+
+
+# -- replay applies it -----------------------------------------------------------------------
+
+
+def _alarms(config: dict[str, Any], log: dict[Group, GroupChunk]) -> int:
+    available = {g: GROUP_FIELDS[g] for g in log}
+    dets, _ = make_detectors(available, config, ["odometry_kf"])
+    return len(intervals(run(dets[0], log)))
+
+
+def test_replay_with_the_fitted_track_raises_fewer_alarms_than_with_a_wrong_one(
+    other_mower: dict[Group, GroupChunk],
+) -> None:
+    fit = fit_geometry([other_mower])
+    cal = calibrate_logs([other_mower], detectors=["odometry_kf"], geometry=fit.geometry)
+    fitted = {MOWER_TABLE: fit.mower_table(), **cal}
+    wrong = {MOWER_TABLE: {**fit.mower_table(), "track_width_m": 0.46}, **cal}
+    dets, _ = make_detectors({g: GROUP_FIELDS[g] for g in other_mower}, fitted, ["odometry_kf"])
+    assert dets[0].geometry.track_width_m == fit.estimates["track_width_m"].value
+    test_log = dict(
+        simulate("fault_free_mowing", 300.0, seed=7, wheel_radius_m=0.15, track_width_m=0.55).groups
+    )
+    n_fitted, n_wrong = _alarms(fitted, test_log), _alarms(wrong, test_log)
+    assert n_wrong > n_fitted + 3, (n_wrong, n_fitted)
+
+
+def test_an_imu_ahead_of_the_axle_gives_no_more_alarms_than_one_on_it_once_compensated() -> None:
+    cal_logs = [dict(simulate("fault_free_mowing", 300.0, seed=s).groups) for s in (11, 12)]
+    cal = OdometryKalmanDetector.fit(CalibrationData(cal_logs))
+    counts = {"axle": 0, "ahead": 0, "ahead_compensated": 0}
+    for seed in (21, 22, 23):
+        axle = dict(simulate("fault_free_mowing", 300.0, seed=seed).groups)
+        ahead = _offset_log("fault_free_mowing", 300.0, seed, 0.10)
+        for name, log, geo in (
+            ("axle", axle, MowerGeometry()),
+            ("ahead", ahead, MowerGeometry()),
+            ("ahead_compensated", ahead, MowerGeometry(imu_offset_x_m=0.10)),
+        ):
+            det = OdometryKalmanDetector(calibration=cal, geometry=geo)
+            counts[name] += len(intervals(run(det, log)))
+    assert counts["ahead"] > counts["axle"] + 3, counts
+    assert counts["ahead_compensated"] <= counts["axle"] + 1, counts
+
+
+# -- calibrate writes it ---------------------------------------------------------------------
+
+
+def test_calibrate_writes_the_geometry_with_standard_errors_and_replay_reads_it(
+    tmp_path: Any,
+) -> None:
+    from mowerwatch.config import load_config
+    from mowerwatch.engine.setup import mower_geometry
+    from mowerwatch.sim.writer import write_log
+
+    path = tmp_path / "lawn.bag"
+    write_log(path, "fault_free_mowing", 300.0, 3, track_width_m=0.52)
+    doc = calibrate([path], strict=False)
+    out = tmp_path / "mower.toml"
+    from mowerwatch.calibration import write_calibration
+
+    write_calibration(out, doc)
+    back = load_config(out)
+    mower, fit = back[MOWER_TABLE], back[MOWER_FIT_TABLE]
+    assert mower["track_width_m"] == pytest.approx(0.52, rel=0.03)
+    assert fit["track_width_m_stderr"] > 0
+    assert fit["imu_offset_z_m_source"].startswith("not estimated")
+    geo = mower_geometry(back)
+    assert geo.track_width_m == mower["track_width_m"]
+    dets, _ = make_detectors({g: GROUP_FIELDS[g] for g in Group}, back, ["odometry_kf"])
+    assert dets[0].geometry == geo
