@@ -16,6 +16,8 @@ Every function works on whole arrays (n rows at a time).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mowerwatch.signals import G_M_S2, F64Array
@@ -100,16 +102,26 @@ class LeverArm:
     anywhere gives the same result, and ``(dω/dt) * dt`` sums to the exact change of ω over
     any stretch); a row without a finite gyro uses the last finite one. With ``p = 0``
     nothing is computed and the input is returned as is.
+
+    ``filter_tau_s``: the time constant of the IMU's own attitude filter (see
+    :func:`mowerwatch.geometry_fit.attitude_filter_tau`). Such a filter takes a sustained
+    acceleration for tilt, so the gravity-free acceleration computed with its orientation
+    holds only what its first-order low-pass leaves of the lever-arm terms; along x and y
+    only that part is removed (per body axis, the filter state carried; ``inf``: all).
     """
 
-    def __init__(self, offset_m: tuple[float, float, float]) -> None:
+    def __init__(
+        self, offset_m: tuple[float, float, float], filter_tau_s: float = math.inf
+    ) -> None:
         self.offset_m = np.asarray(offset_m, dtype=np.float64)
         self.active = bool(np.any(self.offset_m != 0.0))
+        self.filter_tau_s = float(filter_tau_s)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the carried gyro row."""
+        """Forget the carried gyro row and filter state."""
         self._last: F64Array | None = None
+        self._low = np.zeros(2)  # the attitude filter's low-pass of the x, y terms, m/s^2
 
     def to_axle(self, accel_m_s2: F64Array, gyro_rad_s: F64Array, dt_s: F64Array) -> F64Array:
         """(n, 3) accelerations, m/s^2, at the axle midpoint from (n, 3) ones at the IMU, the
@@ -132,7 +144,20 @@ class LeverArm:
         p = self.offset_m
         rate = np.zeros_like(d_omega)
         np.divide(d_omega, dt_s[:, None], out=rate, where=dt_s[:, None] > 0)
-        centripetal = np.cross(omega, np.cross(omega, p))
+        lever = np.cross(rate, p) + np.cross(omega, np.cross(omega, p))
         if known[-1]:
             self._last = filled[-1].copy()
-        return np.asarray(accel_m_s2 - np.cross(rate, p) - centripetal, dtype=np.float64)
+        if math.isfinite(self.filter_tau_s):
+            # y_k = a y_(k-1) + (1 - a) u_k, a = tau / (tau + dt) at each row's own interval
+            tau = self.filter_tau_s
+            lx, ly = (float(v) for v in self._low)
+            low = np.empty((n, 2))
+            for i, (ux, uy, dt) in enumerate(
+                zip(lever[:, 0].tolist(), lever[:, 1].tolist(), dt_s.tolist(), strict=True)
+            ):
+                a = tau / (tau + dt) if tau + dt > 0 else 0.0
+                lx, ly = a * lx + (1.0 - a) * ux, a * ly + (1.0 - a) * uy
+                low[i] = (lx, ly)
+            self._low = np.array([lx, ly])
+            lever[:, :2] -= low
+        return np.asarray(accel_m_s2 - lever, dtype=np.float64)

@@ -104,6 +104,7 @@ class GeometryFit:
     geometry: MowerGeometry
     estimates: dict[str, Estimate]
     tau_s: float = math.inf
+    filter_frame: str = ""
     n_rows: int = 0
     turning_s: float = 0.0
     residual_sigma_m_s2: float = math.nan
@@ -124,6 +125,8 @@ class GeometryFit:
             out[f"{key}_source"] = e.source
         out["attitude_filter_tau_s"] = self.tau_s if math.isfinite(self.tau_s) else -1.0
         out["attitude_filter_tau_s_note"] = "-1: none (orientation taken as exact)"
+        if self.filter_frame and math.isfinite(self.tau_s):
+            out["attitude_filter_frame"] = self.filter_frame
         out["n_rows"] = self.n_rows
         out["turning_s"] = self.turning_s
         if math.isfinite(self.residual_sigma_m_s2):
@@ -290,11 +293,40 @@ def _yaw_system(parts: Sequence[Mapping[str, F64Array]]) -> _System:
     return _System(np.concatenate(a_rows), np.concatenate(y_rows), np.concatenate(blocks))
 
 
+def _leak_world(
+    reg_x: F64Array, reg_y: F64Array, tau_s: float, dt_s: float, yaw_rad: F64Array
+) -> tuple[F64Array, F64Array]:
+    """Like :func:`_hp_tau` for (n, k) pairs of along-track / lateral columns, but with the
+    filter's tilt error held in a world-aligned frame: the low-pass runs on the columns
+    turned by the integrated yaw ``yaw_rad`` (n,), and its result is turned back (the error
+    of a filter that propagates its own attitude with the gyro stays put in the world while
+    the body turns under it)."""
+    if not math.isfinite(tau_s):
+        return reg_x, reg_y
+    turn = np.exp(1j * yaw_rad)[:, None]
+    z = (reg_x + 1j * reg_y) * turn
+    alpha = tau_s / (tau_s + dt_s)
+    low, _ = lfilter([1.0 - alpha], [1.0, -alpha], z, axis=0, zi=alpha * z[:1])
+    seen = (reg_x + 1j * reg_y) - low / turn
+    return np.asarray(seen.real, dtype=np.float64), np.asarray(seen.imag, dtype=np.float64)
+
+
+FILTER_FRAMES: tuple[str, ...] = ("body", "world")
+"""Frames the attitude filter's tilt error may be held in (both are tried, the one with the
+smaller residual is kept): ``body`` per body axis (a filter that converts the gyro with an
+outside attitude, as the simulator's), ``world`` turned with the yaw (one that propagates
+its own attitude, as most AHRS)."""
+
+
 def _acc_system(
-    parts: Sequence[Mapping[str, F64Array]], gyro_bias: F64Array, tau_s: float
+    parts: Sequence[Mapping[str, F64Array]],
+    gyro_bias: F64Array,
+    tau_s: float,
+    frame: str = "body",
 ) -> _System:
     """The along-track and lateral equations for ``(r, x, y, c_x, c_y per log)`` with the
-    regressors as an attitude filter of time constant ``tau_s`` leaves them."""
+    regressors as an attitude filter of time constant ``tau_s`` leaves them, its tilt error
+    held in ``frame`` (see :data:`FILTER_FRAMES`)."""
     acc_parts = [(j, p) for j, p in enumerate(parts) if "ax" in p]
     n_off = 2 * len(acc_parts)
     a_rows, y_rows, blocks = [], [], []
@@ -307,8 +339,12 @@ def _acc_system(
         w_s, wwz, wz_s, wz2, ax, ay = (cols[:, c] for c in range(6))
         dw = np.gradient(w_s, dt)
         dwz = np.gradient(wz_s, dt)
-        reg_x = _hp_tau(np.column_stack([dw, -wz2, -dwz]), tau_s, dt)
-        reg_y = _hp_tau(np.column_stack([wwz, dwz, -wz2]), tau_s, dt)
+        raw_x = np.column_stack([dw, -wz2, -dwz])
+        raw_y = np.column_stack([wwz, dwz, -wz2])
+        if frame == "world":
+            reg_x, reg_y = _leak_world(raw_x, raw_y, tau_s, dt, np.cumsum(wz_s) * dt)
+        else:
+            reg_x, reg_y = _hp_tau(raw_x, tau_s, dt), _hp_tau(raw_y, tau_s, dt)
         idx = part["rows_acc"].astype(np.int64)
         m = idx.shape[0]
         blk = _blocks(m)
@@ -403,11 +439,15 @@ def fit_geometry(
     acc: _AccFit | None = None
     tau = attitude_filter_tau(logs)
     if parts and any("ax" in p for p in parts):
-        sysm = _acc_system(parts, gyro_bias, tau)
-        if sysm.y.shape[0] >= MIN_ROWS:
+        for frame in FILTER_FRAMES if math.isfinite(tau) else FILTER_FRAMES[:1]:
+            sysm = _acc_system(parts, gyro_bias, tau, frame)
+            if sysm.y.shape[0] < MIN_ROWS:
+                break
             p, rms = sysm.fit()
+            if acc is not None and not rms < acc.rms:
+                continue
             se = _jackknife([sysm.fit(sysm.block != b)[0][:3] for b in range(JACKKNIFE_BLOCKS)])
-            acc = _AccFit(tau, p[:3], se, rms, int(sysm.y.shape[0]))
+            acc = _AccFit(tau, p[:3], se, rms, int(sysm.y.shape[0]), frame)
     return _decide(base, k, k_se, acc, turning_s, n_rows, notes)
 
 
@@ -418,6 +458,7 @@ class _AccFit:
     se: F64Array  # their jackknife standard errors
     rms: float
     n: int
+    frame: str = "body"
 
 
 def _decide(
@@ -481,6 +522,7 @@ def _decide(
         geometry=geometry,
         estimates=ests,
         tau_s=acc.tau_s if acc is not None else math.inf,
+        filter_frame=acc.frame if acc is not None else "",
         n_rows=n_rows,
         turning_s=turning_s,
         residual_sigma_m_s2=acc.rms if acc is not None else math.nan,

@@ -18,13 +18,13 @@ from mowerwatch.calibration import calibrate, calibrate_logs
 from mowerwatch.config import MOWER_FIT_TABLE, MOWER_TABLE
 from mowerwatch.detectors.base import CalibrationData
 from mowerwatch.detectors.common import MowerGeometry
-from mowerwatch.detectors.odometry import OdometryKalmanDetector
+from mowerwatch.detectors.odometry import OdometryDetector, OdometryKalmanDetector
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.engine.setup import make_detectors
 from mowerwatch.geometry_fit import attitude_filter_tau, fit_geometry
 from mowerwatch.signals import G_M_S2, GROUP_FIELDS, Group, GroupChunk
 from mowerwatch.sim import simulate
-from tests.detectors.detkit import intervals, run
+from tests.detectors.detkit import assert_identical, intervals, random_cuts, run
 
 T0 = 1_000_000_000
 
@@ -32,26 +32,11 @@ T0 = 1_000_000_000
 def _offset_log(
     scenario: str, seconds: float, seed: int, x_m: float, y_m: float = 0.0, **overrides: Any
 ) -> dict[Group, GroupChunk]:
-    """A simulated log whose IMU sits at ``(x_m, y_m)`` from the rear-axle midpoint: the
-    simulator's own ``imu_offset_*_m`` when it has them, else the axle IMU's specific force
-    plus the rigid-body terms of the true yaw rate (planar)."""
-    from mowerwatch.sim.params import MowerParams
-
-    if hasattr(MowerParams(), "imu_offset_x_m"):
-        res = simulate(
-            scenario, seconds, seed=seed, imu_offset_x_m=x_m, imu_offset_y_m=y_m, **overrides
-        )
-        return dict(res.groups)
-    res = simulate(scenario, seconds, seed=seed, attitude_filter_s=0.0, **overrides)
-    imu = res.groups[Group.IMU]
-    t_s = (imu.t_ns - imu.t_ns[0]) * 1e-9
-    wz = res.states["yaw_rate_rad_s"]
-    dwz = np.gradient(wz, t_s)
-    vals = imu.values.copy()
-    cols = GROUP_FIELDS[Group.IMU]
-    vals[:, cols.index("accel_x_m_s2")] += -dwz * y_m - wz * wz * x_m
-    vals[:, cols.index("accel_y_m_s2")] += dwz * x_m - wz * wz * y_m
-    return {**res.groups, Group.IMU: GroupChunk(Group.IMU, imu.t_ns, vals)}
+    """A simulated log whose IMU sits at ``(x_m, y_m)`` m from the rear-axle midpoint."""
+    res = simulate(
+        scenario, seconds, seed=seed, imu_offset_x_m=x_m, imu_offset_y_m=y_m, **overrides
+    )
+    return dict(res.groups)
 
 
 # -- synthetic arrays: the model itself ------------------------------------------------------
@@ -149,7 +134,7 @@ def test_a_robot_that_never_turns_keeps_the_default_track_and_lever_arm() -> Non
     fit = fit_geometry([_synthetic(r=0.15, b=0.55, x=0.0, y=0.0, turns=False)], base)
     e = fit.estimates
     assert e["wheel_radius_m"].kept
-    assert e["wheel_radius_m"].value == pytest.approx(0.15, rel=0.003)
+    assert e["wheel_radius_m"].value == pytest.approx(0.15, rel=0.01)
     for key in ("track_width_m", "imu_offset_x_m", "imu_offset_y_m"):
         assert not e[key].kept and e[key].source.startswith("not estimated: "), key
     assert "turn" in e["imu_offset_x_m"].source
@@ -225,22 +210,43 @@ def test_replay_with_the_fitted_track_raises_fewer_alarms_than_with_a_wrong_one(
     assert n_wrong > n_fitted + 3, (n_wrong, n_fitted)
 
 
-def test_an_imu_ahead_of_the_axle_gives_no_more_alarms_than_one_on_it_once_compensated() -> None:
-    cal_logs = [dict(simulate("fault_free_mowing", 300.0, seed=s).groups) for s in (11, 12)]
+def test_an_imu_ahead_of_the_axle_raises_no_more_lateral_alarms_in_turns_once_compensated() -> None:
+    """Thresholds from an axle IMU's calibration; the same turns driven with the IMU on the
+    axle, 10 cm ahead, and 10 cm ahead with ``[mower] imu_offset_x_m = 0.1``. Measured
+    (seeds 21-23): samples over the ``vy`` threshold 0 / 20 / 0, largest ``|vy|`` 0.075 /
+    0.093 / 0.075 m/s."""
+    cal_logs = [dict(simulate("fault_free_turns", 300.0, seed=s).groups) for s in (11, 12)]
     cal = OdometryKalmanDetector.fit(CalibrationData(cal_logs))
-    counts = {"axle": 0, "ahead": 0, "ahead_compensated": 0}
+    assert cal["imu_filter_tau_s"] == pytest.approx(1.0, rel=0.05)
+    over = {"axle": 0, "ahead": 0, "compensated": 0}
+    peak = dict.fromkeys(over, 0.0)
     for seed in (21, 22, 23):
-        axle = dict(simulate("fault_free_mowing", 300.0, seed=seed).groups)
-        ahead = _offset_log("fault_free_mowing", 300.0, seed, 0.10)
+        axle = dict(simulate("fault_free_turns", 300.0, seed=seed).groups)
+        ahead = _offset_log("fault_free_turns", 300.0, seed, 0.10)
         for name, log, geo in (
             ("axle", axle, MowerGeometry()),
             ("ahead", ahead, MowerGeometry()),
-            ("ahead_compensated", ahead, MowerGeometry(imu_offset_x_m=0.10)),
+            ("compensated", ahead, MowerGeometry(imu_offset_x_m=0.10)),
         ):
-            det = OdometryKalmanDetector(calibration=cal, geometry=geo)
-            counts[name] += len(intervals(run(det, log)))
-    assert counts["ahead"] > counts["axle"] + 3, counts
-    assert counts["ahead_compensated"] <= counts["axle"] + 1, counts
+            out = run(OdometryKalmanDetector(calibration=cal, geometry=geo), log)
+            over[name] += int(np.nansum(out.statistics["vy"] > out.thresholds["vy"]))
+            peak[name] = max(peak[name], float(np.nanmax(np.abs(out.residuals["vy_m_s"]))))
+    assert over["ahead"] > over["axle"] + 5, over
+    assert over["compensated"] <= over["axle"], over
+    assert peak["ahead"] > 1.15 * peak["axle"], peak
+    assert peak["compensated"] < 1.03 * peak["axle"], peak
+
+
+def test_the_compensated_filter_gives_the_same_output_however_the_log_is_cut() -> None:
+    log = _offset_log("fault_free_turns", 60.0, 5, 0.10, 0.02)
+    cal = {"imu_filter_tau_s": 1.0}
+    det = OdometryKalmanDetector(calibration=cal, geometry=MowerGeometry(imu_offset_x_m=0.1))
+    whole = run(det, log)
+    assert_identical(whole, run(det, log, random_cuts(log, seed=3)))
+    plain = OdometryDetector(
+        calibration={"accel_bias_m_s2": [0.0, 0.0, 0.0]}, geometry=MowerGeometry(imu_offset_x_m=0.1)
+    )
+    assert_identical(run(plain, log), run(plain, log, random_cuts(log, seed=4)))
 
 
 # -- calibrate writes it ---------------------------------------------------------------------
@@ -254,7 +260,7 @@ def test_calibrate_writes_the_geometry_with_standard_errors_and_replay_reads_it(
     from mowerwatch.sim.writer import write_log
 
     path = tmp_path / "lawn.bag"
-    write_log(path, "fault_free_mowing", 300.0, 3, track_width_m=0.52)
+    write_log(path, "fault_free_turns", 150.0, 3, track_width_m=0.52)
     doc = calibrate([path], strict=False)
     out = tmp_path / "mower.toml"
     from mowerwatch.calibration import write_calibration

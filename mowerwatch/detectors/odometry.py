@@ -69,6 +69,7 @@ on the simulator (see docs/detectors.md): collisions peak at 8-44 m/s^2, slips a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -267,6 +268,8 @@ class OdometryCalibration(Calibration):
     vz_sigma_m_s: float = param(0.05, "m/s")
     vy_mean_m_s: float = param(0.0, "m/s")
     vz_mean_m_s: float = param(0.0, "m/s")
+    imu_filter_tau_s: float = param(-1.0, "s")
+    """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
 
 
 # --------------------------------------------------------------------------- plain integrator
@@ -278,7 +281,7 @@ class OdometryDetector(Detector):
 
     name: ClassVar[str] = "odometry"
     calibration_keys: ClassVar[str] = (
-        r"accel_bias_m_s2|accel_noise_m_s2|(?:vy|vz)_(?:mean|sigma)_m_s"
+        r"accel_bias_m_s2|accel_noise_m_s2|(?:vy|vz)_(?:mean|sigma)_m_s|imu_filter_tau_s"
     )
     in_combined: ClassVar[bool] = False  # drifts (thesis §5.1.1): kept for comparison only
     title: ClassVar[str] = "Integrated accelerometer body velocities Vy, Vz (thesis §4.1)"
@@ -323,7 +326,7 @@ class OdometryDetector(Detector):
             )
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.imu_rate_hz))
-        self._lever = lever_arm(self.geometry)
+        self._lever = lever_arm(self.geometry, cal.imu_filter_tau_s)
         self.reset()
 
     @property
@@ -502,6 +505,8 @@ class OdometryDetector(Detector):
             "accel_bias_m_s2_stderr": [float(s) for s in stand.std(axis=0) / np.sqrt(len(stand))],
             "accel_noise_m_s2": [float(s) for s in stand.std(axis=0)],
             "accel_noise_m_s2_unit": "m/s^2",
+            "imu_filter_tau_s": imu_filter_tau_s(data.logs),
+            "imu_filter_tau_s_unit": "s",
             "n_samples": int(stand.shape[0]),
         }
         vel: list[F64Array] = []
@@ -521,11 +526,25 @@ class OdometryDetector(Detector):
         return out
 
 
-def lever_arm(geometry: MowerGeometry) -> LeverArm:
+def lever_arm(geometry: MowerGeometry, filter_tau_s: float | None = None) -> LeverArm:
     """The IMU's lever arm from the rear-axle midpoint (``[mower]`` ``imu_offset_*_m``), by
     which both detectors move the IMU's accelerations to the axle before comparing them
-    with the wheels (:class:`~mowerwatch.geometry.LeverArm`)."""
-    return LeverArm((geometry.imu_offset_x_m, geometry.imu_offset_y_m, geometry.imu_offset_z_m))
+    with the wheels (:class:`~mowerwatch.geometry.LeverArm`), with the IMU's attitude-filter
+    time constant ``filter_tau_s`` (s; None or a negative value: none, the whole terms)."""
+    tau = math.inf if filter_tau_s is None or filter_tau_s < 0 else filter_tau_s
+    return LeverArm(
+        (geometry.imu_offset_x_m, geometry.imu_offset_y_m, geometry.imu_offset_z_m), tau
+    )
+
+
+def imu_filter_tau_s(logs: list[dict[Group, Any]]) -> float:
+    """The IMU's attitude-filter time constant, s, from calibration logs (-1: none), as
+    :func:`mowerwatch.geometry_fit.attitude_filter_tau` finds it; written by both fits as
+    ``imu_filter_tau_s``."""
+    from mowerwatch.geometry_fit import attitude_filter_tau
+
+    tau = attitude_filter_tau(logs)
+    return tau if math.isfinite(tau) else -1.0
 
 
 def whole_log_batch(log: dict[Group, Any]) -> Batch:
@@ -578,6 +597,8 @@ class OdometryKalmanCalibration(KeyedCalibration):
     detector: ClassVar[str] = "odometry_kf"
     keyed_pattern: ClassVar[str] = r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
     accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
+    imu_filter_tau_s: float = param(-1.0, "s")
+    """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
 
 
 def kf_label(
@@ -626,7 +647,7 @@ class OdometryKalmanDetector(Detector):
     name: ClassVar[str] = "odometry_kf"
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
-        r"yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
+        r"yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)|imu_filter_tau_s"
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -708,7 +729,7 @@ class OdometryKalmanDetector(Detector):
             [cfg.wheel_speed_sigma_m_s**2, cfg.lateral_sigma_m_s**2, cfg.lateral_sigma_m_s**2]
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.wheel_rate_hz))
-        self._lever = lever_arm(self.geometry)
+        self._lever = lever_arm(self.geometry, cal.imu_filter_tau_s)
         self.reset()
 
     @property
@@ -1065,7 +1086,8 @@ class OdometryKalmanDetector(Detector):
                 continue
             flags = motion_flags(log, imu.t_ns, rules)
             acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
-            acc = lever_arm(geo).to_axle(acc, imu.cols(*GYRO_COLS), dt_seconds(imu.t_ns, None))
+            lever = lever_arm(geo, base["imu_filter_tau_s"])
+            acc = lever.to_axle(acc, imu.cols(*GYRO_COLS), dt_seconds(imu.t_ns, None))
             keep = flags.drive_active & ~flags.standing
             keep &= np.all(np.isfinite(acc), axis=1)
             drive_rows.append(acc[keep] - np.asarray(base["accel_bias_m_s2"]))
@@ -1082,6 +1104,8 @@ class OdometryKalmanDetector(Detector):
             "accel_bias_m_s2_stderr": base["accel_bias_m_s2_stderr"],
             "accel_vibration_driving_m_s2": noise,
             "accel_vibration_driving_m_s2_unit": "m/s^2",
+            "imu_filter_tau_s": base["imu_filter_tau_s"],
+            "imu_filter_tau_s_unit": "s",
         }
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[BoolArray] = []
