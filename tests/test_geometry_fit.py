@@ -275,3 +275,45 @@ def test_calibrate_writes_the_geometry_with_standard_errors_and_replay_reads_it(
     assert geo.track_width_m == mower["track_width_m"]
     dets, _ = make_detectors({g: GROUP_FIELDS[g] for g in Group}, back, ["odometry_kf"])
     assert dets[0].geometry == geo
+
+
+# -- public robot bags (skipped when absent, see tests/data/LICENSES.md) ----------------------
+
+
+def _combined_alarms(path: Any, config: dict[str, Any]) -> int:
+    from mowerwatch.engine.replay import replay
+    from mowerwatch.engine.setup import source_profile
+    from mowerwatch.sources.rosbag_source import open_log
+
+    src = open_log(path)
+    dets, skipped = make_detectors(src.available, config, profile=source_profile(src))
+    return len(replay(src, dets, None, skipped=skipped).alarms)
+
+
+@pytest.mark.parametrize("name", ["robot_localization_test1.bag", "fuse_turtlebot3.bag"])
+def test_real_bags_calibrate_a_track_with_its_stderr_and_replay_no_worse(name: str) -> None:
+    """Husky: track 0.462 ± 0.006 m (wheel speeds derived from its odometry twist with the
+    default radius, so this is the default radius over the gyro-to-odometry yaw ratio);
+    TurtleBot3: 1.09 ± 0.03 m with the default 0.1225 m radius, i.e. r / b = 0.112 (a
+    Waffle's 0.033 / 0.287 = 0.115). Neither shows its radius or lever arm (too little
+    acceleration against the noise); alarms equal with and without the geometry fit
+    (scripts/geometry_alarms.py)."""
+    from unittest import mock
+
+    from mowerwatch.geometry_fit import GeometryFit
+    from tests.sources.test_real_logs import real_log
+
+    path = real_log(name)
+    doc = calibrate([path], strict=False)
+    fit = doc[MOWER_FIT_TABLE]
+    assert doc[MOWER_TABLE]["track_width_m"] > 0
+    assert 0 < fit["track_width_m_stderr"] < 0.03 * doc[MOWER_TABLE]["track_width_m"]
+    assert fit["imu_offset_z_m_source"].startswith("not estimated")
+
+    def keep_nothing(logs: Any, base: MowerGeometry) -> GeometryFit:
+        return GeometryFit(geometry=base, estimates={})
+
+    with mock.patch("mowerwatch.calibration.fit_geometry", keep_nothing):
+        plain = calibrate([path], strict=False)
+    assert MOWER_TABLE not in plain
+    assert _combined_alarms(path, doc) <= _combined_alarms(path, plain)
