@@ -159,7 +159,10 @@ def _grid_log(log: Mapping[Group, GroupChunk]) -> dict[str, F64Array] | None:
     tw, wl, wr = w
     ti = imu.t_ns.astype(np.float64)
     gz = imu.col("gyro_z_rad_s")
-    acc = gravity_free_accel(imu.cols(*_IMU_ACC), imu.cols(*QUAT_FIELDS))
+    quat = imu.cols(*QUAT_FIELDS)
+    unit = np.isfinite(quat).all(axis=1) & (np.linalg.norm(np.nan_to_num(quat), axis=1) > 0.5)
+    acc = np.full((len(imu), 3), np.nan)
+    acc[unit] = gravity_free_accel(imu.cols(*_IMU_ACC)[unit], quat[unit])
     okg = np.isfinite(gz)
     oka = np.isfinite(acc[:, :2]).all(axis=1)
     if okg.sum() < 10:
@@ -262,6 +265,8 @@ def _gridded_parts(
             continue
         dt = float(g["period_s"][0])
         fs = 1.0 / dt
+        if fs < 4.0 * LOWPASS_HZ:  # an IMU slower than 4 Hz cannot show the motion
+            continue
         step = max(1, round(fs / (2.0 * LOWPASS_HZ)))
         w = 0.5 * (g["wl"] + g["wr"])
         part = {
@@ -474,13 +479,21 @@ def _decide(
     ests: dict[str, Estimate] = {}
     if acc is None:
         r = r_se = x = y = x_se = y_se = math.nan
-        acc_why = "not estimated: no gravity-free acceleration (IMU accel or orientation missing)"
+        no_pair = "no log with both IMU gyro and wheel speeds"
+        acc_why = "not estimated: " + (
+            no_pair
+            if no_pair in notes
+            else "no gravity-free acceleration (IMU accel or orientation missing)"
+        )
     else:
         r, x, y = (float(v) for v in acc.p)
         r_se, x_se, y_se = (float(v) for v in acc.se)
         acc_why = ""
     if acc_why:
         ests["wheel_radius_m"] = Estimate(base.wheel_radius_m, math.nan, False, acc_why)
+    elif not r_se > 0:
+        why = "not estimated: the wheels never changed speed while turning or accelerating"
+        ests["wheel_radius_m"] = Estimate(base.wheel_radius_m, math.nan, False, why)
     elif r > 0 and r_se < MAX_REL_STDERR * r:
         ests["wheel_radius_m"] = Estimate(
             r, r_se, True, "fitted: accelerations against the wheel speeds"

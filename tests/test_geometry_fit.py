@@ -255,22 +255,25 @@ def test_the_compensated_filter_gives_the_same_output_however_the_log_is_cut() -
 def test_calibrate_writes_the_geometry_with_standard_errors_and_replay_reads_it(
     tmp_path: Any,
 ) -> None:
+    from typer.testing import CliRunner
+
+    from mowerwatch.cli import get_app
     from mowerwatch.config import load_config
     from mowerwatch.engine.setup import mower_geometry
     from mowerwatch.sim.writer import write_log
 
     path = tmp_path / "lawn.bag"
     write_log(path, "fault_free_turns", 150.0, 3, track_width_m=0.52)
-    doc = calibrate([path], strict=False)
     out = tmp_path / "mower.toml"
-    from mowerwatch.calibration import write_calibration
-
-    write_calibration(out, doc)
+    result = CliRunner().invoke(get_app(), ["calibrate", str(path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
     back = load_config(out)
     mower, fit = back[MOWER_TABLE], back[MOWER_FIT_TABLE]
     assert mower["track_width_m"] == pytest.approx(0.52, rel=0.03)
     assert fit["track_width_m_stderr"] > 0
     assert fit["imu_offset_z_m_source"].startswith("not estimated")
+    assert f"track_width_m={mower['track_width_m']:.4g} ± " in result.output
+    assert "imu_offset_z_m: not estimated: planar driving" in result.output
     geo = mower_geometry(back)
     assert geo.track_width_m == mower["track_width_m"]
     dets, _ = make_detectors({g: GROUP_FIELDS[g] for g in Group}, back, ["odometry_kf"])
