@@ -209,8 +209,9 @@ class MowerGeometry:
     """The mower's geometry, from one place (``[mower]`` in ``mower.toml``, else the topic
     profile, else the thesis mower): drive wheel radius (m), distance between the drive
     wheels (m), and the IMU's position relative to the middle of the rear (drive) axle in
-    body axes (m, REP-103: x forward, y left, z up; the detectors assume it sits on the
-    axle, so a non-zero lever arm is recorded but not compensated)."""
+    body axes (m, REP-103: x forward, y left, z up; ``odometry`` and ``odometry_kf`` move
+    the IMU's accelerations to the axle by it, :class:`mowerwatch.geometry.LeverArm`; the
+    other detectors assume the IMU on the axle)."""
 
     wheel_radius_m: float = WHEEL_RADIUS_M
     track_width_m: float = TRACK_WIDTH_M
