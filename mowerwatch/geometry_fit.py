@@ -38,12 +38,15 @@ over :data:`JACKKNIFE_BLOCKS` contiguous time blocks; the stderr of ``b`` is by 
 method (``tau`` is taken as known: it is identified to about 1 % on the simulator).
 
 **Observable** means a small enough standard error: the radius is kept when its stderr is
-below :data:`MAX_REL_STDERR` (2 %) of the value, the track likewise, the lever arm x or y
+below :data:`MAX_REL_STDERR` (2 %) of the value, the track below :data:`MAX_TRACK_REL_STDERR`
+(3 %), the lever arm x or y
 when its stderr is below :data:`MAX_LEVER_STDERR_M` (2 cm) and the logs turned for at least
-:data:`MIN_TURN_S` s. The height ``z`` is not observable from planar driving. A quantity not
-kept is reported ``not estimated: <why>`` and the profile/default value stays in force. When
-the radius is not observable but the ratio ``k`` is, the track is ``r0 / k`` with the
-radius ``r0`` in force (the yaw rate the detectors compute from the wheels is then right).
+:data:`MIN_TURN_S` s and the acceleration fit's residual is below
+:data:`MAX_LEVER_RESIDUAL_M_S2`. The height ``z`` is not observable from planar driving. A
+quantity not kept is reported ``not estimated: <why>`` and the profile/default value stays
+in force. When the radius is not observable but the ratio ``k`` is, the track is ``r0 / k``
+with the radius ``r0`` in force (the yaw rate the detectors compute from the wheels is then
+right).
 """
 
 from __future__ import annotations
@@ -73,8 +76,15 @@ MAX_TAU_S = 60.0
 """An attitude filter slower than this, s, is taken as exact (``tau = inf``)."""
 MAX_REL_STDERR = 0.02
 """Largest relative standard error of a kept wheel radius or track."""
+MAX_TRACK_REL_STDERR = 0.03
+"""Largest relative standard error of a kept track."""
 MAX_LEVER_STDERR_M = 0.02
 """Largest standard error of a kept lever-arm component, m."""
+MAX_LEVER_RESIDUAL_M_S2 = 0.03
+"""Largest residual RMS of the acceleration fit at which a lever arm is kept, m/s^2: about
+what a 10 cm arm gives at 0.5 rad/s. Above it the accelerations hold more than the model
+explains (an attitude that does not behave as the modelled filter: measured with VQF's on
+the simulator, residual 0.06-0.08 m/s^2 and the arm 4 cm off at a 1.3 cm stderr)."""
 MIN_TURN_S = 20.0
 """Time turning (``|wz| > 0.2 rad/s``) needed before a lever arm is considered, s."""
 TURN_RAD_S = 0.2
@@ -513,8 +523,15 @@ def _decide(
         src = "fitted: yaw rate against the wheel-speed difference, b = r / k"
         if not radius.kept:
             src += " with the radius in force (profile or default)"
-        kept = b_se < MAX_REL_STDERR * 1.5 * b
-        why = src if kept else f"not estimated: stderr {b_se:.3g} m is over 3% of {b:.4g} m"
+        kept = b_se < MAX_TRACK_REL_STDERR * b
+        why = (
+            src
+            if kept
+            else (
+                f"not estimated: stderr {b_se:.3g} m is not below "
+                f"{MAX_TRACK_REL_STDERR:.0%} of {b:.4g} m"
+            )
+        )
         ests["track_width_m"] = Estimate(b, b_se, kept, why)
     for key, v, se in (("imu_offset_x_m", x, x_se), ("imu_offset_y_m", y, y_se)):
         if acc_why:
@@ -524,6 +541,12 @@ def _decide(
             ests[key] = Estimate(v, se, False, why)
         elif not se < MAX_LEVER_STDERR_M:
             why = f"not estimated: stderr {se:.3g} m is not below {MAX_LEVER_STDERR_M} m"
+            ests[key] = Estimate(v, se, False, why)
+        elif acc is not None and not acc.rms < MAX_LEVER_RESIDUAL_M_S2:
+            why = (
+                f"not estimated: the accelerations are not explained well enough (residual "
+                f"{acc.rms:.3g} m/s^2, needs < {MAX_LEVER_RESIDUAL_M_S2})"
+            )
             ests[key] = Estimate(v, se, False, why)
         else:
             ests[key] = Estimate(v, se, True, "fitted: rigid-body terms of the accelerations")

@@ -43,11 +43,20 @@ def _offset_log(
 
 
 def _synthetic(
-    *, r: float, b: float, x: float, y: float, turns: bool, tau_s: float | None = None
+    *,
+    r: float,
+    b: float,
+    x: float,
+    y: float,
+    turns: bool,
+    tau_s: float | None = None,
+    noise_m_s2: float = 0.0,
 ) -> dict[Group, GroupChunk]:
     """A noise-free differential-drive log, IMU at ``(x, y)``, level ground, 100 Hz IMU and
     20 Hz wheels: speed and yaw-rate steps smoothed over ~1 s. ``tau_s``: the orientation is
-    pulled by the acceleration as a complementary filter of that time constant would."""
+    pulled by the acceleration as a complementary filter of that time constant would.
+    ``noise_m_s2``: slow (about 1 s) acceleration errors of that spread, the model knows
+    nothing of."""
     dt = 0.01
     t = np.arange(0.0, 300.0, dt)
     rng = np.random.default_rng(1)
@@ -62,6 +71,9 @@ def _synthetic(
     dv, dwz = np.gradient(v, dt), np.gradient(wz, dt)
     ax = dv - x * wz**2 - y * dwz
     ay = v * wz + x * dwz - y * wz**2
+    if noise_m_s2:
+        ax = ax + noise_m_s2 * steps(rng.normal(0.0, 1.0, 300)) * 2.0
+        ay = ay + noise_m_s2 * steps(rng.normal(0.0, 1.0, 300)) * 2.0
     roll = pitch = np.zeros_like(t)
     if tau_s is not None:  # a complementary filter: gyro-propagated, pulled to the accel's tilt
         alpha = tau_s / (tau_s + dt)
@@ -141,6 +153,14 @@ def test_a_robot_that_never_turns_keeps_the_default_track_and_lever_arm() -> Non
     assert fit.geometry.track_width_m == 0.5 and fit.geometry.imu_offset_x_m == 0.07
     assert "track_width_m" not in fit.mower_table()
     assert fit.fit_table()["imu_offset_x_m_source"].startswith("not estimated")
+
+
+def test_a_lever_arm_is_not_kept_when_the_accelerations_are_not_explained() -> None:
+    fit = fit_geometry([_synthetic(r=0.15, b=0.55, x=0.1, y=0.0, turns=True, noise_m_s2=0.08)])
+    x = fit.estimates["imu_offset_x_m"]
+    assert fit.residual_sigma_m_s2 > 0.03
+    assert not x.kept and "not explained" in x.source
+    assert fit.geometry.imu_offset_x_m == 0.0
 
 
 def test_a_log_without_wheels_estimates_nothing_and_says_why() -> None:
