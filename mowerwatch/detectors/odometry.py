@@ -475,7 +475,7 @@ class OdometryDetector(Detector):
         Needs in at least one log a standing-still stretch (zero command) longer than
         ``settle_s + bias_window_s`` of the defaults.
         """
-        det = cls(geometry=data.geometry)
+        det = cls(geometry=data.geometry, **data.rate_settings(cls))
         cfg = det.config
         rules = SegmentRules(
             settle_s=cfg.settle_s,
@@ -511,7 +511,11 @@ class OdometryDetector(Detector):
         }
         vel: list[F64Array] = []
         for log in data.logs:
-            d = cls(calibration=out, geometry=data.geometry, **(settings or {}))
+            d = cls(
+                calibration=out,
+                geometry=data.geometry,
+                **{**data.rate_settings(cls), **(settings or {})},
+            )
             o = d.update(whole_log_batch(log))
             if len(o):
                 vel.append(np.column_stack((o.residuals["vy_m_s"], o.residuals["vz_m_s"])))
@@ -1092,7 +1096,7 @@ class OdometryKalmanDetector(Detector):
             keep &= np.all(np.isfinite(acc), axis=1)
             drive_rows.append(acc[keep] - np.asarray(base["accel_bias_m_s2"]))
         drive = np.concatenate(drive_rows) if drive_rows else np.empty((0, 3))
-        if drive.shape[0] < 180:
+        if drive.shape[0] < round(1.0 * data.rate_hz(Group.IMU)):  # 1 s of IMU samples
             raise CalibrationError(
                 f"{cls.name}: no driving segment (non-zero command for more than 1.5 s with "
                 "IMU accel and quaternion)"
@@ -1110,7 +1114,11 @@ class OdometryKalmanDetector(Detector):
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[BoolArray] = []
         for log in data.logs:
-            det = cls(calibration=out, geometry=data.geometry, **(settings or {}))
+            det = cls(
+                calibration=out,
+                geometry=data.geometry,
+                **{**data.rate_settings(cls), **(settings or {})},
+            )
             t_w, innov, _, yaw_res, _, driving = det._run(whole_log_batch(log))
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():
