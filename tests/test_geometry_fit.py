@@ -1,9 +1,9 @@
 """The geometry fit of ``calibrate`` (wheel radius, track, IMU lever arm) and its use on replay.
 
-Tolerances are from measurements (``.venv/bin/python`` on seeds 1-6 of 10-min
-``fault_free_mowing`` logs, docs/profiles.md "Geometry"): on that steep, rough terrain the
-radius and track come out 0.8-2.1 % high (the wheels roll along the slope, the position the
-IMU sees is longer), on flat ground within 0.3 %; the lever arm within 2 mm.
+Tolerances are from measurements (``scripts/geometry_fit_accuracy.py``, seeds 1-6 of 10-min
+logs; docs/detectors.md "Geometry estimation"): on ``fault_free_mowing`` (steep, rough) the
+radius and track come out 0.8-2.1 % high, on ``fault_free_flat`` 0.4-0.6 % (the rougher the
+terrain the more; not explained); the lever arm within 2 mm.
 """
 
 from __future__ import annotations
