@@ -30,7 +30,7 @@ IMU sits at ``p = (x, y, z)`` m from the middle of the rear (drive) axle (REP-10
    (``inf`` when the orientation does not follow the accelerometer: an exact one).
 
 Every column (target and regressors) is brought to a uniform grid at the IMU period,
-smoothed by the same zero-phase low-pass (:data:`LOWPASS_HZ`, so products and derivatives
+smoothed by the same zero-phase low-pass (:data:`LOWPASS_HZ`, 0.5 Hz, so products and derivatives
 stay exact linear functions of the smoothed data) and decimated to twice that frequency,
 to keep the system small. The residuals stay correlated in time (terrain, grass), so the
 standard errors are not the ordinary least-squares ones but a delete-one-block jackknife
@@ -70,8 +70,14 @@ each estimate's ``<key>_stderr`` and ``<key>_source`` (``fitted ...`` or ``not e
 <why>``), the attitude-filter ``tau_s`` and the fit quality. ``[mower]`` itself keeps only
 the fields :class:`~mowerwatch.detectors.common.MowerGeometry` reads."""
 
-LOWPASS_HZ = 1.0
-"""Corner of the zero-phase low-pass applied to every column before the fit, Hz."""
+LOWPASS_HZ = 0.5
+"""Corner of the zero-phase low-pass applied to every column before the fit, Hz. Wheel
+speeds are averages over their period (tick counts), which attenuates them against the
+accelerometer near the corner: at 1 Hz the radius came out 0.2-0.4 % high on flat simulated
+ground, at 0.5 Hz within 0.1 %; over the simulated cases of docs/detectors.md the largest
+radius error fell from 2.9 % to 1.5 % (the lever arm's rose from 1.8 to 4.8 mm)."""
+YAW_LOWPASS_HZ = 1.0
+"""The same for the yaw-rate fit (no derivatives there, so more rows), Hz."""
 MAX_TAU_S = 60.0
 """An attitude filter slower than this, s, is taken as exact (``tau = inf``)."""
 MAX_REL_STDERR = 0.02
@@ -208,8 +214,9 @@ def _grid_log(log: Mapping[Group, GroupChunk]) -> dict[str, F64Array] | None:
     return out
 
 
-def _lowpass(x: F64Array, fs_hz: float) -> F64Array:
-    sos = butter(2, LOWPASS_HZ, fs=fs_hz, output="sos")
+def _lowpass(x: F64Array, fs_hz: float, corner_hz: float = LOWPASS_HZ) -> F64Array:
+    """``x`` (n,) or (n, k) through a 2nd-order zero-phase Butterworth low-pass."""
+    sos = butter(2, corner_hz, fs=fs_hz, output="sos")
     if x.shape[0] < 30:
         return x
     return np.asarray(sosfiltfilt(sos, x, axis=0), dtype=np.float64)
@@ -278,16 +285,19 @@ def _gridded_parts(
         if fs < 4.0 * LOWPASS_HZ:  # an IMU slower than 4 Hz cannot show the motion
             continue
         step = max(1, round(fs / (2.0 * LOWPASS_HZ)))
+        step_yaw = max(1, round(fs / (2.0 * YAW_LOWPASS_HZ)))
         w = 0.5 * (g["wl"] + g["wr"])
         part = {
             "dt": g["period_s"],
-            "dlr": _lowpass(g["wr"] - g["wl"], fs),
-            "gz": _lowpass(g["gz"], fs),
+            "dlr": _lowpass(g["wr"] - g["wl"], fs, YAW_LOWPASS_HZ),
+            "gz": _lowpass(g["gz"], fs, YAW_LOWPASS_HZ),
             "gz_raw": g["gz"],
             "w": w,
         }
+        idx_yaw = np.arange(0, w.shape[0], step_yaw)
+        valid_yaw = _lowpass(g["valid"], fs, YAW_LOWPASS_HZ) > 0.999
+        part["rows"] = idx_yaw[valid_yaw[idx_yaw]].astype(np.float64)
         idx = np.arange(0, w.shape[0], step)
-        part["rows"] = idx[(_lowpass(g["valid"], fs) > 0.999)[idx]].astype(np.float64)
         if "ax" in g:
             part["gz_fine"] = g["gz"]
             part["ax"] = g["ax"]

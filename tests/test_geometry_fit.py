@@ -2,8 +2,8 @@
 
 Tolerances are from measurements (``scripts/geometry_fit_accuracy.py``, seeds 1-6 of 10-min
 logs; docs/detectors.md "Geometry estimation"): on ``fault_free_mowing`` (steep, rough) the
-radius and track come out 0.8-2.1 % high, on ``fault_free_flat`` 0.4-0.6 % (the rougher the
-terrain the more; not explained); the lever arm within 2 mm.
+radius and track come out 0.1-1.5 % high, on ``fault_free_flat`` within 0.8 %; the lever arm
+within 5 mm.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def _synthetic(
     """A noise-free differential-drive log, IMU at ``(x, y)``, level ground, 100 Hz IMU and
     20 Hz wheels: speed and yaw-rate steps smoothed over ~1 s. ``tau_s``: the orientation is
     pulled by the acceleration as a complementary filter of that time constant would.
-    ``noise_m_s2``: slow (about 1 s) acceleration errors of that spread, the model knows
+    ``noise_m_s2``: slow (about 3 s) acceleration errors of that spread, the model knows
     nothing of."""
     dt = 0.01
     t = np.arange(0.0, 300.0, dt)
@@ -72,8 +72,8 @@ def _synthetic(
     ax = dv - x * wz**2 - y * dwz
     ay = v * wz + x * dwz - y * wz**2
     if noise_m_s2:
-        ax = ax + noise_m_s2 * steps(rng.normal(0.0, 1.0, 300)) * 2.0
-        ay = ay + noise_m_s2 * steps(rng.normal(0.0, 1.0, 300)) * 2.0
+        ax = ax + noise_m_s2 * steps(rng.normal(0.0, 1.0, 100)) * 1.5
+        ay = ay + noise_m_s2 * steps(rng.normal(0.0, 1.0, 100)) * 1.5
     roll = pitch = np.zeros_like(t)
     if tau_s is not None:  # a complementary filter: gyro-propagated, pulled to the accel's tilt
         alpha = tau_s / (tau_s + dt)
