@@ -35,7 +35,7 @@ stay exact linear functions of the smoothed data) and decimated to twice that fr
 to keep the system small. The residuals stay correlated in time (terrain, grass), so the
 standard errors are not the ordinary least-squares ones but a delete-one-block jackknife
 over :data:`JACKKNIFE_BLOCKS` contiguous time blocks; the stderr of ``b`` is by the delta
-method (``tau`` is taken as known: it is identified to about 1 % on the simulator).
+method (``tau`` is taken as known: it is identified to about 2 % on the simulator).
 
 **Observable** means a small enough standard error: the radius is kept when its stderr is
 below :data:`MAX_REL_STDERR` (2 %) of the value, the track below :data:`MAX_TRACK_REL_STDERR`
