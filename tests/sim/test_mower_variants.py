@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,10 +20,10 @@ from mowerwatch.sim.params import load_variant, parse_param_assignments
 from mowerwatch.sim.writer import TF_STATIC_TOPIC, write_log
 from mowerwatch.truth import sidecar_path
 
-IDEAL = {"noise_scale": 0.0, "terrain_scale": 0.0}
+IDEAL: dict[str, Any] = {"noise_scale": 0.0, "terrain_scale": 0.0}
 
 
-def _turns(**offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _turns(**offset: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(specific force (n, 3), gyro (n, 3), true yaw rate (n,)) of 60 s of turns on flat grass."""
     res = simulate("fault_free_turns", 60.0, seed=3, terrain="flat", **IDEAL, **offset)
     imu = res.groups[Group.IMU].values
@@ -147,7 +148,9 @@ def test_simulate_cli_writes_the_variant_into_the_log_and_its_metadata(tmp_path:
     store = get_typestore(Stores.ROS1_NOETIC)
     with AnyReader([out], default_typestore=store) as reader:
         conns = [c for c in reader.connections if c.topic == TF_STATIC_TOPIC]
-        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)]
+        msgs: list[Any] = [
+            reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)
+        ]
     assert len(msgs) == 1
     tf = msgs[0].transforms[0]
     assert (tf.header.frame_id, tf.child_frame_id) == ("base_link", "imu_link")
