@@ -116,6 +116,13 @@ def test_variant_file_is_a_sim_table_with_one_line_errors(tmp_path: Path) -> Non
         load_variant(tmp_path / "missing.toml")
 
 
+def test_the_documented_example_variant_loads() -> None:
+    example = Path(__file__).resolve().parents[2] / "docs" / "mower_variant_example.toml"
+    got = load_variant(example)
+    assert got["imu_offset_x_m"] == 0.10 and got["wheel_ticks_per_rev"] == 512
+    MowerParams().with_overrides(**got)
+
+
 def test_simulate_cli_writes_the_variant_into_the_log_and_its_metadata(tmp_path: Path) -> None:
     variant = tmp_path / "v.toml"
     variant.write_text("[sim]\nmass_kg = 13.5\nimu_offset_x_m = 0.10\nwheel_ticks_per_rev = 512\n")
