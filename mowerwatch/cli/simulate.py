@@ -23,6 +23,7 @@ Examples:
   mowerwatch simulate lift_front_driving --duration 30 --seed 1 --out lift.bag
   mowerwatch simulate fault_free_mixed --duration 3600 --out hour.mcap --mass 12.5
   mowerwatch simulate collision_standing --duration 40 --out c.bag --terrain rough
+  mowerwatch simulate lift_side_driving --imu-rate 30 --wheel-rate 10 --out husky_rates.bag
   mowerwatch simulate --suite quick --out suite/
   mowerwatch simulate mowing_lift_front --duration 150 --out v.bag --mower variant.toml
   mowerwatch simulate fault_free_mowing --out v.bag --param imu_offset_x_m=0.10
@@ -94,6 +95,18 @@ def simulate_cmd(
         help="Multiply bump heights and grass-load fluctuation (default 1).",
         show_default=False,
     ),
+    imu_rate: float = typer.Option(
+        None,
+        "--imu-rate",
+        help="IMU sample rate, Hz (default 180; a whole multiple of --wheel-rate).",
+        show_default=False,
+    ),
+    wheel_rate: float = typer.Option(
+        None,
+        "--wheel-rate",
+        help="Wheel sample and speed-loop rate, Hz (default 18).",
+        show_default=False,
+    ),
     suite: str = typer.Option(
         None,
         "--suite",
@@ -110,7 +123,7 @@ def simulate_cmd(
     list_: bool = typer.Option(False, "--list", help="List scenarios, terrains and suites."),
 ) -> None:
     """Simulate the thesis mower and write a log with ground truth."""
-    from mowerwatch.sim.core import LOG_EPOCH_NS
+    from mowerwatch.sim.core import LOG_EPOCH_NS, physics_steps
     from mowerwatch.sim.params import MowerParams, load_variant, parse_param_assignments
     from mowerwatch.sim.scenarios import REGISTRY
     from mowerwatch.sim.suites import SUITES, write_suite
@@ -134,10 +147,13 @@ def simulate_cmd(
         ("mass_kg", mass),
         ("noise_scale", noise_scale),
         ("terrain_scale", terrain_scale),
+        ("imu_rate_hz", imu_rate),
+        ("control_rate_hz", wheel_rate),
     ):
         if value is not None:
             overrides[name] = value
-    MowerParams().with_overrides(**overrides)  # bad values fail before anything is written
+    params = MowerParams().with_overrides(**overrides)  # bad values fail before any write
+    physics_steps(params.imu_rate_hz, params.control_rate_hz)  # rates the simulator can run
     if suite is not None:
         if out is None:
             raise SimulationError("--suite needs --out DIR")
