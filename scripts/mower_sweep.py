@@ -108,24 +108,24 @@ class Variant:
 
 def _gains(factor: float) -> dict[str, Any]:
     return {
-        "pid_kp_a_s_rad": _BASE.pid_kp_a_s_rad * factor,
-        "pid_ki_a_rad": _BASE.pid_ki_a_rad * factor,
+        "pid_kp_a_s_rad": round(_BASE.pid_kp_a_s_rad * factor, 6),
+        "pid_ki_a_rad": round(_BASE.pid_ki_a_rad * factor, 6),
     }
 
 
 VARIANTS: tuple[Variant, ...] = (
     Variant("baseline", "the thesis mower (11 kg, kt 4.68 N m/A, IMU on the axle)"),
-    Variant("mass_0.7x", "mass 7.7 kg", {"mass_kg": 0.7 * _BASE.mass_kg}),
-    Variant("mass_1.3x", "mass 14.3 kg", {"mass_kg": 1.3 * _BASE.mass_kg}),
+    Variant("mass_0.7x", "mass 7.7 kg", {"mass_kg": round(0.7 * _BASE.mass_kg, 6)}),
+    Variant("mass_1.3x", "mass 14.3 kg", {"mass_kg": round(1.3 * _BASE.mass_kg, 6)}),
     Variant(
         "kt_0.8x",
         "motor constant 3.74 N m/A (more current per newton)",
-        {"torque_constant_nm_a": 0.8 * _BASE.torque_constant_nm_a},
+        {"torque_constant_nm_a": round(0.8 * _BASE.torque_constant_nm_a, 6)},
     ),
     Variant(
         "kt_1.2x",
         "motor constant 5.61 N m/A (less current per newton)",
-        {"torque_constant_nm_a": 1.2 * _BASE.torque_constant_nm_a},
+        {"torque_constant_nm_a": round(1.2 * _BASE.torque_constant_nm_a, 6)},
     ),
     Variant("gains_0.5x", "speed-loop Kp, Ki halved", _gains(0.5)),
     Variant("gains_2x", "speed-loop Kp, Ki doubled", _gains(2.0)),
@@ -472,6 +472,8 @@ def run_sweep(
     if "baseline" not in names:
         names.insert(0, "baseline")
     chosen = [by_name[n] for n in names]
+    for v in chosen:  # fail now, not after minutes of simulation
+        MowerParams().with_overrides(**v.overrides)
     t0 = time.perf_counter()
     own_pool = executor is None and workers > 1
     pool: Executor | None = ProcessPoolExecutor(max_workers=workers) if own_pool else executor

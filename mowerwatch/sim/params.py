@@ -140,7 +140,7 @@ class MowerParams:
 
     def __post_init__(self) -> None:
         lo, hi = MASS_RANGE_KG
-        if not lo <= self.mass_kg <= hi:
+        if not lo - 1e-9 <= self.mass_kg <= hi + 1e-9:  # 0.7 * 11 is 7.699999...
             raise SimulationError(f"mass {self.mass_kg} kg outside the modelled {lo}-{hi} kg")
         if self.noise_scale < 0 or self.terrain_scale < 0:
             raise SimulationError("noise_scale and terrain_scale must be >= 0")
