@@ -72,6 +72,7 @@ def test_imu_ahead_of_the_axle_rises_in_a_front_lift() -> None:
 def test_mass_range_is_eleven_kg_plus_minus_thirty_percent() -> None:
     MowerParams(mass_kg=7.7)
     MowerParams(mass_kg=14.3)
+    MowerParams(mass_kg=0.7 * 11.0)  # 7.6999...: the -30 % variant itself
     with pytest.raises(SimulationError, match="mass"):
         MowerParams(mass_kg=7.6)
     with pytest.raises(SimulationError, match="imu_offset_x_m"):
