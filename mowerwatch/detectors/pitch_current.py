@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from scipy.signal import lfilter
 
 from mowerwatch.detectors.base import (
     CalibrationData,
@@ -88,8 +89,17 @@ from mowerwatch.detectors.segments import (
     speed_turn,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
-from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_rad, roll_rad
-from mowerwatch.signals import Batch, BoolArray, F64Array, Fault, Group, GroupChunk, I64Array
+from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_rad, roll_rad, up_in_body
+from mowerwatch.signals import (
+    G_M_S2,
+    Batch,
+    BoolArray,
+    F64Array,
+    Fault,
+    Group,
+    GroupChunk,
+    I64Array,
+)
 from mowerwatch.signals import fault_code as code_of
 
 _NO_TIME = np.iinfo(np.int64).min
@@ -105,6 +115,11 @@ DEFAULT_PITCH_FILTER_S = 1.0
 """Time constant of the pitch low-pass, s (about wheelbase / speed, see the module doc)."""
 DEFAULT_SIGMA_A = 0.062
 """Residual standard deviation without calibration, A (thesis eq. 5.3 read as sigma)."""
+
+ACCEL_FIELDS: tuple[str, ...] = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
+"""IMU specific-force fields (REP-145, m/s^2) the rear-rise load is formed from."""
+RISE_MAX_GAP_S = 0.5
+"""An IMU gap longer than this (s) restarts the rear-rise filter."""
 
 HAC_LAG = 36
 """Autocovariance lags (samples, 2 s at 18 Hz) used for the fit's standard errors and the
@@ -132,6 +147,9 @@ class PitchCurrentStaticSettings(ResidualTest, Settle, Labels):
     mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
     inertia_kg: float | None = setting(None, "kg", kind=float, ge=0.0)
     pitch_filter_s: float | None = setting(None, "s", kind=float, ge=0.0)
+    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0, doc="nominal IMU rate (rise filter)")
+    rise_highpass_s: float = setting(5.0, "s", gt=0.0, doc="gravity removal, rear rise")
+    rise_filter_s: float = setting(1.0, "s", gt=0.0, doc="leak of the rear-rise integral")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -143,6 +161,7 @@ class PitchCurrentStaticCalibration(Calibration):
     detector: ClassVar[str] = "pitch_current_static"
     a: float = param(DEFAULT_A_A_PER_N, "A/N", required=True)
     f: float = param(DEFAULT_F_A, "A", required=True)
+    b: float = param(0.0, "A/N")
     residual_mean: float = param(0.0, "A")
     residual_sigma: float = param(DEFAULT_SIGMA_A, "A")
     residual_sigma_long_run: float | None = param(None, "A")
@@ -190,6 +209,94 @@ class PitchFilter:
         return out
 
 
+class RiseFilter:
+    """Causal vertical velocity of the IMU, m/s (up positive), without its slow part.
+
+    The world-vertical specific force ``f_z = up_body . f`` (m/s^2, :func:`up_in_body` of the
+    IMU quaternion) loses its mean (gravity, bias) through a first-order high-pass of time
+    constant ``highpass_s`` and is integrated with a leak of time constant ``leak_s``::
+
+        m_n = m_{n-1} + a1 (f_n - m_{n-1}),   a1 = 1 - exp(-dt / highpass_s)
+        v_n = exp(-dt / leak_s) v_{n-1} + dt (f_n - m_n)
+
+    with ``dt = 1 / rate_hz`` (the nominal IMU rate: one fixed coefficient, so that
+    :func:`scipy.signal.lfilter` runs it with its state carried, bit-identical however the
+    stream is cut). What is left is the rise and fall of the IMU over a root or tussock
+    (tenths of a second); a constant slope gives no acceleration and no output (the low-passed
+    pitch carries it). A NaN sample gives NaN and feeds the last finite ``f_z`` on; the first
+    sample, and any after a gap longer than :data:`RISE_MAX_GAP_S`, restarts the filter
+    (``m`` at that sample, ``v = 0``).
+    """
+
+    def __init__(self, rate_hz: float, highpass_s: float, leak_s: float) -> None:
+        if not (rate_hz > 0 and highpass_s > 0 and leak_s > 0):
+            raise ValueError("rate_hz, highpass_s and leak_s must be > 0")
+        self.dt_s = 1.0 / rate_hz
+        self.a1 = 1.0 - math.exp(-self.dt_s / highpass_s)
+        self.decay = math.exp(-self.dt_s / leak_s)
+        self.max_gap_ns = round(RISE_MAX_GAP_S * NS_PER_S)
+        self.reset()
+
+    def reset(self) -> None:
+        self._t_ns = _NO_TIME  # last sample's time (_NO_TIME: none yet)
+        self._f = math.nan  # last finite f_z
+        self._zi_mean = np.zeros(1)
+        self._zi_rise = np.zeros(1)
+
+    def update(self, t_ns: I64Array, accel_m_s2: F64Array, quat_wxyz: F64Array) -> F64Array:
+        """Rise velocity (m/s) at each of the (n,) IMU samples of (n, 3) specific forces
+        (m/s^2) and (n, 4) quaternions w, x, y, z."""
+        n = t_ns.shape[0]
+        if n == 0:
+            return np.empty(0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f_z = np.sum(up_in_body(quat_wxyz) * accel_m_s2, axis=1)
+        finite = np.isfinite(f_z)
+        prev_t = np.concatenate(([self._t_ns], t_ns[:-1]))
+        restart = (prev_t == _NO_TIME) | (t_ns - prev_t > self.max_gap_ns)
+        out = np.empty(n)
+        bounds = [0, *[int(i) for i in np.flatnonzero(restart) if i > 0], n]
+        for lo, hi in itertools.pairwise(bounds):
+            if restart[lo]:
+                self._f = math.nan
+            # forward-fill NaN samples with the last finite f_z (carried over)
+            seg_f = f_z[lo:hi]
+            idx = np.maximum.accumulate(np.where(finite[lo:hi], np.arange(hi - lo), -1))
+            filled = np.where(idx >= 0, seg_f[np.maximum(idx, 0)], self._f)
+            have = np.isfinite(filled)
+            if not have.any():
+                out[lo:hi] = np.nan
+                continue
+            first = int(np.argmax(have))
+            if restart[lo] or not math.isfinite(self._f):
+                # start the mean at the first finite value, the rise at 0
+                self._zi_mean = np.array([(1.0 - self.a1) * float(filled[first])])
+                self._zi_rise = np.zeros(1)
+            x = filled[first:]
+            mean, self._zi_mean = lfilter([self.a1], [1.0, -(1.0 - self.a1)], x, zi=self._zi_mean)
+            rise, self._zi_rise = lfilter(
+                [self.dt_s], [1.0, -self.decay], x - mean, zi=self._zi_rise
+            )
+            seg_out = np.full(hi - lo, np.nan)
+            seg_out[first:] = rise
+            out[lo:hi] = np.where(finite[lo:hi], seg_out, np.nan)
+            self._f = float(filled[-1])
+        self._t_ns = int(t_ns[-1])
+        return out
+
+
+def rise_load_n(
+    rise_m_s: F64Array, speed_m_s: F64Array, mass_kg: float, min_speed_m_s: float
+) -> F64Array:
+    """Load of the rear axle climbing (N): ``m g v_z / v`` with the rise velocity ``v_z``
+    (m/s, :class:`RiseFilter`) over the forward speed ``v`` (m/s, at least
+    ``min_speed_m_s``), i.e. ``m g`` times the slope of the ground the drive wheels roll over
+    at that instant; positive climbing (like the gravity load ``A``). NaN rise gives 0."""
+    v = np.maximum(np.abs(speed_m_s), min_speed_m_s)
+    out = mass_kg * G_M_S2 * rise_m_s / v
+    return np.where(np.isfinite(out), out, 0.0)
+
+
 def mean_current_a(wheels: GroupChunk) -> F64Array:
     """Mean of the left and right motor currents, A."""
     return (wheels.col("current_left_a") + wheels.col("current_right_a")) / 2.0
@@ -216,7 +323,7 @@ class PitchCurrentStatic(Detector):
 
     name: ClassVar[str] = "pitch_current_static"
     calibration_keys: ClassVar[str] = (
-        r"a|f|mass|residual_mean|residual_sigma|residual_sigma_long_run|"
+        r"a|b|f|mass|residual_mean|residual_sigma|residual_sigma_long_run|"
         r"pitch_span_deg|pitch_filter_s|mass_kg"
     )
     title: ClassVar[str] = "Static pitch-current residual (mean current vs m*g*sin(pitch))"
@@ -254,6 +361,7 @@ class PitchCurrentStatic(Detector):
         cal = PitchCurrentStaticCalibration.from_table(self.calibration)
         self.cal = cal
         self.a_a_per_n = cal.a
+        self.b_a_per_n = cal.b
         self.f_a = cal.f
         self.residual_mean_a = cal.residual_mean
         self.residual_sigma_a = cal.residual_sigma
@@ -290,6 +398,7 @@ class PitchCurrentStatic(Detector):
             c.pitch_filter_s if c.pitch_filter_s is not None else cal.pitch_filter_s
         )
         self._pitch_filter = PitchFilter(self.pitch_filter_s)
+        self._rise_filter = RiseFilter(c.imu_rate_hz, c.rise_highpass_s, c.rise_filter_s)
         self._debounce = Debounce(round(c.min_alarm_s * NS_PER_S))
         self._hold = Hold(round(c.hold_s * NS_PER_S))
         self.reset()
@@ -305,6 +414,7 @@ class PitchCurrentStatic(Detector):
     def derived(self) -> dict[str, SettingValue]:
         out: dict[str, SettingValue] = {
             "a_a_per_n": self.a_a_per_n,
+            "b_a_per_n": self.b_a_per_n,
             "f_a": self.f_a,
             "mass_kg": self.mass_kg,
             "inertia_kg": self.inertia_kg,
@@ -324,8 +434,9 @@ class PitchCurrentStatic(Detector):
         self._debounce.reset()
         self._hold.reset()
         self._imu_t_ns = np.empty(0, dtype=np.int64)  # last IMU sample (0 or 1 rows)
-        self._imu_angles = np.empty((0, 2))  # (pitch, roll) rad
+        self._imu_angles = np.empty((0, 3))  # (pitch rad, roll rad, rise m/s)
         self._pitch_filter.reset()
+        self._rise_filter.reset()
         self._hist_t_ns = np.empty(0, dtype=np.int64)  # wheel instants for labelling
         self._hist_angles = np.empty((0, 2))
         self._was_valid = False
@@ -393,8 +504,14 @@ class PitchCurrentStatic(Detector):
         return self._alarm
 
     def _angles(self, imu: GroupChunk) -> F64Array:
+        """(n, 3): pitch (rad), roll (rad) and rise velocity (m/s, :class:`RiseFilter`;
+        computed only when the calibration gives a rise gain ``b``)."""
         q = imu.cols(*QUAT_FIELDS)
-        return np.column_stack((pitch_rad(q), roll_rad(q)))
+        if self.b_a_per_n != 0.0:
+            rise = self._rise_filter.update(imu.t_ns, imu.cols(*ACCEL_FIELDS), q)
+        else:
+            rise = np.zeros(imu.t_ns.shape[0])
+        return np.column_stack((pitch_rad(q), roll_rad(q), rise))
 
     def update(self, batch: Batch) -> DetectorOutput:
         wheels = batch[Group.WHEELS]
@@ -414,6 +531,11 @@ class PitchCurrentStatic(Detector):
         load = gravity_load_n(self._pitch_filter.update(t, angles[:, 0]), self.mass_kg)
         load += self.inertia_kg * self._accel_m_s2(wheels)
         model = self.a_a_per_n * load + self.f_a
+        if self.b_a_per_n != 0.0:
+            v, _ = speed_turn(wheels, self.rules)
+            rise = rise_load_n(angles[:, 2], v, self.mass_kg, self.config.min_speed_m_s)
+            model = model + self.b_a_per_n * rise
+        angles = angles[:, :2]
         valid = self._started_runs(flags.straight, self._tracking(batch, t))
         valid &= np.isfinite(model)
         current = mean_current_a(wheels)
@@ -504,9 +626,11 @@ class PitchCurrentStatic(Detector):
         if pitch_filter_s is None:
             pitch_filter_s = DEFAULT_PITCH_FILTER_S
         loads: list[F64Array] = []
+        rises: list[F64Array] = []
         currents: list[F64Array] = []
         pitches: list[F64Array] = []
         rules = SegmentRules()
+        defaults = PitchCurrentStaticSettings()
         for log in data.logs:
             wheels = log.get(Group.WHEELS)
             imu = log.get(Group.IMU)
@@ -518,11 +642,20 @@ class PitchCurrentStatic(Detector):
                 wheels.t_ns, imu.t_ns, pitch_rad(q)[:, None], int(0.1 * NS_PER_S)
             )[:, 0]
             ang = PitchFilter(pitch_filter_s).update(wheels.t_ns, ang)
+            rise_imu = RiseFilter(
+                defaults.imu_rate_hz, defaults.rise_highpass_s, defaults.rise_filter_s
+            ).update(imu.t_ns, imu.cols(*ACCEL_FIELDS), q)
+            rise_w = align_latest_before(
+                wheels.t_ns, imu.t_ns, rise_imu[:, None], int(0.1 * NS_PER_S)
+            )[:, 0]
+            v, _ = speed_turn(wheels, rules)
+            rise = rise_load_n(rise_w, v, mass, defaults.min_speed_m_s)
             cur = mean_current_a(wheels)
             ok = flags.straight & np.isfinite(ang) & np.isfinite(cur)
             for lo, hi in mask_segments(wheels.t_ns, ok, min_segment_s):
                 seg_load = gravity_load_n(ang[lo:hi], mass)
                 loads.append(seg_load)
+                rises.append(rise[lo:hi])
                 currents.append(cur[lo:hi])
                 pitches.append(ang[lo:hi])
         if not loads:
@@ -532,18 +665,21 @@ class PitchCurrentStatic(Detector):
                 "with IMU orientation and motor currents); pitch_current_static needs one"
             )
         load = np.concatenate(loads)
+        rise = np.concatenate(rises)
         cur = np.concatenate(currents)
+        fit_b = bool(np.std(rise) > 0)  # no accelerometer (or no bump): the thesis model
         pitch_span_deg = float(np.degrees(np.ptp(np.concatenate(pitches))))
         n = load.shape[0]
         if np.std(load) * DEFAULT_A_A_PER_N < 1e-3 or pitch_span_deg < 1.0:
             # flat lawn: the slope a is not identifiable; keep the default, fit F only
             a_source = "default"
-            h = np.ones((n, 1))
-            theta = np.array([np.mean(cur - DEFAULT_A_A_PER_N * load)])
-            resid = cur - (DEFAULT_A_A_PER_N * load + theta[0])
+            h = np.column_stack((np.ones(n), rise)) if fit_b else np.ones((n, 1))
+            theta, *_ = np.linalg.lstsq(h, cur - DEFAULT_A_A_PER_N * load, rcond=None)
+            resid = cur - DEFAULT_A_A_PER_N * load - h @ theta
         else:
             a_source = "fit"
-            h = np.column_stack((load, np.ones(n)))
+            cols = (load, np.ones(n), rise) if fit_b else (load, np.ones(n))
+            h = np.column_stack(cols)
             theta, *_ = np.linalg.lstsq(h, cur, rcond=None)
             resid = cur - h @ theta
         p = h.shape[1]
@@ -556,6 +692,7 @@ class PitchCurrentStatic(Detector):
         else:
             a, f = DEFAULT_A_A_PER_N, float(theta[0])
             a_se, f_se = math.nan, float(se[0])
+        b, b_se = (float(theta[-1]), float(se[-1])) if fit_b else (0.0, math.nan)
         bounds = np.cumsum([0, *[seg.shape[0] for seg in loads]])
         long_run = max(
             sigma,
@@ -571,6 +708,9 @@ class PitchCurrentStatic(Detector):
             "f": f,
             "f_unit": "A",
             "f_stderr": f_se,
+            "b": b,
+            "b_unit": "A/N",
+            "b_stderr": b_se,
             "mass_kg": float(mass),
             "mass_source": "given" if data.mass_kg is not None else "default",
             "residual_mean": 0.0,
