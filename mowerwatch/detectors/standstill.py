@@ -165,9 +165,13 @@ sample (2 pi / 2048 ticks * 18 Hz = 0.055 rad/s), so an isolated tick of dither 
 stays far below the threshold."""
 
 MIN_DRIFT_SIGMA: dict[str, float] = {
-    "gyro_x": 2.0,
-    "gyro_y": 2.0,
-    "gyro_z": 2.0,
+    "gyro_x": 3.0,
+    "gyro_y": 3.0,
+    "gyro_z": 3.0,
+    "accel_x": 2.0,
+    "accel_y": 2.0,
+    "accel_z": 2.0,
+    "accel_norm": 2.0,
     "pitch": 3.0,
     "roll": 3.0,
     "wheel_left": 2.5,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
@@ -12,6 +13,8 @@ from mowerwatch.detectors.pitch_current import (
     DEFAULT_A_A_PER_N,
     DEFAULT_F_A,
     PitchCurrentStatic,
+    RiseFilter,
+    rise_load_n,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import gravity_load_n, pitch_rad, quat_from_rpy, roll_rad
@@ -186,3 +189,58 @@ def test_calibrated_pitch_current_is_quiet_on_fault_free_simulated_driving(scena
     data, truth, _ = sim_log(scenario, 120.0, 5)
     det = PitchCurrentStatic(calibration=sim_calibration()["pitch_current_static"])
     assert false_onsets(run(det, data), truth) == []
+
+
+def _rise_inputs(
+    n: int, accel_z: np.ndarray, rate_hz: float = 180.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = (np.arange(n) * (NS / rate_hz)).astype(np.int64)
+    acc = np.column_stack((np.zeros(n), np.zeros(n), accel_z))
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    return t, acc, quat
+
+
+def test_rise_filter_gives_the_vertical_velocity_of_a_bump_and_nothing_at_rest() -> None:
+    n = 1800  # 10 s at 180 Hz; a 0.3 s rise at 0.2 m/s (6 cm) starting at 5 s
+    vz_true = np.where((np.arange(n) >= 900) & (np.arange(n) < 954), 0.2, 0.0)
+    f_z = G_M_S2 + 0.05 + np.gradient(vz_true, 1.0 / 180.0)  # gravity + bias + motion
+    t, acc, quat = _rise_inputs(n, f_z)
+    rise = RiseFilter(180.0, 5.0, 1.0).update(t, acc, quat)
+    assert np.max(np.abs(rise[:890])) < 1e-9  # started at its own value: no start transient
+    # the rise over the bump, m/s, less the leak (1 s) over the 0.28 s since it began
+    assert rise[950] == pytest.approx(0.2 * np.exp(-50 / 180.0), rel=0.1)
+    assert abs(rise[-1]) < 0.02  # leaks away after it
+
+
+def test_rise_filter_output_does_not_depend_on_how_the_stream_is_cut() -> None:
+    rng = np.random.default_rng(3)
+    n = 2000
+    f_z = G_M_S2 + rng.normal(0.0, 0.3, n)
+    f_z[[100, 101, 700]] = np.nan
+    t, acc, quat = _rise_inputs(n, f_z)
+    t[1200:] += 2 * NS  # a gap: the filter restarts there
+    whole = RiseFilter(180.0, 5.0, 1.0).update(t, acc, quat)
+    cut = RiseFilter(180.0, 5.0, 1.0)
+    bounds = [0, 1, 100, 101, 102, 650, 1200, 1201, 1999, 2000]
+    parts = [cut.update(t[a:b], acc[a:b], quat[a:b]) for a, b in itertools.pairwise(bounds)]
+    np.testing.assert_array_equal(whole, np.concatenate(parts))
+    assert np.isnan(whole[[100, 101, 700]]).all() and np.isfinite(whole[702:]).all()
+    assert whole[1200] == 0.0  # restarted after the gap
+
+
+def test_rise_load_is_m_g_times_the_ground_slope_under_the_wheels() -> None:
+    load = rise_load_n(np.array([0.05, np.nan, 0.05]), np.array([0.5, 0.5, 0.0]), 11.0, 0.1)
+    assert load[0] == pytest.approx(11.0 * G_M_S2 * 0.1)
+    assert load[1] == 0.0 and load[2] == pytest.approx(11.0 * G_M_S2 * 0.5)
+
+
+def test_fit_on_rough_ground_learns_a_rise_gain_that_explains_the_bumps() -> None:
+    logs = [sim_log("fault_free_rough", 240.0, s)[0] for s in (101, 102)]
+    table = PitchCurrentStatic.fit(CalibrationData(logs))
+    assert table["b"] > 5 * table["b_stderr"] and table["b_unit"] == "A/N"
+    without = dict(table, b=0.0)
+    data = sim_log("fault_free_rough", 240.0, 103)[0]
+    r_with = run(PitchCurrentStatic(calibration=table), data).residuals["current_a"]
+    r_without = run(PitchCurrentStatic(calibration=without), data).residuals["current_a"]
+    kurt = [np.nanmean((r / np.nanstd(r)) ** 4) for r in (r_with, r_without)]
+    assert np.nanstd(r_with) < np.nanstd(r_without) and kurt[0] < kurt[1]
