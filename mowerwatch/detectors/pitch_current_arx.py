@@ -69,16 +69,13 @@ from mowerwatch.detectors.odometry import (
     whole_log_batch,
 )
 from mowerwatch.detectors.pitch_current import (
-    ACCEL_FIELDS,
     DEFAULT_A_A_PER_N,
     DEFAULT_F_A,
     DEFAULT_MASS_KG,
     DEFAULT_SIGMA_A,
-    RiseFilter,
     mean_current_a,
-    rise_load_n,
 )
-from mowerwatch.detectors.segments import MotionState, SegmentRules, speed_turn
+from mowerwatch.detectors.segments import MotionState, SegmentRules
 from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_roll_rad
 from mowerwatch.signals import Batch, BoolArray, F64Array, Fault, Group, I64Array, fault_code
@@ -108,9 +105,6 @@ class PitchCurrentArxSettings(ResidualTest, Settle, Labels):
     mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
     wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
     tail_margin: float = setting(1.25, "1", ge=0.0)
-    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0, doc="nominal IMU rate (rise filter)")
-    rise_highpass_s: float = setting(5.0, "s", gt=0.0, doc="gravity removal, rear rise")
-    rise_filter_s: float = setting(1.0, "s", gt=0.0, doc="leak of the rear-rise integral")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -125,7 +119,6 @@ class PitchCurrentArxCalibration(Calibration):
     a: tuple[float, ...] = param((), "1", kind=tuple)
     b_a_per_n: tuple[float, ...] = param((DEFAULT_A_A_PER_N,), "A/N", kind=tuple)
     c_a: float = param(DEFAULT_F_A, "A")
-    d_a_per_n: float = param(0.0, "A/N")
     residual_sigma_a: float = param(DEFAULT_SIGMA_A, "A")
     residual_mean_a: float = param(0.0, "A")
     residual_peak_a: float = param(DEFAULT_PEAK_A, "A")
@@ -182,24 +175,16 @@ def lag_matrix(x: F64Array, lags: Iterable[int], rows: I64Array) -> F64Array:
 
 
 def arx_regressors(
-    i_a: F64Array,
-    u1_n: F64Array,
-    rows: I64Array,
-    na: int,
-    nb: int,
-    nk: int,
-    rise_n: F64Array | None = None,
+    i_a: F64Array, u1_n: F64Array, rows: I64Array, na: int, nb: int, nk: int
 ) -> F64Array:
-    """Regressor rows ``[-i_{k-1} .. -i_{k-na}, u1_{k-nk} .. u1_{k-nk-nb+1}, 1]``, and with
-    ``rise_n`` the rear-rise load ``R_k`` (N) as a last column."""
-    cols = [
-        -lag_matrix(i_a, range(1, na + 1), rows),
-        lag_matrix(u1_n, range(nk, nk + nb), rows),
-        np.ones((rows.shape[0], 1)),
-    ]
-    if rise_n is not None:
-        cols.append(rise_n[rows][:, None])
-    return np.column_stack(cols)
+    """Regressor rows ``[-i_{k-1} .. -i_{k-na}, u1_{k-nk} .. u1_{k-nk-nb+1}, 1]``."""
+    return np.column_stack(
+        (
+            -lag_matrix(i_a, range(1, na + 1), rows),
+            lag_matrix(u1_n, range(nk, nk + nb), rows),
+            np.ones(rows.shape[0]),
+        )
+    )
 
 
 @register
@@ -208,7 +193,7 @@ class PitchCurrentArxDetector(Detector):
 
     name: ClassVar[str] = "pitch_current_arx"
     calibration_keys: ClassVar[str] = (
-        r"na|nb|nk|a|b_a_per_n|c_a|d_a_per_n|static_gain_a_per_n|mass_kg|residual_(?:sigma|"
+        r"na|nb|nk|a|b_a_per_n|c_a|static_gain_a_per_n|mass_kg|residual_(?:sigma|"
         r"mean|peak|sigma_long_run)_a|current_diff_(?:mean|sigma)_a|"
         r"validation_rms_a"
     )
@@ -258,7 +243,6 @@ class PitchCurrentArxDetector(Detector):
                 f"[{self.name}] calibration a / b_a_per_n do not have na / nb entries"
             ) from err
         self.c_a = cal.c_a
-        self.d_a_per_n = cal.d_a_per_n
         self.residual_sigma_a = cal.residual_sigma_a
         self.residual_mean_a = cal.residual_mean_a
         self.residual_peak_a = cal.residual_peak_a
@@ -280,13 +264,13 @@ class PitchCurrentArxDetector(Detector):
             c.wheel_rate_hz,
         )
         self._lags = max(self.na, self.nk + self.nb - 1)
-        self._rules = SegmentRules(
-            settle_s=c.settle_s,
-            wheel_radius_m=self.geometry.wheel_radius_m,
-            track_width_m=self.geometry.track_width_m,
+        self._motion = MotionState(
+            SegmentRules(
+                settle_s=c.settle_s,
+                wheel_radius_m=self.geometry.wheel_radius_m,
+                track_width_m=self.geometry.track_width_m,
+            )
         )
-        self._motion = MotionState(self._rules)
-        self._rise_filter = RiseFilter(c.imu_rate_hz, c.rise_highpass_s, c.rise_filter_s)
         self._hist = AttitudeHistory(round(c.label_window_s * c.wheel_rate_hz))
         self.reset()
 
@@ -305,7 +289,6 @@ class PitchCurrentArxDetector(Detector):
             "nb": self.nb,
             "nk": self.nk,
             "c_a": self.c_a,
-            "d_a_per_n": self.d_a_per_n,
             "residual_sigma_a": self.residual_sigma_a,
             "residual_peak_a": self.residual_peak_a,
             "residual_sigma_long_run_a": self.residual_sigma_long_run_a,
@@ -324,8 +307,6 @@ class PitchCurrentArxDetector(Detector):
         self._u_hist = np.full(self._lags, np.nan)
         self._run = 0
         self._last_quat = np.full((1, 4), np.nan)
-        self._last_rise = np.full(1, np.nan)
-        self._rise_filter.reset()
         c = self.config
         self._test = channel_evaluators(
             c.evaluation,
@@ -343,17 +324,11 @@ class PitchCurrentArxDetector(Detector):
     def alarm(self) -> bool:
         return self._alarm
 
-    def series(
-        self, batch: Batch, *, with_rise: bool | None = None
-    ) -> tuple[I64Array, F64Array, F64Array, BoolArray, F64Array, F64Array]:
-        """Per wheel sample: (t_ns, mean current A, u1 N, driving straight, quaternion (m, 4),
-        rear-rise load N).
+    def series(self, batch: Batch) -> tuple[I64Array, F64Array, F64Array, BoolArray, F64Array]:
+        """Per wheel sample: (t_ns, mean current A, u1 N, driving straight, quaternion (m, 4)).
 
         Pitch is the IMU quaternion's latest sample strictly before the wheel sample (at equal
-        timestamps wheels come before IMU). Consumes the batch's commands and IMU rows. The
-        rear-rise load (:func:`~mowerwatch.detectors.pitch_current.rise_load_n`, from the
-        same latest IMU sample) is formed only ``with_rise`` (default: when the calibration
-        has a rise gain ``d_a_per_n``), else 0.
+        timestamps wheels come before IMU). Consumes the batch's commands and IMU rows.
         """
         wheels = batch[Group.WHEELS]
         imu = batch[Group.IMU]
@@ -367,31 +342,14 @@ class PitchCurrentArxDetector(Detector):
         )
         if len(imu):
             self._last_quat = quat[-1:]
-        if with_rise if with_rise is not None else self.d_a_per_n != 0.0:
-            rise_imu = self._rise_filter.update(imu.t_ns, imu.cols(*ACCEL_FIELDS), quat)
-            rise_at = np.where(
-                idx >= 0, rise_imu[np.maximum(idx, 0)] if len(imu) else 0.0, self._last_rise
-            )
-            if len(imu):
-                self._last_rise = rise_imu[-1:]
-            v, _ = speed_turn(wheels, self._rules)
-            rise = rise_load_n(rise_at, v, self.mass_kg, self._rules.straight_min_m_s)
-        else:
-            rise = np.zeros(t_w.shape[0])
         pitch, _ = pitch_roll_rad(q_at) if len(q_at) else (np.empty(0), np.empty(0))
         u1 = gravity_load_n(pitch, self.mass_kg)
         i_mean = mean_current_a(wheels)
         straight = self._motion.update(batch, t_w).straight
         straight &= np.isfinite(i_mean) & np.isfinite(u1)
-        return t_w, i_mean, u1, straight, q_at, rise
+        return t_w, i_mean, u1, straight, q_at
 
-    def _predict(
-        self,
-        i_a: F64Array,
-        u1_n: F64Array,
-        straight: BoolArray,
-        rise_n: F64Array | None = None,
-    ) -> F64Array:
+    def _predict(self, i_a: F64Array, u1_n: F64Array, straight: BoolArray) -> F64Array:
         """One-step prediction error for new samples, carrying the lag buffers exactly."""
         m = i_a.shape[0]
         lags = self._lags
@@ -400,9 +358,8 @@ class PitchCurrentArxDetector(Detector):
         i_all = np.concatenate((self._i_hist, i_a))
         u_all = np.concatenate((self._u_hist, u1_n))
         rows = np.arange(lags, lags + m)
-        rise_all = np.concatenate((np.zeros(lags), np.zeros(m) if rise_n is None else rise_n))
-        phi = arx_regressors(i_all, u_all, rows, self.na, self.nb, self.nk, rise_all)
-        theta = np.concatenate((self.a, self.b_a_per_n, [self.c_a, self.d_a_per_n]))
+        phi = arx_regressors(i_all, u_all, rows, self.na, self.nb, self.nk)
+        theta = np.concatenate((self.a, self.b_a_per_n, [self.c_a]))
         pred = (phi * theta).sum(axis=1)  # row-wise: independent of the batch length
         if lags:
             self._i_hist = i_all[-lags:].copy()
@@ -410,12 +367,12 @@ class PitchCurrentArxDetector(Detector):
         return np.where(run > lags, i_a - pred, np.nan)
 
     def update(self, batch: Batch) -> DetectorOutput:
-        t_w, i_a, u1, straight, q_at, rise = self.series(batch)
+        t_w, i_a, u1, straight, q_at = self.series(batch)
         m = t_w.shape[0]
         if m == 0:
             return DetectorOutput.empty()
         run_before = self._run
-        res = self._predict(i_a, u1, straight, rise)
+        res = self._predict(i_a, u1, straight)
         valid = np.isfinite(res)
         prev_valid = np.concatenate(([run_before > self._lags], valid[:-1]))
         ev = evaluate_segments(self._test, res, valid & ~prev_valid)
@@ -466,13 +423,13 @@ class PitchCurrentArxDetector(Detector):
         """
         mass = data.mass_kg or DEFAULT_MASS_KG
         max_lag = max(max(grid_na), max(grid_nk) + max(grid_nb) - 1)
-        est: list[tuple[F64Array, F64Array, I64Array, F64Array]] = []
-        val: list[tuple[F64Array, F64Array, I64Array, F64Array]] = []
+        est: list[tuple[F64Array, F64Array, I64Array]] = []
+        val: list[tuple[F64Array, F64Array, I64Array]] = []
         diffs: list[F64Array] = []
         for log in data.logs:
             det = cls(mass_kg=mass)
             batch = whole_log_batch(log)
-            _, i_a, u1, straight, _, rise = det.series(batch, with_rise=True)
+            _, i_a, u1, straight, _ = det.series(batch)
             w = batch[Group.WHEELS]
             diffs.append((w.col("current_left_a") - w.col("current_right_a"))[straight])
             run = run_lengths(straight, 0)
@@ -480,11 +437,9 @@ class PitchCurrentArxDetector(Detector):
             if rows.size == 0:
                 continue
             cut = round(rows.size * (1.0 - validation_fraction))
-            est.append((i_a, u1, rows[:cut], rise))
-            val.append((i_a, u1, rows[cut:], rise))
-        n_rows = sum(p[2].size for p in est) + sum(p[2].size for p in val)
-        # the rear-rise column only when the logs have an accelerometer that moves
-        fit_d = any(float(np.std(p[3][p[2]])) > 0 for p in est + val if p[2].size)
+            est.append((i_a, u1, rows[:cut]))
+            val.append((i_a, u1, rows[cut:]))
+        n_rows = sum(r.size for _, _, r in est) + sum(r.size for _, _, r in val)
         if n_rows < 50:
             raise CalibrationError(
                 f"{cls.name}: no usable straight-driving segment (need a straight command held "
@@ -493,14 +448,10 @@ class PitchCurrentArxDetector(Detector):
             )
 
         def stack(
-            parts: list[tuple[F64Array, F64Array, I64Array, F64Array]], na: int, nb: int, nk: int
+            parts: list[tuple[F64Array, F64Array, I64Array]], na: int, nb: int, nk: int
         ) -> tuple[F64Array, F64Array]:
-            hs = [
-                arx_regressors(i, u, r, na, nb, nk, rise if fit_d else None)
-                for i, u, r, rise in parts
-                if r.size
-            ]
-            ys = [i[r] for i, _, r, _ in parts if r.size]
+            hs = [arx_regressors(i, u, r, na, nb, nk) for i, u, r in parts if r.size]
+            ys = [i[r] for i, _, r in parts if r.size]
             return np.concatenate(hs), np.concatenate(ys)
 
         scores: list[tuple[float, int, int, int, int]] = []
@@ -509,7 +460,7 @@ class PitchCurrentArxDetector(Detector):
                 for nk in grid_nk:
                     h_e, y_e = stack(est, na, nb, nk)
                     theta, *_ = np.linalg.lstsq(h_e, y_e, rcond=None)
-                    if any(p[2].size for p in val):
+                    if any(r.size for _, _, r in val):
                         h_v, y_v = stack(val, na, nb, nk)
                     else:
                         h_v, y_v = h_e, y_e
@@ -545,7 +496,6 @@ class PitchCurrentArxDetector(Detector):
         grad[:na] = -gain / den
         grad[na : na + nb] = 1.0 / den
         gain_se = float(np.sqrt(grad @ cov @ grad))
-        n_c = na + nb  # index of c in theta; d follows it when fitted
         return {
             "na": na,
             "nb": nb,
@@ -556,12 +506,9 @@ class PitchCurrentArxDetector(Detector):
             "b_a_per_n": [float(v) for v in theta[na : na + nb]],
             "b_a_per_n_unit": "A/N",
             "b_a_per_n_stderr": [float(v) for v in se[na : na + nb]],
-            "c_a": float(theta[n_c]),
+            "c_a": float(theta[-1]),
             "c_a_unit": "A",
-            "c_a_stderr": float(se[n_c]),
-            "d_a_per_n": float(theta[n_c + 1]) if fit_d else 0.0,
-            "d_a_per_n_unit": "A/N",
-            "d_a_per_n_stderr": float(se[n_c + 1]) if fit_d else float("nan"),
+            "c_a_stderr": float(se[-1]),
             "static_gain_a_per_n": gain,
             "static_gain_a_per_n_unit": "A/N",
             "static_gain_a_per_n_stderr": gain_se,
