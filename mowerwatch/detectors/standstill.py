@@ -68,6 +68,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from scipy.signal import lfilter
 
 from mowerwatch.detectors.base import (
     CalibrationData,
@@ -126,6 +127,8 @@ IMU_CHANNELS: tuple[str, ...] = (
 )
 WHEEL_CHANNELS: tuple[str, ...] = ("wheel_left", "wheel_right")
 CHANNELS: tuple[str, ...] = IMU_CHANNELS + WHEEL_CHANNELS
+FOLLOW_CHANNELS: tuple[str, ...] = ("accel_x", "accel_y", "accel_z", "accel_norm", "pitch", "roll")
+"""Channels whose reference follows slow change (``follow_s``): orientation and gravity."""
 REARM_CHANNELS: tuple[str, ...] = ("gyro_x", "gyro_y", "gyro_z")
 """Channels whose quiet for ``rearm_s`` ends a disturbance (the mower is still again)."""
 
@@ -237,6 +240,7 @@ class StandstillSettings(ResidualTest, Settle):
     wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
     min_alarm_s: float = setting(0.0, "s", ge=0.0)
     hold_s: float = setting(0.5, "s", ge=0.0)
+    follow_s: float = setting(2.0, "s", ge=0.0, doc="reference follows slow tilt; 0: fixed")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -298,6 +302,11 @@ class _ChannelGroup:
             [owner.calibrated_sigma.get(c, math.nan) for c in names], dtype=np.float64
         )
         self.floor = np.array([SIGMA_FLOOR[c] for c in names])
+        follow_s = owner.config.follow_s
+        self.follow_idx = (
+            [names.index(c) for c in FOLLOW_CHANNELS if c in names] if follow_s > 0 else []
+        )
+        self.follow_gain = 1.0 - math.exp(-1.0 / (rate_hz * follow_s)) if follow_s > 0 else 0.0
         self.prior = np.array([SIGMA_PRIOR[c] for c in names])
         self.reset()
 
@@ -323,6 +332,7 @@ class _ChannelGroup:
         self.buf_x: list[F64Array] = []
         self.window_start_ns: int | None = None
         self.reference = np.full(len(self.names), np.nan)
+        self.last_x = np.full(len(self.names), np.nan)  # last finite value (following channels)
         self.sigma = np.full(len(self.names), np.nan)
 
     def sigma_in_force(self) -> F64Array:
@@ -407,7 +417,8 @@ class _ChannelGroup:
                     self._finish_window()
                 i = stop
                 continue
-            z = (x[i:j] - self.reference) / self.sigma
+            ref, ref_after, last_x = self._reference_rows(x[i:j])
+            z = (x[i:j] - ref) / self.sigma
             outs = [ev.update(z[:, c]) for c, ev in enumerate(self.evaluators)]
             piece_alarm = np.column_stack([o.alarm for o in outs])
             stop = j if self.rearm_idx is None else self._rearm_point(t_ns[i:j], piece_alarm, i)
@@ -416,7 +427,9 @@ class _ChannelGroup:
                 thr[i:stop, c] = o.threshold[: stop - i]
                 alarm[i:stop, c] = o.alarm[: stop - i]
                 side[i:stop, c] = o.side[: stop - i]
-            resid[i:stop] = x[i:stop] - self.reference
+            resid[i:stop] = x[i:stop] - ref[: stop - i]
+            if stop == j:  # (a re-arm relearns the reference from scratch)
+                self.reference, self.last_x = ref_after, last_x
             if self.rearm_idx is not None:
                 disturbed[i:stop] = self.piece_disturbed[: stop - i]
             if stop < j:
@@ -428,6 +441,40 @@ class _ChannelGroup:
             i = stop
         self.disturbed_rows = disturbed
         return resid, Evaluated(stat, thr, alarm, side)
+
+    def _reference_rows(self, x: F64Array) -> tuple[F64Array, F64Array, F64Array]:
+        """Reference in force at each of the (m, k) rows (m, k), and the reference and last
+        finite values after the last row (k,) each.
+
+        Fixed channels keep the learned reference. Following channels
+        (:data:`FOLLOW_CHANNELS`, ``follow_s > 0``) compare each sample with the reference
+        before it, which then moves by ``g (x - reference)``, ``g = 1 - exp(-1 / (rate
+        follow_s))``: an exponential average of time constant ``follow_s``, started at the
+        learned mean (a NaN sample counts as the last finite one). A slow tilt of the
+        standing mower (it creeps over a root for seconds after the stop) is followed with a
+        lag of ``rate * follow_s``, a few hundredths of a degree; a lift tilts it by degrees
+        within a second and is seen before the reference moves much.
+        (:func:`scipy.signal.lfilter` with its state carried: cut-invariant.)"""
+        m, k = x.shape
+        ref = np.broadcast_to(self.reference, (m, k)).copy()
+        ref_after = self.reference.copy()
+        last_x = self.last_x.copy()
+        f = self.follow_idx
+        if not f or m == 0:
+            return ref, ref_after, last_x
+        xf = x[:, f]
+        finite = np.isfinite(xf)
+        rows = np.arange(m)[:, None]
+        idx = np.maximum.accumulate(np.where(finite, rows, -1), axis=0)
+        filled = np.where(idx >= 0, np.take_along_axis(xf, np.maximum(idx, 0), axis=0), last_x[f])
+        filled = np.where(np.isfinite(filled), filled, self.reference[f])  # nothing seen yet
+        g = self.follow_gain
+        start = self.reference[f]
+        y, _ = lfilter([g], [1.0, -(1.0 - g)], filled, axis=0, zi=((1.0 - g) * start)[None, :])
+        ref[:, f] = np.vstack((start[None, :], y[:-1]))
+        ref_after[f] = y[-1]
+        last_x[f] = filled[-1]
+        return ref, ref_after, last_x
 
     def _rearm_point(self, t_ns: I64Array, piece_alarm: BoolArray, offset: int) -> int:
         """Absolute index just after the sample at which the re-arm rule fires (the end of
@@ -444,12 +491,10 @@ class _ChannelGroup:
         if self.disturbed_since_ns is None:
             disturbed[: first_dist[0]] = False
             self.disturbed_since_ns = int(t_ns[first_dist[0]])
-        # last time of motion (or of the disturbance's start), carried across batches
-        act = np.where(
-            motion | (np.arange(n) == (first_dist[0] if first_dist.size else -1)),
-            t_ns,
-            np.iinfo(np.int64).min,
-        )
+        # last time of motion (or of the disturbance's start, below), carried across batches;
+        # not the first alarm of this piece of a disturbance already under way: where the
+        # batch was cut would then count as motion
+        act = np.where(motion, t_ns, np.iinfo(np.int64).min)
         last_act = np.maximum.accumulate(np.concatenate(([self.last_motion_ns], act)))[1:]
         last_act = np.maximum(last_act, self.disturbed_since_ns)
         fire = np.flatnonzero(disturbed & (t_ns - last_act >= self.rearm_ns))

@@ -191,3 +191,52 @@ def test_a_standing_event_followed_by_a_slow_wheel_creep_raises_no_later_alarm(
         assert found and found[0][1] == fault and 30.0 <= found[0][0] < 30.15
         later = [(t_s, label) for t_s, label in found if t_s > 33.0]  # event end + 1 s
         assert later == [], f"seed {seed}: alarms after the event {later}"
+
+
+def _with_tilt(
+    data: dict[Group, GroupChunk], t0_s: float, t1_s: float, deg: float
+) -> dict[Group, GroupChunk]:
+    """The log with the body pitched nose down by ``deg`` more, ramped in from t0 to t1 (s):
+    quaternion and specific force (gravity's share on x) rotated about body y."""
+    imu = data[Group.IMU]
+    t_s = imu.t_ns / NS
+    d = np.radians(deg) * np.clip((t_s - t0_s) / (t1_s - t0_s), 0.0, 1.0)
+    cols = {f: imu.col(f).copy() for f in GROUP_FIELDS[Group.IMU]}
+    w, x, y, z = (cols[f"quat_{c}"] for c in "wxyz")
+    c, s = np.cos(d / 2), np.sin(d / 2)  # q * (c, 0, s, 0)
+    cols["quat_w"], cols["quat_x"] = w * c - y * s, x * c - z * s
+    cols["quat_y"], cols["quat_z"] = y * c + w * s, z * c + x * s
+    ax, az = cols["accel_x_m_s2"], cols["accel_z_m_s2"]
+    cols["accel_x_m_s2"] = ax * np.cos(d) - az * np.sin(d)
+    cols["accel_z_m_s2"] = ax * np.sin(d) + az * np.cos(d)
+    return {**data, Group.IMU: make_chunk(Group.IMU, imu.t_ns, cols)}
+
+
+def test_a_slow_settling_tilt_in_a_pause_is_followed_and_a_lift_is_still_found() -> None:
+    # issue 12: after a stop on rough ground the mower creeps over a root and tilts by
+    # ~0.5 deg over seconds; a fixed reference summed that into an alarm
+    table = Standstill.fit(CalibrationData([make_log(seed=s)[0] for s in (3, 4)]))
+    data, _ = make_log(seed=1)  # standing from 26 s, evaluated from 28 s
+    slow = _with_tilt(data, 29.0, 37.0, 0.6)
+    assert onsets_s(run(Standstill(calibration=table, follow_s=0.0), slow), 0)  # it alarmed
+    assert onsets_s(run(Standstill(calibration=table), slow), 0) == []
+    # a 5 deg nose-down tilt within 0.5 s (no gyro in this synthetic tilt): found as soon
+    # as with the fixed reference, with the same first labels
+    lift = _with_tilt(data, 30.0, 30.5, 5.0)
+    found = onsets_s(run(Standstill(calibration=table), lift), 0)
+    fixed = onsets_s(run(Standstill(calibration=table, follow_s=0.0), lift), 0)
+    assert found and 30.0 <= found[0][0] < 30.1 and found[:2] == fixed[:2]
+    assert any(label == "lift_back" for _, label in found)
+
+
+def test_a_cut_inside_a_disturbance_does_not_move_the_rearm() -> None:
+    # the first alarm of each batch inside an ongoing disturbance used to count as motion,
+    # so a cut 2 s into a standing lift re-armed one sample later than the uncut log
+    data, _ = make_log(fault="lift_front", fault_t_s=FAULT_T_S, fault_len_s=4.0)
+    det = Standstill()
+    whole = run(det, data)
+    for cut_s in (FAULT_T_S + 0.5, FAULT_T_S + 2.0, FAULT_T_S + 3.9):
+        cut = run(det, data, [int(cut_s * NS)])
+        np.testing.assert_array_equal(whole.fault_code, cut.fault_code)
+        for k, r in whole.residuals.items():
+            np.testing.assert_array_equal(r, cut.residuals[k], err_msg=k)
