@@ -28,7 +28,10 @@ otherwise ``lift_whole``).
 
 Evaluation: the residual is standardised with :func:`effective_sigma` (the Gaussian test's
 threshold clears the largest calibrated fault-free residual by ``tail_margin``: the residual
-is heavy-tailed on rough ground, where roots and tussocks cost current).
+is heavy-tailed on rough ground, where roots and tussocks cost current). ``tail_margin`` is
+1.5 (was 1.25): calibrated on 10 min per terrain, an hour on ``rough`` exceeded 1.25 times
+the calibration's peak 4 times (single samples at 1.02-1.44 times the threshold, issue 12);
+no event of the tuning suite was lost at 1.5.
 """
 
 from __future__ import annotations
@@ -104,7 +107,7 @@ class PitchCurrentArxSettings(ResidualTest, Settle, Labels):
     detector: ClassVar[str] = "pitch_current_arx"
     mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
     wheel_rate_hz: float = setting(18.0, "Hz", gt=0.0)
-    tail_margin: float = setting(1.25, "1", ge=0.0)
+    tail_margin: float = setting(1.5, "1", ge=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
