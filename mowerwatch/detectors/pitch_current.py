@@ -121,9 +121,9 @@ ACCEL_FIELDS: tuple[str, ...] = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
 RISE_MAX_GAP_S = 0.5
 """An IMU gap longer than this (s) restarts the rear-rise filter."""
 
-HAC_LAG = 36
-"""Autocovariance lags (samples, 2 s at 18 Hz) used for the fit's standard errors and the
-residual's long-run sigma."""
+HAC_LAG_S = 2.0
+"""Autocovariance lags used for the fit's standard errors and the residual's long-run sigma,
+s (36 samples at 18 Hz; the fit turns it into samples at the logs' wheel rate)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,7 +147,7 @@ class PitchCurrentStaticSettings(ResidualTest, Settle, Labels):
     mass_kg: float | None = setting(None, "kg", kind=float, gt=0.0)
     inertia_kg: float | None = setting(None, "kg", kind=float, ge=0.0)
     pitch_filter_s: float | None = setting(None, "s", kind=float, ge=0.0)
-    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0, doc="nominal IMU rate (rise filter)")
+    imu_rate_hz: float = setting(180.0, "Hz", gt=0.0, doc="IMU rate (rise filter)")
     rise_highpass_s: float = setting(5.0, "s", gt=0.0, doc="gravity removal, rear rise")
     rise_filter_s: float = setting(1.0, "s", gt=0.0, doc="leak of the rear-rise integral")
 
@@ -219,7 +219,7 @@ class RiseFilter:
         m_n = m_{n-1} + a1 (f_n - m_{n-1}),   a1 = 1 - exp(-dt / highpass_s)
         v_n = exp(-dt / leak_s) v_{n-1} + dt (f_n - m_n)
 
-    with ``dt = 1 / rate_hz`` (the nominal IMU rate: one fixed coefficient, so that
+    with ``dt = 1 / rate_hz`` (the IMU rate in force: one fixed coefficient, so that
     :func:`scipy.signal.lfilter` runs it with its state carried, bit-identical however the
     stream is cut). What is left is the rise and fall of the IMU over a root or tussock
     (tenths of a second); a constant slope gives no acceleration and no output (the low-passed
@@ -619,7 +619,7 @@ class PitchCurrentStatic(Detector):
         """Least-squares a and F (eq. 4.17) from the driving-straight segments
         (>= ``min_segment_s``) of fault-free logs, with standard errors from eq. 4.20,
         ``Cov = (H'H)^-1 H'RH (H'H)^-1``, where the noise covariance R is estimated from
-        the residual's own autocovariance up to :data:`HAC_LAG` samples (Bartlett weights,
+        the residual's own autocovariance up to :data:`HAC_LAG_S` (Bartlett weights,
         Newey-West; never across segments): grass load makes the residual autocorrelated,
         and R = sigma^2 I would understate the errors several-fold."""
         mass = data.mass_kg if data.mass_kg is not None else DEFAULT_MASS_KG
@@ -643,7 +643,7 @@ class PitchCurrentStatic(Detector):
             )[:, 0]
             ang = PitchFilter(pitch_filter_s).update(wheels.t_ns, ang)
             rise_imu = RiseFilter(
-                defaults.imu_rate_hz, defaults.rise_highpass_s, defaults.rise_filter_s
+                data.rate_hz(Group.IMU), defaults.rise_highpass_s, defaults.rise_filter_s
             ).update(imu.t_ns, imu.cols(*ACCEL_FIELDS), q)
             rise_w = align_latest_before(
                 wheels.t_ns, imu.t_ns, rise_imu[:, None], int(0.1 * NS_PER_S)
@@ -684,7 +684,8 @@ class PitchCurrentStatic(Detector):
             resid = cur - h @ theta
         p = h.shape[1]
         sigma = float(np.sqrt(resid @ resid / (n - p)))
-        cov = _sandwich_cov(h, resid, [seg.shape[0] for seg in loads], HAC_LAG)
+        hac_lag = max(1, round(HAC_LAG_S * data.rate_hz(Group.WHEELS)))
+        cov = _sandwich_cov(h, resid, [seg.shape[0] for seg in loads], hac_lag)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         if a_source == "fit":
             a, f = float(theta[0]), float(theta[1])
@@ -697,7 +698,7 @@ class PitchCurrentStatic(Detector):
         long_run = max(
             sigma,
             long_run_sigma(
-                [resid[lo:hi] for lo, hi in itertools.pairwise(bounds)], lag_max=HAC_LAG
+                [resid[lo:hi] for lo, hi in itertools.pairwise(bounds)], lag_max=hac_lag
             ),
         )
         return {
