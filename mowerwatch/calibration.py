@@ -1,8 +1,10 @@
 """Calibrating every detector from fault-free logs of one mower into a ``mower.toml``.
 
-Every registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the
-same :class:`CalibrationData` (every log's full group chunks, the logs' sample rates, and the
-mower mass if given) and returns its table. Standing and driving
+First the IMU's mounting (:mod:`mowerwatch.sources.mounting`) and the mower's geometry
+(wheel radius, track, IMU lever arm: :mod:`mowerwatch.geometry_fit`) are fitted; then every
+registered detector class's :meth:`~mowerwatch.detectors.base.Detector.fit` gets the
+same :class:`CalibrationData` (every log's full group chunks, the logs' sample rates, the
+mower mass if given and the fitted geometry) and returns its table. Standing and driving
 segments are found by each fit with :mod:`mowerwatch.detectors.segments`.
 
 Every fit runs at the logs' own sample rates (measured as replay measures them, see
@@ -21,10 +23,12 @@ from typing import Any
 import numpy as np
 
 from mowerwatch import __version__
-from mowerwatch.config import META_TABLE, write_config
+from mowerwatch.config import META_TABLE, MOWER_FIT_TABLE, MOWER_TABLE, write_config
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import CalibrationData, Detector
+from mowerwatch.detectors.common import MowerGeometry
 from mowerwatch.errors import CalibrationError
+from mowerwatch.geometry_fit import fit_geometry
 from mowerwatch.rates import (
     FIT_RATE_KEYS,
     RATE_PROBE_MESSAGES,
@@ -46,13 +50,23 @@ def read_log_rates(
 ) -> tuple[dict[Group, GroupChunk], dict[Group, float]]:
     """A whole log as one ordered chunk per group, and each group's sample rate (Hz) as the
     source measures it for replay."""
+    log, rates, _ = _read(path, profile)
+    return log, rates
+
+
+def _read(
+    path: Path, profile: str | None
+) -> tuple[dict[Group, GroupChunk], dict[Group, float], MowerGeometry]:
+    """A whole log and its rates (see :func:`read_log_rates`), and the geometry its topic
+    profile gives."""
     from mowerwatch.engine.replay import collect
+    from mowerwatch.engine.setup import mower_geometry, source_profile
     from mowerwatch.sources.rosbag_source import open_log
 
     source = open_log(Path(path), profile)
     try:
         rates = {g: r.hz for g, r in source.sample_rates().items()}
-        return collect(source), rates
+        return collect(source), rates, mower_geometry(None, source_profile(source))
     finally:
         close = getattr(source, "close", None)
         if callable(close):
@@ -67,6 +81,7 @@ def calibrate_logs(
     detectors: Sequence[str] | None = None,
     strict: bool = True,
     not_fitted: dict[str, str] | None = None,
+    geometry: MowerGeometry | None = None,
     rates: Sequence[Mapping[Group, float]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Fit every calibratable detector (or ``detectors``) on already-read logs.
@@ -74,6 +89,8 @@ def calibrate_logs(
     ``rates``: each log's sample rate per group, Hz (as :func:`read_log_rates` gives them);
     None measures them from the chunks' sample times (:func:`chunk_rates`). The logs must
     agree on them (CalibrationError naming the logs otherwise); every table records them.
+    ``geometry``: the mower's geometry the detectors are fitted with (as replay will use
+    it; None: the defaults).
 
     Returns ``{detector name: table}``. ``names`` label the logs in error messages. With
     ``strict`` a detector that cannot be fitted raises CalibrationError (naming the
@@ -88,7 +105,9 @@ def calibrate_logs(
     labels = list(names) if names else [f"log {i + 1}" for i in range(len(logs))]
     per_log = list(rates) if rates is not None else [chunk_rates(log) for log in logs]
     common = common_rates(per_log, labels)
-    data = CalibrationData(logs=[dict(log) for log in logs], mass_kg=mass_kg, rates_hz=common)
+    data = CalibrationData(
+        logs=[dict(log) for log in logs], mass_kg=mass_kg, rates_hz=common, geometry=geometry
+    )
     wanted = list(detectors) if detectors else sorted(REGISTRY)
     unknown = [n for n in wanted if n not in REGISTRY]
     if unknown:
@@ -193,15 +212,19 @@ def calibrate(
 
     Returns the whole ``mower.toml`` content: ``[meta]`` (tool version, inputs and their
     sha256, mass if given, and without ``strict`` ``not_calibrated``: one ``"name: reason"``
-    per detector that could not be fitted) plus one table per fitted detector.
+    per detector that could not be fitted), ``[imu_mount]``, the mower's geometry as far as
+    the logs show it (``[mower]``: the estimates kept; ``[mower_fit]``: every estimate with
+    its standard error and source, see :mod:`mowerwatch.geometry_fit`), plus one table per
+    fitted detector, fitted with that geometry.
     """
     from mowerwatch.engine.replay import file_sha256
 
     paths = [Path(p) for p in paths]
-    read = [read_log_rates(p, profile) for p in paths]
-    logs = [log for log, _ in read]
+    read = [_read(p, profile) for p in paths]
+    logs = [log for log, _, _ in read]
     not_fitted: dict[str, str] = {}
     mount_table, logs = _mount(logs, not_fitted)
+    geo = fit_geometry(logs, read[0][2])
     tables = calibrate_logs(
         logs,
         names=[p.name for p in paths],
@@ -209,7 +232,8 @@ def calibrate(
         detectors=detectors,
         strict=strict,
         not_fitted=not_fitted,
-        rates=[r for _, r in read],
+        geometry=geo.geometry,
+        rates=[r for _, r, _ in read],
     )
     meta: dict[str, Any] = {
         "tool": "mowerwatch",
@@ -220,12 +244,13 @@ def calibrate(
     }
     if mass_kg is not None:
         meta["mass_kg"] = float(mass_kg)
-    rates = common_rates([r for _, r in read], [p.name for p in paths])
+    rates = common_rates([r for _, r, _ in read], [p.name for p in paths])
     meta["sample_rates_hz"] = {g.value: hz for g, hz in rates.items()}
     if not strict:
         meta["not_calibrated"] = [f"{n}: {why}" for n, why in not_fitted.items()]
     mount = {MOUNT_TABLE: mount_table} if mount_table else {}
-    return {META_TABLE: meta, **mount, **tables}
+    mower = {MOWER_TABLE: geo.mower_table()} if geo.mower_table() else {}
+    return {META_TABLE: meta, **mount, **mower, MOWER_FIT_TABLE: geo.fit_table(), **tables}
 
 
 def _mount(
