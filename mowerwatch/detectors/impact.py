@@ -77,13 +77,11 @@ class ImpactSettings(ResidualTest):
 
     detector: ClassVar[str] = "impact"
     reference_s: float = setting(0.5, "s", gt=0.0)
-    impulse_s: float = setting(0.02, "s", gt=0.0)
+    impulse_s: float = setting(0.02, "s", gt=0.0, doc="at least one IMU sample")
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
     tail_margin: float = setting(1.25, "1", ge=0.0)
 
     def check(self) -> None:
-        if round(self.impulse_s * self.imu_rate_hz) < 1:
-            raise self.error(f"impulse_s = {self.impulse_s!r} must hold at least one IMU sample")
         if not self.reference_s > self.impulse_s:
             raise self.error(
                 f"reference_s = {self.reference_s!r} must be longer than impulse_s "

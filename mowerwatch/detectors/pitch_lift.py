@@ -130,13 +130,9 @@ class PitchLiftSettings(ResidualTest):
 
     def check(self) -> None:
         try:
-            windows = parse_windows_s(self.windows_s)
+            parse_windows_s(self.windows_s)  # a window shorter than a sample holds one
         except ValueError as err:
             raise self.error(str(err)) from err
-        if round(min(windows) * self.imu_rate_hz) < 1:
-            raise self.error(
-                f"windows_s={self.windows_s!r}: every window must hold at least one IMU sample"
-            )
 
 
 @register

@@ -41,7 +41,13 @@ def test_settings_are_checked() -> None:
     with pytest.raises(SettingsError, match="reference_s"):
         ImpactDetector(reference_s=0.01, impulse_s=0.02)
     with pytest.raises(SettingsError, match="impulse_s"):
-        ImpactDetector(impulse_s=0.001)
+        ImpactDetector(impulse_s=0.0)
+
+
+def test_a_slow_imu_still_gets_one_sample_windows() -> None:
+    det = ImpactDetector(imu_rate_hz=20.0)  # 0.02 s is less than one sample at 20 Hz
+    log, _ = make_log(20.0, seed=3, drive=((2.0, 18.0),))
+    assert len(run(det, log)) > 0
 
 
 def test_a_synthetic_spike_while_driving_is_a_collision_at_once() -> None:
