@@ -12,15 +12,32 @@ from mowerwatch.signals import FAULT_CODES, I8Array, I64Array
 @dataclass(frozen=True)
 class AlarmInterval:
     """An alarm held from ``start_ns`` (first alarming sample) to ``end_ns`` (first sample
-    after it cleared, or the last sample of the log if it never cleared), log clock."""
+    after it cleared, or the last sample of the log if it never cleared), log clock.
+
+    A combined alarm (:class:`~mowerwatch.engine.step.Combiner`) also carries the label it
+    had at its onset (``onset_fault``) and, when the isolation step named the class later,
+    when it did (``label_refined_at_ns``, log clock; None: the onset label stayed); its
+    ``fault`` is then the isolation's class. ``onset_fault`` None: a detector's own alarm.
+    """
 
     start_ns: int
     end_ns: int
     fault: str
+    onset_fault: str | None = None
+    label_refined_at_ns: int | None = None
 
-    def to_dict(self) -> dict[str, int | str]:
-        """The report.json form."""
-        return {"start_ns": self.start_ns, "end_ns": self.end_ns, "fault": self.fault}
+    def to_dict(self) -> dict[str, int | str | None]:
+        """The report.json form (``onset_fault`` and ``label_refined_at_ns`` only for a
+        combined alarm)."""
+        out: dict[str, int | str | None] = {
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
+            "fault": self.fault,
+        }
+        if self.onset_fault is not None:
+            out["onset_fault"] = self.onset_fault
+            out["label_refined_at_ns"] = self.label_refined_at_ns
+        return out
 
 
 class IntervalTracker:

@@ -1,21 +1,36 @@
 """Stepping detectors over released batches: trackers, the combined decision, the sink.
 
-**Combined decision**: alarming while any detector with ``in_combined`` alarms. One alarming
-detector leads and gives the label (its own current one): at the start of an episode, or
-when the lead clears, the first alarming detector in priority order
-(:data:`mowerwatch.detectors.PRIORITY`) with a specific label (not ``external_force``), else
-the first alarming one; a lead saying only ``external_force`` gives way to a specific one.
-A label change splits the interval.
+**Combined decision: decide, then isolate.** The combined level alarms while any detector
+with ``in_combined`` alarms: the stop never waits for a label, the onset is the earliest
+detector's. The fast decision's label is the leading detector's: at the start of an
+episode, or when the lead clears while others still alarm, the first alarming detector in
+priority order (:data:`mowerwatch.detectors.PRIORITY`) with a specific label (not
+``external_force``), else the first alarming one; a lead saying only ``external_force``
+gives way to a specific one. A change of that label splits the combined alarm into
+intervals exactly as before the isolation step existed, so onsets (detection, delays,
+false alarms) do not depend on it.
+
+The isolation step (:mod:`mowerwatch.engine.isolation`) then names the class of each
+interval once, ``window_s`` (0.2 s) after its onset, from the signed evidence around it:
+the level switches from the fast label to that class at the isolation time and keeps it
+until the interval ends; the interval's ``fault`` is the class, ``onset_fault`` the fast
+label and ``label_refined_at_ns`` the isolation time (None when the evidence was
+incomplete and the fast label stayed, or the log ended first). An interval that ended
+before its isolation time still gets its class then (its ``fault``; the level, already
+changed, is not rewritten).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from mowerwatch.alarms import AlarmInterval, IntervalTracker
 from mowerwatch.detectors.base import Detector, DetectorOutput
+from mowerwatch.detectors.common import MowerGeometry
+from mowerwatch.engine.isolation import Isolation, IsolationSettings, Isolator
 from mowerwatch.signals import (
     FAULT_CODES,
     GROUP_FIELDS,
@@ -35,27 +50,68 @@ GROUP_ORDER: tuple[Group, ...] = (Group.CMD, Group.WHEELS, Group.IMU)
 _EXTERNAL = FAULT_CODES.index(Fault.EXTERNAL_FORCE.value)
 
 
-class Combiner:
-    """Combined decision of all detectors, evaluated at their change points only.
+@runtime_checkable
+class IsolationSink(Protocol):
+    """A sink that can show the isolation's evidence and decision (optional: a sink without
+    this method still gets the decision as an ``/events`` line)."""
 
-    While any detector alarms, one of them *leads* and the combined label is the lead's own
-    current label (so a detector that refines its label mid-episode is followed). The lead
-    is chosen when the episode starts, or when the lead clears while others still alarm:
-    the first alarming detector in priority order with a specific label (not
-    ``external_force``), else the first alarming one. A lead that only says
-    ``external_force`` gives way to a specific one as soon as one alarms. A detector that
-    starts alarming later does not take the lead from one that still alarms.
+    def log_isolation(self, t_ns: int, text: str) -> None:
+        """One isolation decision at ``t_ns`` (log clock): class, rule and evidence."""
+        ...
+
+
+class _Episode:
+    """One combined alarm interval from its onset: the fast label and, once named, the
+    isolation's class."""
+
+    def __init__(self, onset_ns: int, onset_code: int, decide_ns: int) -> None:
+        self.onset_ns = onset_ns
+        self.onset_code = onset_code
+        self.decide_ns = decide_ns
+        self.end_ns: int | None = None
+        self.code = onset_code
+        self.refined_ns: int | None = None
+        self.decided = False
+
+    def interval(self, end_ns: int) -> AlarmInterval:
+        return AlarmInterval(
+            self.onset_ns,
+            end_ns,
+            FAULT_CODES[self.code],
+            onset_fault=FAULT_CODES[self.onset_code],
+            label_refined_at_ns=self.refined_ns,
+        )
+
+
+class Combiner:
+    """Combined decision of all detectors: any alarm stops at once, the isolation names the
+    class of each interval once (see the module docstring).
+
+    ``update`` takes a batch's detector outputs and the batch's end; the level changes at
+    detector change points and at isolation times. ``isolator`` must have observed every
+    batch up to that end (:class:`Stepper` does it); without one, the onset label stays.
     """
 
-    def __init__(self, names: Sequence[str]) -> None:
+    def __init__(self, names: Sequence[str], isolator: Isolator | None = None) -> None:
         self._names = list(names)
         self._codes = dict.fromkeys(self._names, 0)
         self._lead: str | None = None
+        self.isolator = isolator
         self.code = 0
-        self.tracker = IntervalTracker()
+        self._fast = 0
+        self._open: _Episode | None = None
+        self._pending: list[_Episode] = []
+        self._done: list[_Episode] = []
+        self.decisions: list[tuple[Isolation, str]] = []
+        """Every isolation decision with the onset label it refined (in time order)."""
+        self._new: list[tuple[Isolation, str]] = []
+        self._last_t_ns: int | None = None
 
-    def update(self, outputs: Mapping[str, DetectorOutput]) -> tuple[I64Array, I8Array]:
-        """Feed one batch of outputs; return the combined level's change points."""
+    def update(
+        self, outputs: Mapping[str, DetectorOutput], t_end_ns: int | None = None
+    ) -> tuple[I64Array, I8Array]:
+        """Feed one batch of outputs (the batch ends at ``t_end_ns``; None: at its last
+        output); return the combined level's change points."""
         events: list[tuple[int, int, str, int]] = []
         for order, name in enumerate(self._names):
             out = outputs.get(name)
@@ -65,22 +121,64 @@ class Combiner:
             prev = np.concatenate([[self._codes[name]], codes[:-1]])
             for i in np.flatnonzero(codes != prev):
                 events.append((int(out.t_ns[i]), order, name, int(codes[i])))
+            self._last_t_ns = max(self._last_t_ns or int(out.t_ns[-1]), int(out.t_ns[-1]))
         events.sort()
         ts: list[int] = []
         cs: list[int] = []
+
+        def emit(t: int, code: int) -> None:
+            if code != self.code:
+                ts.append(t)
+                cs.append(code)
+                self.code = code
+
         for k, (t, _, name, code) in enumerate(events):
+            self._isolate_until(t - 1, emit)  # decisions strictly before this change
             self._codes[name] = code
             if k + 1 < len(events) and events[k + 1][0] == t:
                 continue  # decide once all changes at this instant are in
-            combined = self._decide()
-            if combined != self.code:
-                ts.append(t)
-                cs.append(combined)
-                self.code = combined
-        t_arr = np.asarray(ts, dtype=np.int64)
-        c_arr = np.asarray(cs, dtype=np.int8)
-        self.tracker.update(t_arr, c_arr)
-        return t_arr, c_arr
+            fast = self._decide()
+            if fast == self._fast:
+                continue
+            self._fast = fast
+            if self._open is not None:  # a new lead label splits the alarm, as it always did
+                self._open.end_ns = t
+                self._done.append(self._open)
+                self._open = None
+            if fast:
+                ep = _Episode(t, fast, t + self._window_ns())
+                self._open = ep
+                if self.isolator is not None:
+                    self._pending.append(ep)
+            emit(t, fast)
+        end = t_end_ns if t_end_ns is not None else self._last_t_ns
+        if end is not None:
+            self._isolate_until(end, emit)
+        return np.asarray(ts, dtype=np.int64), np.asarray(cs, dtype=np.int8)
+
+    def _window_ns(self) -> int:
+        return self.isolator.window_ns if self.isolator is not None else 0
+
+    def _isolate_until(self, t_ns: int, emit: Callable[[int, int], None]) -> None:
+        """Take every isolation decision due at or before ``t_ns``."""
+        if self.isolator is None:
+            return
+        while self._pending and self._pending[0].decide_ns <= t_ns:
+            ep = self._pending.pop(0)
+            dec = self.isolator.decide(ep.onset_ns, ep.decide_ns)
+            ep.decided = True
+            if dec.fault is not None:
+                ep.code = FAULT_CODES.index(dec.fault)
+                ep.refined_ns = dec.t_ns
+            self.decisions.append((dec, FAULT_CODES[ep.onset_code]))
+            self._new.append((dec, FAULT_CODES[ep.onset_code]))
+            if ep is self._open:
+                emit(dec.t_ns, ep.code)
+
+    def take_decisions(self) -> list[tuple[Isolation, str]]:
+        """Isolation decisions taken since the last call (for the sink)."""
+        out, self._new = self._new, []
+        return out
 
     def _decide(self) -> int:
         active = [n for n in self._names if self._codes[n]]
@@ -93,6 +191,16 @@ class Combiner:
             lead = specific[0] if specific else active[0]
         self._lead = lead
         return self._codes[lead]
+
+    def finish(self, t_end_ns: int | None) -> list[AlarmInterval]:
+        """The combined alarm intervals; one still open ends at ``t_end_ns`` (or the last
+        output). Isolations not yet due (the log ended first) keep the onset label."""
+        episodes = list(self._done)
+        end = t_end_ns if t_end_ns is not None else self._last_t_ns
+        if self._open is not None:
+            self._open.end_ns = end if end is not None else self._open.onset_ns
+            episodes.append(self._open)
+        return [ep.interval(ep.end_ns if ep.end_ns is not None else ep.onset_ns) for ep in episodes]
 
 
 def missing_inputs(
@@ -127,11 +235,18 @@ def _probe_names(det: Detector) -> DetectorOutput:
 class Stepper:
     """Steps every detector over each batch, tracks alarms, combines, and feeds the sink."""
 
-    def __init__(self, detectors: Sequence[Detector], sink: Sink | None) -> None:
+    def __init__(
+        self,
+        detectors: Sequence[Detector],
+        sink: Sink | None,
+        isolation: IsolationSettings | None = None,
+    ) -> None:
         self.detectors = list(detectors)
         self.sink = sink
         self.trackers = {d.name: IntervalTracker() for d in self.detectors}
-        self.combiner = Combiner([d.name for d in self.detectors if d.in_combined])
+        geometry = self.detectors[0].geometry if self.detectors else MowerGeometry()
+        self.isolator = Isolator(isolation, geometry)
+        self.combiner = Combiner([d.name for d in self.detectors if d.in_combined], self.isolator)
 
     def begin(
         self,
@@ -161,6 +276,7 @@ class Stepper:
             for g in GROUP_ORDER:
                 if len(batch[g]):
                     sink.log_inputs(batch[g])
+        self.isolator.observe(batch)
         outputs: dict[str, DetectorOutput] = {}
         for det in self.detectors:
             out = det.update(batch)
@@ -169,14 +285,26 @@ class Stepper:
                 self.trackers[det.name].update(out.t_ns, out.fault_code)
                 if sink is not None:
                     sink.log_detector(det.name, out)
-        t_c, c_c = self.combiner.update(outputs)
-        if sink is not None and t_c.shape[0]:
+        t_c, c_c = self.combiner.update(outputs, batch.t_end_ns)
+        self.isolator.trim(batch.t_end_ns)
+        decisions = self.combiner.take_decisions()
+        if sink is None:
+            return
+        if t_c.shape[0]:
             sink.log_combined(t_c, c_c)
-            sink.log_events(
-                [int(t) for t in t_c],
-                [f"ALARM {FAULT_CODES[int(c)]}" if c else "alarm cleared" for c in c_c],
-                ["WARN" if c else "INFO" for c in c_c],
-            )
+            refined = {d.t_ns for d, _ in decisions}
+            texts = []
+            for t, c in zip(t_c.tolist(), c_c.tolist(), strict=True):
+                if not c:
+                    texts.append("alarm cleared")
+                elif t in refined:
+                    texts.append(f"ALARM label {FAULT_CODES[c]} (isolation)")
+                else:
+                    texts.append(f"ALARM {FAULT_CODES[c]}")
+            sink.log_events(t_c.tolist(), texts, ["WARN" if c else "INFO" for c in c_c])
+        if decisions and isinstance(sink, IsolationSink):
+            for dec, onset_fault in decisions:
+                sink.log_isolation(dec.t_ns, dec.text(onset_fault))
 
     def finish(
         self,
@@ -192,7 +320,7 @@ class Stepper:
         Returns the alarm intervals per detector and combined.
         """
         detector_alarms = {n: tr.finish(t_end_ns) for n, tr in self.trackers.items()}
-        alarms = self.combiner.tracker.finish(t_end_ns)
+        alarms = self.combiner.finish(t_end_ns)
         if self.sink is not None:
             if warnings:
                 t0 = t_start_ns or 0

@@ -22,6 +22,7 @@ class MemorySink:
     combined: list[tuple[I64Array, I8Array]] = field(default_factory=list)
     issues: list[StreamIssues] = field(default_factory=list)
     events: list[tuple[int, str, str]] = field(default_factory=list)
+    isolation: list[tuple[int, str]] = field(default_factory=list)
     truth: list[TruthEvent] = field(default_factory=list)
     final_properties: dict[str, str] = field(default_factory=dict)
     closed: bool = False
@@ -48,6 +49,9 @@ class MemorySink:
 
     def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
         self.events.extend(zip(t_ns, texts, levels, strict=True))
+
+    def log_isolation(self, t_ns: int, text: str) -> None:
+        self.isolation.append((t_ns, text))
 
     def log_truth(self, events: list[TruthEvent]) -> None:
         self.truth.extend(events)

@@ -21,6 +21,8 @@ Entity tree (see ``docs/recording.md``)::
     /detectors/<d>/statistic/<s>  Scalar  test statistic s
     /detectors/<d>/threshold/<s>  Scalar  threshold of s (alarm when statistic > threshold)
     /detectors/<d>/alarm          StateChange  fault label of detector d, on transitions
+    /detectors/combined/isolation TextLog  one line per isolation decision: class, rule of
+                                           the signature table, evidence (docs/detectors.md)
     /alarms                       StateChange  combined decision, on transitions
     /truth                        StateChange  ground-truth fault label, on transitions
     /truth/events                 TextLog  one line per ground-truth event
@@ -104,6 +106,8 @@ ALARMS_PATH = "/alarms"
 TRUTH_PATH = "/truth"
 TRUTH_LOG_PATH = "/truth/events"
 EVENTS_PATH = "/events"
+ISOLATION_PATH = f"{DETECTORS_ROOT}/combined/isolation"
+"""Text log of the isolation step's decisions (why the combined alarm got its label)."""
 STREAMS_ROOT = "/streams"
 
 NO_FAULT = FAULT_CODES[0]
@@ -348,7 +352,9 @@ def build_blueprint(
     top = rrb.Horizontal(
         rrb.Vertical(*lanes, row_shares=lane_shares),
         rrb.Tabs(
-            rrb.TextLogView(name="Events", origin="/", contents=[EVENTS_PATH, TRUTH_LOG_PATH]),
+            rrb.TextLogView(
+                name="Events", origin="/", contents=[EVENTS_PATH, TRUTH_LOG_PATH, ISOLATION_PATH]
+            ),
             rrb.TextLogView(name="Stream issues", origin=STREAMS_ROOT),
         ),
         column_shares=[3, 2],
@@ -792,6 +798,12 @@ class RerunSink:
         self._text(EVENTS_PATH).add(t_ns, texts, levels)
         self._add_rows(len(t_ns))
 
+    def log_isolation(self, t_ns: int, text: str) -> None:
+        """One isolation decision (class, rule, evidence) on :data:`ISOLATION_PATH`."""
+        self._require_begun()
+        self._text(ISOLATION_PATH).add([t_ns], [text], ["INFO"])
+        self._add_rows(1)
+
     def log_truth(self, events: list[TruthEvent]) -> None:
         """Ground truth: a state lane on ``/truth`` and one text line per event."""
         self._require_begun()
@@ -1090,6 +1102,11 @@ class VariantView:
         self.parent._require_begun()
         self.parent._text(f"{self.root}/events").add(t_ns, texts, levels)
         self.parent._add_rows(len(t_ns))
+
+    def log_isolation(self, t_ns: int, text: str) -> None:
+        self.parent._require_begun()
+        self.parent._text(f"{self.root}/isolation").add([t_ns], [text], ["INFO"])
+        self.parent._add_rows(1)
 
     def log_truth(self, events: list[TruthEvent]) -> None:
         if self.baseline:
