@@ -16,7 +16,9 @@ Evidence (all causal, from samples up to the decision time ``t_r = onset + windo
   ``reference_s`` ending ``lookback_s`` before the onset, both seen along the heading at
   ``t_r``. Turning on a plane slope leaves the body z axis where it is in world axes, so a
   turn on a slope does not read as a tilt; a lift does.
-* **rise** ``rise_m``: the body's vertical displacement from ``baseline_gap_s`` before the
+* **rise** ``kf_rise_m``: the change of ``odometry_kf``'s unexplained height (its ``dz_m``
+  residual, sign turned so that up is +) from the baseline to ``t_r``; without that
+  detector ``rise_m``: the body's vertical displacement from ``baseline_gap_s`` before the
   onset to ``t_r``, the world-vertical specific force (minus its baseline mean) integrated
   twice.
 * **impact** ``accel_peak_m_s2``: the largest horizontal specific force change (body x, y,
@@ -35,10 +37,12 @@ Baseline: the ``baseline_s`` before ``onset - baseline_gap_s``. Time is the log'
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from mowerwatch.detectors.base import DetectorOutput
 from mowerwatch.detectors.common import MowerGeometry, Settings, setting
 from mowerwatch.signals import (
     FAULT_CODES,
@@ -53,9 +57,13 @@ from mowerwatch.signals import (
 NS_PER_S = 1_000_000_000
 _GROUPS: tuple[Group, ...] = (Group.IMU, Group.WHEELS, Group.CMD)
 
+HEIGHT_RESIDUAL: tuple[str, str] = ("odometry_kf", "dz_m")
+"""The detector residual the isolation reads: ``odometry_kf``'s unexplained height."""
+
 FEATURES: tuple[str, ...] = (
     "tilt_fwd_deg",
     "tilt_left_deg",
+    "kf_rise_m",
     "rise_m",
     "accel_peak_m_s2",
     "accel_peak_before_m_s2",
@@ -85,7 +93,8 @@ class IsolationSettings(Settings):
     tilt_standing_deg: float = setting(1.0, "deg", gt=0.0, doc="tilt change of a lift, standing")
     impact_m_s2: float = setting(8.0, "m/s^2", gt=0.0, doc="horizontal impact of a collision")
     impact_before_m_s2: float = setting(4.0, "m/s^2", gt=0.0, doc="impact before the onset")
-    rise_m: float = setting(0.01, "m", gt=0.0, doc="rise of a whole lift")
+    rise_m: float = setting(0.01, "m", gt=0.0, doc="rise of a whole lift (accelerometer)")
+    kf_rise_m: float = setting(0.008, "m", gt=0.0, doc="rise of a whole lift (odometry_kf)")
     free_spin_rad_s: float = setting(0.5, "rad/s", gt=0.0, doc="wheels faster than commanded")
     blocked_current_a: float = setting(0.15, "A", gt=0.0, doc="current rise of a blocked mower")
     blocked_speed_rad_s: float = setting(0.3, "rad/s", gt=0.0, doc="wheels slower than commanded")
@@ -132,7 +141,8 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
     1     ``accel_peak`` >= ``impact_m_s2``          collision     a hit: a horizontal jolt
     2     abs(``tilt_left``) >= tilt, > abs(fwd)     lift_side     one side raised (roll)
     3     ``tilt_fwd`` >= tilt                       lift_back     nose down: rear raised
-    4     ``rise`` >= ``rise_m``                     lift_whole    raised without tilting
+    4     ``kf_rise`` >= ``kf_rise_m`` (else, with-  lift_whole    raised without tilting
+          out odometry_kf, ``rise`` >= ``rise_m``)
     5     ``tilt_fwd`` <= -tilt                      lift_front    nose up about the rear axle
     6     standing (command and wheels at rest)      collision     a push (no tilt, no rise)
     7     ``accel_peak_before`` >= impact_before     collision     a jolt the detectors saw late
@@ -156,7 +166,8 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
         return Fault.LIFT_SIDE, "roll"
     if tf >= tilt:
         return Fault.LIFT_BACK, "nose down"
-    if f["rise_m"] >= s.rise_m:
+    kf_rise = f.get("kf_rise_m", math.nan)
+    if kf_rise >= s.kf_rise_m or (not math.isfinite(kf_rise) and f["rise_m"] >= s.rise_m):
         return Fault.LIFT_WHOLE, "rise"
     if tf <= -tilt:
         return Fault.LIFT_FRONT, "nose up"
@@ -173,11 +184,11 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
 
 
 class _History:
-    """Recent rows of one input group (strictly increasing in time)."""
+    """Recent rows of one input group or residual (strictly increasing in time)."""
 
-    def __init__(self, group: Group) -> None:
+    def __init__(self, n_cols: int) -> None:
         self.t_ns: I64Array = np.empty(0, dtype=np.int64)
-        self.values: F64Array = np.empty((0, len(GROUP_FIELDS[group])), dtype=np.float64)
+        self.values: F64Array = np.empty((0, n_cols), dtype=np.float64)
 
     def push(self, t_ns: I64Array, values: F64Array) -> None:
         """Append rows (later than those held)."""
@@ -201,6 +212,23 @@ class _History:
             a = max(a - 1, 0)
         b = int(np.searchsorted(self.t_ns, hi_ns, side="right"))
         return self.t_ns[a:b], self.values[a:b]
+
+
+def height_change(
+    height: tuple[I64Array, F64Array], onset_ns: int, t_ns: int, s: IsolationSettings
+) -> float:
+    """Rise, m (up +), from ``odometry_kf``'s unexplained height channel (``dz_m``, which
+    falls when the IMU rises and the wheels do not): its mean over the last
+    ``wheel_end_s`` before ``t_ns`` against its baseline mean; NaN without it."""
+    t, v = height
+    b1 = onset_ns - round(s.baseline_gap_s * NS_PER_S)
+    b0 = b1 - round(s.baseline_s * NS_PER_S)
+    base = v[(t > b0) & (t <= b1), 0]
+    end = v[(t > t_ns - round(s.wheel_end_s * NS_PER_S)) & (t <= t_ns), 0]
+    base, end = base[np.isfinite(base)], end[np.isfinite(end)]
+    if not end.shape[0]:
+        return math.nan
+    return -(float(np.mean(end)) - (float(np.mean(base)) if base.shape[0] else 0.0))
 
 
 def _body_z_world(q: F64Array) -> tuple[F64Array, F64Array]:
@@ -326,7 +354,7 @@ class Isolator:
     ) -> None:
         self.settings = settings if settings is not None else IsolationSettings()
         self.geometry = geometry if geometry is not None else MowerGeometry()
-        self._hist = {g: _History(g) for g in _GROUPS}
+        self.reset()
 
     @property
     def window_ns(self) -> int:
@@ -335,7 +363,8 @@ class Isolator:
 
     def reset(self) -> None:
         """Forget the input history."""
-        self._hist = {g: _History(g) for g in _GROUPS}
+        self._hist = {g: _History(len(GROUP_FIELDS[g])) for g in _GROUPS}
+        self._height = _History(1)
 
     def observe(self, batch: Batch) -> None:
         """Add a batch's inputs to the history."""
@@ -343,12 +372,21 @@ class Isolator:
             chunk = batch[g]
             h.push(chunk.t_ns, chunk.values)
 
+    def observe_outputs(self, outputs: Mapping[str, DetectorOutput]) -> None:
+        """Add the detectors' residuals the isolation reads (:data:`HEIGHT_RESIDUAL`) of the
+        same batch."""
+        name, key = HEIGHT_RESIDUAL
+        out = outputs.get(name)
+        if out is not None and len(out) and key in out.residuals:
+            self._height.push(out.t_ns, out.residuals[key][:, None])
+
     def trim(self, t_end_ns: int) -> None:
         """Drop what no decision at or after ``t_end_ns`` needs (call after the decisions up
         to a batch's end); the last command before the history is kept (it still holds)."""
         lo = t_end_ns - self.settings.history_ns
         for g, h in self._hist.items():
             h.trim(lo, keep_one_older=g is Group.CMD)
+        self._height.trim(lo)
 
     def decide(self, onset_ns: int, t_ns: int) -> Isolation:
         """The class of the episode that began at ``onset_ns``, named at ``t_ns``."""
@@ -358,6 +396,7 @@ class Isolator:
         wheels = self._hist[Group.WHEELS].rows(lo, t_ns)
         cmd = self._hist[Group.CMD].rows(lo, t_ns, one_older=True)
         f = evidence(imu, wheels, cmd, onset_ns, t_ns, s, self.geometry)
+        f["kf_rise_m"] = height_change(self._height.rows(lo, t_ns), onset_ns, t_ns, s)
         fault, rule = isolate(f, s)
         if fault is not None and wheels[0].shape[0] == 0:
             fault, rule = None, "no wheel samples in the window"

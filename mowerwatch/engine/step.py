@@ -244,7 +244,9 @@ class Stepper:
         self.detectors = list(detectors)
         self.sink = sink
         self.trackers = {d.name: IntervalTracker() for d in self.detectors}
-        geometry = self.detectors[0].geometry if self.detectors else MowerGeometry()
+        # the mower's geometry, as every detector got it (``mower.toml``, profile, default)
+        geometries = [g for d in self.detectors if (g := getattr(d, "geometry", None))]
+        geometry = geometries[0] if geometries else MowerGeometry()
         self.isolator = Isolator(isolation, geometry)
         self.combiner = Combiner([d.name for d in self.detectors if d.in_combined], self.isolator)
 
@@ -285,6 +287,7 @@ class Stepper:
                 self.trackers[det.name].update(out.t_ns, out.fault_code)
                 if sink is not None:
                     sink.log_detector(det.name, out)
+        self.isolator.observe_outputs(outputs)
         t_c, c_c = self.combiner.update(outputs, batch.t_end_ns)
         self.isolator.trim(batch.t_end_ns)
         decisions = self.combiner.take_decisions()
