@@ -95,6 +95,7 @@ class IsolationSettings(Settings):
     impact_before_m_s2: float = setting(4.0, "m/s^2", gt=0.0, doc="impact before the onset")
     rise_m: float = setting(0.01, "m", gt=0.0, doc="rise of a whole lift (accelerometer)")
     kf_rise_m: float = setting(0.008, "m", gt=0.0, doc="rise of a whole lift (odometry_kf)")
+    back_rise_m: float = setting(0.005, "m", gt=0.0, doc="least rise of a back lift (odometry_kf)")
     free_spin_rad_s: float = setting(0.5, "rad/s", gt=0.0, doc="wheels faster than commanded")
     blocked_current_a: float = setting(0.15, "A", gt=0.0, doc="current rise of a blocked mower")
     blocked_speed_rad_s: float = setting(0.3, "rad/s", gt=0.0, doc="wheels slower than commanded")
@@ -140,7 +141,10 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
     ====  =========================================  ============  ==========================
     1     ``accel_peak`` >= ``impact_m_s2``          collision     a hit: a horizontal jolt
     2     abs(``tilt_left``) >= tilt, > abs(fwd)     lift_side     one side raised (roll)
-    3     ``tilt_fwd`` >= tilt                       lift_back     nose down: rear raised
+    3     ``tilt_fwd`` >= tilt and ``kf_rise`` >=    lift_back     nose down about the caster
+          ``back_rise_m`` (or no odometry_kf)                      line: the IMU rises too
+    3b    ``tilt_fwd`` >= tilt, ``kf_rise`` below    lift_front    nose down about the rear
+          ``back_rise_m``                                          axle: a front lift set down
     4     ``kf_rise`` >= ``kf_rise_m`` (else, with-  lift_whole    raised without tilting
           out odometry_kf, ``rise`` >= ``rise_m``)
     5     ``tilt_fwd`` <= -tilt                      lift_front    nose up about the rear axle
@@ -164,9 +168,11 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
         return Fault.COLLISION, "impact"
     if abs(tl) >= tilt and abs(tl) > abs(tf):
         return Fault.LIFT_SIDE, "roll"
-    if tf >= tilt:
-        return Fault.LIFT_BACK, "nose down"
     kf_rise = f.get("kf_rise_m", math.nan)
+    if tf >= tilt:
+        if kf_rise < s.back_rise_m:  # NaN compares False: without odometry_kf, a back lift
+            return Fault.LIFT_FRONT, "nose down without rise"
+        return Fault.LIFT_BACK, "nose down"
     if kf_rise >= s.kf_rise_m or (not math.isfinite(kf_rise) and f["rise_m"] >= s.rise_m):
         return Fault.LIFT_WHOLE, "rise"
     if tf <= -tilt:
