@@ -15,6 +15,7 @@ import numpy as np
 
 from mowerwatch.detectors.base import Detector
 from mowerwatch.engine.coverage import coverage_warnings
+from mowerwatch.engine.isolation import IsolationSettings
 from mowerwatch.engine.merge import GAP_FACTOR, GroupStream, Merger
 from mowerwatch.engine.step import GROUP_ORDER, Combiner, Stepper, detector_info, missing_inputs
 from mowerwatch.results import ReplayResult, StreamCounts
@@ -52,6 +53,7 @@ def replay(
     on_batch: Callable[[Batch], None] | None = None,
     stop: Callable[[], str | None] | None = None,
     limits: Mapping[str, float] | None = None,
+    isolation: IsolationSettings | None = None,
 ) -> ReplayResult:
     """Replay a source through detectors into a sink; return counts and alarm intervals.
 
@@ -64,7 +66,8 @@ def replay(
     the replay ends there as if the log ended: what was read is processed, open alarms are
     closed at the last sample, and the result is marked ``interrupted``. ``limits``: per-field
     magnitude limits (default :data:`~mowerwatch.signals.SAMPLE_LIMITS`); a sample beyond
-    one is rejected as ``out_of_range``.
+    one is rejected as ``out_of_range``. ``isolation``: settings of the combined decision's
+    isolation step (default :class:`~mowerwatch.engine.isolation.IsolationSettings`).
     """
     skipped = dict(skipped or {})
     merger = Merger(
@@ -75,7 +78,7 @@ def replay(
         batch_rows=batch_rows,
         limits=SAMPLE_LIMITS if limits is None else limits,
     )
-    stepper = Stepper(detectors, sink)
+    stepper = Stepper(detectors, sink, isolation)
     stepper.begin(properties or {}, source.available, skipped)
 
     def step(batch: Batch) -> None:

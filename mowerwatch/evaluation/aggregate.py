@@ -210,6 +210,7 @@ def _match_dict(s: LogScore, m: EventMatch) -> dict[str, Any]:
         "label_correct": m.label_correct,
         "label_delay_s": _opt_s(m.label_delay_ns),
         "alarm_active_at_start": m.alarm_active_at_start,
+        "label_refined_delay_s": _opt_s(m.label_refined_delay_ns),
     }
 
 

@@ -77,8 +77,11 @@ class EventMatch:
     """How one truth event fared against one detector's alarms.
 
     ``delay_ns``: earliest onset in the window - event start (None when missed).
-    ``alarm_fault``: label of that onset. ``label_delay_ns``: same for the earliest onset
-    with the event's own label (None when no such onset).
+    ``alarm_fault``: label of that onset (for the combined decision: the isolation's class,
+    named ``window_s`` after the onset). ``label_delay_ns``: same for the earliest onset
+    with the event's own label (None when no such onset). ``label_refined_delay_ns``: when
+    the isolation named the first onset's class - event start (None: not refined, or a
+    detector's own alarm).
     """
 
     event: TruthEvent
@@ -86,6 +89,7 @@ class EventMatch:
     alarm_fault: str | None
     label_delay_ns: int | None
     alarm_active_at_start: bool
+    label_refined_delay_ns: int | None = None
 
     @property
     def detected(self) -> bool:
@@ -186,6 +190,11 @@ def match_event(
         alarm_fault=None if first is None else first.fault,
         label_delay_ns=None if own is None else own.start_ns - event.start_ns,
         alarm_active_at_start=active,
+        label_refined_delay_ns=(
+            None
+            if first is None or first.label_refined_at_ns is None
+            else first.label_refined_at_ns - event.start_ns
+        ),
     )
 
 

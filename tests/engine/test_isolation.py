@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import math
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -370,3 +371,25 @@ def test_a_refined_alarm_says_so_in_the_report_form() -> None:
         "end_ns": 5,
         "fault": "collision",
     }
+
+
+def test_the_recording_shows_why_each_label_was_chosen(tmp_path: Path) -> None:
+    from mowerwatch.engine.setup import make_detectors
+    from mowerwatch.engine.step import IsolationSink
+    from mowerwatch.sinks.rerun_sink import ISOLATION_PATH, RerunSink
+    from tests import rrdutil
+
+    data, _ = _sim_lift_back()
+    src = ArraySource(data)
+    dets, _ = make_detectors(src.available, None, None)
+    path = tmp_path / "iso.rrd"
+    sink = RerunSink(recording_name="isolation", save=path)
+    assert isinstance(sink, IsolationSink)
+    res = replay(src, dets, sink)
+    lines = rrdutil.text_log(path, ISOLATION_PATH)
+    refined = [a for a in res.alarms if a.label_refined_at_ns is not None]
+    assert [t for t, _, _ in lines] == [a.label_refined_at_ns for a in refined]
+    for (_, level, text), a in zip(lines, refined, strict=True):
+        assert level == "INFO"
+        assert f": {a.fault} by " in text and f"(onset {a.onset_fault})" in text
+        assert "tilt_fwd_deg" in text and "kf_rise_m" in text
