@@ -281,7 +281,8 @@ def alarm_rows(fr: FileReplay, probe: AlarmProbe, log_row_id: str) -> list[dict[
     from mowerwatch.signals import FAULT_CODES
 
     for k, a in enumerate(res.alarms):
-        code = FAULT_CODES.index(a.fault)
+        # the label the combined decision took at the start (before the isolation's class)
+        code = FAULT_CODES.index(a.onset_fault or a.fault)
         cands = [n for n in combined if probe.code_at(n, a.start_ns) == code]
         lead: str | None
         if prev is not None and prev.end_ns == a.start_ns and prev_lead in cands:

@@ -1105,7 +1105,7 @@ class VariantView:
 
     def log_isolation(self, t_ns: int, text: str) -> None:
         self.parent._require_begun()
-        self.parent._text(f"{self.root}/isolation").add([t_ns], [text], ["INFO"])
+        self.parent._text(self.root + ISOLATION_PATH).add([t_ns], [text], ["INFO"])
         self.parent._add_rows(1)
 
     def log_truth(self, events: list[TruthEvent]) -> None:

@@ -133,8 +133,9 @@ def test_alarm_rows_agree_with_each_logs_own_replay_report(
                 own = report["detectors"][d["detector"]]["alarms"]
                 assert {k: d[k] for k in ("start_ns", "end_ns", "fault")} in own
             lead = report["detectors"][a["lead_detector"]]["alarms"]
+            onset = report["alarms"][a["alarm_index"]].get("onset_fault", a["fault"])
             assert any(
-                x["fault"] == a["fault"] and x["start_ns"] <= a["start_ns"] < x["end_ns"]
+                x["fault"] == onset and x["start_ns"] <= a["start_ns"] < x["end_ns"]
                 for x in lead
             ), (name, a)
             assert a["peak_detector"] in report["detectors"]

@@ -83,8 +83,29 @@ def test_report_alarms_match_the_recordings_alarm_lane(replayed: Replayed) -> No
     def as_tuples(alarms: list[dict[str, Any]]) -> list[tuple[int, int, str]]:
         return [(a["start_ns"], a["end_ns"], a["fault"]) for a in alarms]
 
+    def as_lane(alarms: list[dict[str, Any]]) -> list[tuple[int, int, str]]:
+        """What the combined lane shows: the onset label until the isolation named the
+        class (if it did so before the interval ended), then the class; pieces that touch
+        with the same label are one state."""
+        pieces: list[tuple[int, int, str]] = []
+        for a in alarms:
+            t_r = a["label_refined_at_ns"]
+            if t_r is not None and a["start_ns"] < t_r < a["end_ns"]:
+                pieces += [(a["start_ns"], t_r, a["onset_fault"]), (t_r, a["end_ns"], a["fault"])]
+            else:
+                pieces.append((a["start_ns"], a["end_ns"], a["onset_fault"]))
+        merged: list[tuple[int, int, str]] = []
+        for p in pieces:
+            if merged and merged[-1][1] == p[0] and merged[-1][2] == p[2]:
+                merged[-1] = (merged[-1][0], p[1], p[2])
+            else:
+                merged.append(p)
+        return merged
+
     assert report["alarms"]
-    assert as_tuples(report["alarms"]) == lane_intervals(rrdutil.state_changes(rrd, "/alarms"), end)
+    assert any(a["fault"] != a["onset_fault"] for a in report["alarms"])  # some were refined
+    lane = lane_intervals(rrdutil.state_changes(rrd, "/alarms"), end)
+    assert as_lane(report["alarms"]) == lane
     for name, det in report["detectors"].items():
         lane = rrdutil.state_changes(rrd, f"/detectors/{name}/alarm")
         assert as_tuples(det["alarms"]) == lane_intervals(lane, end), name
