@@ -135,8 +135,7 @@ def test_alarm_rows_agree_with_each_logs_own_replay_report(
             lead = report["detectors"][a["lead_detector"]]["alarms"]
             onset = report["alarms"][a["alarm_index"]].get("onset_fault", a["fault"])
             assert any(
-                x["fault"] == onset and x["start_ns"] <= a["start_ns"] < x["end_ns"]
-                for x in lead
+                x["fault"] == onset and x["start_ns"] <= a["start_ns"] < x["end_ns"] for x in lead
             ), (name, a)
             assert a["peak_detector"] in report["detectors"]
             assert a["peak_ratio"] is not None and a["peak_ratio"] > 0
