@@ -29,7 +29,8 @@ Evidence (all causal, from samples up to the decision time ``t_r = onset + windo
   wheels turn (mean of both, signed along the command, change from the baseline), and
   ``current_change_a``: the change of their mean current from the baseline.
 * **standing**: the command and the wheels at rest (commanded plus baseline measured wheel
-  speeds below ``standing_speed_rad_s``).
+  speeds below ``standing_speed_rad_s``); ``wheel_speed_rad_s``: how fast the wheels turn at
+  ``t_r`` (a mower sliding at rest turns them).
 
 Baseline: the ``baseline_s`` before ``onset - baseline_gap_s``. Time is the log's clock, ns.
 """
@@ -70,9 +71,11 @@ FEATURES: tuple[str, ...] = (
     "speed_error_rad_s",
     "current_change_a",
     "wheel_cmd_rad_s",
+    "wheel_speed_rad_s",
 )
 """Evidence names, unit in the suffix (``wheel_cmd_rad_s``: commanded plus measured baseline
-wheel speed magnitudes, the standing test)."""
+wheel speed magnitudes, the standing test; ``wheel_speed_rad_s``: mean wheel speed magnitude
+at the decision time)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -148,7 +151,9 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
     4     ``kf_rise`` >= ``kf_rise_m`` (else, with-  lift_whole    raised without tilting
           out odometry_kf, ``rise`` >= ``rise_m``)
     5     ``tilt_fwd`` <= -tilt                      lift_front    nose up about the rear axle
-    6     standing (command and wheels at rest)      collision     a push (no tilt, no rise)
+    6     standing, ``wheel_speed`` >= standing     wheel_slip    sliding: the wheels turn
+          speed                                                    without a command or jolt
+    6b    standing (command and wheels at rest)      collision     a push (no tilt, no rise)
     7     ``accel_peak_before`` >= impact_before     collision     a jolt the detectors saw late
     8     ``speed_error`` >= ``free_spin``           wheel_slip    wheels faster than commanded
     9     ``current_change`` >= blocked current and  collision     wheels held back, loaded
@@ -177,6 +182,8 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
         return Fault.LIFT_WHOLE, "rise"
     if tf <= -tilt:
         return Fault.LIFT_FRONT, "nose up"
+    if standing and f["wheel_speed_rad_s"] >= s.standing_speed_rad_s:
+        return Fault.WHEEL_SLIP, "wheels turn at rest"  # sliding (a push jolts: rule 1)
     if standing:
         return Fault.COLLISION, "push at rest"
     if f["accel_peak_before_m_s2"] >= s.impact_before_m_s2:
@@ -339,6 +346,7 @@ def evidence(
         at_rest = np.abs(cmd_l[w_end]).mean() + np.abs(cmd_r[w_end]).mean() if w_end.any() else 0
         moving = np.abs(sp_l[w_base]).mean() + np.abs(sp_r[w_base]).mean() if w_base.any() else 0
         out["wheel_cmd_rad_s"] = float(np.nan_to_num(at_rest + moving))
+        out["wheel_speed_rad_s"] = 0.5 * (_mean(np.abs(sp_l[w_end])) + _mean(np.abs(sp_r[w_end])))
         out["speed_error_rad_s"] = _mean(err[w_end]) - _mean(err[w_base])
         out["current_change_a"] = _mean(cur[w_end]) - _mean(cur[w_base])
     else:

@@ -59,6 +59,7 @@ def _quiet(**changes: float) -> dict[str, float]:
         ({"kf_rise_m": math.nan, "rise_m": 0.03}, Fault.LIFT_WHOLE, "rise"),
         ({"tilt_fwd_deg": -6.0}, Fault.LIFT_FRONT, "nose up"),
         ({"wheel_cmd_rad_s": 0.0, "accel_peak_m_s2": 3.0}, Fault.COLLISION, "push at rest"),
+        ({"wheel_cmd_rad_s": 0.0, "wheel_speed_rad_s": 1.3}, Fault.WHEEL_SLIP, "wheels turn"),
         ({"accel_peak_before_m_s2": 5.0, "speed_error_rad_s": 2.0}, Fault.COLLISION, "impact"),
         ({"speed_error_rad_s": 2.0, "current_change_a": -0.3}, Fault.WHEEL_SLIP, "free spin"),
         ({"speed_error_rad_s": -1.0, "current_change_a": 0.4}, Fault.COLLISION, "blocked"),
