@@ -151,7 +151,7 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
     4     ``kf_rise`` >= ``kf_rise_m`` (else, with-  lift_whole    raised without tilting
           out odometry_kf, ``rise`` >= ``rise_m``)
     5     ``tilt_fwd`` <= -tilt                      lift_front    nose up about the rear axle
-    6     standing, ``wheel_speed`` >= standing     wheel_slip    sliding: the wheels turn
+    6     standing, ``wheel_speed`` >= standing      wheel_slip    sliding: the wheels turn
           speed                                                    without a command or jolt
     6b    standing (command and wheels at rest)      collision     a push (no tilt, no rise)
     7     ``accel_peak_before`` >= impact_before     collision     a jolt the detectors saw late
