@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,10 +20,10 @@ from mowerwatch.sim.params import load_variant, parse_param_assignments
 from mowerwatch.sim.writer import TF_STATIC_TOPIC, write_log
 from mowerwatch.truth import sidecar_path
 
-IDEAL = {"noise_scale": 0.0, "terrain_scale": 0.0}
+IDEAL: dict[str, Any] = {"noise_scale": 0.0, "terrain_scale": 0.0}
 
 
-def _turns(**offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _turns(**offset: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(specific force (n, 3), gyro (n, 3), true yaw rate (n,)) of 60 s of turns on flat grass."""
     res = simulate("fault_free_turns", 60.0, seed=3, terrain="flat", **IDEAL, **offset)
     imu = res.groups[Group.IMU].values
@@ -71,6 +72,7 @@ def test_imu_ahead_of_the_axle_rises_in_a_front_lift() -> None:
 def test_mass_range_is_eleven_kg_plus_minus_thirty_percent() -> None:
     MowerParams(mass_kg=7.7)
     MowerParams(mass_kg=14.3)
+    MowerParams(mass_kg=0.7 * 11.0)  # 7.6999...: the -30 % variant itself
     with pytest.raises(SimulationError, match="mass"):
         MowerParams(mass_kg=7.6)
     with pytest.raises(SimulationError, match="imu_offset_x_m"):
@@ -115,6 +117,13 @@ def test_variant_file_is_a_sim_table_with_one_line_errors(tmp_path: Path) -> Non
         load_variant(tmp_path / "missing.toml")
 
 
+def test_the_documented_example_variant_loads() -> None:
+    example = Path(__file__).resolve().parents[2] / "docs" / "mower_variant_example.toml"
+    got = load_variant(example)
+    assert got["imu_offset_x_m"] == 0.10 and got["wheel_ticks_per_rev"] == 512
+    MowerParams().with_overrides(**got)
+
+
 def test_simulate_cli_writes_the_variant_into_the_log_and_its_metadata(tmp_path: Path) -> None:
     variant = tmp_path / "v.toml"
     variant.write_text("[sim]\nmass_kg = 13.5\nimu_offset_x_m = 0.10\nwheel_ticks_per_rev = 512\n")
@@ -147,7 +156,9 @@ def test_simulate_cli_writes_the_variant_into_the_log_and_its_metadata(tmp_path:
     store = get_typestore(Stores.ROS1_NOETIC)
     with AnyReader([out], default_typestore=store) as reader:
         conns = [c for c in reader.connections if c.topic == TF_STATIC_TOPIC]
-        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)]
+        msgs: list[Any] = [
+            reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)
+        ]
     assert len(msgs) == 1
     tf = msgs[0].transforms[0]
     assert (tf.header.frame_id, tf.child_frame_id) == ("base_link", "imu_link")
