@@ -267,10 +267,13 @@ class CalibrationData:
     ``logs``: one entry per input log, each group's full, time-ordered chunk (a log's clock
     is its own; never concatenate times across logs). ``mass_kg``: the mower's mass if the
     user gave it, else None (detectors that need it fit ``a*m`` jointly or use a default).
+    ``geometry``: the mower's geometry replay will use (``calibrate`` fits it first, see
+    :mod:`mowerwatch.geometry_fit`); None: the defaults.
     """
 
     logs: list[dict[Group, Any]]
     mass_kg: float | None = None
+    geometry: MowerGeometry | None = None
     rates_hz: Mapping[Group, float] = field(default_factory=dict)
     """The logs' sample rate per group, Hz (as measured from the logs); a group left out: the
     settings' default (the reference mower's)."""
