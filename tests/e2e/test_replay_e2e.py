@@ -76,8 +76,20 @@ def lane_intervals(lane: list[tuple[int, str]], end_ns: int) -> list[tuple[int, 
     return out
 
 
-def test_report_alarms_match_the_recordings_alarm_lane(replayed: Replayed) -> None:
-    rrd, report = replayed
+@pytest.fixture(scope="module")
+def replayed_back(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """A back lift while driving: its onset label (``lift_whole``) is refined by the
+    isolation step (on the front-lift log ``pitch_lift`` labels every onset right)."""
+    out = tmp_path_factory.mktemp("back")
+    bag, rrd, report = out / "lift_back_driving.bag", out / "run.rrd", out / "report.json"
+    write_sim_log(bag, "lift_back_driving", 20.0, seed=5)
+    code, _, stderr = run("replay", str(bag), "--save", str(rrd), "--report", str(report))
+    assert code == 0, stderr
+    return rrd, json.loads(report.read_text())
+
+
+def test_report_alarms_match_the_recordings_alarm_lane(replayed_back: Replayed) -> None:
+    rrd, report = replayed_back
     end = report["input"]["end_ns"]
 
     def as_tuples(alarms: list[dict[str, Any]]) -> list[tuple[int, int, str]]:
