@@ -25,7 +25,10 @@ def register(app: typer.Typer) -> None:
         help=(
             "Score every detector against the ground truth of simulated or labelled logs: "
             "detected/missed per fault case, detection delay, false alarms per fault-free "
-            "hour (matching rule: docs/evaluation.md).\n\n"
+            "hour (matching rule: docs/evaluation.md); then, for the combined decision (or "
+            "each --breakdown detector), first labels per case, the confusion matrix of first "
+            "labels, detection within 0.5 s / 1 s by event size; and each detector's blind "
+            "time.\n\n"
             "Truth comes from the log's /mowerwatch/truth topic or its <log>.truth.json "
             "sidecar.\n\n"
             "Examples:\n\n"
@@ -89,12 +92,19 @@ def register(app: typer.Typer) -> None:
         events: bool = typer.Option(
             True, "--events/--no-events", help="Per-event detail in the JSON."
         ),
+        breakdown: list[str] = typer.Option(
+            [],
+            "--breakdown",
+            metavar="NAME",
+            help="Print first labels, confusion matrix and detection by size for this "
+            "detector (repeatable; default: combined).",
+        ),
     ) -> None:
         from rich.console import Console
 
         from mowerwatch.evaluation.job import evaluate_logs, write_tuned_config
         from mowerwatch.evaluation.matching import NS_PER_S, MatchRules
-        from mowerwatch.evaluation.render import evaluation_table
+        from mowerwatch.evaluation.render import breakdown_tables, evaluation_table, rich_table
 
         if write_config_out is not None and far_per_hour is None:
             raise ConfigError("--write-config needs --far-per-hour (it saves the tuned scales)")
@@ -105,6 +115,16 @@ def register(app: typer.Typer) -> None:
             tolerance_before_ns=round(tolerance * NS_PER_S),
             grace_ns=round(grace * NS_PER_S),
         )
+        from mowerwatch.detectors import REGISTRY
+        from mowerwatch.evaluation.aggregate import COMBINED
+
+        shown = list(dict.fromkeys(breakdown or [COMBINED]))
+        unknown = [n for n in shown if n != COMBINED and n not in REGISTRY]
+        if unknown:
+            raise ConfigError(
+                f"--breakdown {', '.join(unknown)}: unknown detector; known: "
+                f"{', '.join([COMBINED, *REGISTRY])}"
+            )
         ev, choices = evaluate_logs(
             logs,
             config_path=config,
@@ -116,8 +136,17 @@ def register(app: typer.Typer) -> None:
             rules=rules,
             echo=lambda s: typer.echo(s, err=True),
         )
+        unknown = [n for n in shown if n not in ev.detectors]
+        if unknown:
+            raise ConfigError(
+                f"--breakdown {', '.join(unknown)}: not scored; scored: {', '.join(ev.detectors)}"
+            )
         console = Console(width=None if sys.stdout.isatty() else 110)
         console.print(evaluation_table(ev, title="mowerwatch evaluate"))
+        for i, name in enumerate(shown):
+            tables = breakdown_tables(ev, name)
+            for title, header, rows in tables if i == len(shown) - 1 else tables[:-1]:
+                console.print(rich_table(header, rows, title))
         for name, c in choices.items():
             rate = c.false_alarms_per_h
             console.print(

@@ -13,7 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from mowerwatch.evaluation.matching import NS_PER_H, NS_PER_S, EventMatch, LogScore, MatchRules
+from mowerwatch.evaluation.breakdown import SizeRow, by_size, confusion
+from mowerwatch.evaluation.matching import (
+    MODES,
+    NS_PER_H,
+    NS_PER_S,
+    EventMatch,
+    LogScore,
+    MatchRules,
+)
 
 EVALUATION_SCHEMA_VERSION = 1
 COMBINED = "combined"
@@ -32,6 +40,8 @@ class CaseStats:
     n_events: int = 0
     detected: int = 0
     label_correct: int = 0
+    first_label_correct: int = 0
+    """Detected, and the earliest onset in the window carries the event's own label."""
     active_at_start: int = 0
     delays_ns: list[int] = field(default_factory=list)
     label_delays_ns: list[int] = field(default_factory=list)
@@ -41,6 +51,8 @@ class CaseStats:
     fa_scope: str = "all"
     sides: dict[str, list[int]] = field(default_factory=dict)
     """side -> [n_events, detected, label_correct] (lift_side and other sided events)."""
+    blind_ns: int | None = None
+    """Fault-free time in scope in which the detector could not decide, ns (None: unknown)."""
 
     @property
     def missed(self) -> int:
@@ -62,11 +74,19 @@ class CaseStats:
         """Share of the fault-free time in scope during which the detector alarmed."""
         return self.alarm_on_ns / self.fault_free_ns if self.fault_free_ns > 0 else None
 
+    @property
+    def blind_fraction(self) -> float | None:
+        """Share of the fault-free time in scope in which the detector could not decide."""
+        if self.blind_ns is None or self.fault_free_ns <= 0:
+            return None
+        return self.blind_ns / self.fault_free_ns
+
     def add_match(self, m: EventMatch) -> None:
         """Count one event."""
         self.n_events += 1
         self.detected += m.detected
         self.label_correct += m.label_correct
+        self.first_label_correct += m.detected and m.alarm_fault == m.event.kind
         self.active_at_start += m.alarm_active_at_start
         if m.delay_ns is not None:
             self.delays_ns.append(m.delay_ns)
@@ -95,8 +115,11 @@ class CaseStats:
             "alarm_active_at_start": self.active_at_start,
             "detection_rate": _ratio(self.detected, self.n_events),
             "label_rate": _ratio(self.label_correct, self.n_events),
+            "first_label_correct": self.first_label_correct,
+            "first_label_rate": _ratio(self.first_label_correct, self.n_events),
             "delay_median_s": d["median"],
             "delay_p90_s": d["p90"],
+            "delay_p95_s": d["p95"],
             "delay_max_s": d["max"],
             "label_delay_median_s": ld["median"],
             "label_delay_p90_s": ld["p90"],
@@ -106,6 +129,9 @@ class CaseStats:
             "false_alarms_per_h": None if fa_h is None else round(fa_h, 6),
             "alarm_on_fraction": (
                 None if self.alarm_on_fraction is None else round(self.alarm_on_fraction, 6)
+            ),
+            "blind_fraction": (
+                None if self.blind_fraction is None else round(self.blind_fraction, 6)
             ),
             "fa_scope": self.fa_scope,
             "sides": {
@@ -120,31 +146,57 @@ def _ratio(num: int, den: int) -> float | None:
 
 
 def delay_stats_s(delays_ns: Sequence[int]) -> dict[str, float | None]:
-    """Median, 90th percentile (linear interpolation) and max of delays, s (None if empty)."""
+    """Median, 90th and 95th percentiles (linear interpolation) and max of delays, s (None if
+    empty)."""
     if not delays_ns:
-        return {"median": None, "p90": None, "max": None}
+        return {"median": None, "p90": None, "p95": None, "max": None}
     d = np.asarray(delays_ns, dtype=np.float64) / NS_PER_S
     return {
         "median": round(float(np.median(d)), 6),
         "p90": round(float(np.percentile(d, 90)), 6),
+        "p95": round(float(np.percentile(d, 95)), 6),
         "max": round(float(d.max()), 6),
     }
 
 
 @dataclass
 class DetectorSummary:
-    """One detector over all logs: ``all`` (every event, every false alarm) and per case."""
+    """One detector over all logs: ``all`` (every event, every false alarm) and per case.
+
+    ``confusion``: truth kind -> first label (or ``missed``) -> events
+    (:func:`~mowerwatch.evaluation.breakdown.confusion`); ``by_size``: detection per kind
+    and size bin (:func:`~mowerwatch.evaluation.breakdown.by_size`); ``blind_ns_by_mode``:
+    fault-free time (ns) in which the detector could not decide, per mode (empty when the
+    blind time or the motion is unknown), over ``fault_free_ns_by_mode``.
+    """
 
     detector: str
     all: CaseStats
     cases: dict[str, CaseStats]
+    confusion: dict[str, dict[str, int]] = field(default_factory=dict)
+    by_size: list[SizeRow] = field(default_factory=list)
+    blind_ns_by_mode: dict[str, int] = field(default_factory=dict)
+    fault_free_ns_by_mode: dict[str, int] = field(default_factory=dict)
+
+    def blind_fraction(self, mode: str = "all") -> float | None:
+        """Share of fault-free time (``all`` or in ``mode``) the detector could not decide."""
+        if mode == "all":
+            return self.all.blind_fraction
+        ff = self.fault_free_ns_by_mode.get(mode, 0)
+        if mode not in self.blind_ns_by_mode or ff <= 0:
+            return None
+        return self.blind_ns_by_mode[mode] / ff
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
+        blind = {m: self.blind_fraction(m) for m in ("all", *MODES)}
         return {
             "detector": self.detector,
             "all": self.all.to_dict(),
             "cases": {c: s.to_dict() for c, s in sorted(self.cases.items())},
+            "first_label_confusion": self.confusion,
+            "by_size": [r.to_dict() for r in self.by_size],
+            "blind_fraction": {m: None if v is None else round(v, 6) for m, v in blind.items()},
         }
 
 
@@ -243,12 +295,29 @@ def aggregate(
         summary.all.false_alarms = sum(len(s.false_alarms) for s in mine)
         summary.all.fault_free_ns = sum(s.fault_free_ns for s in mine)
         summary.all.alarm_on_ns = sum(s.alarm_on_ns for s in mine)
+        blind_known = all(s.blind_ns is not None for s in mine)
+        if blind_known:
+            summary.all.blind_ns = sum(s.blind_ns or 0 for s in mine)
+        matches = [m for s in mine for m in s.matches]
+        summary.confusion = confusion(matches)
+        summary.by_size = by_size(matches)
+        if motion_known:
+            summary.fault_free_ns_by_mode = {
+                mode: sum(s.fault_free_ns_by_mode.get(mode, 0) for s in mine) for mode in MODES
+            }
+            if blind_known:
+                summary.blind_ns_by_mode = {
+                    mode: sum(s.blind_ns_by_mode.get(mode, 0) for s in mine) for mode in MODES
+                }
         for cs in summary.cases.values():
             if cs.fa_scope == "all":
                 cs.false_alarms = summary.all.false_alarms
                 cs.fault_free_ns = summary.all.fault_free_ns
                 cs.alarm_on_ns = summary.all.alarm_on_ns
+                cs.blind_ns = summary.all.blind_ns
             else:
+                if blind_known:
+                    cs.blind_ns = sum(s.blind_ns_by_mode.get(cs.fa_scope, 0) for s in mine)
                 cs.alarm_on_ns = sum(s.alarm_on_ns_by_mode.get(cs.fa_scope, 0) for s in mine)
                 cs.false_alarms = sum(
                     1 for s in mine for fa in s.false_alarms if fa.mode == cs.fa_scope

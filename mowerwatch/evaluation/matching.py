@@ -21,6 +21,9 @@ Pure functions, no I/O. The matching rule (documented for users in ``docs/evalua
    intervals are known, fault-free time and false alarms are split into ``driving`` and
    ``standing`` (by the false alarm's onset). False alarms per hour = false alarms /
    fault-free hours (None when there is no fault-free time).
+6. **Blind time** (when the detector's undecided spans are given, see
+   :mod:`mowerwatch.evaluation.blind`): the part of the fault-free time in which the
+   detector could not decide, split by mode like the fault-free time.
 """
 
 from __future__ import annotations
@@ -135,6 +138,9 @@ class LogScore:
     """Time the detector alarmed during fault-free time, ns (a latched or chattering alarm
     raises few false alarms but is on most of the time)."""
     alarm_on_ns_by_mode: dict[str, int] = field(default_factory=dict)
+    blind_ns: int | None = None
+    """Fault-free time in which the detector could not decide, ns (None: not known)."""
+    blind_ns_by_mode: dict[str, int] = field(default_factory=dict)
 
     @property
     def duration_ns(self) -> int:
@@ -199,11 +205,14 @@ def score_log(
     driving: Sequence[Span] | None = None,
     log: str = "",
     detector: str = "",
+    blind: Sequence[Span] | None = None,
 ) -> LogScore:
     """Score one detector's alarm intervals on one log spanning ``[t_start_ns, t_end_ns]``.
 
     ``driving``: intervals (ns) in which the mower was commanded to move; when given,
     fault-free time and false alarms are split into ``driving`` and ``standing``.
+    ``blind``: spans (ns) in which the detector could not decide (rule 6); when given, the
+    score holds the blind part of the fault-free time.
     """
     if t_end_ns < t_start_ns:
         raise ValueError(f"log ends ({t_end_ns}) before it starts ({t_start_ns})")
@@ -227,12 +236,21 @@ def score_log(
             mode = "driving" if in_spans(ep.start_ns, drive_spans) else "standing"
         false_alarms.append(FalseAlarm(ep.start_ns, ep.end_ns, ep.faults, mode))
     alarm_spans = union_spans(((a.start_ns, a.end_ns) for a in alarms), t_start_ns, t_end_ns)
-    on_ff = intersect_spans(alarm_spans, complement_spans(windows, t_start_ns, t_end_ns))
+    fault_free = complement_spans(windows, t_start_ns, t_end_ns)
+    on_ff = intersect_spans(alarm_spans, fault_free)
     on_ns = spans_length(on_ff)
     on_by_mode: dict[str, int] = {}
     if driving is not None:
         on_drive = intersect_length(on_ff, drive_spans)
         on_by_mode = {"standing": on_ns - on_drive, "driving": on_drive}
+    blind_ns: int | None = None
+    blind_by_mode: dict[str, int] = {}
+    if blind is not None:
+        blind_ff = intersect_spans(union_spans(blind, t_start_ns, t_end_ns), fault_free)
+        blind_ns = spans_length(blind_ff)
+        if driving is not None:
+            blind_drive = intersect_length(blind_ff, drive_spans)
+            blind_by_mode = {"standing": blind_ns - blind_drive, "driving": blind_drive}
     return LogScore(
         log=log,
         detector=detector,
@@ -245,4 +263,6 @@ def score_log(
         n_episodes=len(episodes),
         alarm_on_ns=on_ns,
         alarm_on_ns_by_mode=on_by_mode,
+        blind_ns=blind_ns,
+        blind_ns_by_mode=blind_by_mode,
     )

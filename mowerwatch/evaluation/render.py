@@ -1,5 +1,6 @@
 """Text forms of an :class:`~mowerwatch.evaluation.aggregate.Evaluation`: the summary table
-as GitHub markdown and as a compact terminal table (rich, imported when used)."""
+as GitHub markdown and as a compact terminal table (rich, imported when used); the first-label
+table and confusion matrix, detection by event size and blind time as rows for either."""
 
 from __future__ import annotations
 
@@ -104,3 +105,142 @@ def evaluation_table(ev: Evaluation, title: str = "") -> Any:
             prev = row[0]
         table.add_row(Text("  " + row[1]), *row[2:])
     return table
+
+
+# ---------------------------------------------------------------- first labels, size, blind
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+FIRST_LABEL_HEADER: tuple[str, ...] = (
+    "case",
+    "events",
+    "detected",
+    "first label right",
+    "delay med s",
+    "delay p95 s",
+)
+
+
+def first_label_rows(ev: Evaluation, detector: str) -> list[list[str]]:
+    """Per case, then ``all``: events, detected, first label right, median / p95 delay."""
+    summary = ev.detectors[detector]
+    rows = []
+    for cs in [*(summary.cases[c] for c in sorted(summary.cases)), summary.all]:
+        d = cs.to_dict()
+        rows.append(
+            [
+                cs.case,
+                str(cs.n_events),
+                str(cs.detected),
+                str(cs.first_label_correct),
+                _fmt(d["delay_median_s"]),
+                _fmt(d["delay_p95_s"]),
+            ]
+        )
+    return rows
+
+
+def confusion_header(ev: Evaluation, detector: str) -> tuple[str, ...]:
+    """``truth`` then the first-label columns of a detector's confusion matrix."""
+    from mowerwatch.evaluation.breakdown import confusion_columns
+
+    return ("truth", *confusion_columns(ev.detectors[detector].confusion))
+
+
+def confusion_rows(ev: Evaluation, detector: str) -> list[list[str]]:
+    """One row per truth kind: events per first label (columns of :func:`confusion_header`)."""
+    matrix = ev.detectors[detector].confusion
+    cols = confusion_header(ev, detector)[1:]
+    return [[kind, *(str(row.get(c, 0)) for c in cols)] for kind, row in matrix.items()]
+
+
+SIZE_HEADER: tuple[str, ...] = (
+    "kind",
+    "size",
+    "events",
+    "within 0.5 s",
+    "within 1 s",
+    "detected",
+)
+
+
+def size_rows(
+    ev: Evaluation, detector: str, kinds: tuple[str, ...] | None = None
+) -> list[list[str]]:
+    """Per kind and size bin: events, detected within 0.5 s / 1 s of the onset and at all,
+    as ``count (percent)``; only ``kinds`` when given."""
+
+    def cell(k: int, n: int) -> str:
+        return f"{k} ({100 * k / n:.0f} %)" if n else "-"
+
+    rows = []
+    for r in ev.detectors[detector].by_size:
+        if kinds is not None and r.kind not in kinds:
+            continue
+        rows.append(
+            [
+                r.kind,
+                r.label,
+                str(r.n_events),
+                *(cell(k, r.n_events) for k in r.within),
+                cell(r.detected, r.n_events),
+            ]
+        )
+    return rows
+
+
+BLIND_HEADER: tuple[str, ...] = (
+    "detector",
+    "blind % of fault-free time",
+    "driving %",
+    "standing %",
+)
+
+
+def blind_rows(ev: Evaluation) -> list[list[str]]:
+    """Per detector: share of fault-free time (all, driving, standing) it could not decide."""
+    return [
+        [name, *(_pct(s.blind_fraction(m)) for m in ("all", "driving", "standing"))]
+        for name, s in ev.detectors.items()
+    ]
+
+
+def markdown_table(header: tuple[str, ...] | list[str], rows: list[list[str]]) -> str:
+    """A GitHub markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def rich_table(header: tuple[str, ...] | list[str], rows: list[list[str]], title: str) -> Any:
+    """A compact :class:`rich.table.Table` (first column left, the others right)."""
+    from rich import box
+    from rich.table import Table
+
+    table = Table(title=title or None, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)
+    for i, h in enumerate(header):
+        table.add_column(h, justify="left" if i == 0 else "right", no_wrap=i == 0)
+    for r in rows:
+        table.add_row(*r)
+    return table
+
+
+def breakdown_tables(
+    ev: Evaluation, detector: str
+) -> list[tuple[str, tuple[str, ...], list[list[str]]]]:
+    """``(title, header, rows)`` of the views beyond the summary table: first labels per
+    case and the confusion matrix of ``detector``, its detection by event size, and every
+    detector's blind time."""
+    return [
+        (f"{detector}: first label per case", FIRST_LABEL_HEADER, first_label_rows(ev, detector)),
+        (
+            f"{detector}: first label (rows: truth)",
+            confusion_header(ev, detector),
+            confusion_rows(ev, detector),
+        ),
+        (f"{detector}: detection by event size", SIZE_HEADER, size_rows(ev, detector)),
+        ("blind time (could not decide)", BLIND_HEADER, blind_rows(ev)),
+    ]

@@ -26,6 +26,7 @@ from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
 from mowerwatch.errors import ConfigError, MowerwatchError
 from mowerwatch.evaluation.aggregate import COMBINED, Evaluation, aggregate
+from mowerwatch.evaluation.blind import BlindTracker, blind_of_combined, undecided
 from mowerwatch.evaluation.matching import LogScore, MatchRules, score_log
 from mowerwatch.evaluation.ratios import RatioSeries, ratio_of, scaled_alarms
 from mowerwatch.evaluation.spans import Span, level_spans, subtract_spans
@@ -51,7 +52,9 @@ class LogRun:
     """What one replay of one log leaves for scoring.
 
     ``driving``: spans (ns) in which the mower was commanded to move (None when the log has
-    neither commands nor wheel speeds). ``series``: per detector, only when kept.
+    neither commands nor wheel speeds). ``series``: per detector, only when kept. ``blind``:
+    per detector, the spans (ns) in which it could not decide
+    (:mod:`mowerwatch.evaluation.blind`; empty for a run made without tracking them).
     """
 
     log: str
@@ -63,6 +66,7 @@ class LogRun:
     combined: list[AlarmInterval]
     skipped: dict[str, str] = field(default_factory=dict)
     series: dict[str, RatioSeries] = field(default_factory=dict)
+    blind: dict[str, list[Span]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -85,18 +89,21 @@ class RunSpec:
     require_truth: bool = True
 
 
-class _SeriesSink:
-    """A Sink that keeps each detector's (t, ratio, fault code) where the detector alarmed,
-    plus the first instant after each alarm run, and nothing else.
+class _RunSink:
+    """A Sink that tracks each detector's blind spans (:class:`BlindTracker`) and, with
+    ``keep_series``, keeps its (t, ratio, fault code) where the detector alarmed, plus the
+    first instant after each alarm run, and nothing else.
 
     That is all :func:`~mowerwatch.evaluation.ratios.scaled_alarms` needs at scales >= 1 (an
     alarm at a higher threshold is a subset of the original one), so the result is exact
     while a long quiet log costs almost no memory.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, keep_series: bool = False) -> None:
+        self.keep_series = keep_series
         self.parts: dict[str, list[tuple[I64Array, np.ndarray, I8Array]]] = {}
         self._last_code: dict[str, int] = {}
+        self.blind: dict[str, BlindTracker] = {}
 
     def begin(
         self,
@@ -106,12 +113,16 @@ class _SeriesSink:
     ) -> None:
         self.parts = {d.name: [] for d in detectors}
         self._last_code = {d.name: 0 for d in detectors}
+        self.blind = {d.name: BlindTracker() for d in detectors}
 
     def log_inputs(self, chunk: GroupChunk) -> None:
         pass
 
     def log_detector(self, name: str, out: DetectorOutput) -> None:
         if not len(out):
+            return
+        self.blind.setdefault(name, BlindTracker()).update(out.t_ns, undecided(out))
+        if not self.keep_series:
             return
         codes = out.fault_code
         prev = np.concatenate([[self._last_code.get(name, 0)], codes[:-1]])
@@ -140,7 +151,13 @@ class _SeriesSink:
     def close(self) -> None:
         pass
 
+    def blind_spans(self, t_start_ns: int, t_end_ns: int) -> dict[str, list[Span]]:
+        """Per detector, its blind spans in the log (:meth:`BlindTracker.spans`)."""
+        return {n: tr.spans(t_start_ns, t_end_ns) for n, tr in self.blind.items()}
+
     def series(self, t_start_ns: int, t_end_ns: int) -> dict[str, RatioSeries]:
+        if not self.keep_series:
+            return {}
         out: dict[str, RatioSeries] = {}
         for name, parts in self.parts.items():
             if parts:
@@ -271,7 +288,7 @@ def run_source(
     from mowerwatch.engine.replay import replay
 
     probe = _MotionProbe()
-    sink = _SeriesSink() if keep_series else None
+    sink = _RunSink(keep_series)
     result = replay(source, detectors, sink, skipped=dict(skipped or {}), on_batch=probe)
     if result.t_start_ns is None or result.t_end_ns is None:
         raise MowerwatchError(f"{source.name} holds no samples")
@@ -288,7 +305,8 @@ def run_source(
         detector_alarms=dict(result.detector_alarms),
         combined=list(result.alarms),
         skipped=dict(result.skipped),
-        series=sink.series(result.t_start_ns, result.t_end_ns) if sink is not None else {},
+        series=sink.series(result.t_start_ns, result.t_end_ns),
+        blind=sink.blind_spans(result.t_start_ns, result.t_end_ns),
     )
 
 
@@ -397,10 +415,19 @@ def score_runs(
 
     With ``scales``, each detector's alarms are recomputed at its threshold scale from the
     kept series, and ``combined`` is the union of the scaled alarms of the detectors that
-    count in the combined decision (``in_combined``).
+    count in the combined decision (``in_combined``). Blind time: each detector's from the
+    run (a threshold scale does not change it); ``combined`` is blind where every detector
+    that counts in it is (:func:`~mowerwatch.evaluation.blind.blind_of_combined`). Runs
+    without blind spans (``LogRun.blind`` empty) score without blind time.
     """
     scores: list[LogScore] = []
     for r in runs:
+        blind: dict[str, list[Span] | None] = {}
+        if r.blind:
+            blind = dict(r.blind)
+            blind[COMBINED] = blind_of_combined(
+                [s for n, s in r.blind.items() if _in_combined(n)], r.t_start_ns, r.t_end_ns
+            )
         per_det: dict[str, list[AlarmInterval]] = dict(r.detector_alarms)
         combined = r.combined
         if scales is not None:
@@ -417,6 +444,7 @@ def score_runs(
                     driving=r.driving,
                     log=r.log,
                     detector=name,
+                    blind=blind.get(name),
                 )
             )
     return aggregate(scores, rules, settings)

@@ -201,8 +201,13 @@ def test_aggregation_pools_logs_and_keeps_lift_side_sides() -> None:
 
 def test_delay_percentiles() -> None:
     stats = delay_stats_s([int(x * S) for x in (0.1, 0.2, 0.3, 0.4, 1.4)])
-    assert stats == {"median": 0.3, "p90": pytest.approx(1.0), "max": 1.4}
-    assert delay_stats_s([]) == {"median": None, "p90": None, "max": None}
+    assert stats == {
+        "median": 0.3,
+        "p90": pytest.approx(1.0),
+        "p95": pytest.approx(1.2),
+        "max": 1.4,
+    }
+    assert delay_stats_s([]) == {"median": None, "p90": None, "p95": None, "max": None}
 
 
 def test_json_form_is_serialisable_and_has_the_documented_fields() -> None:
