@@ -146,7 +146,8 @@ def register(app: typer.Typer) -> None:
         for i, name in enumerate(shown):
             tables = breakdown_tables(ev, name)
             for title, header, rows in tables if i == len(shown) - 1 else tables[:-1]:
-                console.print(rich_table(header, rows, title))
+                console.print(f"\n[bold]{title}[/bold]", highlight=False)
+                console.print(rich_table(header, rows, ""))
         for name, c in choices.items():
             rate = c.false_alarms_per_h
             console.print(

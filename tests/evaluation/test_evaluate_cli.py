@@ -141,3 +141,41 @@ def test_write_config_without_far_per_hour_is_refused(app: typer.Typer, tmp_path
     assert result.exit_code == 2
     assert "--write-config needs --far-per-hour" in result.output
     assert not (tmp_path / "t.toml").exists()
+
+
+def test_evaluate_prints_and_writes_first_labels_sizes_and_blind_time(
+    app: typer.Typer, tmp_path: Path
+) -> None:
+    bag = _bag(tmp_path)
+    event = TruthEvent(
+        "lift_front",
+        "driving",
+        T0_NS + 1_000_000_000,
+        T0_NS + 1_500_000_000,
+        size=6.0,
+        size_unit="deg",
+    )
+    save_truth(tmp_path / "drive.bag.truth.json", [event])
+    out = tmp_path / "eval.json"
+    result = CliRunner().invoke(app, ["evaluate", str(bag), "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    for title in ("first label per case", "first label (rows: truth)", "by event size", "blind"):
+        assert title in result.output
+    combined = json.loads(out.read_text())["detectors"]["combined"]
+    assert sum(combined["first_label_confusion"]["lift_front"].values()) == 1
+    (row,) = combined["by_size"]
+    assert (row["kind"], row["bin"], row["n_events"]) == ("lift_front", "< 8 deg", 1)
+    assert {"within_0_5_s", "within_1_s", "p_within_0_5_s", "detected"} <= set(row)
+    assert set(combined["blind_fraction"]) == {"all", "driving", "standing"}
+    case = combined["cases"]["lift_front/driving"]
+    assert {"first_label_correct", "first_label_rate", "delay_p95_s", "blind_fraction"} <= set(case)
+
+
+def test_breakdown_of_an_unknown_detector_is_one_error_line(
+    app: typer.Typer, tmp_path: Path
+) -> None:
+    bag = _bag(tmp_path)
+    save_truth(tmp_path / "drive.bag.truth.json", [])
+    result = CliRunner().invoke(app, ["evaluate", str(bag), "--breakdown", "nope"])
+    assert result.exit_code == 2
+    assert "ERROR: --breakdown nope: unknown detector" in result.output

@@ -1,0 +1,57 @@
+"""Blind time of real detectors on a simulated mowing log with known straight/turn shares."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from mowerwatch.calibration import calibrate_logs
+from mowerwatch.engine.replay import collect
+from mowerwatch.evaluation.aggregate import COMBINED
+from mowerwatch.evaluation.runs import RunSpec, build_detectors, run_source, score_runs
+from mowerwatch.sim.source import SimSource
+
+DURATION_S = 90.0
+
+
+@pytest.fixture(scope="module")
+def config() -> dict[str, Any]:
+    log = collect(SimSource("fault_free_mowing", 60.0, 100, terrain="gentle"))
+    return calibrate_logs([log], names=["cal"], strict=False)
+
+
+def _straight_share(src: SimSource) -> float:
+    """Share of the plan commanded to drive straight (forward speed, no turn)."""
+    segs = src.plan.cmd
+    total = 0.0
+    for seg, nxt in zip(segs, [*segs[1:], None], strict=True):
+        end = DURATION_S if nxt is None else min(nxt.t0_s, DURATION_S)
+        if seg.linear_m_s != 0.0 and seg.angular_rad_s == 0.0:
+            total += max(0.0, end - seg.t0_s)
+    return total / DURATION_S
+
+
+def test_pitch_current_is_blind_outside_straight_driving_odometry_never(
+    config: dict[str, Any],
+) -> None:
+    src = SimSource("fault_free_mowing", DURATION_S, 7, terrain="gentle")
+    straight = _straight_share(src)
+    assert 0.2 < straight < 0.9  # the log has both straight legs and turns/pauses
+    names = ("pitch_current_static", "odometry")
+    detectors, skipped = build_detectors(src.available, RunSpec(config=config, names=names))
+    assert not skipped
+    run = run_source(src, detectors, skipped=skipped, require_truth=False)
+    ev = score_runs([run])
+    pitch = ev.detectors["pitch_current_static"].blind_fraction()
+    odo = ev.detectors["odometry"].blind_fraction()
+    assert pitch is not None and odo is not None
+    # pitch-current decides only on straight legs (after each leg's settling), so it is blind
+    # at least where the mower is not driving straight, and not everywhere
+    assert 1.0 - straight - 0.02 <= pitch < 0.95
+    assert odo < 0.01  # decides at every IMU sample from the first
+    # combined (odometry is not in it): blind where pitch-current is
+    assert ev.detectors[COMBINED].blind_fraction() == pytest.approx(pitch)
+    js = ev.to_dict()["detectors"]["pitch_current_static"]
+    assert set(js["blind_fraction"]) == {"all", "driving", "standing"}
+    assert js["blind_fraction"]["standing"] > 0.99
