@@ -403,7 +403,9 @@ def run_quiet(args: argparse.Namespace, command: str) -> str:
 
 
 def run_sweep(args: argparse.Namespace, command: str) -> str:
-    """Section 7 from ``scripts/mower_sweep.py --md FILE`` (skipped while it is missing)."""
+    """Section 7 from ``scripts/mower_sweep.py --md FILE`` (``--sweep-args`` passed on, and
+    ``--workers`` = ``--jobs`` unless given there); skipped with a message while the script
+    is missing."""
     head = "## 7. Mower parameter sweep\n\n"
     if not SWEEP_SCRIPT.exists():
         say("sweep: scripts/mower_sweep.py is not in this checkout; section skipped")
@@ -414,15 +416,16 @@ def run_sweep(args: argparse.Namespace, command: str) -> str:
         )
     args.work.mkdir(parents=True, exist_ok=True)
     md = args.work / "sweep.md"
-    cmd = [sys.executable, str(SWEEP_SCRIPT), *shlex.split(args.sweep_args), "--md", str(md)]
+    md.unlink(missing_ok=True)
+    extra = shlex.split(args.sweep_args)
+    if "--workers" not in extra:
+        extra += ["--workers", str(max(1, args.jobs))]
+    cmd = [sys.executable, str(SWEEP_SCRIPT), *extra, "--md", str(md)]
     say("$ " + shlex.join(cmd[1:]))
-    proc = subprocess.run(cmd, cwd=REPO, check=False)
+    proc = subprocess.run(cmd, cwd=REPO, check=False, stdout=subprocess.DEVNULL)
     if proc.returncode != 0 or not md.exists():
         raise SystemExit(f"scripts/mower_sweep.py failed (exit {proc.returncode})")
-    body = md.read_text().strip()
-    if not body.startswith("#"):
-        body = head + body
-    return body.replace("\n# ", "\n### ").rstrip() + "\n\n" + _stamp("sweep", command)
+    return head + _stamp("sweep", command) + "\n" + md.read_text().strip() + "\n"
 
 
 # --------------------------------------------------------------------------- main
