@@ -1,5 +1,5 @@
-"""Replay logs and keep what scoring needs: alarms, truth, motion and (optionally) the
-statistic/threshold ratio series; then score the runs.
+"""Replay logs and keep what scoring needs: alarms, truth, motion, blind spans and
+(optionally) the statistic/threshold ratio series; then score the runs.
 
 :func:`run_source` replays one source, :func:`run_log` one log file, and :func:`run_logs` a
 set of log files through any :class:`concurrent.futures.Executor` (a process pool by
