@@ -1,7 +1,9 @@
-"""Blind time of real detectors on a simulated mowing log with known straight/turn shares."""
+"""Blind time of real detectors on a simulated mowing log with known straight/turn shares, and
+the smoke suite's confusion matrix and size bins against its per-event records."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import pytest
@@ -55,3 +57,31 @@ def test_pitch_current_is_blind_outside_straight_driving_odometry_never(
     js = ev.to_dict()["detectors"]["pitch_current_static"]
     assert set(js["blind_fraction"]) == {"all", "driving", "standing"}
     assert js["blind_fraction"]["standing"] > 0.99
+
+
+def test_smoke_suite_confusion_matrix_agrees_with_the_events(
+    config: dict[str, Any], tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    from mowerwatch.evaluation.breakdown import MISSED
+    from mowerwatch.evaluation.runs import run_logs
+    from mowerwatch.sim.suites import write_suite
+
+    out = tmp_path_factory.mktemp("smoke")
+    doc = json.loads(write_suite("smoke", out).read_text())
+    paths = [out / e["path"] for e in doc["logs"]]
+    ev = score_runs(run_logs(paths, RunSpec(config=config)))
+    events = ev.to_dict()["events"]
+    for name, s in ev.detectors.items():
+        mine = [e for e in events if e["detector"] == name]
+        expected: dict[str, dict[str, int]] = {}
+        for e in mine:
+            row = expected.setdefault(e["case"].split("/")[0], {})
+            label = e["alarm_fault"] or MISSED
+            row[label] = row.get(label, 0) + 1
+        assert s.confusion == {k: dict(sorted(v.items())) for k, v in sorted(expected.items())}
+        diagonal = sum(row.get(kind, 0) for kind, row in s.confusion.items())
+        assert s.all.first_label_correct == diagonal
+        assert sum(r.n_events for r in s.by_size) == s.all.n_events == 12
+        assert sum(r.detected for r in s.by_size) == s.all.detected
+        blind = s.blind_fraction()
+        assert blind is not None and 0.0 <= blind <= 1.0
