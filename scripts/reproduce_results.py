@@ -17,9 +17,10 @@ Sections (``scripts/results_sections.py``; the others stay as they are in the pa
   (seeds 200+): per detector, first labels per case, the confusion matrix of first labels and
   detection within 0.5 s / 1 s by event size (``combined``), blind time per detector, false
   alarms per detector on the held-out fault-free logs; the evaluation JSON in ``--work``.
-- ``quiet`` (section 6): ``benchmarks/bench_quiet_hours.py``'s calibration and replays
-  (``--quiet-hours`` per terrain, default 6 = 30 h): false alarms per terrain and detector,
-  and by situation at the alarm's onset.
+- ``quiet`` (section 6): ``benchmarks/bench_quiet_hours.py``'s calibration, logs and counting
+  (``--quiet-hours`` per terrain, default 6 = 30 h; :func:`quiet_job` = its ``run_one`` plus
+  blind time): false alarms per terrain and detector, by situation at the alarm's onset, and
+  each detector's blind time per terrain.
 - ``sweep`` (section 7): the mower parameter sweep, ``scripts/mower_sweep.py --md FILE``
   (``--sweep-args`` passed on); skipped with a message while that script is missing.
 """
@@ -313,6 +314,12 @@ def quiet_markdown(doc: dict[str, Any], stamp: str) -> str:
         for t in [*terrains, "all"]
         if hours[t] > 0
     ]
+    blind = doc.get("blind_h", {})
+    blind_rows_ = [
+        [t, *(f"{100 * blind[t].get(n, 0.0) / hours[t]:.1f}" for n in names)]
+        for t in [*terrains, "all"]
+        if hours[t] > 0 and t in blind
+    ]
     sit_rows = [
         [f"`{n}`", *(str(doc["situations"][n].get(s, 0)) for s in doc["situation_names"])]
         for n in names
@@ -342,7 +349,54 @@ False alarms per hour (count):
 By what the mower was commanded at the alarm's onset (`after_stop`: within 3 s after a stop
 command):
 
-{markdown_table(("detector", *doc["situation_names"]), sit_rows)}"""
+{markdown_table(("detector", *doc["situation_names"]), sit_rows)}
+Blind time: share of the time (%) in which each detector could not decide (every statistic
+NaN; `combined`: all of its detectors at once), per terrain:
+
+{markdown_table(("terrain", *(f"`{n}`" for n in names)), blind_rows_)}"""
+
+
+def quiet_job(job: tuple[str, int, float, dict[str, Any]]) -> dict[str, Any]:
+    """``bench_quiet_hours.run_one`` (false alarms per detector and their situations, counted
+    the same way; a test holds the two equal) plus each detector's blind time in the log
+    (``blind_h``: hours it could not decide; the whole log is fault-free)."""
+    import bench_quiet_hours as bench
+
+    from mowerwatch.evaluation.blind import blind_of_combined
+    from mowerwatch.evaluation.matching import score_log
+    from mowerwatch.evaluation.runs import RunSpec, build_detectors, run_source
+    from mowerwatch.evaluation.spans import spans_length
+    from mowerwatch.sim.source import SimSource
+
+    terrain, seed, duration_s, config = job
+    src = SimSource(bench.SCENARIO, duration_s, seed, terrain=terrain)
+    detectors, skipped = build_detectors(src.available, RunSpec(config=config))
+    in_combined = {d.name for d in detectors if d.in_combined}
+    t0 = time.perf_counter()
+    run = run_source(src, detectors, skipped=skipped, require_truth=False)
+    blind = dict(run.blind)
+    blind[COMBINED] = blind_of_combined(
+        [s for n, s in run.blind.items() if n in in_combined], run.t_start_ns, run.t_end_ns
+    )
+    out: dict[str, Any] = {
+        "terrain": terrain,
+        "seed": seed,
+        "hours": (run.t_end_ns - run.t_start_ns) / 3.6e12,
+        "wall_s": time.perf_counter() - t0,
+        "false_alarms": {},
+        "situations": {},
+        "blind_h": {n: spans_length(b) / 3.6e12 for n, b in blind.items()},
+    }
+    for name, alarms in [*run.detector_alarms.items(), (COMBINED, run.combined)]:
+        score = score_log(alarms, [], run.t_start_ns, run.t_end_ns, driving=run.driving)
+        out["false_alarms"][name] = len(score.false_alarms)
+        out["situations"][name] = dict(
+            Counter(
+                bench._situation(src.plan, (fa.start_ns - run.t_start_ns) * 1e-9)
+                for fa in score.false_alarms
+            )
+        )
+    return out
 
 
 def run_quiet(args: argparse.Namespace, command: str) -> str:
@@ -364,7 +418,7 @@ def run_quiet(args: argparse.Namespace, command: str) -> str:
     workers = max(1, args.quiet_workers or args.jobs)
     results: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for r in pool.map(bench.run_one, jobs):
+        for r in pool.map(quiet_job, jobs):
             results.append(r)
             say(
                 f"  quiet {r['terrain']} seed {r['seed']}: {r['hours']:.2f} h in "
@@ -375,16 +429,21 @@ def run_quiet(args: argparse.Namespace, command: str) -> str:
     hours["all"] = sum(hours.values())
     table: dict[str, Counter[str]] = {t: Counter() for t in [*terrains, "all"]}
     where: dict[str, Counter[str]] = {n: Counter() for n in names}
+    blind_h: dict[str, Counter[str]] = {t: Counter() for t in [*terrains, "all"]}
     for r in results:
         for n, k in r["false_alarms"].items():
             table[r["terrain"]][n] += k
             table["all"][n] += k
         for n, c in r["situations"].items():
             where[n].update(c)
+        for n, h in r["blind_h"].items():
+            blind_h[r["terrain"]][n] += h
+            blind_h["all"][n] += h
     doc = {
         "hours": hours,
         "detectors": names,
         "false_alarms": {t: dict(c) for t, c in table.items()},
+        "blind_h": {t: dict(c) for t, c in blind_h.items()},
         "situations": {n: dict(c) for n, c in where.items()},
         "situation_names": list(bench.SITUATIONS),
         "calibration_min": args.quiet_calibration_min,

@@ -79,6 +79,11 @@ def test_quiet_section_renders_rates_per_terrain(results: ModuleType) -> None:
         },
         "situations": {"standstill": {"standing": 3}, "combined": {"standing": 3, "turn": 1}},
         "situation_names": ["turn", "standing"],
+        "blind_h": {
+            "gentle": {"standstill": 1.0, "combined": 0.1},
+            "rough": {"standstill": 1.5, "combined": 0.2},
+            "all": {"standstill": 2.5, "combined": 0.3},
+        },
         "calibration_min": 10.0,
         "hours_per_terrain": 2.0,
         "log_hours": 1.0,
@@ -90,3 +95,18 @@ def test_quiet_section_renders_rates_per_terrain(results: ModuleType) -> None:
     assert "| all | 4.00 | 0.75 (3) | 1.00 (4) |" in text
     assert "| `combined` | 1 | 3 |" in text
     assert "`combined`: 4 false alarms, 1.00 per hour" in text
+    assert "| rough | 75.0 | 10.0 |" in text  # blind % of the terrain's hours
+
+
+def test_quiet_job_counts_false_alarms_as_the_benchmark_does(results: ModuleType) -> None:
+    import bench_quiet_hours as bench  # on sys.path through reproduce_results
+
+    config = bench.calibrate(["rough"], 1.0)
+    job = ("rough", 1200, 120.0, config)
+    ours, theirs = results.quiet_job(job), bench.run_one(job)
+    assert ours["false_alarms"] == theirs["false_alarms"]
+    assert ours["situations"] == theirs["situations"]
+    assert ours["hours"] == theirs["hours"]
+    blind = ours["blind_h"]
+    assert 0.0 < blind["pitch_current_static"] < ours["hours"]  # blind in turns and pauses
+    assert blind[bench.COMBINED] <= min(blind[n] for n in ("pitch_current_static", "standstill"))
