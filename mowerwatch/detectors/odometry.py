@@ -69,6 +69,7 @@ on the simulator (see docs/detectors.md): collisions peak at 8-44 m/s^2, slips a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -101,7 +102,7 @@ from mowerwatch.detectors.evaluation import (
 )
 from mowerwatch.detectors.segments import NS_PER_S, MotionState, SegmentRules, motion_flags
 from mowerwatch.errors import CalibrationError
-from mowerwatch.geometry import QUAT_FIELDS, gravity_free_accel, pitch_roll_rad
+from mowerwatch.geometry import QUAT_FIELDS, LeverArm, gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
     Batch,
     BoolArray,
@@ -267,6 +268,8 @@ class OdometryCalibration(Calibration):
     vz_sigma_m_s: float = param(0.05, "m/s")
     vy_mean_m_s: float = param(0.0, "m/s")
     vz_mean_m_s: float = param(0.0, "m/s")
+    imu_filter_tau_s: float = param(-1.0, "s")
+    """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
 
 
 # --------------------------------------------------------------------------- plain integrator
@@ -278,7 +281,7 @@ class OdometryDetector(Detector):
 
     name: ClassVar[str] = "odometry"
     calibration_keys: ClassVar[str] = (
-        r"accel_bias_m_s2|accel_noise_m_s2|(?:vy|vz)_(?:mean|sigma)_m_s"
+        r"accel_bias_m_s2|accel_noise_m_s2|(?:vy|vz)_(?:mean|sigma)_m_s|imu_filter_tau_s"
     )
     in_combined: ClassVar[bool] = False  # drifts (thesis §5.1.1): kept for comparison only
     title: ClassVar[str] = "Integrated accelerometer body velocities Vy, Vz (thesis §4.1)"
@@ -323,6 +326,7 @@ class OdometryDetector(Detector):
             )
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.imu_rate_hz))
+        self._lever = lever_arm(self.geometry, cal.imu_filter_tau_s)
         self.reset()
 
     @property
@@ -346,6 +350,7 @@ class OdometryDetector(Detector):
     def reset(self) -> None:
         self._motion.reset()
         self._hist.reset()
+        self._lever.reset()
         self._last_t_ns: int | None = None
         self._v_m_s = np.zeros(3)
         self._bias = np.zeros(3) if self._cal_bias is None else self._cal_bias.copy()
@@ -394,6 +399,7 @@ class OdometryDetector(Detector):
         self._last_t_ns = int(t[-1])
         quat = imu.cols(*QUAT_FIELDS)
         acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
+        acc = self._lever.to_axle(acc, imu.cols(*GYRO_COLS), dt)
         bad = ~np.all(np.isfinite(acc), axis=1)
         acc = np.where(bad[:, None], 0.0, acc)  # a missing sample adds nothing
         standing = self._motion.update(batch, t).standing
@@ -469,14 +475,19 @@ class OdometryDetector(Detector):
         Needs in at least one log a standing-still stretch (zero command) longer than
         ``settle_s + bias_window_s`` of the defaults.
         """
-        det = cls(**data.rate_settings(cls))
+        det = cls(geometry=data.geometry, **data.rate_settings(cls))
         cfg = det.config
+        rules = SegmentRules(
+            settle_s=cfg.settle_s,
+            wheel_radius_m=det.geometry.wheel_radius_m,
+            track_width_m=det.geometry.track_width_m,
+        )
         rows = []
         for log in data.logs:
             imu = log.get(Group.IMU)
             if imu is None or not len(imu):
                 continue
-            flags = motion_flags(log, imu.t_ns, SegmentRules(settle_s=cfg.settle_s))
+            flags = motion_flags(log, imu.t_ns, rules)
             acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
             keep = flags.standing.copy()
             keep &= np.all(np.isfinite(acc), axis=1)
@@ -494,11 +505,17 @@ class OdometryDetector(Detector):
             "accel_bias_m_s2_stderr": [float(s) for s in stand.std(axis=0) / np.sqrt(len(stand))],
             "accel_noise_m_s2": [float(s) for s in stand.std(axis=0)],
             "accel_noise_m_s2_unit": "m/s^2",
+            "imu_filter_tau_s": imu_filter_tau_s(data.logs),
+            "imu_filter_tau_s_unit": "s",
             "n_samples": int(stand.shape[0]),
         }
         vel: list[F64Array] = []
         for log in data.logs:
-            d = cls(calibration=out, **{**data.rate_settings(cls), **(settings or {})})
+            d = cls(
+                calibration=out,
+                geometry=data.geometry,
+                **{**data.rate_settings(cls), **(settings or {})},
+            )
             o = d.update(whole_log_batch(log))
             if len(o):
                 vel.append(np.column_stack((o.residuals["vy_m_s"], o.residuals["vz_m_s"])))
@@ -511,6 +528,27 @@ class OdometryDetector(Detector):
             out[f"{key}_sigma_m_s_unit"] = "m/s"
         out["residual_sigma"] = max(out["vy_sigma_m_s"], out["vz_sigma_m_s"])
         return out
+
+
+def lever_arm(geometry: MowerGeometry, filter_tau_s: float | None = None) -> LeverArm:
+    """The IMU's lever arm from the rear-axle midpoint (``[mower]`` ``imu_offset_*_m``), by
+    which both detectors move the IMU's accelerations to the axle before comparing them
+    with the wheels (:class:`~mowerwatch.geometry.LeverArm`), with the IMU's attitude-filter
+    time constant ``filter_tau_s`` (s; None or a negative value: none, the whole terms)."""
+    tau = math.inf if filter_tau_s is None or filter_tau_s < 0 else filter_tau_s
+    return LeverArm(
+        (geometry.imu_offset_x_m, geometry.imu_offset_y_m, geometry.imu_offset_z_m), tau
+    )
+
+
+def imu_filter_tau_s(logs: list[dict[Group, Any]]) -> float:
+    """The IMU's attitude-filter time constant, s, from calibration logs (-1: none), as
+    :func:`mowerwatch.geometry_fit.attitude_filter_tau` finds it; written by both fits as
+    ``imu_filter_tau_s``."""
+    from mowerwatch.geometry_fit import attitude_filter_tau
+
+    tau = attitude_filter_tau(logs)
+    return tau if math.isfinite(tau) else -1.0
 
 
 def whole_log_batch(log: dict[Group, Any]) -> Batch:
@@ -563,6 +601,8 @@ class OdometryKalmanCalibration(KeyedCalibration):
     detector: ClassVar[str] = "odometry_kf"
     keyed_pattern: ClassVar[str] = r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
     accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
+    imu_filter_tau_s: float = param(-1.0, "s")
+    """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
 
 
 def kf_label(
@@ -611,7 +651,7 @@ class OdometryKalmanDetector(Detector):
     name: ClassVar[str] = "odometry_kf"
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
-        r"yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
+        r"yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)|imu_filter_tau_s"
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -693,6 +733,7 @@ class OdometryKalmanDetector(Detector):
             [cfg.wheel_speed_sigma_m_s**2, cfg.lateral_sigma_m_s**2, cfg.lateral_sigma_m_s**2]
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.wheel_rate_hz))
+        self._lever = lever_arm(self.geometry, cal.imu_filter_tau_s)
         self.reset()
 
     @property
@@ -725,6 +766,7 @@ class OdometryKalmanDetector(Detector):
 
     def reset(self) -> None:
         self._hist.reset()
+        self._lever.reset()
         self._last_t_ns: int | None = None
         self._x = np.concatenate((np.zeros(3), self._bias0))
         self._p = np.diag([0.1**2] * 3 + [self.config.bias_sigma0_m_s2**2] * 3)
@@ -877,8 +919,8 @@ class OdometryKalmanDetector(Detector):
         if len(imu):
             self._last_t_ns = int(t_imu[-1])
         quat = imu.cols(*QUAT_FIELDS)
-        acc = gravity_free_accel(imu.cols(*ACCEL_COLS), quat)
         gyro = imu.cols(*GYRO_COLS)
+        acc = self._lever.to_axle(gravity_free_accel(imu.cols(*ACCEL_COLS), quat), gyro, dt)
         ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
         rows = np.column_stack(
             (
@@ -1039,13 +1081,17 @@ class OdometryKalmanDetector(Detector):
         noise). Innovation mean/sigma per channel: from running the filter on the logs.
         """
         base = OdometryDetector.fit(data, settings={"evaluation": "gaussian"})
+        geo = data.geometry if data.geometry is not None else MowerGeometry()
+        rules = SegmentRules(wheel_radius_m=geo.wheel_radius_m, track_width_m=geo.track_width_m)
         drive_rows = []
         for log in data.logs:
             imu = log.get(Group.IMU)
             if imu is None or not len(imu):
                 continue
-            flags = motion_flags(log, imu.t_ns)
+            flags = motion_flags(log, imu.t_ns, rules)
             acc = gravity_free_accel(imu.cols(*ACCEL_COLS), imu.cols(*QUAT_FIELDS))
+            lever = lever_arm(geo, base["imu_filter_tau_s"])
+            acc = lever.to_axle(acc, imu.cols(*GYRO_COLS), dt_seconds(imu.t_ns, None))
             keep = flags.drive_active & ~flags.standing
             keep &= np.all(np.isfinite(acc), axis=1)
             drive_rows.append(acc[keep] - np.asarray(base["accel_bias_m_s2"]))
@@ -1062,11 +1108,17 @@ class OdometryKalmanDetector(Detector):
             "accel_bias_m_s2_stderr": base["accel_bias_m_s2_stderr"],
             "accel_vibration_driving_m_s2": noise,
             "accel_vibration_driving_m_s2_unit": "m/s^2",
+            "imu_filter_tau_s": base["imu_filter_tau_s"],
+            "imu_filter_tau_s_unit": "s",
         }
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[BoolArray] = []
         for log in data.logs:
-            det = cls(calibration=out, **{**data.rate_settings(cls), **(settings or {})})
+            det = cls(
+                calibration=out,
+                geometry=data.geometry,
+                **{**data.rate_settings(cls), **(settings or {})},
+            )
             t_w, innov, _, yaw_res, _, driving = det._run(whole_log_batch(log))
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():
