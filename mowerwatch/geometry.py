@@ -71,9 +71,11 @@ def up_in_body(quat_wxyz: F64Array) -> F64Array:
     """World up (unit vector, dimensionless) in body axes, (n, 3), from (n, 4) quaternions
     w, x, y, z: ``R^T [0, 0, 1]``, the third row of the body-to-world rotation matrix R.
 
-    Quaternions are normalised first. Level: ``[0, 0, 1]``; nose down (pitch > 0): x < 0.
+    Quaternions are normalised first; a zero quaternion (a damaged sample) gives NaN. Level:
+    ``[0, 0, 1]``; nose down (pitch > 0): x < 0.
     """
-    q = quat_wxyz / np.linalg.norm(quat_wxyz, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = quat_wxyz / np.linalg.norm(quat_wxyz, axis=1, keepdims=True)
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     return np.column_stack(
         (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))

@@ -76,3 +76,15 @@ def test_lever_arm_is_the_same_however_the_stream_is_cut_and_a_no_op_at_zero_off
     np.testing.assert_array_equal(np.concatenate(parts), whole)
     assert LeverArm((0.0, 0.0, 0.0)).to_axle(acc, gyro, dt) is acc
     assert not np.array_equal(whole, acc)
+
+
+def test_a_zero_quaternion_gives_nan_up_without_a_warning() -> None:
+    import warnings
+
+    from mowerwatch.geometry import up_in_body
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        up = up_in_body(np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]]))
+    assert np.isnan(up[0]).all()
+    assert np.allclose(up[1], [0.0, 0.0, 1.0])
