@@ -116,3 +116,16 @@ def sim_calibration() -> dict[str, dict[str, object]]:
         sim_log("fault_free_slopes", 240.0, 102)[0],
     ]
     return calibrate_logs(logs, detectors=["pitch_current_static", "standstill"])
+
+
+@lru_cache(maxsize=8)
+def rough_mowing_calibration(detector: str) -> dict[str, Any]:
+    """One detector's calibration table fitted on 4 fault-free minutes over rough ground and
+    4 of mowing with turns on slopes (simulator seeds 103 / 104)."""
+    from mowerwatch.calibration import calibrate_logs
+
+    logs = [
+        sim_log("fault_free_rough", 240.0, 103)[0],
+        sim_log("fault_free_mowing", 240.0, 104)[0],
+    ]
+    return dict(calibrate_logs(logs, detectors=[detector])[detector])

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
 import pytest
 
-from mowerwatch.calibration import calibrate_logs
 from mowerwatch.detectors.base import CalibrationData
 from mowerwatch.detectors.common import SettingsError
 from mowerwatch.detectors.impact import ImpactCalibration, ImpactDetector
@@ -21,20 +19,16 @@ from tests.detectors.detkit import (
     false_onsets,
     onsets_s,
     random_cuts,
+    rough_mowing_calibration,
     run,
     sim_log,
 )
 from tests.detectors.synth import make_log
 
 
-@lru_cache(maxsize=1)
 def _sim_cal() -> dict[str, Any]:
     """Fitted on 4 fault-free minutes over rough ground and 4 mowing with turns on slopes."""
-    logs = [
-        sim_log("fault_free_rough", 240.0, 103)[0],
-        sim_log("fault_free_mowing", 240.0, 104)[0],
-    ]
-    return dict(calibrate_logs(logs, detectors=["impact"])["impact"])
+    return rough_mowing_calibration("impact")
 
 
 def test_settings_are_checked() -> None:
