@@ -24,6 +24,8 @@ from mowerwatch.signals import G_M_S2, F64Array
 
 QUAT_FIELDS: tuple[str, ...] = ("quat_w", "quat_x", "quat_y", "quat_z")
 """The IMU group's quaternion columns, in ``(w, x, y, z)`` order."""
+ACCEL_FIELDS: tuple[str, ...] = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
+"""The IMU group's specific-force columns (m/s^2), in body x, y, z order."""
 
 
 def quat_from_rpy(roll_rad: F64Array, pitch_rad: F64Array, yaw_rad: F64Array) -> F64Array:

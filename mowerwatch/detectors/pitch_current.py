@@ -89,7 +89,14 @@ from mowerwatch.detectors.segments import (
     speed_turn,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
-from mowerwatch.geometry import QUAT_FIELDS, gravity_load_n, pitch_rad, roll_rad, up_in_body
+from mowerwatch.geometry import (
+    ACCEL_FIELDS,
+    QUAT_FIELDS,
+    gravity_load_n,
+    pitch_rad,
+    roll_rad,
+    up_in_body,
+)
 from mowerwatch.signals import (
     G_M_S2,
     Batch,
@@ -116,8 +123,6 @@ DEFAULT_PITCH_FILTER_S = 1.0
 DEFAULT_SIGMA_A = 0.062
 """Residual standard deviation without calibration, A (thesis eq. 5.3 read as sigma)."""
 
-ACCEL_FIELDS: tuple[str, ...] = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
-"""IMU specific-force fields (REP-145, m/s^2) the rear-rise load is formed from."""
 RISE_MAX_GAP_S = 0.5
 """An IMU gap longer than this (s) restarts the rear-rise filter."""
 

@@ -45,6 +45,7 @@ import numpy as np
 
 from mowerwatch.detectors.base import DetectorOutput
 from mowerwatch.detectors.common import MowerGeometry, Settings, setting
+from mowerwatch.geometry import ACCEL_FIELDS, QUAT_FIELDS, up_in_body
 from mowerwatch.signals import (
     FAULT_CODES,
     GROUP_FIELDS,
@@ -256,16 +257,6 @@ def _body_z_world(q: F64Array) -> tuple[F64Array, F64Array]:
     return np.column_stack([zx, zy]), yaw
 
 
-def _rotate(q: F64Array, v: F64Array) -> F64Array:
-    """Body vectors (n, 3) in world axes by (n, 4) quaternions w, x, y, z (body to world)."""
-    n = np.sqrt(np.sum(q * q, axis=1))
-    n = np.where(n > 0, n, np.nan)
-    w, x, y, z = (q[:, i] / n for i in range(4))
-    u = np.column_stack([x, y, z])
-    t = 2.0 * np.cross(u, v)
-    return np.asarray(v + w[:, None] * t + np.cross(u, t), dtype=np.float64)
-
-
 def _mean(x: F64Array) -> float:
     return float(np.mean(x)) if x.shape[0] else math.nan
 
@@ -294,8 +285,8 @@ def evidence(
         return (t > lo) & (t <= hi)
 
     imu_f = GROUP_FIELDS[Group.IMU]
-    q = xi[:, [imu_f.index(c) for c in ("quat_w", "quat_x", "quat_y", "quat_z")]]
-    acc = xi[:, [imu_f.index(c) for c in ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")]]
+    q = xi[:, [imu_f.index(c) for c in QUAT_FIELDS]]
+    acc = xi[:, [imu_f.index(c) for c in ACCEL_FIELDS]]
     m_base = sel(ti, b0, b1)
     m_end = sel(ti, t_ns - round(s.end_s * ns), t_ns)
     ref1 = onset_ns - round(s.lookback_s * ns)
@@ -319,8 +310,9 @@ def evidence(
             out["accel_peak_before_m_s2"] = float(np.max(norm[m_long]))
         m_rise = sel(ti, b1, t_ns)
         if m_rise.any() and np.isfinite(q[m_base]).all() and np.isfinite(q[m_rise]).all():
-            az_base = _rotate(q[m_base], acc[m_base])[:, 2].mean()
-            az = _rotate(q[m_rise], acc[m_rise])[:, 2] - az_base
+            # world-vertical specific force, m/s^2 (the world z row of the rotation)
+            az_base = np.sum(up_in_body(q[m_base]) * acc[m_base], axis=1).mean()
+            az = np.sum(up_in_body(q[m_rise]) * acc[m_rise], axis=1) - az_base
             t_rise = ti[m_rise]
             dt = np.diff(np.concatenate([[t_rise[0]], t_rise])) / ns
             vz = np.cumsum(az * dt)

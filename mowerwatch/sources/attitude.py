@@ -40,7 +40,6 @@ _COLS = GROUP_FIELDS[Group.IMU]
 ACC = slice(_COLS.index("accel_x_m_s2"), _COLS.index("accel_x_m_s2") + 3)
 GYR = slice(_COLS.index("gyro_x_rad_s"), _COLS.index("gyro_x_rad_s") + 3)
 QUAT = slice(_COLS.index("quat_w"), _COLS.index("quat_w") + 4)
-QUAT_FIELDS = ("quat_w", "quat_x", "quat_y", "quat_z")
 
 METHOD = "VQF 6D (vqf) from gyro_* and accel_*"
 """How the estimate is made, as shown by ``info``, the replay summary and the recording."""

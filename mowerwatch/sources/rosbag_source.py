@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 
 from mowerwatch.errors import LogReadError, MowerwatchError, ProfileError
+from mowerwatch.geometry import QUAT_FIELDS
 from mowerwatch.rates import SampleRate
 from mowerwatch.signals import GROUP_FIELDS, Group
 from mowerwatch.sources.attitude import (
     METHOD,
-    QUAT_FIELDS,
     AttitudeEstimator,
     GravityCheck,
     orientation_problem,
