@@ -9,7 +9,7 @@ Run (not in CI; ~30 simulated hours, several minutes on 2 cores)::
    ``--calibration-min`` minutes on each terrain (seeds 100+, as the ``mowing`` suite).
 2. Simulates ``--hours-per-terrain`` hours of ``fault_free_mowing`` (short legs, turns on the
    spot, arcs, standing pauses) on each terrain in 1-hour logs with seeds 1000+ (used nowhere
-   else) and replays each through the calibrated detectors, in a process pool
+   else; ``--seed-base 5000`` gives separate hours to tune on) and replays each through the calibrated detectors, in a process pool
    (:class:`concurrent.futures.ProcessPoolExecutor`), straight from the simulator
    (:class:`mowerwatch.sim.source.SimSource`, the same samples a written log gives).
 3. Prints false alarms (alarm episodes merged within 0.5 s, as ``mowerwatch evaluate``) per
@@ -99,6 +99,12 @@ def main() -> int:
     ap.add_argument("--terrain", action="append", help="terrain (repeatable); default: all five")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument(
+        "--seed-base",
+        type=int,
+        default=1000,
+        help="first seed of the quiet hours (default 1000: the test hours; 5000+: tuning hours)",
+    )
     args = ap.parse_args()
     terrains = list(args.terrain or MOWING_TERRAINS)
 
@@ -111,7 +117,7 @@ def main() -> int:
     )
     n_logs = max(1, round(args.hours_per_terrain / args.log_hours))
     jobs = [
-        (t, 1000 + 100 * i + k, 3600.0 * args.log_hours, config)
+        (t, args.seed_base + 100 * i + k, 3600.0 * args.log_hours, config)
         for i, t in enumerate(terrains)
         for k in range(n_logs)
     ]
