@@ -9,7 +9,8 @@ Run (not in CI; ~30 simulated hours, several minutes on 2 cores)::
    ``--calibration-min`` minutes on each terrain (seeds 100+, as the ``mowing`` suite).
 2. Simulates ``--hours-per-terrain`` hours of ``fault_free_mowing`` (short legs, turns on the
    spot, arcs, standing pauses) on each terrain in 1-hour logs with seeds 1000+ (used nowhere
-   else; ``--seed-base 5000`` gives separate hours to tune on) and replays each through the calibrated detectors, in a process pool
+   else; ``--seed-base 5000`` gives separate hours to tune on) and replays each through the
+   calibrated detectors, in a process pool
    (:class:`concurrent.futures.ProcessPoolExecutor`), straight from the simulator
    (:class:`mowerwatch.sim.source.SimSource`, the same samples a written log gives).
 3. Prints false alarms (alarm episodes merged within 0.5 s, as ``mowerwatch evaluate``) per
