@@ -55,15 +55,18 @@ def read_log_rates(
 
 
 def _read(
-    path: Path, profile: str | None
+    path: Path,
+    profile: str | None,
+    time_range_s: tuple[float | None, float | None] | None = None,
 ) -> tuple[dict[Group, GroupChunk], dict[Group, float], MowerGeometry]:
-    """A whole log and its rates (see :func:`read_log_rates`), and the geometry its topic
+    """A whole log (or its ``time_range_s``, see :func:`~mowerwatch.sources.rosbag_source.
+    open_log`) and its rates (see :func:`read_log_rates`), and the geometry its topic
     profile gives."""
     from mowerwatch.engine.replay import collect
     from mowerwatch.engine.setup import mower_geometry, source_profile
     from mowerwatch.sources.rosbag_source import open_log
 
-    source = open_log(Path(path), profile)
+    source = open_log(Path(path), profile, time_range_s=time_range_s)
     try:
         rates = {g: r.hz for g, r in source.sample_rates().items()}
         return collect(source), rates, mower_geometry(None, source_profile(source))
@@ -207,8 +210,10 @@ def calibrate(
     *,
     detectors: Sequence[str] | None = None,
     strict: bool = True,
+    time_range_s: tuple[float | None, float | None] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Read fault-free logs and fit every calibratable detector.
+    """Read fault-free logs (each only in ``time_range_s``: seconds after its first message,
+    either end None: open) and fit every calibratable detector.
 
     Returns the whole ``mower.toml`` content: ``[meta]`` (tool version, inputs and their
     sha256, mass if given, and without ``strict`` ``not_calibrated``: one ``"name: reason"``
@@ -220,7 +225,7 @@ def calibrate(
     from mowerwatch.engine.replay import file_sha256
 
     paths = [Path(p) for p in paths]
-    read = [_read(p, profile) for p in paths]
+    read = [_read(p, profile, time_range_s) for p in paths]
     logs = [log for log, _, _ in read]
     not_fitted: dict[str, str] = {}
     mount_table, logs = _mount(logs, not_fitted)
@@ -242,6 +247,9 @@ def calibrate(
         "input_sha256": [file_sha256(p) for p in paths],
         "profile": profile or "",
     }
+    for key, t in zip(("start_s", "end_s"), time_range_s or (None, None), strict=True):
+        if t is not None:  # the part of each log fitted on, s after its first message
+            meta[key] = float(t)
     if mass_kg is not None:
         meta["mass_kg"] = float(mass_kg)
     rates = common_rates([r for _, r, _ in read], [p.name for p in paths])

@@ -4,7 +4,8 @@ Every file mowerwatch writes (recordings, reports, configs, simulated logs) goes
 this module:
 
 * :func:`check_outputs` refuses, before any work is done, an output path that is one of the
-  command's inputs, the same path given for two outputs, or a directory.
+  command's inputs, the same path given for two outputs, a directory, or one that cannot be
+  written (:func:`check_writable`: a file is created and removed where it would go).
 * :class:`AtomicOutput` writes to a partial file beside the target
   (``.<name>.partial``), holds an exclusive ``flock`` on it so that a second process writing
   the same target is refused at once, and renames it over the target only on
@@ -17,6 +18,7 @@ target, so that the lock on it is what tells two writers apart.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import os
@@ -26,7 +28,13 @@ from types import TracebackType
 
 from mowerwatch.errors import OutputError
 
-__all__ = ["AtomicOutput", "atomic_write_bytes", "atomic_write_text", "check_outputs"]
+__all__ = [
+    "AtomicOutput",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_outputs",
+    "check_writable",
+]
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -40,7 +48,8 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def check_outputs(inputs: Iterable[Path], outputs: dict[str, Path | None]) -> None:
-    """Refuse output paths that would destroy an input or collide with each other.
+    """Refuse output paths that would destroy an input, collide with each other or cannot
+    be written (:func:`check_writable`).
 
     ``outputs`` maps an option name (``--save``) to its path (None: not given). Raises
     :class:`OutputError` naming the option and the path.
@@ -57,6 +66,32 @@ def check_outputs(inputs: Iterable[Path], outputs: dict[str, Path | None]) -> No
         for opt_b, b in given[i + 1 :]:
             if _same_file(a, b):
                 raise OutputError(f"{opt_a} and {opt_b} name the same file {a}")
+    for opt, path in given:
+        check_writable(opt, path)
+
+
+def check_writable(opt: str, path: Path) -> None:
+    """Refuse (:class:`OutputError` naming ``opt``) a file or folder ``path`` that could not
+    be created: its nearest existing folder must be a folder in which a file can be created
+    (tried: a probe file is created and removed at once, which also catches a read-only file
+    system or a root-owned mount that permission bits do not show). Nothing is left behind;
+    missing folders are not created here."""
+    target = Path(path).absolute()
+    folder = target if target.is_dir() else target.parent  # an existing folder: write in it
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise OutputError(f"cannot write {opt} {path}: {folder} is not a folder")
+    probe = folder / f".{target.name}.{os.getpid()}.probe"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        return  # a stale probe of this very process id: the folder is writable
+    except OSError as err:
+        raise OutputError(f"cannot write {opt} {path}: {_describe(err)}") from None
+    os.close(fd)
+    with contextlib.suppress(OSError):  # just created; nothing more could be done
+        probe.unlink()
 
 
 def _describe(err: OSError) -> str:

@@ -58,9 +58,11 @@ def replay_file(
     :class:`~mowerwatch.errors.MowerwatchError` (LogReadError, ProfileError, ConfigError)
     with one-line messages.
     """
+    from mowerwatch.sources.mounting import apply_config_mount
     from mowerwatch.sources.rosbag_source import open_log
 
     source = open_log(path, profile, salvage=salvage)
+    apply_config_mount(source, config)  # as ``replay --config`` does
     detectors, skipped = make_detectors(
         source.available, dict(config) if config else None, rates=source_rates(source)
     )

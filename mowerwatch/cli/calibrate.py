@@ -9,6 +9,9 @@ import typer
 from mowerwatch.cli import guarded
 from mowerwatch.errors import CalibrationError
 
+START_HELP = "Use each log only from this many seconds after its first message."
+END_HELP = "Use each log only up to this many seconds after its first message."
+
 
 def _geometry_lines(doc: dict[str, dict[str, object]]) -> list[str]:
     """The fitted geometry (``[mower]`` with the standard errors of ``[mower_fit]``) and what
@@ -67,8 +70,9 @@ def register(app: typer.Typer) -> None:
             "Every detector whose inputs the logs carry is fitted; the others are listed "
             "with the reason. It fails only when nothing can be fitted (or, with --strict, "
             "when anything cannot).\n\n"
-            "Example:\n\n"
-            "  mowerwatch calibrate lawn1.bag lawn2.mcap --out mower.toml --mass 11"
+            "Examples:\n\n"
+            "  mowerwatch calibrate lawn1.bag lawn2.mcap --out mower.toml --mass 11\n\n"
+            "  mowerwatch calibrate field.bag --end 300 --out mower.toml   # hold out the rest"
         ),
     )
     @guarded
@@ -87,12 +91,18 @@ def register(app: typer.Typer) -> None:
         strict: bool = typer.Option(
             False, "--strict", help="Fail when any detector cannot be fitted."
         ),
+        start: float | None = typer.Option(None, "--start", metavar="S", help=START_HELP),
+        end: float | None = typer.Option(None, "--end", metavar="S", help=END_HELP),
     ) -> None:
         from mowerwatch.calibration import calibrate, write_calibration
+        from mowerwatch.outputs import check_outputs
 
         if mass is not None and not mass > 0:
             raise CalibrationError(f"--mass must be > 0 kg, got {mass}")
-        doc = calibrate(logs, profile, mass, strict=strict and not partial)
+        check_outputs(logs, {"--out": out})
+        doc = calibrate(
+            logs, profile, mass, strict=strict and not partial, time_range_s=(start, end)
+        )
         write_calibration(out, doc)
         fitted = [k for k in doc if k not in ("meta", "mower", "mower_fit", "imu_mount")]
         typer.echo(f"wrote {out} ({len(fitted)} detector(s) calibrated from {len(logs)} log(s))")

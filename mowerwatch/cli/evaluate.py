@@ -30,16 +30,22 @@ def register(app: typer.Typer) -> None:
             "labels, detection within 0.5 s / 1 s by event size; and each detector's blind "
             "time.\n\n"
             "Truth comes from the log's /mowerwatch/truth topic or its <log>.truth.json "
-            "sidecar.\n\n"
+            "sidecar; a log with neither is an error, unless --fault-free: then it is scored "
+            "as fault-free (false alarms per hour, by situation, and blind time), and the "
+            "output names it.\n\n"
             "Examples:\n\n"
             "  mowerwatch evaluate suite/*.bag --config mower.toml --json eval.json\n\n"
+            "  mowerwatch calibrate field.bag --end 300 --out mower.toml\n"
+            "  mowerwatch evaluate field.bag --start 300 --config mower.toml --fault-free\n\n"
             "  mowerwatch evaluate suite/*.bag --config mower.toml --alpha 0.05 "
             "--far-per-hour 0.1 --tune-on faultfree.bag"
         ),
     )
     @guarded
     def evaluate_cmd(
-        logs: list[Path] = typer.Argument(..., metavar="LOG...", help="Logs with ground truth."),
+        logs: list[Path] = typer.Argument(
+            ..., metavar="LOG...", help="Logs with ground truth (or fault-free: --fault-free)."
+        ),
         config: Path | None = typer.Option(
             None, "--config", metavar="FILE", help="Calibration file from `mowerwatch calibrate`."
         ),
@@ -99,17 +105,44 @@ def register(app: typer.Typer) -> None:
             help="Print first labels, confusion matrix and detection by size for this "
             "detector (repeatable; default: combined).",
         ),
+        fault_free: bool = typer.Option(
+            False,
+            "--fault-free",
+            help="Score a log without ground truth (no truth topic, no sidecar) as fault-free "
+            "instead of refusing it; the output lists the logs so taken.",
+        ),
+        start: float | None = typer.Option(
+            None,
+            "--start",
+            metavar="S",
+            help="Score each log only from this many seconds after its first message.",
+        ),
+        end: float | None = typer.Option(
+            None,
+            "--end",
+            metavar="S",
+            help="Score each log only up to this many seconds after its first message.",
+        ),
     ) -> None:
         from rich.console import Console
 
         from mowerwatch.evaluation.job import evaluate_logs, write_tuned_config
         from mowerwatch.evaluation.matching import NS_PER_S, MatchRules
-        from mowerwatch.evaluation.render import breakdown_tables, evaluation_table, rich_table
+        from mowerwatch.evaluation.render import (
+            assumed_fault_free_line,
+            breakdown_tables,
+            evaluation_table,
+            rich_table,
+        )
 
         if write_config_out is not None and far_per_hour is None:
             raise ConfigError("--write-config needs --far-per-hour (it saves the tuned scales)")
         if min(merge_gap, tolerance, grace) < 0:
             raise ConfigError("--merge-gap, --tolerance and --grace must be >= 0")
+        from mowerwatch.outputs import check_outputs
+
+        inputs = [*logs, *tune_on, *([config] if config is not None else [])]
+        check_outputs(inputs, {"--json": json_out, "--write-config": write_config_out})
         rules = MatchRules(
             merge_gap_ns=round(merge_gap * NS_PER_S),
             tolerance_before_ns=round(tolerance * NS_PER_S),
@@ -135,6 +168,8 @@ def register(app: typer.Typer) -> None:
             tune_on=tune_on,
             rules=rules,
             echo=lambda s: typer.echo(s, err=True),
+            fault_free_without_truth=fault_free,
+            time_range_s=(start, end) if start is not None or end is not None else None,
         )
         unknown = [n for n in shown if n not in ev.detectors]
         if unknown:
@@ -143,9 +178,12 @@ def register(app: typer.Typer) -> None:
             )
         console = Console(width=None if sys.stdout.isatty() else 110)
         console.print(evaluation_table(ev, title="mowerwatch evaluate"))
+        assumed = assumed_fault_free_line(ev)
+        if assumed is not None:
+            console.print(assumed, highlight=False)
         for i, name in enumerate(shown):
-            tables = breakdown_tables(ev, name)
-            for title, header, rows in tables if i == len(shown) - 1 else tables[:-1]:
+            tables = breakdown_tables(ev, name)  # the last two are every detector's
+            for title, header, rows in tables if i == len(shown) - 1 else tables[:-2]:
                 console.print(f"\n[bold]{title}[/bold]", highlight=False)
                 console.print(rich_table(header, rows, ""))
         for name, c in choices.items():

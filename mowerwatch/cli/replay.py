@@ -212,12 +212,9 @@ def register(app: typer.Typer) -> None:
             duration_s=duration,
             realtime=realtime,
         )
-        if cfg is not None and hasattr(source, "set_mount"):
-            from mowerwatch.sources.mounting import MOUNT_TABLE, Mount
+        from mowerwatch.sources.mounting import apply_config_mount
 
-            table = cfg.get(MOUNT_TABLE)
-            if table is not None and table.get("apply"):
-                source.set_mount(Mount.from_table(table))
+        apply_config_mount(source, cfg)
         detectors, skipped = make_detectors(
             source.available,
             cfg,

@@ -177,6 +177,18 @@ class DetectorSummary:
     by_size: list[SizeRow] = field(default_factory=list)
     blind_ns_by_mode: dict[str, int] = field(default_factory=dict)
     fault_free_ns_by_mode: dict[str, int] = field(default_factory=dict)
+    false_alarms_by_mode: dict[str, int] = field(default_factory=dict)
+    """False alarms per mode (by the onset's mode; empty when the motion is unknown)."""
+
+    def situation(self, mode: str = "all") -> tuple[int, float, float | None] | None:
+        """``(false alarms, fault-free h, false alarms per h)`` over all fault-free time or
+        in ``mode`` (``driving``/``standing``); None when the motion is unknown."""
+        if mode == "all":
+            return self.all.false_alarms, self.all.fault_free_h, self.all.false_alarms_per_h
+        if mode not in self.false_alarms_by_mode:
+            return None
+        n, h = self.false_alarms_by_mode[mode], self.fault_free_ns_by_mode.get(mode, 0) / NS_PER_H
+        return n, h, (n / h if h > 0 else None)
 
     def blind_fraction(self, mode: str = "all") -> float | None:
         """Share of fault-free time (``all`` or in ``mode``) the detector could not decide."""
@@ -190,6 +202,7 @@ class DetectorSummary:
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
         blind = {m: self.blind_fraction(m) for m in ("all", *MODES)}
+        situations = {m: self.situation(m) for m in ("all", *MODES)}
         return {
             "detector": self.detector,
             "all": self.all.to_dict(),
@@ -197,6 +210,16 @@ class DetectorSummary:
             "first_label_confusion": self.confusion,
             "by_size": [r.to_dict() for r in self.by_size],
             "blind_fraction": {m: None if v is None else round(v, 6) for m, v in blind.items()},
+            "false_alarms_by_mode": {
+                m: None
+                if v is None
+                else {
+                    "false_alarms": v[0],
+                    "fault_free_h": round(v[1], 6),
+                    "false_alarms_per_h": None if v[2] is None else round(v[2], 6),
+                }
+                for m, v in situations.items()
+            },
         }
 
 
@@ -305,6 +328,10 @@ def aggregate(
         if motion_known:
             summary.fault_free_ns_by_mode = {
                 mode: sum(s.fault_free_ns_by_mode.get(mode, 0) for s in mine) for mode in MODES
+            }
+            summary.false_alarms_by_mode = {
+                mode: sum(1 for s in mine for fa in s.false_alarms if fa.mode == mode)
+                for mode in MODES
             }
             if blind_known:
                 summary.blind_ns_by_mode = {

@@ -44,6 +44,8 @@ def evaluate_logs(
     rules: MatchRules = MatchRules(),
     executor: Executor | None = None,
     echo: Callable[[str], None] = lambda _s: None,
+    fault_free_without_truth: bool = False,
+    time_range_s: tuple[float | None, float | None] | None = None,
 ) -> tuple[Evaluation, dict[str, ExactChoice]]:
     """Score ``logs`` (what ``mowerwatch evaluate`` prints and writes).
 
@@ -54,6 +56,10 @@ def evaluate_logs(
     ``logs`` with the tuned scales and score those runs. ``executor`` runs the replays
     (default: a process pool, see :func:`~mowerwatch.evaluation.runs.executor_scope`);
     ``echo`` gets one progress line per replay and per tuning round.
+    ``fault_free_without_truth``: a log without ground truth is scored as fault-free (the
+    result lists it under ``settings["fault_free_assumed"]``) instead of raising
+    :class:`~mowerwatch.evaluation.runs.NoTruthError`. ``time_range_s``: replay only
+    ``(start, end)`` seconds after each log's first message (either None: open-ended).
     """
     if far_per_hour is not None and far_per_hour < 0:
         raise ConfigError(f"--far-per-hour must be >= 0, got {far_per_hour}")
@@ -64,12 +70,17 @@ def evaluate_logs(
         names=tuple(names) if names else None,
         settings=thesis_settings(alpha) if alpha is not None else None,
         keep_series=far_per_hour is not None,
+        fault_free_without_truth=fault_free_without_truth,
+        time_range_s=time_range_s,
     )
     settings: dict[str, Any] = {
         "alpha": alpha,
         "far_per_hour": far_per_hour,
         "config": str(config_path) if config_path else None,
+        "fault_free_without_truth": fault_free_without_truth,
     }
+    if time_range_s is not None and time_range_s != (None, None):
+        settings["time_range_s"] = list(time_range_s)
 
     def progress(tag: str) -> Callable[[int, int, Path], None]:
         return lambda i, n, p: echo(f"[{tag}{i}/{n}] replaying {p}")

@@ -208,6 +208,44 @@ def blind_rows(ev: Evaluation) -> list[list[str]]:
     ]
 
 
+SITUATION_HEADER: tuple[str, ...] = (
+    "detector",
+    "FA",
+    "ff h",
+    "FA/h",
+    "drive FA",
+    "drive h",
+    "drive FA/h",
+    "stand FA",
+    "stand h",
+    "stand FA/h",
+)
+"""FA = false alarms, ff h = fault-free hours: in all, while driving, while standing."""
+
+
+def situation_rows(ev: Evaluation) -> list[list[str]]:
+    """Per detector: false alarms, fault-free hours and false alarms per hour over all
+    fault-free time, while driving and while standing (``-`` where the motion is unknown)."""
+    rows = []
+    for name, s in ev.detectors.items():
+        row = [name]
+        for mode in ("all", "driving", "standing"):
+            v = s.situation(mode)
+            row += ["-", "-", "-"] if v is None else [str(v[0]), f"{v[1]:.3f}", _fmt(v[2])]
+        rows.append(row)
+    return rows
+
+
+def assumed_fault_free_line(ev: Evaluation) -> str | None:
+    """The line naming the logs scored as fault-free for want of ground truth (None: none)."""
+    logs = ev.settings.get("fault_free_assumed") or []
+    if not logs:
+        return None
+    return f"taken as fault-free (no ground truth; --fault-free): {len(logs)} log(s): " + ", ".join(
+        logs
+    )
+
+
 def markdown_table(header: tuple[str, ...] | list[str], rows: list[list[str]]) -> str:
     """A GitHub markdown table."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -232,8 +270,13 @@ def breakdown_tables(
     ev: Evaluation, detector: str
 ) -> list[tuple[str, tuple[str, ...], list[list[str]]]]:
     """``(title, header, rows)`` of the views beyond the summary table: first labels per
-    case and the confusion matrix of ``detector``, its detection by event size, and every
-    detector's blind time."""
+    case and the confusion matrix of ``detector``, its detection by event size (these three
+    only when some log has truth events), every detector's false alarms by situation and its
+    blind time."""
+    situations = ("false alarms by situation", SITUATION_HEADER, situation_rows(ev))
+    blind = ("blind time (could not decide)", BLIND_HEADER, blind_rows(ev))
+    if not any(s.all.n_events for s in ev.detectors.values()):
+        return [situations, blind]
     return [
         (f"{detector}: first label per case", FIRST_LABEL_HEADER, first_label_rows(ev, detector)),
         (
@@ -242,5 +285,6 @@ def breakdown_tables(
             confusion_rows(ev, detector),
         ),
         (f"{detector}: detection by event size", SIZE_HEADER, size_rows(ev, detector)),
-        ("blind time (could not decide)", BLIND_HEADER, blind_rows(ev)),
+        situations,
+        blind,
     ]

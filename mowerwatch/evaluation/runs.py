@@ -67,6 +67,11 @@ class LogRun:
     skipped: dict[str, str] = field(default_factory=dict)
     series: dict[str, RatioSeries] = field(default_factory=dict)
     blind: dict[str, list[Span]] = field(default_factory=dict)
+    fault_free_assumed: bool = False
+    """The log has no ground truth (no truth topic, no sidecar) and is scored as fault-free
+    because the run asked for it (:attr:`RunSpec.fault_free_without_truth`)."""
+    time_range_s: tuple[float | None, float | None] | None = None
+    """The part of the log replayed, s after its first message (None: all of it)."""
 
 
 @dataclass(frozen=True)
@@ -78,7 +83,10 @@ class RunSpec:
     ``settings``: detector settings for every detector that lacks them in its table (e.g.
     :func:`thesis_settings`), ``keep_series``: keep each detector's ratio series (needed by
     the ratio estimate and by rescaled scoring), ``require_truth``: a log file with neither a
-    truth topic nor a sidecar raises :class:`NoTruthError`.
+    truth topic nor a sidecar raises :class:`NoTruthError`, unless
+    ``fault_free_without_truth``: then it is scored as fault-free (no events) and its run says
+    so (:attr:`LogRun.fault_free_assumed`); ``time_range_s``: replay only ``(start, end)``
+    seconds after each log's first message (either None: open-ended).
     """
 
     config: Mapping[str, Any] | None = None
@@ -87,6 +95,12 @@ class RunSpec:
     settings: Mapping[str, SettingValue] | None = None
     keep_series: bool = False
     require_truth: bool = True
+    fault_free_without_truth: bool = False
+    time_range_s: tuple[float | None, float | None] | None = None
+
+
+FAULT_FREE_FLAG = "--fault-free"
+"""The ``evaluate`` option that scores logs without ground truth as fault-free."""
 
 
 class _RunSink:
@@ -262,14 +276,24 @@ def build_detectors(
     return make_detectors(available, config, spec.names, rates=rates)
 
 
-def _truth_of(path: Path, from_source: list[TruthEvent], has_topic: bool) -> list[TruthEvent]:
+def _truth_of(
+    path: Path, from_source: list[TruthEvent], has_topic: bool
+) -> list[TruthEvent] | None:
+    """The log's truth: the source's (truth topic), else its sidecar; None when it has
+    neither."""
     side = sidecar_path(path)
     if from_source or has_topic:
         return from_source
     if side.exists():
         return load_truth(side)
-    raise NoTruthError(
-        f"{path} has no ground truth: no /mowerwatch/truth topic and no sidecar {side.name}"
+    return None
+
+
+def no_truth_error(path: Path) -> NoTruthError:
+    """The one-line error for a log without ground truth, naming :data:`FAULT_FREE_FLAG`."""
+    return NoTruthError(
+        f"{path} has no ground truth (no /mowerwatch/truth topic, no sidecar "
+        f"{sidecar_path(path).name}); to score it as fault-free, pass {FAULT_FREE_FLAG}"
     )
 
 
@@ -281,13 +305,15 @@ def run_source(
     truth_path: Path | None = None,
     keep_series: bool = False,
     require_truth: bool = True,
+    fault_free_without_truth: bool = False,
 ) -> LogRun:
     """Replay a source through detectors and keep alarms, truth and motion.
 
     Truth: the source's own (truth topic), else the sidecar of the log file ``truth_path``;
-    with ``require_truth`` a log file with neither raises :class:`NoTruthError`. Without
-    ``truth_path`` (an in-memory source, e.g. the simulator) the source's truth is taken as
-    complete, even when empty.
+    a log file with neither raises :class:`NoTruthError` with ``require_truth``, unless
+    ``fault_free_without_truth``: then it is scored as fault-free and the run is marked
+    ``fault_free_assumed``. Without ``truth_path`` (an in-memory source, e.g. the simulator)
+    the source's truth is taken as complete, even when empty.
     """
     from mowerwatch.engine.replay import replay
 
@@ -297,9 +323,14 @@ def run_source(
     if result.t_start_ns is None or result.t_end_ns is None:
         raise MowerwatchError(f"{source.name} holds no samples")
     truth = list(result.truth)
-    if require_truth and truth_path is not None:
+    assumed = False
+    if truth_path is not None:
         has_topic = any(ts.group == "truth" for ts in result.topic_stats)
-        truth = _truth_of(truth_path, truth, has_topic)
+        found = _truth_of(truth_path, truth, has_topic)
+        if found is None and require_truth and not fault_free_without_truth:
+            raise no_truth_error(truth_path)
+        assumed = found is None
+        truth = found or []
     return LogRun(
         log=truth_path.name if truth_path is not None else source.name,
         t_start_ns=result.t_start_ns,
@@ -311,23 +342,30 @@ def run_source(
         skipped=dict(result.skipped),
         series=sink.series(result.t_start_ns, result.t_end_ns),
         blind=sink.blind_spans(result.t_start_ns, result.t_end_ns),
+        fault_free_assumed=assumed,
     )
 
 
 def run_log(path: Path, spec: RunSpec = RunSpec()) -> LogRun:
     """Open a log, build the detectors (:func:`build_detectors`) and :func:`run_source`."""
+    from mowerwatch.sources.mounting import apply_config_mount
     from mowerwatch.sources.rosbag_source import open_log
 
-    source = open_log(path, spec.profile)
+    source = open_log(path, spec.profile, time_range_s=spec.time_range_s)
+    apply_config_mount(source, spec.config)  # as replay does
     detectors, skipped = build_detectors(source.available, spec, source)
-    return run_source(
+    run = run_source(
         source,
         detectors,
         skipped=skipped,
         truth_path=path,
         keep_series=spec.keep_series,
         require_truth=spec.require_truth,
+        fault_free_without_truth=spec.fault_free_without_truth,
     )
+    if source.window_ns is not None:
+        run.time_range_s = spec.time_range_s
+    return run
 
 
 def default_executor(max_workers: int | None = None) -> ProcessPoolExecutor:
@@ -451,4 +489,16 @@ def score_runs(
                     blind=blind.get(name),
                 )
             )
-    return aggregate(scores, rules, settings)
+    ev = aggregate(scores, rules, settings)
+    assumed = [r.log for r in runs if r.fault_free_assumed]
+    if assumed:
+        ev.settings["fault_free_assumed"] = assumed
+    by_log = {r.log: r for r in runs}
+    for entry in ev.logs:
+        run = by_log.get(entry["log"])
+        if run is None:
+            continue
+        entry["truth"] = "assumed fault-free" if run.fault_free_assumed else "given"
+        if run.time_range_s is not None:
+            entry["time_range_s"] = list(run.time_range_s)
+    return ev

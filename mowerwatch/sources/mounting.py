@@ -229,3 +229,16 @@ def mount_logs(
             new[Group.IMU] = GroupChunk(Group.IMU, imu.t_ns, vals)
         out.append(new)
     return out
+
+
+def apply_config_mount(source: object, config: Mapping[str, Any] | None) -> bool:
+    """Give ``source`` (one with ``set_mount``, e.g. a log file) the ``[imu_mount]`` of a
+    ``mower.toml`` mapping when that table says ``apply`` (as calibration fitted the
+    detectors on rotated rows); return whether it did. Every use that replays a log with a
+    config (replay, evaluate, scan) calls this, so they all see the same IMU rows."""
+    table = (config or {}).get(MOUNT_TABLE)
+    set_mount = getattr(source, "set_mount", None)
+    if not isinstance(table, Mapping) or not table.get("apply") or not callable(set_mount):
+        return False
+    set_mount(Mount.from_table(table))
+    return True

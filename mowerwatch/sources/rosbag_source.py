@@ -13,6 +13,11 @@ else the log (receive) time; ``log_ns`` is always the log time.
 
 Ground truth comes from the topic :data:`~mowerwatch.truth.TRUTH_TOPIC` (std_msgs/String JSON),
 else from the sidecar ``<log>.truth.json``.
+
+Time range (``open_log(..., time_range_s=(start, end))``): only messages whose log time lies
+in ``[first log time + start, first log time + end)`` are decoded; every other message of a
+mapped topic is counted as read and rejected as ``outside_time_range`` (nothing is lost
+silently), and only truth events that overlap the range are kept.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from mowerwatch.errors import LogReadError, MowerwatchError, ProfileError
+from mowerwatch.errors import ConfigError, LogReadError, MowerwatchError, ProfileError
 from mowerwatch.geometry import QUAT_FIELDS
 from mowerwatch.rates import SampleRate
 from mowerwatch.signals import GROUP_FIELDS, Group
@@ -140,6 +145,9 @@ class LogSource:
     _warnings: list[str] = field(default_factory=list)
     _consumed: bool = False
     _rates: dict[Group, SampleRate] | None = None
+    window_ns: tuple[int, int] | None = None
+    """Log-time range ``[lo, hi)`` read, ns (None: the whole log); see :func:`open_log`."""
+    _outside: Counter[str] = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
         self.name = self.path.name
@@ -308,6 +316,9 @@ class LogSource:
         conn: Any = None
         log_ns = 0
         it = self.raw.messages(wanted)
+        if self.window_ns is not None:
+            truth_keys = {id(self.raw.conn_object(cid)) for cid in self._truth_conns}
+            it = self._in_window(it, self.window_ns, truth_keys)
         try:
             try:
                 for conn, log_ns, data in it:
@@ -340,11 +351,28 @@ class LogSource:
                 )
             yield from self._flush(bufs, assemblers, log_ns + 1)
             self._read_truth(truth_raw)
+            for topic, n in self._outside.items():
+                self._stats[topic].read += n
+                self._stats[topic].rejected["outside_time_range"] += n
             self._account_for_index()
         finally:
             self.raw.close()
 
     # -- internals ----------------------------------------------------------------------------
+
+    def _in_window(
+        self, it: Iterator[tuple[Any, int, bytes]], window: tuple[int, int], truth_keys: set[int]
+    ) -> Iterator[tuple[Any, int, bytes]]:
+        """The messages of ``it`` with log time in ``window`` (truth messages always); the
+        others are counted per topic in ``_outside``."""
+        lo, hi = window
+        outside = self._outside
+        for item in it:
+            conn, log_ns, _data = item
+            if lo <= log_ns < hi or id(conn) in truth_keys:
+                yield item
+            else:
+                outside[conn.topic] += 1
 
     def _account_for_index(self) -> None:
         """Compare what was read per topic with what the log's own index promised.
@@ -444,6 +472,9 @@ class LogSource:
             side = sidecar_path(self.path)
             if side.exists():
                 events = load_truth(side)
+        if self.window_ns is not None:
+            lo, hi = self.window_ns
+            events = [e for e in events if e.end_ns >= lo and e.start_ns < hi]
         self.truth = sorted(events, key=lambda e: (e.start_ns, e.end_ns, e.kind))
 
 
@@ -498,13 +529,16 @@ def open_log(
     *,
     salvage: bool = False,
     chunk_messages: int = CHUNK_MESSAGES,
+    time_range_s: tuple[float | None, float | None] | None = None,
 ) -> LogSource:
     """Open a log file as a Source.
 
     ``profile``: a built-in name (``default``, ``openmower``, ``auto``), a TOML file, a Profile,
     or None (first fitting built-in, else auto-detection). ``salvage``: replay the readable
     part of a truncated/corrupt log and report the damage in ``warnings()`` instead of failing.
-    Raises LogReadError / ProfileError with one-line messages.
+    ``time_range_s``: ``(start, end)`` in seconds after the log's first message (either None:
+    open-ended), read only that part (see the module docstring).
+    Raises LogReadError / ProfileError / ConfigError with one-line messages.
     """
     if chunk_messages < 1:
         raise MowerwatchError("chunk_messages must be >= 1")
@@ -512,12 +546,42 @@ def open_log(
     raw = open_raw(path, salvage=salvage)
     try:
         mapping, topic_conns = resolve_profile(raw, profile)
-        return LogSource(
+        source = LogSource(
             path, raw, mapping, topic_conns, salvage=salvage, chunk_messages=chunk_messages
         )
+        if time_range_s is not None:
+            source.window_ns = time_window_ns(
+                time_range_s, int(raw.start_ns), int(raw.end_ns), path
+            )
+        return source
     except BaseException:
         raw.close()
         raise
+
+
+def time_window_ns(
+    time_range_s: tuple[float | None, float | None], start_ns: int, end_ns: int, path: Path
+) -> tuple[int, int] | None:
+    """The log-time range ``[lo, hi)`` (ns) of ``(start, end)`` seconds after ``start_ns``
+    (None: the whole log). ConfigError when the range is empty, negative or lies after the
+    log's end ``end_ns``."""
+    start_s, end_s = time_range_s
+    if start_s is None and end_s is None:
+        return None
+    lo_s = 0.0 if start_s is None else float(start_s)
+    if not lo_s >= 0.0 or (end_s is not None and not float(end_s) > lo_s):
+        raise ConfigError(
+            f"time range {lo_s:g}..{'' if end_s is None else f'{end_s:g}'} s: needs "
+            "0 <= --start < --end"
+        )
+    duration_s = (end_ns - start_ns) / 1e9
+    if lo_s >= duration_s:
+        raise ConfigError(
+            f"{path.name}: --start {lo_s:g} s is at or after the log's end ({duration_s:.1f} s)"
+        )
+    lo = start_ns + round(lo_s * 1e9)
+    hi = end_ns + 1 if end_s is None else start_ns + round(float(end_s) * 1e9)
+    return lo, hi
 
 
 # ---------------------------------------------------------------------------------------------
