@@ -82,6 +82,9 @@ MAX_TAU_S = 60.0
 """An attitude filter slower than this, s, is taken as exact (``tau = inf``)."""
 MAX_REL_STDERR = 0.02
 """Largest relative standard error of a kept wheel radius or track."""
+NO_SIGNAL_STDERRS = 2.0
+"""A fitted wheel radius below this many standard errors (or <= 0) is not told apart from
+zero: the accelerometer carries no usable signal of the wheels' speed changes."""
 MAX_TRACK_REL_STDERR = 0.03
 """Largest relative standard error of a kept track."""
 MAX_LEVER_STDERR_M = 0.02
@@ -518,6 +521,12 @@ def _decide(
         ests["wheel_radius_m"] = Estimate(
             r, r_se, True, "fitted: accelerations against the wheel speeds"
         )
+    elif not r > NO_SIGNAL_STDERRS * r_se:  # zero, negative, or not told apart from zero
+        why = (
+            "not estimated: the accelerometer carries no usable signal of the wheels' "
+            "speed changes (the fitted radius is not distinguishable from zero)"
+        )
+        ests["wheel_radius_m"] = Estimate(r, r_se, False, why)
     else:
         why = f"not estimated: stderr {r_se:.3g} m is not below {MAX_REL_STDERR:.0%} of {r:.4g} m"
         ests["wheel_radius_m"] = Estimate(r, r_se, False, why)

@@ -153,6 +153,11 @@ def register(app: typer.Typer) -> None:
             raise fail("--out INDEX_DIR is required")
         if jobs is not None and jobs < 1:
             raise fail(f"--jobs must be >= 1, got {jobs}")
+        from mowerwatch.outputs import check_writable
+
+        if out.exists() and not out.is_dir():
+            raise fail(f"--out {out} is a file; give an index folder")
+        check_writable("--out", out)  # before any log is replayed
         cfg: dict[str, Any] | None = None
         if config is not None:
             from mowerwatch.config import load_config
