@@ -14,12 +14,10 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from mowerwatch.cli import fail, guarded
-from mowerwatch.errors import MowerwatchError
+from mowerwatch.cli import fail, guarded, options
 
 if TYPE_CHECKING:
     from mowerwatch.engine.replay import ReplayResult
-    from mowerwatch.sinks.rerun_sink import RerunSink
     from mowerwatch.sources.base import Source
 
 SIM_PREFIX = "sim:"
@@ -147,25 +145,13 @@ def register(app: typer.Typer) -> None:
     @guarded
     def replay_cmd(
         log: str = typer.Argument(..., help="Log file/folder, or sim:SCENARIO."),
-        save: Path | None = typer.Option(None, "--save", help="Write the recording to this .rrd."),
-        spawn: bool = typer.Option(False, "--spawn", help="Open a Rerun viewer and stream to it."),
-        connect: str | None = typer.Option(
-            None,
-            "--connect",
-            help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.",
-        ),
-        report: Path | None = typer.Option(None, "--report", help="Write report.json here."),
-        profile: str | None = typer.Option(
-            None,
-            "--profile",
-            help="Profile name (default, openmower) or a TOML file; default: detect.",
-        ),
-        config: Path | None = typer.Option(
-            None, "--config", help="Calibration file from `mowerwatch calibrate`."
-        ),
-        detector: list[str] = typer.Option(
-            [], "--detector", "-d", help="Run only this detector (repeatable)."
-        ),
+        save: Path | None = options.save_option(),
+        spawn: bool = options.spawn_option(),
+        connect: str | None = options.connect_option(),
+        report: Path | None = options.report_option(),
+        profile: str | None = options.profile_option(),
+        config: Path | None = options.config_option(),
+        detector: list[str] = options.detector_option(),
         salvage: bool = typer.Option(
             False, "--salvage", help="Replay what is readable of a truncated or corrupt log."
         ),
@@ -237,20 +223,13 @@ def register(app: typer.Typer) -> None:
         from mowerwatch.config import sample_limits
 
         limits = sample_limits(cfg)  # checked before any output is opened (one ERROR line)
-        sink: RerunSink | None = None
-        if save is not None or spawn or connect is not None:
-            from mowerwatch.sinks.rerun_sink import RerunSink
-
-            try:
-                sink = RerunSink(
-                    recording_name=path.name if path else log,
-                    save=save,
-                    spawn=spawn,
-                    connect=connect,
-                    recording_id=recording_id(props),
-                )
-            except (OSError, ValueError, RuntimeError) as err:
-                raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
+        sink = options.open_rerun_sink(
+            path.name if path else log,
+            save=save,
+            spawn=spawn,
+            connect=connect,
+            recording_id=recording_id(props),
+        )
         bar, tick = _progress(source)
         live = realtime or spawn or connect is not None
         kwargs: dict[str, Any] = {"batch_ns": 200_000_000} if live else {}

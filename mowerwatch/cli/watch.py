@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import typer
 
-from mowerwatch.cli import fail, guarded
-
-if TYPE_CHECKING:
-    from mowerwatch.sinks.rerun_sink import RerunSink
+from mowerwatch.cli import fail, guarded, options
 
 
 def register(app: typer.Typer) -> None:
@@ -35,25 +32,13 @@ def register(app: typer.Typer) -> None:
     @guarded
     def watch_cmd(
         url: str = typer.Argument(..., help="Foxglove WebSocket URL, ws://HOST:PORT."),
-        profile: str | None = typer.Option(
-            None,
-            "--profile",
-            help="Profile name (default, openmower) or a TOML file; default: detect.",
-        ),
-        config: Path | None = typer.Option(
-            None, "--config", help="Calibration file from `mowerwatch calibrate`."
-        ),
-        detector: list[str] = typer.Option(
-            [], "--detector", "-d", help="Run only this detector (repeatable)."
-        ),
-        spawn: bool = typer.Option(False, "--spawn", help="Open a Rerun viewer and stream to it."),
-        connect: str | None = typer.Option(
-            None,
-            "--connect",
-            help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.",
-        ),
-        save: Path | None = typer.Option(None, "--save", help="Write the recording to this .rrd."),
-        report: Path | None = typer.Option(None, "--report", help="Write report.json here."),
+        profile: str | None = options.profile_option(),
+        config: Path | None = options.config_option(),
+        detector: list[str] = options.detector_option(),
+        spawn: bool = options.spawn_option(),
+        connect: str | None = options.connect_option(),
+        save: Path | None = options.save_option(),
+        report: Path | None = options.report_option(),
         record: Path | None = typer.Option(
             None,
             "--record",
@@ -78,7 +63,6 @@ def register(app: typer.Typer) -> None:
             recording_id,
             recording_properties,
         )
-        from mowerwatch.errors import MowerwatchError
         from mowerwatch.outputs import check_outputs
         from mowerwatch.sinks.raw_recorder import RECORD_SUFFIXES
         from mowerwatch.sinks.report import build_report, write_report
@@ -136,20 +120,9 @@ def register(app: typer.Typer) -> None:
                 config_path=config,
             )
             props["live_started_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-            sink: RerunSink | None = None
-            if save is not None or spawn or connect is not None:
-                from mowerwatch.sinks.rerun_sink import RerunSink
-
-                try:
-                    sink = RerunSink(
-                        recording_name=url,
-                        save=save,
-                        spawn=spawn,
-                        connect=connect,
-                        recording_id=recording_id(props),
-                    )
-                except (OSError, ValueError, RuntimeError) as err:
-                    raise MowerwatchError(f"cannot open the Rerun output: {err}") from err
+            sink = options.open_rerun_sink(
+                url, save=save, spawn=spawn, connect=connect, recording_id=recording_id(props)
+            )
             source.until = lambda: stop() is not None
             try:
                 run = watch(
