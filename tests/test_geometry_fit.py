@@ -340,3 +340,16 @@ def test_real_bags_calibrate_a_track_with_its_stderr_and_replay_no_worse(name: s
         plain = calibrate([path], strict=False)
     assert MOWER_TABLE not in plain
     assert _combined_alarms(path, doc) <= _combined_alarms(path, plain)
+
+
+def test_a_wheel_radius_not_told_from_zero_says_the_accelerometer_has_no_signal() -> None:
+    # the TurtleBot3 bag's fit: r = -0.0037 +- 0.0048 m, a meaningless value not to be quoted
+    from mowerwatch.geometry_fit import _AccFit, _decide
+
+    acc = _AccFit(1.0, np.array([-0.0037, 0.0, 0.0]), np.array([0.0048, 0.02, 0.04]), 1.0, 900)
+    fit = _decide(MowerGeometry(), 1.0, 0.01, acc, 100.0, 900, [])
+    radius = fit.estimates["wheel_radius_m"]
+    assert not radius.kept
+    assert "accelerometer carries no usable signal" in radius.source
+    assert "-0.0037" not in radius.source and "0.0037" not in radius.source
+    assert fit.geometry.wheel_radius_m == MowerGeometry().wheel_radius_m

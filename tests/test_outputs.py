@@ -70,3 +70,24 @@ def test_outputs_that_are_inputs_or_each_other_or_folders_are_refused(tmp_path: 
     with pytest.raises(OutputError, match="is a directory"):
         check_outputs([log], {"--report": tmp_path})
     check_outputs([log], {"--save": tmp_path / "a.rrd", "--report": None})
+
+
+def test_an_output_that_cannot_be_created_is_refused_and_the_probe_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OutputError, match=r"cannot write --report .*is not a folder"):
+        check_outputs([], {"--report": tmp_path / "file" / "sub" / "r.json"})
+    check_outputs([], {"--report": tmp_path / "new" / "deeper" / "r.json"})  # folders to be made
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing made, no probe left
+
+    real_open = os.open
+
+    def read_only(path: object, flags: int, mode: int = 0o777) -> int:
+        if flags & os.O_CREAT:
+            raise OSError(errno.EROFS, "Read-only file system")
+        return real_open(path, flags, mode)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(os, "open", read_only)
+    with pytest.raises(OutputError, match=r"cannot write --save .*read-only file system"):
+        check_outputs([], {"--save": tmp_path / "out.rrd"})
