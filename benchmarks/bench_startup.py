@@ -1,14 +1,17 @@
 """Start-up time of the real ``mowerwatch`` entry point: ``--help``, ``--version``, each
 ``<command> --help``, side by side with ``python -c pass`` (the floor no command can beat).
 
-    .venv/bin/python benchmarks/bench_startup.py [--runs 9] [--target-s 0.3]
+    .venv/bin/python benchmarks/bench_startup.py [--runs 9] [--target-s 0.3] [--replay-imports]
 
 Every case runs ``--runs`` times as a fresh process, the cases taking turns (round robin) so
 that a load change on the machine hits them all alike; the median wall time of each is
 printed, with its margin over the floor, its ratio to ``import scipy.signal`` (what every
 command paid before commands were imported lazily) and its median CPU time (user + system,
 which depends less on the machine's load than wall time). Exit code 1 when a case's median
-is above the target (default 0.3 s).
+is above the target (default 0.3 s). ``--replay-imports`` adds, without a target, what a
+replay imports before its first sample (the detectors, engine, sources and report), the
+detectors' shared test module alone, and ``import scipy.optimize``: where start-up time goes
+once a command runs.
 """
 
 from __future__ import annotations
@@ -29,6 +32,23 @@ def entry_point() -> list[str]:
     if script.exists():
         return [str(script)]
     return [sys.executable, "-c", "from mowerwatch.cli import main; main()"]
+
+
+REPLAY_IMPORTS = (
+    "import mowerwatch.engine.setup, mowerwatch.engine.replay, "
+    "mowerwatch.sources.rosbag_source, mowerwatch.sinks.report"
+)
+"""What ``mowerwatch replay LOG`` imports before it reads the log."""
+
+
+def replay_import_cases() -> dict[str, list[str]]:
+    """Label -> command line of the imports a running command pays (no target)."""
+    py = sys.executable
+    return {
+        "import scipy.optimize": [py, "-c", "import scipy.optimize"],
+        "import detectors.evaluation": [py, "-c", "import mowerwatch.detectors.evaluation"],
+        "replay imports (detectors...)": [py, "-c", REPLAY_IMPORTS],
+    }
 
 
 def cases() -> dict[str, list[str]]:
@@ -62,8 +82,13 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=9, help="runs per case (median is shown)")
     parser.add_argument("--target-s", type=float, default=0.3, help="target per command, s")
+    parser.add_argument(
+        "--replay-imports", action="store_true", help="also time what a replay imports"
+    )
     args = parser.parse_args()
     todo = cases()
+    if args.replay_imports:
+        todo.update(replay_import_cases())
     times: dict[str, list[float]] = {label: [] for label in todo}
     cpus: dict[str, list[float]] = {label: [] for label in todo}
     for cmd in todo.values():  # one warm-up each (page cache, .pyc files)
