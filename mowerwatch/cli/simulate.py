@@ -27,6 +27,13 @@ Examples:
   mowerwatch simulate --suite quick --out suite/
   mowerwatch simulate mowing_lift_front --duration 150 --out v.bag --mower variant.toml
   mowerwatch simulate fault_free_mowing --out v.bag --param imu_offset_x_m=0.10
+  mowerwatch simulate mowing_lift_back --duration 150 --out om.bag --layout openmower
+  mowerwatch simulate --suite mowing --layout raw-imu --out suite_raw/
+
+--layout writes the same run with other topics: default (Imu with orientation, JointState),
+raw-imu (the Imu without orientation: the attitude is estimated when read) or openmower
+(ll/imu/data_raw without orientation, two mower_msgs/ESCStatus with int16 rpm and current;
+read it with --profile openmower). The truth is the same in every layout.
 
 A mower variant file is a TOML table [sim] of simulator parameters (MowerParams fields, see
 docs/simulator.md), e.g. mass_kg = 14.3, torque_constant_nm_a = 5.6, imu_offset_x_m = 0.10,
@@ -119,11 +126,17 @@ def simulate_cmd(
         help="Chunk compression for .bag output: lz4 or bz2 (suites: lz4 by default).",
         show_default=False,
     ),
+    layout: str = typer.Option(
+        "default",
+        "--layout",
+        help="Topics: default, raw-imu (no IMU orientation) or openmower (raw IMU + ESCStatus).",
+    ),
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
     list_: bool = typer.Option(False, "--list", help="List scenarios, terrains and suites."),
 ) -> None:
     """Simulate the thesis mower and write a log with ground truth."""
     from mowerwatch.sim.core import LOG_EPOCH_NS, physics_steps
+    from mowerwatch.sim.layouts import LAYOUT_SPECS, get_layout
     from mowerwatch.sim.params import MowerParams, load_variant, parse_param_assignments
     from mowerwatch.sim.scenarios import REGISTRY
     from mowerwatch.sim.suites import SUITES, write_suite
@@ -135,6 +148,9 @@ def simulate_cmd(
         for name in sorted(REGISTRY):
             typer.echo(f"  {name:24s} {REGISTRY[name].description}")
         typer.echo("Terrains: " + ", ".join(TERRAINS))
+        typer.echo("Layouts:")
+        for name, spec in LAYOUT_SPECS.items():
+            typer.echo(f"  {name:10s} {spec.description} (read with --profile {spec.profile})")
         typer.echo("Suites:")
         for name, (desc, entries) in SUITES.items():
             typer.echo(f"  {name:8s} {len(entries):3d} logs  {desc}")
@@ -154,6 +170,7 @@ def simulate_cmd(
             overrides[name] = value
     params = MowerParams().with_overrides(**overrides)  # bad values fail before any write
     physics_steps(params.imu_rate_hz, params.control_rate_hz)  # rates the simulator can run
+    get_layout(layout)
     if suite is not None:
         if out is None:
             raise SimulationError("--suite needs --out DIR")
@@ -169,6 +186,7 @@ def simulate_cmd(
             overwrite=force,
             compression=compress or "lz4",
             progress=progress,
+            layout=layout,
             **overrides,
         )
         typer.echo(f"wrote {suite_path} in {time.monotonic() - t0:.1f} s")
@@ -187,12 +205,13 @@ def simulate_cmd(
         terrain=terrain,
         overwrite=force,
         compression=compress,
+        layout=layout,
         **overrides,
     )
     wall = time.monotonic() - t0
     n_msgs = sum(summary.messages.values())
     typer.echo(
-        f"wrote {summary.path} ({summary.fmt}, {duration:g} s, {n_msgs} messages, "
+        f"wrote {summary.path} ({summary.fmt}, {layout} layout, {duration:g} s, {n_msgs} messages, "
         f"{len(summary.truth)} events) in {wall:.1f} s"
     )
     for ev in summary.truth:

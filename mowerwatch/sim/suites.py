@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from mowerwatch.errors import SimulationError
+from mowerwatch.sim.layouts import get_layout
 from mowerwatch.sim.scenarios import FAULT_CASES, MODES
 from mowerwatch.sim.writer import WriteSummary, write_log
 
@@ -149,14 +150,17 @@ def write_suite(
     overwrite: bool = False,
     compression: str | None = "lz4",
     progress: Callable[[int, int, WriteSummary], None] | None = None,
+    layout: str = "default",
     **overrides: Any,
 ) -> Path:
     """Write every log of suite ``name`` into ``out_dir`` and its ``suite.json``; returns
     the path of ``suite.json``. ROS1 bags are LZ4-compressed by default (``thesis`` is about
-    5 h of logs: ~0.4 GB compressed, ~1.3 GB not). Raises SimulationError for an unknown
-    suite."""
+    5 h of logs: ~0.4 GB compressed, ~1.3 GB not). ``layout``: the topics of every log
+    (:mod:`mowerwatch.sim.layouts`), recorded in ``suite.json``. Raises SimulationError for
+    an unknown suite or layout."""
     if name not in SUITES:
         raise SimulationError(f"unknown suite {name!r}; known: {', '.join(sorted(SUITES))}")
+    get_layout(layout)  # an unknown layout fails before any write
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise SimulationError(f"--out {out_dir} is a file; a suite needs a folder")
@@ -175,6 +179,7 @@ def write_suite(
             terrain=entry.terrain,
             overwrite=overwrite,
             compression=comp,
+            layout=layout,
             **overrides,
         )
         logs.append(
@@ -196,6 +201,7 @@ def write_suite(
         "format": fmt,
         "compression": compression if fmt == "bag" else None,
         "overrides": overrides,
+        "layout": layout,
         "logs": logs,
         "total_duration_s": sum(log["duration_s"] for log in logs),
         "total_fault_free_s": round(sum(log["fault_free_s"] for log in logs), 3),

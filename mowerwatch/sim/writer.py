@@ -25,7 +25,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,8 +34,9 @@ import numpy as np
 
 from mowerwatch.errors import SimulationError
 from mowerwatch.signals import Group
-from mowerwatch.sim.api import simulate_chunks
+from mowerwatch.sim.api import SimResult, simulate_chunks
 from mowerwatch.sim.core import LOG_EPOCH_NS, SimChunk
+from mowerwatch.sim.layouts import LAYOUT_SPECS, EscWriter, Layout, get_layout, register_types
 from mowerwatch.sim.params import MowerParams
 from mowerwatch.truth import TRUTH_TOPIC, TruthEvent, save_truth, sidecar_path
 
@@ -110,9 +111,17 @@ def _imu_dtype(ros2: bool) -> np.dtype[Any]:
 
 
 def imu_messages(
-    t_ns: np.ndarray, values: np.ndarray, params: MowerParams, *, ros2: bool, seq0: int = 0
+    t_ns: np.ndarray,
+    values: np.ndarray,
+    params: MowerParams,
+    *,
+    ros2: bool,
+    seq0: int = 0,
+    orientation: bool = True,
 ) -> list[bytes]:
-    """Serialised sensor_msgs/Imu messages for IMU rows (values in GROUP_FIELDS order)."""
+    """Serialised sensor_msgs/Imu messages for IMU rows (values in GROUP_FIELDS order).
+    Without ``orientation``: quaternion all zero and ``orientation_covariance[0] = -1``
+    (REP-145: no orientation estimate)."""
     n = len(t_ns)
     rec = np.zeros(n, dtype=_imu_dtype(ros2))
     if ros2:
@@ -124,10 +133,13 @@ def imu_messages(
     rec["frame"] = IMU_FRAME.encode()
     rec["sec"] = t_ns // 1_000_000_000
     rec["nsec"] = t_ns % 1_000_000_000
-    rec["orientation"] = values[:, [7, 8, 9, 6]]  # ROS order x, y, z, w
     ns = max(params.noise_scale, 1e-3)
     eye = np.eye(3).ravel()
-    rec["orientation_cov"] = eye * (params.orientation_noise_rad * ns) ** 2
+    if orientation:
+        rec["orientation"] = values[:, [7, 8, 9, 6]]  # ROS order x, y, z, w
+        rec["orientation_cov"] = eye * (params.orientation_noise_rad * ns) ** 2
+    else:
+        rec["orientation_cov"][:, 0] = -1.0
     rec["angular_velocity"] = values[:, 3:6]
     rec["angular_velocity_cov"] = eye * (params.gyro_noise_rad_s * ns) ** 2
     rec["linear_acceleration"] = values[:, 0:3]
@@ -163,6 +175,10 @@ class _Serialisers:
         self._ser: Callable[[Any, str], Any] = (
             self.store.serialize_cdr if ros2 else self.store.serialize_ros1
         )
+
+    def serialise(self, msg: Any, msgtype: str) -> Any:
+        """Serialise one message of this store (CDR for ROS2, ROS1 otherwise)."""
+        return self._ser(msg, msgtype)
 
     def header(self, t_ns: int, frame: str, seq: int) -> Any:
         stamp = self.Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
@@ -216,6 +232,7 @@ class _BagSink:
         ser: _Serialisers,
         compression: str | None = None,
         tf_static: bool = False,
+        layout: Layout = LAYOUT_SPECS["default"],
     ) -> None:
         self.path = path
         self.fmt = fmt
@@ -243,18 +260,15 @@ class _BagSink:
             )
         self.writer.open()
         st = ser.store
+        if layout.name != "default":
+            register_types(st)
         self.conn = {
-            IMU_TOPIC: self.writer.add_connection(IMU_TOPIC, "sensor_msgs/msg/Imu", typestore=st),
-            WHEELS_TOPIC: self.writer.add_connection(
-                WHEELS_TOPIC, "sensor_msgs/msg/JointState", typestore=st
-            ),
-            CMD_TOPIC: self.writer.add_connection(
-                CMD_TOPIC, "geometry_msgs/msg/Twist", typestore=st
-            ),
-            TRUTH_TOPIC: self.writer.add_connection(
-                TRUTH_TOPIC, "std_msgs/msg/String", typestore=st
-            ),
+            topic: self.writer.add_connection(topic, msgtype, typestore=st)
+            for topic, msgtype in layout.topics().items()
         }
+        self.conn[TRUTH_TOPIC] = self.writer.add_connection(
+            TRUTH_TOPIC, "std_msgs/msg/String", typestore=st
+        )
         if tf_static:
             self.conn[TF_STATIC_TOPIC] = self.writer.add_connection(
                 TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", typestore=st
@@ -286,29 +300,102 @@ class _BagSink:
 
 
 def chunk_messages(
-    chunk: SimChunk, params: MowerParams, ser: _Serialisers, seqs: dict[str, int]
+    chunk: SimChunk | SimResult,
+    params: MowerParams,
+    ser: _Serialisers,
+    seqs: dict[str, int],
+    layout: Layout = LAYOUT_SPECS["default"],
+    esc: EscWriter | None = None,
 ) -> list[tuple[int, int, str, bytes]]:
-    """(log_ns, tie-break, topic, bytes) of every message of one chunk (unsorted)."""
+    """(log_ns, tie-break, topic, bytes) of every message of one chunk (or a whole run)
+    in ``layout`` (unsorted). ``esc``: the ESC writer carried across chunks (the
+    ``openmower`` layout; made here when None)."""
     out: list[tuple[int, int, str, bytes]] = []
     imu = chunk.groups[Group.IMU]
-    imu_bytes = imu_messages(imu.t_ns, imu.values, params, ros2=ser.ros2, seq0=seqs[IMU_TOPIC])
-    seqs[IMU_TOPIC] += len(imu)
+    imu_bytes = imu_messages(
+        imu.t_ns,
+        imu.values,
+        params,
+        ros2=ser.ros2,
+        seq0=seqs.get(IMU_TOPIC, 0),
+        orientation=layout.imu_orientation,
+    )
+    seqs[IMU_TOPIC] = seqs.get(IMU_TOPIC, 0) + len(imu)
     out += [
-        (int(t), 3, IMU_TOPIC, b)
+        (int(t), 3, layout.imu_topic, b)
         for t, b in zip(chunk.log_ns[Group.IMU].tolist(), imu_bytes, strict=True)
     ]
     wh = chunk.groups[Group.WHEELS]
-    for t, lt, row in zip(
-        wh.t_ns.tolist(), chunk.log_ns[Group.WHEELS].tolist(), wh.values, strict=True
-    ):
-        out.append((lt, 2, WHEELS_TOPIC, ser.joint_state(t, row, seqs[WHEELS_TOPIC])))
-        seqs[WHEELS_TOPIC] += 1
+    if WHEELS_TOPIC in layout.wheel_topics:
+        for t, lt, row in zip(
+            wh.t_ns.tolist(), chunk.log_ns[Group.WHEELS].tolist(), wh.values, strict=True
+        ):
+            seq = seqs.get(WHEELS_TOPIC, 0)
+            out.append((lt, 2, WHEELS_TOPIC, ser.joint_state(t, row, seq)))
+            seqs[WHEELS_TOPIC] = seq + 1
+    else:
+        esc = esc or EscWriter(ser.store, ser.serialise)
+        out += esc.messages(wh.t_ns, chunk.log_ns[Group.WHEELS], wh.values)
     cmd = chunk.groups[Group.CMD]
     for lt, row in zip(chunk.log_ns[Group.CMD].tolist(), cmd.values, strict=True):
-        out.append((lt, 1, CMD_TOPIC, ser.twist(row)))
+        out.append((lt, 1, layout.cmd_topic, ser.twist(row)))
     for ev in chunk.truth:
         out.append((ev.start_ns, 0, TRUTH_TOPIC, ser.string(ev.to_json())))
     return out
+
+
+def _write_chunks(
+    path: Path,
+    fmt: str,
+    chunks: Iterable[SimChunk | SimResult],
+    params: MowerParams,
+    layout: Layout,
+    *,
+    compression: str | None,
+    t0_ns: int,
+) -> tuple[dict[str, int], list[TruthEvent]]:
+    """Write the chunks' messages in ``layout``, in receive-time order; returns the message
+    counts per topic and the truth events. The file appears complete or not at all."""
+    ser = _Serialisers(ros2=(fmt == "mcap"))
+    offset = params.imu_offset_m
+    try:
+        sink = _BagSink(path, fmt, ser, compression, tf_static=any(offset), layout=layout)
+    except OSError as err:
+        raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
+    counts = dict.fromkeys([*layout.topics(), TRUTH_TOPIC], 0)
+    seqs: dict[str, int] = {}
+    esc = None if WHEELS_TOPIC in layout.wheel_topics else EscWriter(ser.store, ser.serialise)
+    truth: list[TruthEvent] = []
+    pending: list[tuple[int, int, str, bytes]] = []
+    try:
+        if any(offset):
+            sink.write(TF_STATIC_TOPIC, t0_ns, ser.tf_static(t0_ns, offset))
+            counts[TF_STATIC_TOPIC] = 1
+        for chunk in chunks:
+            msgs = pending + chunk_messages(chunk, params, ser, seqs, layout, esc)
+            msgs.sort(key=lambda m: (m[0], m[1]))
+            # anything received after the next chunk's first stamp waits for that chunk
+            imu_t = chunk.groups[Group.IMU].t_ns
+            horizon = int(imu_t[-1]) + 1 if len(imu_t) else 0
+            cut = 0
+            while cut < len(msgs) and msgs[cut][0] < horizon:
+                cut += 1
+            for log_ns, _, topic, data in msgs[:cut]:
+                sink.write(topic, log_ns, data)
+                counts[topic] += 1
+            pending = msgs[cut:]
+            truth += chunk.truth
+        for log_ns, _, topic, data in pending:
+            sink.write(topic, log_ns, data)
+            counts[topic] += 1
+        sink.close()
+    except OSError as err:  # a full disk, a read-only folder: the old file is kept
+        sink.abort()
+        raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
+    except BaseException:
+        sink.abort()
+        raise
+    return counts, truth
 
 
 def write_log(
@@ -322,18 +409,22 @@ def write_log(
     t0_ns: int = LOG_EPOCH_NS,
     overwrite: bool = False,
     compression: str | None = None,
+    layout: str = "default",
     **overrides: Any,
 ) -> WriteSummary:
     """Simulate ``scenario`` and write it to ``path`` (+ its sidecar truth file).
 
     ``compression``: ``"lz4"`` or ``"bz2"`` chunk compression for ROS1 bags (about 3-4x
     smaller); MCAP output is written uncompressed, with every chunk's CRC32 filled in.
+    ``layout``: the topics (:mod:`mowerwatch.sim.layouts`: ``default``, ``raw-imu``,
+    ``openmower``); the run and the sidecar truth file are the same in every layout.
 
     Streams: at most ~10 s of messages are in memory at a time. Raises SimulationError for a
-    bad scenario/parameter/format or an existing output (unless ``overwrite``).
+    bad scenario/parameter/format/layout or an existing output (unless ``overwrite``).
     """
     path = Path(path)
     fmt = format_for(path, fmt)
+    spec = get_layout(layout)
     if compression is not None and (fmt != "bag" or compression not in ("lz4", "bz2")):
         raise SimulationError(
             f"compression {compression!r} is not supported for {fmt}; use lz4 or bz2 with .bag"
@@ -345,45 +436,10 @@ def write_log(
         raise SimulationError(f"{path} exists already (use --force to overwrite)")
     if not path.parent.is_dir():
         raise SimulationError(f"output folder {path.parent} does not exist")
-    ser = _Serialisers(ros2=(fmt == "mcap"))
-    try:
-        offset = params.imu_offset_m
-        sink = _BagSink(path, fmt, ser, compression, tf_static=any(offset))
-    except OSError as err:
-        raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
     summary = WriteSummary(path, fmt, scenario, seed, duration_s)
-    counts = dict.fromkeys((IMU_TOPIC, WHEELS_TOPIC, CMD_TOPIC, TRUTH_TOPIC), 0)
-    seqs = dict.fromkeys((IMU_TOPIC, WHEELS_TOPIC), 0)
-    pending: list[tuple[int, int, str, bytes]] = []
-    try:
-        if any(offset):
-            sink.write(TF_STATIC_TOPIC, t0_ns, ser.tf_static(t0_ns, offset))
-            counts[TF_STATIC_TOPIC] = 1
-        for chunk in chunks:
-            msgs = pending + chunk_messages(chunk, params, ser, seqs)
-            msgs.sort(key=lambda m: (m[0], m[1]))
-            # anything received after the next chunk's first stamp waits for that chunk
-            imu_t = chunk.groups[Group.IMU].t_ns
-            horizon = int(imu_t[-1]) + 1 if len(imu_t) else 0
-            cut = 0
-            while cut < len(msgs) and msgs[cut][0] < horizon:
-                cut += 1
-            for log_ns, _, topic, data in msgs[:cut]:
-                sink.write(topic, log_ns, data)
-                counts[topic] += 1
-            pending = msgs[cut:]
-            summary.truth += chunk.truth
-        for log_ns, _, topic, data in pending:
-            sink.write(topic, log_ns, data)
-            counts[topic] += 1
-        sink.close()
-    except OSError as err:  # a full disk, a read-only folder: the old file is kept
-        sink.abort()
-        raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
-    except BaseException:
-        sink.abort()
-        raise
-    summary.messages = counts
+    summary.messages, summary.truth = _write_chunks(
+        path, fmt, chunks, params, spec, compression=compression, t0_ns=t0_ns
+    )
     summary.fault_free_s = plan.fault_free_s()
     meta = {
         "scenario": scenario,
@@ -402,3 +458,22 @@ def write_log(
     }
     save_truth(sidecar_path(path), summary.truth, meta)
     return summary
+
+
+def write_result(
+    path: Path, res: SimResult, layout: str = "default", *, fmt: str | None = None
+) -> Path:
+    """Write a run simulated in memory (:func:`mowerwatch.sim.simulate`) to ``path`` in
+    ``layout``, overwriting; no sidecar truth file (the truth topic is in the log). Returns
+    ``path``. For tests and scripts that need the run's arrays and its log."""
+    path = Path(path)
+    _write_chunks(
+        path,
+        format_for(path, fmt),
+        [res],
+        res.params,
+        get_layout(layout),
+        compression=None,
+        t0_ns=res.t0_ns,
+    )
+    return path
