@@ -11,7 +11,8 @@ on the simulator's own default layout (IMU with orientation, JointState) for com
 ``--layout raw-imu`` on the default layout without the IMU's orientation (attitude
 estimated, ESC data not involved).
 On the OpenMower layout the attitude comes from :mod:`mowerwatch.sources.attitude` (the
-layout has none). Run:
+layout has none). The logs are written by ``mowerwatch simulate --layout``
+(:mod:`mowerwatch.sim.layouts`). Run:
 
     .venv/bin/python scripts/check_openmower_layout.py [--mass 13] [--seed 21] [--out DIR]
         [--layout openmower|default|raw-imu]
@@ -31,9 +32,9 @@ from mowerwatch.config import load_config
 from mowerwatch.engine.replay import replay
 from mowerwatch.engine.setup import make_detectors
 from mowerwatch.sim import simulate
-from mowerwatch.sim.writer import write_log as sim_write
+from mowerwatch.sim.layouts import LAYOUTS, get_layout
+from mowerwatch.sim.writer import write_log
 from mowerwatch.sources.rosbag_source import open_log
-from tests.sources.bagutil import write_openmower_log, write_sim_default_log
 
 FAULTS = ("lift_front", "lift_back", "lift_whole", "lift_side", "collision", "wheel_slip")
 LATE_NS = 2_000_000_000
@@ -44,19 +45,15 @@ def main() -> None:
     ap.add_argument("--mass", type=float, default=13.0)
     ap.add_argument("--seed", type=int, default=21)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--layout", choices=("openmower", "default", "raw-imu"), default="openmower")
+    ap.add_argument("--layout", choices=LAYOUTS, default="openmower")
     args = ap.parse_args()
-    profile = None if args.layout == "raw-imu" else args.layout
+    profile = get_layout(args.layout).profile
 
     def write(path: Path, scenario: str, seconds: float, seed: int) -> Path:
-        if args.layout == "default":
-            sim_write(path, scenario, seconds, seed, overwrite=True, mass_kg=args.mass)
-            return path
-        if args.layout == "raw-imu":
-            return write_sim_default_log(
-                path, simulate(scenario, seconds, seed=seed, mass_kg=args.mass)
-            )
-        return write_openmower_log(path, simulate(scenario, seconds, seed=seed, mass_kg=args.mass))
+        write_log(
+            path, scenario, seconds, seed, overwrite=True, layout=args.layout, mass_kg=args.mass
+        )
+        return path
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mw_openmower_"))
     out.mkdir(parents=True, exist_ok=True)

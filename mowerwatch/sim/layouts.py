@@ -76,14 +76,18 @@ INT16_MAX = 32767
 
 @dataclass(frozen=True)
 class Layout:
-    """One topic layout: the topics (name -> message type), the IMU topic, whether the IMU
-    message carries an orientation, and the profile that reads it."""
+    """One topic layout: the topics (name -> message type), the IMU topic, what the IMU
+    message's orientation holds, and the profile that reads it.
+
+    ``imu_orientation``: ``"log"`` (the simulated attitude filter's output), ``"none"``
+    (REP-145: quaternion zero, ``orientation_covariance[0] = -1``) or ``"identity"`` (a
+    driver's placeholder: a constant identity quaternion, covariance 0)."""
 
     name: str
     description: str
     profile: str
     imu_topic: str
-    imu_orientation: bool
+    imu_orientation: str
     wheel_topics: dict[str, str]
     cmd_topic: str
 
@@ -101,7 +105,7 @@ LAYOUT_SPECS: dict[str, Layout] = {
         "Imu with orientation, JointState wheels, Twist cmd_vel",
         "default",
         "/imu/data",
-        True,
+        "log",
         {"/wheels/state": JOINT_STATE_T},
         "/cmd_vel",
     ),
@@ -110,7 +114,7 @@ LAYOUT_SPECS: dict[str, Layout] = {
         "the default layout with an Imu without orientation (attitude estimated)",
         "default",
         "/imu/data",
-        False,
+        "none",
         {"/wheels/state": JOINT_STATE_T},
         "/cmd_vel",
     ),
@@ -119,7 +123,7 @@ LAYOUT_SPECS: dict[str, Layout] = {
         "OpenMower: ll/imu/data_raw without orientation, two ESCStatus (int16 rpm, A)",
         "openmower",
         "/ll/imu/data_raw",
-        False,
+        "none",
         {ESC_LEFT_TOPIC: ESC_STATUS_TYPE, ESC_RIGHT_TOPIC: ESC_STATUS_TYPE},
         "/cmd_vel",
     ),
@@ -127,8 +131,18 @@ LAYOUT_SPECS: dict[str, Layout] = {
 """Layout name -> its topics."""
 
 
-def get_layout(name: str) -> Layout:
-    """The layout called ``name``; SimulationError naming the known ones otherwise."""
+IMU_ORIENTATIONS = ("log", "none", "identity")
+
+
+def get_layout(name: str | Layout) -> Layout:
+    """The layout called ``name`` (a Layout is returned as it is); SimulationError naming the
+    known ones otherwise."""
+    if isinstance(name, Layout):
+        if name.imu_orientation not in IMU_ORIENTATIONS:
+            raise SimulationError(
+                f"imu_orientation {name.imu_orientation!r}; known: {', '.join(IMU_ORIENTATIONS)}"
+            )
+        return name
     try:
         return LAYOUT_SPECS[name]
     except KeyError:

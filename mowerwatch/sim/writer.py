@@ -117,11 +117,12 @@ def imu_messages(
     *,
     ros2: bool,
     seq0: int = 0,
-    orientation: bool = True,
+    orientation: str = "log",
 ) -> list[bytes]:
     """Serialised sensor_msgs/Imu messages for IMU rows (values in GROUP_FIELDS order).
-    Without ``orientation``: quaternion all zero and ``orientation_covariance[0] = -1``
-    (REP-145: no orientation estimate)."""
+    ``orientation``: ``"log"`` (the rows' quaternion), ``"none"`` (quaternion all zero and
+    ``orientation_covariance[0] = -1``, REP-145: no estimate) or ``"identity"`` (a constant
+    identity quaternion with covariance 0, a driver's placeholder)."""
     n = len(t_ns)
     rec = np.zeros(n, dtype=_imu_dtype(ros2))
     if ros2:
@@ -135,9 +136,11 @@ def imu_messages(
     rec["nsec"] = t_ns % 1_000_000_000
     ns = max(params.noise_scale, 1e-3)
     eye = np.eye(3).ravel()
-    if orientation:
+    if orientation == "log":
         rec["orientation"] = values[:, [7, 8, 9, 6]]  # ROS order x, y, z, w
         rec["orientation_cov"] = eye * (params.orientation_noise_rad * ns) ** 2
+    elif orientation == "identity":
+        rec["orientation"][:, 3] = 1.0
     else:
         rec["orientation_cov"][:, 0] = -1.0
     rec["angular_velocity"] = values[:, 3:6]
@@ -461,7 +464,7 @@ def write_log(
 
 
 def write_result(
-    path: Path, res: SimResult, layout: str = "default", *, fmt: str | None = None
+    path: Path, res: SimResult, layout: str | Layout = "default", *, fmt: str | None = None
 ) -> Path:
     """Write a run simulated in memory (:func:`mowerwatch.sim.simulate`) to ``path`` in
     ``layout``, overwriting; no sidecar truth file (the truth topic is in the log). Returns

@@ -238,76 +238,34 @@ DEFAULT_TOPICS = {"/imu/data": IMU_T, "/wheels/state": JS_T, "/cmd_vel": TWIST_T
 
 
 def write_openmower_log(path: Path, res: Any, *, placeholder: bool = False) -> Path:
-    """The simulated run in OpenMower's layout: raw IMU, two ESC status topics (rpm, A), and
-    cmd_vel. ``placeholder``: the IMU topic is /imu/data with a constant identity quaternion
-    and covariance 0 instead."""
-    store = typestore("ros1")
-    c = Classes(store)
-    from mowerwatch.signals import GROUP_FIELDS, Group
+    """The simulated run in OpenMower's layout (:mod:`mowerwatch.sim.layouts`): raw IMU, two
+    ESC status topics (int16 rpm, A), and cmd_vel. ``placeholder``: the IMU topic is
+    /imu/data with a constant identity quaternion and covariance 0 instead."""
+    from dataclasses import replace
 
-    wheel_cols = GROUP_FIELDS[Group.WHEELS]
-    imu, wheels, cmd = (res.groups[g] for g in (Group.IMU, Group.WHEELS, Group.CMD))
-    imu_topic = "/imu/data" if placeholder else "/ll/imu/data_raw"
-    msgs: list[Msg] = []
-    for t, row, log_t in zip(imu.t_ns, imu.values, res.log_ns[Group.IMU], strict=True):
-        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
-        if not placeholder:
-            m.orientation_covariance[0] = -1.0
-        msgs.append(Msg(imu_topic, int(log_t), m))
-    il, ir = wheel_cols.index("speed_left_rad_s"), wheel_cols.index("speed_right_rad_s")
-    jl, jr = wheel_cols.index("current_left_a"), wheel_cols.index("current_right_a")
-    to_rpm = 60.0 / (2.0 * math.pi)
-    for row, log_t in zip(wheels.values, res.log_ns[Group.WHEELS], strict=True):
-        msgs.append(
-            Msg(
-                "/ll/diff_drive/left_esc_status",
-                int(log_t),
-                c.esc(round(row[il] * to_rpm), row[jl]),
-            )
-        )
-        msgs.append(
-            Msg(
-                "/ll/diff_drive/right_esc_status",
-                int(log_t) + 1,
-                c.esc(round(row[ir] * to_rpm), row[jr]),
-            )
-        )
-    for row, log_t in zip(cmd.values, res.log_ns[Group.CMD], strict=True):
-        msgs.append(Msg("/cmd_vel", int(log_t), c.twist(float(row[0]), float(row[1]))))
-    msgs.sort(key=lambda m: m.log_ns)
-    topics = {
-        imu_topic: IMU_T,
-        "/ll/diff_drive/left_esc_status": ESC_TYPE,
-        "/ll/diff_drive/right_esc_status": ESC_TYPE,
-        "/cmd_vel": TWIST_T,
-    }
-    return write_log(path, "ros1", topics, msgs, store)
+    from mowerwatch.sim.layouts import get_layout
+    from mowerwatch.sim.writer import write_result
+
+    layout = get_layout("openmower")
+    if placeholder:
+        layout = replace(layout, imu_topic="/imu/data", imu_orientation="identity")
+    return write_result(path, res, layout)
 
 
 def write_sim_default_log(path: Path, res: Any, mount: Any = None) -> Path:
-    """A simulated run in the default layout without orientation (REP-145
-    ``orientation_covariance[0] = -1``), its IMU optionally mounted: ``mount`` is a scipy
-    Rotation taking IMU-frame vectors into the body frame (None: z-up)."""
-    from mowerwatch.signals import Group
+    """A simulated run in the ``raw-imu`` layout (the default one without orientation,
+    REP-145 ``orientation_covariance[0] = -1``), its IMU optionally mounted: ``mount`` is a
+    scipy Rotation taking IMU-frame vectors into the body frame (None: z-up)."""
+    from dataclasses import replace
 
-    store = typestore("ros1")
-    c = Classes(store)
-    imu = res.groups[Group.IMU]
-    vals = imu.values.copy()
+    from mowerwatch.signals import Group, GroupChunk
+    from mowerwatch.sim.writer import write_result
+
     if mount is not None:
+        imu = res.groups[Group.IMU]
+        vals = imu.values.copy()
         inv = mount.inv().as_matrix()
         vals[:, 0:3] = imu.values[:, 0:3] @ inv.T
         vals[:, 3:6] = imu.values[:, 3:6] @ inv.T
-    msgs: list[Msg] = []
-    for t, row, lt in zip(imu.t_ns, vals, res.log_ns[Group.IMU], strict=True):
-        m = c.imu(int(t), tuple(row[0:3]), tuple(row[3:6]), (1.0, 0.0, 0.0, 0.0))
-        m.orientation_covariance[0] = -1.0
-        msgs.append(Msg("/imu/data", int(lt), m))
-    w = res.groups[Group.WHEELS]
-    for t, row, lt in zip(w.t_ns, w.values, res.log_ns[Group.WHEELS], strict=True):
-        js = c.joints(int(t), ["left_wheel", "right_wheel"], list(row[0:2]), list(row[2:4]))
-        msgs.append(Msg("/wheels/state", int(lt), js))
-    for row, lt in zip(res.groups[Group.CMD].values, res.log_ns[Group.CMD], strict=True):
-        msgs.append(Msg("/cmd_vel", int(lt), c.twist(float(row[0]), float(row[1]))))
-    msgs.sort(key=lambda m: m.log_ns)
-    return write_log(path, "ros1", DEFAULT_TOPICS, msgs, store)
+        res = replace(res, groups={**res.groups, Group.IMU: GroupChunk(Group.IMU, imu.t_ns, vals)})
+    return write_result(path, res, "raw-imu")
