@@ -269,24 +269,51 @@ class TopicDecoder:
         return out[keep], t[keep], log[keep]
 
 
+PAIR_WINDOW_NS = 10_000_000
+"""Messages of a group's different topics (e.g. OpenMower's left and right ESC) received
+within this time of the first one form one row (10 ms: one low-level cycle publishes both at
+once; at 18-50 Hz a cycle is 20-55 ms)."""
+
+
 class GroupAssembler:
     """Merges the blocks of the topics feeding one group into full-width rows.
 
-    One row per accepted message of any feeding topic, in log-time order (ties: profile topic
-    order). Columns a message does not provide hold the latest value of the topic that provides
-    them, carried across chunks (NaN until first seen).
+    Topics that provide the same columns (alternative names of one topic) give one row per
+    accepted message. Topics that provide different columns (OpenMower's left and right
+    ESC) are paired: the messages of one cycle — one per column set, received within
+    :data:`PAIR_WINDOW_NS` of the cycle's first — form one row, stamped with the cycle's last
+    message (so no row mixes a new left value with the previous cycle's right one). A cycle
+    is closed early when a column set repeats or the window passes (its row then holds the
+    latest value of the missing topic), so every message's values reach a row; a row waiting
+    for its partner is held until the partner or the next message arrives (:meth:`finish`
+    releases it at the end of a log). Columns a message does not provide hold the latest
+    value of the topic that provides them, carried across chunks (NaN until first seen).
     """
 
-    def __init__(self, group: Group) -> None:
+    def __init__(self, group: Group, column_sets: Sequence[tuple[int, ...]] = ()) -> None:
+        """``column_sets``: the columns of each topic feeding the group (from the profile), so
+        that a cycle is known complete from the first message on; sets not given are learned
+        as they come."""
         self.group = group
         self._width = len(GROUP_FIELDS[group])
         self._carry = np.full(self._width, np.nan)
+        self._sets: list[tuple[int, ...]] = list(dict.fromkeys(column_sets))
+        """The distinct column sets (one per paired topic)."""
+        self._open: set[tuple[int, ...]] = set()
+        """Column sets of the open cycle."""
+        self._open_first_log = 0
+        self._open_row: tuple[int, int, F64Array] | None = None
 
     def assemble(self, blocks: list[Block]) -> tuple[I64Array, I64Array, F64Array] | None:
         """Full rows ``(t_ns, log_ns, values)`` or None when no block has rows."""
         blocks = [b for b in blocks if b.t_ns.shape[0]]
         if not blocks:
             return None
+        for b in blocks:
+            if b.cols not in self._sets:
+                self._sets.append(b.cols)
+        if len(self._sets) > 1:
+            return self._paired(blocks)
         if len(blocks) == 1:
             b = blocks[0]
             values = np.empty((b.t_ns.shape[0], self._width))
@@ -316,3 +343,50 @@ class GroupAssembler:
             values[:, cols] = sub
             self._carry[cols] = b.values[-1]
         return t[order], log[order], values
+
+    def _paired(self, blocks: list[Block]) -> tuple[I64Array, I64Array, F64Array] | None:
+        """Rows of paired topics: one per cycle (see the class docstring)."""
+        msgs = sorted(
+            (int(b.log_ns[k]), i, k) for i, b in enumerate(blocks) for k in range(len(b.t_ns))
+        )
+        out_t: list[int] = []
+        out_log: list[int] = []
+        out_v: list[F64Array] = []
+
+        def close() -> None:
+            if self._open_row is not None:
+                t, lg, v = self._open_row
+                out_t.append(t)
+                out_log.append(lg)
+                out_v.append(v)
+            self._open_row = None
+            self._open.clear()
+
+        n_sets = len(self._sets)
+        for lg, i, k in msgs:
+            b = blocks[i]
+            if self._open and (b.cols in self._open or lg - self._open_first_log > PAIR_WINDOW_NS):
+                close()
+            if not self._open:
+                self._open_first_log = lg
+            self._carry[list(b.cols)] = b.values[k]
+            self._open.add(b.cols)
+            self._open_row = (int(b.t_ns[k]), lg, self._carry.copy())
+            if len(self._open) == n_sets:
+                close()
+        if not out_t:
+            return None
+        return (
+            np.array(out_t, dtype=np.int64),
+            np.array(out_log, dtype=np.int64),
+            np.vstack(out_v),
+        )
+
+    def finish(self) -> tuple[I64Array, I64Array, F64Array] | None:
+        """The row of a cycle still waiting for its partner at the end of a log, or None."""
+        if self._open_row is None:
+            return None
+        t, lg, v = self._open_row
+        self._open_row = None
+        self._open.clear()
+        return np.array([t], dtype=np.int64), np.array([lg], dtype=np.int64), v[None, :]

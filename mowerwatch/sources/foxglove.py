@@ -418,7 +418,12 @@ class FoxgloveSource:
             if self.truth_topic and channels[self.truth_topic].encoding == "cdr"
             else typestore.deserialize_ros1
         )
-        self._assemblers = {g: GroupAssembler(g) for g in GROUP_FIELDS}
+        self._assemblers = {
+            g: GroupAssembler(
+                g, [b.decoder.cols for b in self._bufs.values() if b.decoder.group is g]
+            )
+            for g in GROUP_FIELDS
+        }
         self._history: dict[Group, deque[tuple[Any, Any]]] = {g: deque() for g in GROUP_FIELDS}
         self._last_arrival: dict[str, float] = {}
         self._stalled: dict[str, Stall] = {}

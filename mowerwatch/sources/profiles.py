@@ -26,8 +26,9 @@ sample time, ``speed = (p[k] - p[k-1]) / (t[k] - t[k-1])``, carried across chunk
 message of the topic gives no speed and is rejected as ``first_position``, a message whose
 time does not advance as ``position_not_advancing``.
 
-Several topics may feed one group (OpenMower's left and right ESC): the group then gets one row
-per message of any of its topics, in log-time order; the columns a message does not carry hold
+Several topics may feed one group (OpenMower's left and right ESC): the messages of one cycle
+(one per topic, received within 10 ms) then form one row, stamped with the cycle's last message
+(:class:`~mowerwatch.sources.decode.GroupAssembler`); the columns a message does not carry hold
 the latest value of their own topic (NaN until that topic has been seen once).
 
 Time stamp rule (every profile): ``t_ns`` is ``header.stamp`` when the message has a header and
@@ -383,8 +384,9 @@ def openmower_profile(
     * ``ll/imu/data_raw`` (sensor_msgs/Imu, no orientation) -> imu group.
     * ``ll/diff_drive/left_esc_status`` / ``right_esc_status`` (mower_msgs/ESCStatus) -> wheels:
       ``speed_*_rad_s = rpm * 2*pi/60 / motor_rev_per_wheel_rev`` (times ``right_sign`` on the
-      right), ``current_*_a = current`` (A). One wheels row per ESC message; the other side holds
-      its latest value (NaN until both ESCs have been seen). ESCStatus has no header: t = log time.
+      right), ``current_*_a = current`` (A). One wheels row per pair of ESC messages (left and
+      right of one cycle, received within 10 ms; a lone one's row holds the other side's latest
+      value, NaN until both ESCs have been seen). ESCStatus has no header: t = log time.
     * ``cmd_vel`` or ``ll/cmd_vel`` (geometry_msgs/Twist, optional) -> cmd group.
     * ``ll/diff_drive/measured_twist`` (TwistStamped) is not mapped: it is OpenMower's estimate
       from the same ESC data, and the per-wheel rpm is the direct measurement.

@@ -300,7 +300,10 @@ class LogSource:
         for cid in self._truth_conns:
             lap[key[cid]] = _drop
             dap[key[cid]] = truth_raw.append
-        assemblers = {g: GroupAssembler(g) for g in GROUP_FIELDS}
+        assemblers = {
+            g: GroupAssembler(g, [d.cols for d in self._topic_decoders if d.group is g])
+            for g in GROUP_FIELDS
+        }
         wanted = set(self._decoders) | self._truth_conns
         limit = self.chunk_messages
         pending = 0
@@ -339,6 +342,10 @@ class LogSource:
                     f"{self.raw.damage.describe()}"
                 )
             yield from self._flush(bufs, assemblers, log_ns + 1)
+            for group, assembler in assemblers.items():
+                rows = assembler.finish()  # a row still waiting for its paired topic
+                if rows is not None:
+                    yield RawChunk(group, *rows, read_upto_ns=log_ns + 1)
             self._read_truth(truth_raw)
             self._account_for_index()
         finally:

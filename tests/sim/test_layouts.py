@@ -31,12 +31,15 @@ from mowerwatch.sources.rosbag_source import open_log
 from mowerwatch.truth import load_truth, sidecar_path
 
 
-def _read_rows(path: Path, profile: str) -> tuple[dict[Group, np.ndarray], str]:
+def _read_rows(
+    path: Path, profile: str
+) -> tuple[dict[Group, np.ndarray], dict[Group, np.ndarray], str]:
     src = open_log(path, profile)
     sink = MemorySink()
     replay(src, [], sink)
     rows = {g: np.concatenate([c.values for c in sink.inputs[g]]) for g in sink.inputs}
-    return rows, src.orientation_source
+    times = {g: np.concatenate([c.t_ns for c in sink.inputs[g]]) for g in sink.inputs}
+    return rows, times, src.orientation_source
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
@@ -53,7 +56,7 @@ def test_every_layout_carries_the_same_run_and_the_same_truth(
     assert spec.topics().items() <= types.items()
     assert summary.messages[spec.imu_topic] == 30 * 180
     assert load_truth(sidecar_path(path)) == res.truth == summary.truth
-    rows, orientation = _read_rows(path, spec.profile)
+    rows, rows_t, orientation = _read_rows(path, spec.profile)
     imu = res.groups[Group.IMU].values
     np.testing.assert_array_equal(rows[Group.IMU][:, 0:6], imu[:, 0:6])
     if layout == "default":
@@ -63,8 +66,9 @@ def test_every_layout_carries_the_same_run_and_the_same_truth(
         assert orientation.startswith("estimated: VQF")
     wheels = res.groups[Group.WHEELS].values
     got = rows[Group.WHEELS]
-    if layout == "openmower":  # a row per ESC message; the right ESC's row has both sides new
-        got = got[1::2]
+    if layout == "openmower":  # one row per cycle of both ESCs, at the right one's time
+        np.testing.assert_array_equal(src_t := rows_t[Group.WHEELS], res.log_ns[Group.WHEELS] + 1)
+        assert src_t.shape[0] == wheels.shape[0]
         step = 1.0 / RAD_S_TO_RPM  # one rpm in rad/s
         assert np.abs(got[:, 0:2] - wheels[:, 0:2]).max() <= step / 2 + 1e-9
         np.testing.assert_allclose(got[:, 2:4], wheels[:, 2:4], atol=1e-6)  # float32 A

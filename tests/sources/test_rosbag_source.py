@@ -179,7 +179,7 @@ OPENMOWER_TOPICS = {
 
 
 @pytest.mark.parametrize(("kind", "name"), [("ros1", "om.bag"), ("mcap", "om")])
-def test_openmower_custom_esc_type_decodes_and_sides_are_held(
+def test_openmower_custom_esc_type_decodes_and_a_cycle_of_both_escs_is_one_row(
     tmp_path: Path, kind: str, name: str
 ) -> None:
     store = typestore(kind)  # the writer knows ESCStatus; the reader only the log's own defs
@@ -195,18 +195,45 @@ def test_openmower_custom_esc_type_decodes_and_sides_are_held(
     assert src.profile_name == "openmower"
     wheels = collect(src)[Group.WHEELS]
     rad_s = 2 * math.pi / 60
-    np.testing.assert_array_equal(wheels.t_ns, [T0_NS + 10, T0_NS + 20, T0_NS + 30])
-    np.testing.assert_allclose(
-        col(wheels, "speed_left_rad_s"), [60 * rad_s, 60 * rad_s, 120 * rad_s]
-    )
-    right = col(wheels, "speed_right_rad_s")
-    assert np.isnan(right[0])
-    np.testing.assert_allclose(right[1:], -30 * rad_s)
-    np.testing.assert_allclose(col(wheels, "current_left_a"), [1.25, 1.25, 1.5])
-    np.testing.assert_allclose(col(wheels, "current_right_a")[1:], 2.5)
+    # left + right of one cycle -> one row at the right's time; the last left waits for its
+    # partner and is released at the end of the log with the right side held
+    np.testing.assert_array_equal(wheels.t_ns, [T0_NS + 20, T0_NS + 30])
+    np.testing.assert_allclose(col(wheels, "speed_left_rad_s"), [60 * rad_s, 120 * rad_s])
+    np.testing.assert_allclose(col(wheels, "speed_right_rad_s"), [-30 * rad_s, -30 * rad_s])
+    np.testing.assert_allclose(col(wheels, "current_left_a"), [1.25, 1.5])
+    np.testing.assert_allclose(col(wheels, "current_right_a"), [2.5, 2.5])
     assert "quat_w" in src.derived[Group.IMU]  # raw IMU: estimated
     stats = {s.topic: s for s in src.topic_stats()}
     assert stats["ll/diff_drive/measured_twist"].rejected == {"not_mapped": 1}
+
+
+def test_esc_pairs_do_not_depend_on_chunking_and_a_lone_message_still_gives_a_row(
+    tmp_path: Path,
+) -> None:
+    store = typestore("ros1")
+    c = Classes(store)
+    ms = 1_000_000
+    left, right = "/ll/diff_drive/left_esc_status", "ll/diff_drive/right_esc_status"
+    msgs = [Msg("ll/imu/data_raw", T0_NS, c.imu(T0_NS, (0, 0, 9.8), (0, 0, 0), (1, 0, 0, 0)))]
+    for k in range(6):
+        t = T0_NS + k * 55 * ms
+        if k != 3:  # cycle 3 lost its left message
+            msgs.append(Msg(left, t + 1, c.esc(10 + k, 1.0 + k)))
+        if k != 4:  # cycle 4 lost its right message
+            msgs.append(Msg(right, t + 2, c.esc(20 + k, 2.0 + k)))
+    msgs.append(Msg(left, T0_NS + 5 * 55 * ms + 3, c.esc(99, 9.0)))  # repeats before a partner
+    path = write_log(tmp_path / "om.bag", "ros1", OPENMOWER_TOPICS, msgs, store=store)
+    whole = collect(open_log(path))[Group.WHEELS]
+    one_by_one = collect(open_log(path, chunk_messages=1))[Group.WHEELS]
+    np.testing.assert_array_equal(whole.t_ns, one_by_one.t_ns)
+    np.testing.assert_array_equal(whole.values, one_by_one.values)
+    rpm_left = np.round(col(whole, "speed_left_rad_s") * 60 / (2 * math.pi))
+    rpm_right = np.round(col(whole, "speed_right_rad_s") * 60 / (2 * math.pi))
+    # cycles 0-2 paired; 3: right alone (left held from 2); 4: left alone; 5: pair; then a
+    # left of cycle 5 again (closes nothing open: the pair was complete) released at the end
+    np.testing.assert_array_equal(rpm_left, [10, 11, 12, 12, 14, 15, 99])
+    np.testing.assert_array_equal(rpm_right, [20, 21, 22, 23, 23, 25, 25])
+    assert whole.t_ns.shape[0] == 7  # 11 ESC messages: every value reached a row
 
 
 def test_generic_robot_bag_with_imu_and_odometry_derives_wheel_speeds(tmp_path: Path) -> None:
