@@ -23,6 +23,10 @@ Sections (``scripts/results_sections.py``; the others stay as they are in the pa
   each detector's blind time per terrain.
 - ``sweep`` (section 7): the mower parameter sweep, ``scripts/mower_sweep.py --md FILE``
   (``--sweep-args`` passed on); skipped with a message while that script is missing.
+- ``layouts`` (section 8): the ``mowing`` suite written in every topic layout
+  (``mowerwatch simulate --suite mowing --layout L`` into ``--layouts-out``-L, reused with
+  ``--reuse``), each calibrated and evaluated with its own profile
+  (``mowerwatch calibrate/evaluate --profile P``): ``combined`` per layout and per case.
 """
 
 from __future__ import annotations
@@ -295,6 +299,140 @@ def run_mowing(args: argparse.Namespace, command: str) -> str:
     )
 
 
+# --------------------------------------------------------------------------- layouts
+
+
+def layout_case_rows(evs: dict[str, Evaluation]) -> list[list[str]]:
+    """Per fault case (rows) and layout (columns): ``combined`` detected / first label
+    right / median delay."""
+    cases: list[str] = []
+    for ev in evs.values():
+        if COMBINED in ev.detectors:
+            cases += [c for c in ev.detectors[COMBINED].cases if c not in cases]
+    rows = []
+    for case in sorted(cases):
+        row = [case]
+        for ev in evs.values():
+            c = ev.detectors[COMBINED].cases.get(case) if COMBINED in ev.detectors else None
+            if c is None or not c.n_events:
+                row.append("-")
+                continue
+            med = c.to_dict()["delay_median_s"]
+            row.append(f"{c.detected}/{c.n_events} det, {c.first_label_correct} right, {_s(med)} s")
+        rows.append(row)
+    return rows
+
+
+def layout_summary_rows(
+    evs: dict[str, Evaluation], helds: dict[str, Evaluation]
+) -> list[list[str]]:
+    """One row per layout: ``combined`` against issue 12's targets."""
+    rows = []
+    for layout, ev in evs.items():
+        if COMBINED not in ev.detectors:
+            rows.append([f"`{layout}`", "-", "-", "-", "-", "-", "-"])
+            continue
+        a = ev.detectors[COMBINED].all
+        d = a.to_dict()
+        worst = min(
+            (c for c in ev.detectors[COMBINED].cases.values() if c.n_events),
+            key=lambda c: c.detected / c.n_events,
+            default=None,
+        )
+        h = helds[layout].detectors.get(COMBINED)
+        fa = "-"
+        if h is not None and h.all.false_alarms_per_h is not None:
+            per_h = h.all.false_alarms_per_h
+            fa = f"{h.all.false_alarms} in {h.all.fault_free_h:.2f} h ({per_h:.1f}/h)"
+        rows.append(
+            [
+                f"`{layout}`",
+                _pct(a.detected, a.n_events),
+                "-" if worst is None else f"`{worst.case}` {_pct(worst.detected, worst.n_events)}",
+                _pct(a.first_label_correct, a.n_events),
+                _s(d["delay_median_s"]),
+                _s(d["delay_p95_s"]),
+                fa,
+            ]
+        )
+    return rows
+
+
+LAYOUT_HEADER = (
+    "layout",
+    "detected",
+    "weakest case",
+    "first label right",
+    "delay med s",
+    "delay p95 s",
+    "held-out false alarms",
+)
+
+
+def run_layouts(args: argparse.Namespace, command: str) -> str:
+    """The ``mowing`` suite written in every layout (``simulate --suite mowing --layout``),
+    each calibrated on its own fault-free logs with its profile and scored with it."""
+    from mowerwatch.evaluation.job import evaluate_logs
+    from mowerwatch.evaluation.runs import default_executor
+    from mowerwatch.sim.layouts import LAYOUT_SPECS
+
+    t0 = time.monotonic()
+    work: Path = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    evs: dict[str, Evaluation] = {}
+    helds: dict[str, Evaluation] = {}
+    lines: list[str] = []
+    for layout, spec in LAYOUT_SPECS.items():
+        out = Path(f"{args.layouts_out}-{layout}")
+        if not (args.reuse and thesis.find_logs(out)):
+            out.mkdir(parents=True, exist_ok=True)
+            sim = ["simulate", "--suite", args.mowing_suite, "--layout", layout]
+            thesis.run_cli([*sim, "--out", str(out), "--force"])
+        suite = thesis.split_suite(thesis.find_logs(out))
+        config = work / f"layout_{layout}_mower.toml"
+        cal = ["calibrate", *map(str, suite.calibration), "--profile", spec.profile]
+        thesis.run_cli([*cal, "--out", str(config)])
+        scored = [*suite.fault, *suite.held_out]
+        with default_executor(max(1, args.jobs)) as pool:
+            ev, _ = evaluate_logs(
+                scored, config_path=config, profile=spec.profile, executor=pool, echo=say
+            )
+        held_names = {p.name for p in suite.held_out}
+        evs[layout] = ev
+        helds[layout] = aggregate([s for s in ev.scores if s.log in held_names], ev.rules)
+        json_path = work / f"eval_layout_{layout}.json"
+        json_path.write_text(json.dumps(ev.to_dict(), indent=1) + "\n")
+        lines.append(
+            f"- `{layout}` ({spec.description}; `--profile {spec.profile}`): "
+            f"{len(suite.fault)} fault logs, {len(suite.calibration)} calibration, "
+            f"{len(suite.held_out)} held-out fault-free logs in `{out}`; evaluation in "
+            f"`{json_path}`; targets: " + " ".join(target_lines(ev, helds[layout]))
+        )
+    names = ", ".join(f"`{n}`" for n in evs)
+    return f"""## 8. The held-out mowing suite on every topic layout (issue 12)
+
+{_stamp("layouts", command)}
+The same suite `{args.mowing_suite}` (same seeds, same runs, same truth) written by
+`mowerwatch simulate --suite {args.mowing_suite} --layout L` in each layout ({names};
+`docs/simulator.md`), calibrated with `mowerwatch calibrate --profile P` on that layout's own
+calibration fault-free logs, scored with `mowerwatch evaluate --profile P --config mower.toml`
+(default detector settings) on its fault logs and held-out fault-free logs; matching rule as
+in section 5. `raw-imu` and `openmower` carry no orientation: the attitude is estimated
+(`mowerwatch/sources/attitude.py`, VQF); `openmower` gives the wheel speeds as int16 rpm of
+two ESCStatus topics. This run took {(time.monotonic() - t0) / 60:.1f} min.
+
+### `combined` per layout
+
+{markdown_table(LAYOUT_HEADER, layout_summary_rows(evs, helds))}
+### `combined` per case and layout
+
+{markdown_table(("case", *evs), layout_case_rows(evs))}
+### Per layout against the targets
+
+{chr(10).join(lines)}
+"""
+
+
 # --------------------------------------------------------------------------- quiet hours
 
 
@@ -494,6 +632,7 @@ RUNNERS = {
     "mowing": run_mowing,
     "quiet": run_quiet,
     "sweep": run_sweep,
+    "layouts": run_layouts,
 }
 """Section name -> ``(args, command) -> markdown``."""
 
@@ -537,6 +676,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         type=Path,
         default=Path("/tmp/mowerwatch-suite-mowing"),
         help="Folder of the mowing suite (read only with --reuse).",
+    )
+    ap.add_argument(
+        "--layouts-out",
+        default="/tmp/mowerwatch-suite-layout",
+        help="Folder prefix of the layouts section's suites (<prefix>-<layout>).",
     )
     ap.add_argument("--quiet-hours", type=float, default=6.0, help="Fault-free hours per terrain.")
     ap.add_argument("--quiet-log-hours", type=float, default=1.0, help="Length of one log, h.")

@@ -19,6 +19,8 @@ SECTIONS: dict[str, str] = {
     "detection by lift size, blind time, held-out false alarms)",
     "quiet": "section 6: false alarms per terrain over the long fault-free suite",
     "sweep": "section 7: the mower parameter sweep",
+    "layouts": "section 8: the held-out `mowing` suite on every topic layout (default, raw IMU, "
+    "OpenMower)",
 }
 """Section name -> what it holds, in page order."""
 
