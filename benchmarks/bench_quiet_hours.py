@@ -17,6 +17,10 @@ Run (not in CI; ~30 simulated hours, several minutes on 2 cores)::
    hour per terrain and per detector, and per situation at the alarm's onset (turning on the
    spot, arc, straight, standing, and within 3 s after a stop command), with ``--json`` the
    same as a file.
+
+``--layout raw-imu|openmower`` writes every log (calibration and quiet hours) in that topic
+layout (``mowerwatch simulate --layout``) and reads it back with the layout's profile, so the
+attitude is estimated and (OpenMower) the wheels come from int16 ESC rpm.
 """
 
 from __future__ import annotations
@@ -24,9 +28,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from collections import Counter
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from mowerwatch.sim.suites import CALIBRATION_SEEDS_FROM, MOWING_TERRAINS
@@ -48,30 +56,53 @@ def _situation(plan: Any, t_s: float) -> str:
     return "arc" if c.angular_rad_s != 0.0 else "straight"
 
 
-def calibrate(terrains: list[str], minutes: float) -> dict[str, Any]:
-    """Detector tables fitted on ``minutes`` of fault-free mowing per terrain."""
+@contextmanager
+def layout_source(
+    terrain: str, seed: int, duration_s: float, layout: str
+) -> Iterator[tuple[Any, Any]]:
+    """``(source, plan)`` of one fault-free log: straight from the simulator for the
+    ``default`` layout, else written in ``layout`` (``mowerwatch simulate --layout``) to a
+    temporary file and read back with the layout's profile (removed afterwards)."""
+    from mowerwatch.sim.layouts import get_layout
+    from mowerwatch.sim.source import SimSource
+    from mowerwatch.sim.writer import write_log
+    from mowerwatch.sources.rosbag_source import open_log
+
+    sim = SimSource(SCENARIO, duration_s, seed, terrain=terrain)
+    if layout == "default":
+        yield sim, sim.plan
+        return
+    with tempfile.TemporaryDirectory(prefix="quiet-") as tmp:
+        path = Path(tmp) / f"{SCENARIO}_{terrain}_s{seed}.bag"
+        write_log(path, SCENARIO, duration_s, seed, terrain=terrain, layout=layout)
+        yield open_log(path, get_layout(layout).profile), sim.plan
+
+
+def calibrate(terrains: list[str], minutes: float, layout: str = "default") -> dict[str, Any]:
+    """Detector tables fitted on ``minutes`` of fault-free mowing per terrain (in
+    ``layout``)."""
     from mowerwatch.calibration import calibrate_logs
     from mowerwatch.engine.replay import collect
-    from mowerwatch.sim.source import SimSource
 
-    logs = [
-        collect(SimSource(SCENARIO, 60.0 * minutes, CALIBRATION_SEEDS_FROM + i, terrain=t))
-        for i, t in enumerate(terrains)
-    ]
+    logs = []
+    for i, t in enumerate(terrains):
+        with layout_source(t, CALIBRATION_SEEDS_FROM + i, 60.0 * minutes, layout) as (src, _):
+            logs.append(collect(src))
     return calibrate_logs(logs, names=[f"{SCENARIO}/{t}" for t in terrains], strict=False)
 
 
-def run_one(job: tuple[str, int, float, dict[str, Any]]) -> dict[str, Any]:
-    """Replay one held-out log; false alarms per detector with their situations."""
+def run_one(job: tuple[Any, ...]) -> dict[str, Any]:
+    """Replay one held-out log ``(terrain, seed, duration_s, config[, layout])``; false
+    alarms per detector with their situations."""
     from mowerwatch.evaluation.matching import score_log
     from mowerwatch.evaluation.runs import RunSpec, build_detectors, run_source
-    from mowerwatch.sim.source import SimSource
 
-    terrain, seed, duration_s, config = job
-    src = SimSource(SCENARIO, duration_s, seed, terrain=terrain)
-    detectors, skipped = build_detectors(src.available, RunSpec(config=config))
+    terrain, seed, duration_s, config, *rest = job
+    layout = rest[0] if rest else "default"
     t0 = time.perf_counter()
-    run = run_source(src, detectors, skipped=skipped, require_truth=False)
+    with layout_source(terrain, seed, duration_s, layout) as (src, plan):
+        detectors, skipped = build_detectors(src.available, RunSpec(config=config))
+        run = run_source(src, detectors, skipped=skipped, require_truth=False)
     out: dict[str, Any] = {
         "terrain": terrain,
         "seed": seed,
@@ -85,8 +116,7 @@ def run_one(job: tuple[str, int, float, dict[str, Any]]) -> dict[str, Any]:
         out["false_alarms"][name] = len(score.false_alarms)
         out["situations"][name] = dict(
             Counter(
-                _situation(src.plan, (fa.start_ns - run.t_start_ns) * 1e-9)
-                for fa in score.false_alarms
+                _situation(plan, (fa.start_ns - run.t_start_ns) * 1e-9) for fa in score.false_alarms
             )
         )
     return out
@@ -106,11 +136,17 @@ def main() -> int:
         default=1000,
         help="first seed of the quiet hours (default 1000: the test hours; 5000+: tuning hours)",
     )
+    ap.add_argument(
+        "--layout",
+        default="default",
+        help="topic layout of the logs (default, raw-imu, openmower): written, then read back "
+        "with the layout's profile (default: straight from the simulator)",
+    )
     args = ap.parse_args()
     terrains = list(args.terrain or MOWING_TERRAINS)
 
     t0 = time.perf_counter()
-    config = calibrate(terrains, args.calibration_min)
+    config = calibrate(terrains, args.calibration_min, args.layout)
     print(
         f"calibrated {', '.join(sorted(config))} on {args.calibration_min:g} min per terrain "
         f"in {time.perf_counter() - t0:.0f} s",
@@ -118,7 +154,7 @@ def main() -> int:
     )
     n_logs = max(1, round(args.hours_per_terrain / args.log_hours))
     jobs = [
-        (t, args.seed_base + 100 * i + k, 3600.0 * args.log_hours, config)
+        (t, args.seed_base + 100 * i + k, 3600.0 * args.log_hours, config, args.layout)
         for i, t in enumerate(terrains)
         for k in range(n_logs)
     ]
@@ -168,6 +204,7 @@ def main() -> int:
             "situations": where,
             "logs": results,
             "command": " ".join(sys.argv),
+            "layout": args.layout,
         }
         with open(args.json, "w") as fh:
             json.dump(doc, fh, indent=2, default=dict)
