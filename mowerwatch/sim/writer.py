@@ -236,6 +236,7 @@ class _BagSink:
         compression: str | None = None,
         tf_static: bool = False,
         layout: Layout = LAYOUT_SPECS["default"],
+        truth_topic: bool = True,
     ) -> None:
         self.path = path
         self.fmt = fmt
@@ -269,9 +270,10 @@ class _BagSink:
             topic: self.writer.add_connection(topic, msgtype, typestore=st)
             for topic, msgtype in layout.topics().items()
         }
-        self.conn[TRUTH_TOPIC] = self.writer.add_connection(
-            TRUTH_TOPIC, "std_msgs/msg/String", typestore=st
-        )
+        if truth_topic:
+            self.conn[TRUTH_TOPIC] = self.writer.add_connection(
+                TRUTH_TOPIC, "std_msgs/msg/String", typestore=st
+            )
         if tf_static:
             self.conn[TF_STATIC_TOPIC] = self.writer.add_connection(
                 TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", typestore=st
@@ -356,16 +358,26 @@ def _write_chunks(
     *,
     compression: str | None,
     t0_ns: int,
+    truth_topic: bool = True,
 ) -> tuple[dict[str, int], list[TruthEvent]]:
     """Write the chunks' messages in ``layout``, in receive-time order; returns the message
-    counts per topic and the truth events. The file appears complete or not at all."""
+    counts per topic and the truth events (``truth_topic`` False: no truth topic in the
+    log, as a user's own log). The file appears complete or not at all."""
     ser = _Serialisers(ros2=(fmt == "mcap"))
     offset = params.imu_offset_m
     try:
-        sink = _BagSink(path, fmt, ser, compression, tf_static=any(offset), layout=layout)
+        sink = _BagSink(
+            path,
+            fmt,
+            ser,
+            compression,
+            tf_static=any(offset),
+            layout=layout,
+            truth_topic=truth_topic,
+        )
     except OSError as err:
         raise SimulationError(f"cannot write {path}: {err.strerror or err}") from None
-    counts = dict.fromkeys([*layout.topics(), TRUTH_TOPIC], 0)
+    counts = dict.fromkeys([*layout.topics(), *([TRUTH_TOPIC] if truth_topic else [])], 0)
     seqs: dict[str, int] = {}
     esc = None if WHEELS_TOPIC in layout.wheel_topics else EscWriter(ser.store, ser.serialise)
     truth: list[TruthEvent] = []
@@ -384,13 +396,15 @@ def _write_chunks(
             while cut < len(msgs) and msgs[cut][0] < horizon:
                 cut += 1
             for log_ns, _, topic, data in msgs[:cut]:
-                sink.write(topic, log_ns, data)
-                counts[topic] += 1
+                if topic in counts or topic == TF_STATIC_TOPIC:
+                    sink.write(topic, log_ns, data)
+                    counts[topic] += 1
             pending = msgs[cut:]
             truth += chunk.truth
         for log_ns, _, topic, data in pending:
-            sink.write(topic, log_ns, data)
-            counts[topic] += 1
+            if topic in counts or topic == TF_STATIC_TOPIC:
+                sink.write(topic, log_ns, data)
+                counts[topic] += 1
         sink.close()
     except OSError as err:  # a full disk, a read-only folder: the old file is kept
         sink.abort()
@@ -464,10 +478,16 @@ def write_log(
 
 
 def write_result(
-    path: Path, res: SimResult, layout: str | Layout = "default", *, fmt: str | None = None
+    path: Path,
+    res: SimResult,
+    layout: str | Layout = "default",
+    *,
+    fmt: str | None = None,
+    truth_topic: bool = True,
 ) -> Path:
     """Write a run simulated in memory (:func:`mowerwatch.sim.simulate`) to ``path`` in
-    ``layout``, overwriting; no sidecar truth file (the truth topic is in the log). Returns
+    ``layout``, overwriting; no sidecar truth file (the truth topic is in the log, unless
+    ``truth_topic`` is False: then the log has no truth at all, as a user's own). Returns
     ``path``. For tests and scripts that need the run's arrays and its log."""
     path = Path(path)
     _write_chunks(
@@ -478,5 +498,6 @@ def write_result(
         get_layout(layout),
         compression=None,
         t0_ns=res.t0_ns,
+        truth_topic=truth_topic,
     )
     return path

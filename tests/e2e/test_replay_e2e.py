@@ -182,7 +182,11 @@ def test_ros2_mcap_with_a_custom_message_type_replays_without_registration(tmp_p
     rows = rrdutil.entity_row_counts(rrd)
     assert rows["/signals/imu/accel"] == 900
     wheels = next(s for s in rep["streams"] if s["group"] == "wheels")
-    assert rows["/signals/wheels/current"] == wheels["accepted"] == 180
+    # one row per left/right cycle (docs/profiles.md, "Several topics per group"); every
+    # message of both ESC topics is decoded into one of them
+    assert rows["/signals/wheels/current"] == wheels["accepted"] == 90
+    esc = [t for t in rep["topics"] if "esc_status" in t["topic"]]
+    assert [t["decoded"] for t in esc] == [90, 90], esc
     assert rrdutil.verify(rrd).returncode == 0
 
 

@@ -255,7 +255,8 @@ def write_openmower_log(path: Path, res: Any, *, placeholder: bool = False) -> P
 def write_sim_default_log(path: Path, res: Any, mount: Any = None) -> Path:
     """A simulated run in the ``raw-imu`` layout (the default one without orientation,
     REP-145 ``orientation_covariance[0] = -1``), its IMU optionally mounted: ``mount`` is a
-    scipy Rotation taking IMU-frame vectors into the body frame (None: z-up)."""
+    scipy Rotation taking IMU-frame vectors into the body frame (None: z-up); no truth
+    topic (a user's own log)."""
     from dataclasses import replace
 
     from mowerwatch.signals import Group, GroupChunk
@@ -268,4 +269,4 @@ def write_sim_default_log(path: Path, res: Any, mount: Any = None) -> Path:
         vals[:, 0:3] = imu.values[:, 0:3] @ inv.T
         vals[:, 3:6] = imu.values[:, 3:6] @ inv.T
         res = replace(res, groups={**res.groups, Group.IMU: GroupChunk(Group.IMU, imu.t_ns, vals)})
-    return write_result(path, res, "raw-imu")
+    return write_result(path, res, "raw-imu", truth_topic=False)
