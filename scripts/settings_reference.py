@@ -22,6 +22,15 @@ END = "<!-- settings-reference:end -->"
 def reference() -> str:
     """The generated markdown block, markers included."""
     parts = [BEGIN, ""]
+    defaults = ", ".join(f"`{n}` {str(c.in_combined).lower()}" for n, c in REGISTRY.items())
+    parts += [
+        "**Every detector table** (`Settings`)",
+        "",
+        "| setting | default | unit | allowed |",
+        "|---|---|---|---|",
+        f"| `in_combined` | the detector's own ({defaults}) | - | true or false (or left out) |",
+        "",
+    ]
     for name, cls in REGISTRY.items():
         parts += [
             f"**`[{name}]`** (`{cls.settings_type.__name__}`, warm-up {cls.warmup_s:g} s)",

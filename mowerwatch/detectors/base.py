@@ -108,8 +108,11 @@ class Detector(ABC):
     with one line naming the missing input.
     ``thesis_ref``: where the method comes from (e.g. "Norin 2017 §4.2.1").
     ``in_combined``: whether its alarms count in the combined decision (``/alarms`` and the
-    report's top-level ``alarms``). A method kept only for comparison (the thesis's plain
-    integrator, which drifts) sets it False; its own alarms are still logged and reported.
+    report's top-level ``alarms``). The class value is the default; an instance takes its
+    ``in_combined`` setting instead when given (``[<name>] in_combined = false`` in
+    ``mower.toml``), so read it on the instance wherever a detector was built. A method kept
+    only for comparison (the thesis's plain integrator, which drifts) defaults to False; its
+    own alarms are still logged and reported.
     ``settings_type``: the detector's frozen, keyword-only settings dataclass (a
     :class:`~mowerwatch.detectors.common.Settings`), validated once when it is built.
     ``calibration_type``: its calibration dataclass (a
@@ -130,7 +133,9 @@ class Detector(ABC):
     title: ClassVar[str]
     requires: ClassVar[dict[Group, tuple[str, ...]]]
     thesis_ref: ClassVar[str] = ""
-    in_combined: ClassVar[bool] = True
+    in_combined: bool = True
+    """Whether its alarms count in the combined decision (class: the default; instance: the
+    ``in_combined`` setting when given)."""
     settings_type: ClassVar[type[Settings]]
     calibration_type: ClassVar[type[Calibration]]
     config: Settings
@@ -159,6 +164,8 @@ class Detector(ABC):
         **settings: Any,
     ) -> None:
         self.config = self.settings_type.build(self.name, settings)
+        if self.config.in_combined is not None:
+            self.in_combined = self.config.in_combined
         self.geometry = geometry if geometry is not None else MowerGeometry()
         if isinstance(calibration, Calibration):
             calibration = calibration.to_table()

@@ -23,6 +23,9 @@ One meaning per name across detectors:
   into samples at its rate in force.
 * ``settle_s``: the time after a change of the drive command before a segment counts.
 * ``label_window_s`` / ``label_tilt_deg``: the attitude change used to label an alarm.
+* ``in_combined`` (every detector, :class:`Settings` itself): whether the detector's alarms
+  count in the combined decision; left out, the detector class's own default
+  (:attr:`~mowerwatch.detectors.base.Detector.in_combined`).
 """
 
 from __future__ import annotations
@@ -103,6 +106,13 @@ class Settings:
     """Registry name of the detector these settings belong to (for error messages)."""
     renamed: ClassVar[Mapping[str, str]] = {}
     """Former keys -> what to write instead (a clear error, not "unknown setting")."""
+
+    in_combined: bool | None = setting(
+        None,
+        kind=bool,
+        doc="whether the detector's alarms count in the combined decision; None (left out): "
+        "the detector class's default",
+    )
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -266,11 +276,18 @@ class MowerGeometry:
         return dict.fromkeys(self.to_dict(), "m")
 
 
+COMMON_SETTINGS: tuple[str, ...] = ("in_combined",)
+"""Settings every detector has (declared on :class:`Settings` itself); the reference lists
+them once, not per detector."""
+
+
 def settings_markdown(settings_type: type[Settings]) -> str:
     """A markdown table of every setting of ``settings_type``: key, default, unit, allowed
     (docs/detectors.md holds one per detector, checked by the tests)."""
     lines = ["| setting | default | unit | allowed |", "|---|---|---|---|"]
     for f in dataclasses.fields(settings_type):
+        if f.name in COMMON_SETTINGS:
+            continue  # one row for every detector (scripts/settings_reference.py)
         meta = f.metadata
         default = "derived" if f.default is None else f"`{f.default!r}`".replace("'", '"')
         if isinstance(f.default, bool):

@@ -283,7 +283,7 @@ class OdometryDetector(Detector):
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_noise_m_s2|(?:vy|vz)_(?:mean|sigma)_m_s|imu_filter_tau_s"
     )
-    in_combined: ClassVar[bool] = False  # drifts (thesis §5.1.1): kept for comparison only
+    in_combined = False  # drifts (thesis §5.1.1): kept for comparison only
     title: ClassVar[str] = "Integrated accelerometer body velocities Vy, Vz (thesis §4.1)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: (*ACCEL_COLS, *QUAT_FIELDS),

@@ -55,6 +55,9 @@ class LogRun:
     neither commands nor wheel speeds). ``series``: per detector, only when kept. ``blind``:
     per detector, the spans (ns) in which it could not decide
     (:mod:`mowerwatch.evaluation.blind`; empty for a run made without tracking them).
+    ``in_combined``: the detectors of the run that counted in its combined decision (each
+    instance's ``in_combined``, i.e. its setting or its class default); None: not recorded
+    (each class's default is used).
     """
 
     log: str
@@ -67,6 +70,7 @@ class LogRun:
     skipped: dict[str, str] = field(default_factory=dict)
     series: dict[str, RatioSeries] = field(default_factory=dict)
     blind: dict[str, list[Span]] = field(default_factory=dict)
+    in_combined: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -311,6 +315,7 @@ def run_source(
         skipped=dict(result.skipped),
         series=sink.series(result.t_start_ns, result.t_end_ns),
         blind=sink.blind_spans(result.t_start_ns, result.t_end_ns),
+        in_combined=tuple(d.name for d in detectors if d.in_combined),
     )
 
 
@@ -402,8 +407,12 @@ def run_logs(
     return out
 
 
-def _in_combined(name: str) -> bool:
-    """Whether a detector counts in the combined decision (unregistered ones do)."""
+def _in_combined(name: str, members: Sequence[str] | None = None) -> bool:
+    """Whether a detector counts in the combined decision: in ``members`` (a run's
+    :attr:`LogRun.in_combined`) when given, else its class's default (unregistered ones
+    do)."""
+    if members is not None:
+        return name in members
     cls = REGISTRY.get(name)
     return cls.in_combined if cls is not None else True
 
@@ -430,13 +439,17 @@ def score_runs(
         if r.blind:
             blind = dict(r.blind)
             blind[COMBINED] = blind_of_combined(
-                [s for n, s in r.blind.items() if _in_combined(n)], r.t_start_ns, r.t_end_ns
+                [s for n, s in r.blind.items() if _in_combined(n, r.in_combined)],
+                r.t_start_ns,
+                r.t_end_ns,
             )
         per_det: dict[str, list[AlarmInterval]] = dict(r.detector_alarms)
         combined = r.combined
         if scales is not None:
             per_det = {n: scaled_alarms(s, scales.get(n, 1.0)) for n, s in r.series.items()}
-            combined = [a for n, alarms in per_det.items() if _in_combined(n) for a in alarms]
+            combined = [
+                a for n, alarms in per_det.items() if _in_combined(n, r.in_combined) for a in alarms
+            ]
         for name, alarms in [*per_det.items(), (COMBINED, combined)]:
             scores.append(
                 score_log(
