@@ -61,6 +61,31 @@ def calibrate(terrains: list[str], minutes: float) -> dict[str, Any]:
     return calibrate_logs(logs, names=[f"{SCENARIO}/{t}" for t in terrains], strict=False)
 
 
+def with_setting(config: dict[str, Any], item: str) -> dict[str, Any]:
+    """``config`` with one ``DETECTOR.KEY=VALUE`` setting (VALUE parsed as TOML) in
+    DETECTOR's table; exits with one ``ERROR:`` line for a malformed item or a bad setting."""
+    import tomllib
+
+    from mowerwatch.config import split_detector_table
+    from mowerwatch.errors import ConfigError
+
+    target, sep, text = item.partition("=")
+    name, dot, key = target.strip().partition(".")
+    try:
+        if not (sep and dot and key):
+            raise ConfigError(f"--set {item!r}: expected DETECTOR.KEY=VALUE")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        table = {**config.get(name, {}), key.strip(): value}
+        split_detector_table(table, name)  # validates the detector, the key and the value
+    except ConfigError as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return {**config, name: table}
+
+
 def run_one(job: tuple[str, int, float, dict[str, Any]]) -> dict[str, Any]:
     """Replay one held-out log; false alarms per detector with their situations."""
     from mowerwatch.evaluation.matching import score_log
@@ -106,11 +131,21 @@ def main() -> int:
         default=1000,
         help="first seed of the quiet hours (default 1000: the test hours; 5000+: tuning hours)",
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="DETECTOR.KEY=VALUE",
+        help="a detector setting over the calibrated tables (repeatable; VALUE in TOML), e.g. "
+        "pitch_current_static.in_combined=true",
+    )
     args = ap.parse_args()
     terrains = list(args.terrain or MOWING_TERRAINS)
 
     t0 = time.perf_counter()
     config = calibrate(terrains, args.calibration_min)
+    for item in args.set:
+        config = with_setting(config, item)
     print(
         f"calibrated {', '.join(sorted(config))} on {args.calibration_min:g} min per terrain "
         f"in {time.perf_counter() - t0:.0f} s",

@@ -327,6 +327,12 @@ class PitchCurrentStatic(Detector):
     """Mean motor current against the gravity load while driving straight (eq. 4.8)."""
 
     name: ClassVar[str] = "pitch_current_static"
+    in_combined = False
+    """Not in the combined decision by default (``[pitch_current_static] in_combined = true``
+    puts it back): over fault-free mowing on rough ground its alarms are current bursts of
+    the drive wheels climbing roots, while every fault it finds on the mowing suite another
+    detector finds as early (docs/detectors.md, "The pitch-current family and the
+    combined decision")."""
     calibration_keys: ClassVar[str] = (
         r"a|b|f|mass|residual_mean|residual_sigma|residual_sigma_long_run|"
         r"pitch_span_deg|pitch_filter_s|mass_kg"

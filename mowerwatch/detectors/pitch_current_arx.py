@@ -195,6 +195,12 @@ class PitchCurrentArxDetector(Detector):
     """ARX one-step prediction error of the mean motor current while driving straight."""
 
     name: ClassVar[str] = "pitch_current_arx"
+    in_combined = False
+    """Not in the combined decision by default (``[pitch_current_arx] in_combined = true``
+    puts it back): over fault-free mowing on rough ground its alarms are current bursts of
+    the drive wheels climbing roots, while every fault it finds on the mowing suite another
+    detector finds as early (docs/detectors.md, "The pitch-current family and the
+    combined decision")."""
     calibration_keys: ClassVar[str] = (
         r"na|nb|nk|a|b_a_per_n|c_a|static_gain_a_per_n|mass_kg|residual_(?:sigma|"
         r"mean|peak|sigma_long_run)_a|current_diff_(?:mean|sigma)_a|"

@@ -24,19 +24,34 @@ AVAILABLE: dict[Group, tuple[str, ...]] = {g: tuple(f) for g, f in GROUP_FIELDS.
 
 def test_the_setting_overrides_the_class_default_per_instance() -> None:
     config = {
-        "pitch_current_static": {"in_combined": False},
+        "pitch_current_static": {"in_combined": True},
         "odometry": {"in_combined": True},
+        "standstill": {"in_combined": False},
     }
-    dets, _ = make_detectors(
-        AVAILABLE, config, ["pitch_current_static", "odometry", "pitch_current_arx"]
-    )
+    names = ["pitch_current_static", "odometry", "pitch_current_arx", "standstill", "pitch_lift"]
+    dets, _ = make_detectors(AVAILABLE, config, names)
     got = {d.name: d.in_combined for d in dets}
-    assert got == {"pitch_current_static": False, "odometry": True, "pitch_current_arx": True}
-    assert REGISTRY["odometry"].in_combined is False  # the class default is untouched
-    assert REGISTRY["pitch_current_static"].in_combined is True
+    assert got == {
+        "pitch_current_static": True,
+        "odometry": True,
+        "pitch_current_arx": False,
+        "standstill": False,
+        "pitch_lift": True,
+    }
+    assert REGISTRY["odometry"].in_combined is False  # the class defaults are untouched
+    assert REGISTRY["pitch_current_static"].in_combined is False
+    assert REGISTRY["standstill"].in_combined is True
     by_name = {d.name: d for d in dets}
-    assert by_name["pitch_current_static"].settings()["in_combined"] is False  # reported
+    assert by_name["pitch_current_static"].settings()["in_combined"] is True  # reported
+    assert by_name["standstill"].settings()["in_combined"] is False
     assert "in_combined" not in by_name["pitch_current_arx"].settings()  # left out: default
+
+
+def test_the_pitch_current_family_is_out_of_the_combined_decision_by_default() -> None:
+    """docs/detectors.md, "The pitch-current family and the combined decision": on the
+    mowing_tune suite the same events are found without them, with 8 fewer false alarms."""
+    dets, _ = make_detectors(AVAILABLE, {}, ["pitch_current_static", "pitch_current_arx"])
+    assert [d.in_combined for d in dets] == [False, False]
 
 
 @pytest.mark.parametrize("value", ["no", 0, 1.0])
