@@ -91,6 +91,31 @@ def calibrate(terrains: list[str], minutes: float, layout: str = "default") -> d
     return calibrate_logs(logs, names=[f"{SCENARIO}/{t}" for t in terrains], strict=False)
 
 
+def with_setting(config: dict[str, Any], item: str) -> dict[str, Any]:
+    """``config`` with one ``DETECTOR.KEY=VALUE`` setting (VALUE parsed as TOML) in
+    DETECTOR's table; exits with one ``ERROR:`` line for a malformed item or a bad setting."""
+    import tomllib
+
+    from mowerwatch.config import split_detector_table
+    from mowerwatch.errors import ConfigError
+
+    target, sep, text = item.partition("=")
+    name, dot, key = target.strip().partition(".")
+    try:
+        if not (sep and dot and key):
+            raise ConfigError(f"--set {item!r}: expected DETECTOR.KEY=VALUE")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        table = {**config.get(name, {}), key.strip(): value}
+        split_detector_table(table, name)  # validates the detector, the key and the value
+    except ConfigError as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return {**config, name: table}
+
+
 def run_one(job: tuple[Any, ...]) -> dict[str, Any]:
     """Replay one held-out log ``(terrain, seed, duration_s, config[, layout])``; false
     alarms per detector with their situations."""
@@ -142,11 +167,21 @@ def main() -> int:
         help="topic layout of the logs (default, raw-imu, openmower): written, then read back "
         "with the layout's profile (default: straight from the simulator)",
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="DETECTOR.KEY=VALUE",
+        help="a detector setting over the calibrated tables (repeatable; VALUE in TOML), e.g. "
+        "pitch_current_static.in_combined=true",
+    )
     args = ap.parse_args()
     terrains = list(args.terrain or MOWING_TERRAINS)
 
     t0 = time.perf_counter()
     config = calibrate(terrains, args.calibration_min, args.layout)
+    for item in args.set:
+        config = with_setting(config, item)
     print(
         f"calibrated {', '.join(sorted(config))} on {args.calibration_min:g} min per terrain "
         f"in {time.perf_counter() - t0:.0f} s",
