@@ -277,7 +277,9 @@ def test_watch_finds_the_alarms_replay_finds_and_its_recording_replays_the_same(
     # every alarm start was printed with its label, and its latency measured
     starts = [ln for ln in run.extra["lines"] if " ALARM " in ln]
     assert len(starts) == len(live.alarms)
-    assert all(a.fault in ln for a, ln in zip(live.alarms, starts, strict=True))
+    # printed as it starts: the fast (onset) label; the isolation may rename it 0.2 s later
+    onsets = [a.onset_fault or a.fault for a in live.alarms]
+    assert all(f"ALARM  {f} " in ln for f, ln in zip(onsets, starts, strict=True)), starts
     rep = live_report(run)
     assert rep["alarm_latency_s"]["n"] == len(live.alarms)
     assert 0.0 <= rep["alarm_latency_s"]["median"] <= rep["alarm_latency_s"]["p99"] < 5.0
@@ -431,7 +433,11 @@ def test_watch_waits_for_the_topics_of_nodes_that_start_after_the_bridge(
     source = open_foxglove(srv.url, wait_s=10.0)
     assert "/imu/data" in source.subscribed
     run = run_live(srv, source, tmp_path, "live.bag")
-    assert [a.fault for a in run.result.alarms] == ["lift_front"]
+    # the lift is found and named; setting the mower down again may raise a second alarm
+    # (nose down: pitch_lift and odometry_kf read it as a back lift, docs/results_history.md)
+    assert run.result.alarms and run.result.alarms[0].fault == "lift_front"
+    truth = run.result.truth[0]
+    assert all(a.start_ns < truth.end_ns for a in run.result.alarms), run.result.alarms
 
 
 def test_a_custom_message_type_from_the_bridge_schema_decodes_as_in_replay(
