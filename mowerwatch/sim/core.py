@@ -9,7 +9,8 @@ down, positive roll = left side up; the IMU sits there unless ``imu_offset_*_m``
   resistance and band-limited grass drag at each contact; gravity along track
   (``m*g*sin(slope)`` from the rise of the centre of mass per metre travelled, so a caster
   climbing a root costs current too) and across track; the person's grip on a lifted mower;
-  an obstacle's one-sided spring-damper.
+  an obstacle's one-sided spring-damper (a surface tangent to the hull outline where it
+  touches; a collision's truth starts at the first contact, one that never touches has none).
 * **Traction**: each wheel is coupled to the body by a friction-limited contact impulse
   (stick when the needed force is below ``mu*N``, slide at ``mu*N`` otherwise), solved with
   two Gauss-Seidel passes per 1/180 s step. A wheel with ``N = 0`` spins free; the rear
@@ -54,7 +55,7 @@ from mowerwatch.signals import (
     GroupChunk,
     I64Array,
 )
-from mowerwatch.sim.events import SimEvent, active_event
+from mowerwatch.sim.events import SimEvent, active_event, hull_normal, hull_point
 from mowerwatch.sim.params import MowerParams
 from mowerwatch.sim.scenarios import Plan
 from mowerwatch.sim.seeding import rng_for
@@ -181,6 +182,9 @@ class _Loop:
     v_sp: float = 0.0
     w_sp: float = 0.0
     hand: dict[float, tuple[float, float, float, float]] = field(default_factory=dict)
+    contact: dict[float, tuple[float, float]] = field(default_factory=dict)
+    """Per collision (keyed by its planned onset): (time s, closing speed m/s) of the first
+    physics step at which the hull touches the obstacle."""
 
 
 class Simulator:
@@ -308,7 +312,14 @@ class Simulator:
             g: c.t_ns + TRANSPORT_DELAY_NS[g] + self._rng_log.integers(0, 200_000, len(c))
             for g, c in groups.items()
         }
-        truth = [ev.truth(self.t0_ns) for ev in self.plan.events if t_lo <= ev.start_s < t_hi]
+        truth = []
+        for ev in self.plan.events:
+            if ev.kind == Fault.COLLISION:  # labelled from its first contact, if any
+                hit = self._s.contact.get(ev.start_s)
+                if hit is not None and t_lo <= hit[0] < t_hi:
+                    truth.append(ev.truth(self.t0_ns, start_s=hit[0], size=hit[1]))
+            elif t_lo <= ev.start_s < t_hi:
+                truth.append(ev.truth(self.t0_ns))
         wheel_states = {
             "true_speed_left_rad_s": phys["wl"],
             "true_speed_right_rad_s": phys["wr"],
@@ -549,14 +560,9 @@ class Simulator:
         heading rad) and the mower's forward speed then, m/s."""
         if ev.kind != Fault.COLLISION:
             return x, y, yaw, v
-        cbx, cby = self._hull_point(ev.direction_rad)
+        cbx, cby = hull_point(ev.direction_rad)
         cy, sy = math.cos(yaw), math.sin(yaw)
         return x + cy * cbx - sy * cby, y + sy * cbx + cy * cby, yaw, v
-
-    @staticmethod
-    def _hull_point(direction_rad: float) -> tuple[float, float]:
-        """Body-frame point of the hull in a direction from the hull centre, m."""
-        return 0.2 + 0.35 * math.cos(direction_rad), 0.3 * math.sin(direction_rad)
 
     def _obstacle(
         self,
@@ -569,16 +575,27 @@ class Simulator:
         vy: float,
         wz: float,
     ) -> tuple[float, float, float]:
-        """Obstacle force (body x N, body y N) and yaw moment (N*m) at time ``t``."""
+        """Obstacle force (body x N, body y N) and yaw moment (N*m) at time ``t``.
+
+        The obstacle is a flat surface placed at the onset tangent to the hull outline at the
+        contact point (:func:`~mowerwatch.sim.events.hull_point`), its normal the hull's
+        outward normal there; it moves in along that normal at ``obstacle_speed_m_s`` for
+        ``contact_s``. The force is a one-sided spring-damper on how far that hull point has
+        passed the surface (20 kN/m, 300 N s/m), applied at the point. The first physics step
+        with the point past the surface is the event's first contact (its truth start) and
+        the closing speed then its size; a collision that never touches is not labelled.
+        """
         tau = t - ev.start_s
         if ev.mode == "standing" and tau > ev.contact_s:
             return 0.0, 0.0, 0.0  # the kick is over, the foot is gone
         ox0, oy0, yaw0, _ = self._s.hand[ev.start_s]
-        ux, uy = math.cos(yaw0 + ev.direction_rad), math.sin(yaw0 + ev.direction_rad)
+        nbx, nby = hull_normal(ev.direction_rad)
+        c0, s0 = math.cos(yaw0), math.sin(yaw0)
+        ux, uy = c0 * nbx - s0 * nby, s0 * nbx + c0 * nby
         travel = ev.obstacle_speed_m_s * min(tau, ev.contact_s)
         vo = ev.obstacle_speed_m_s if tau < ev.contact_s else 0.0
         ox, oy = ox0 - ux * travel, oy0 - uy * travel
-        cbx, cby = self._hull_point(ev.direction_rad)
+        cbx, cby = hull_point(ev.direction_rad)
         cy, sy = math.cos(yaw), math.sin(yaw)
         rcx, rcy = cy * cbx - sy * cby, sy * cbx + cy * cby
         pen = (x + rcx - ox) * ux + (y + rcy - oy) * uy
@@ -587,6 +604,8 @@ class Simulator:
         vcx = v * cy - vy * sy - wz * rcy
         vcy = v * sy + vy * cy + wz * rcx
         rate = (vcx + ux * vo) * ux + (vcy + uy * vo) * uy
+        if ev.start_s not in self._s.contact:
+            self._s.contact[ev.start_s] = (t, rate)
         fmag = 20000.0 * pen + 300.0 * rate
         if fmag <= 0.0:
             return 0.0, 0.0, 0.0

@@ -26,6 +26,40 @@ from mowerwatch.truth import TruthEvent
 
 LIFTS = (Fault.LIFT_FRONT, Fault.LIFT_BACK, Fault.LIFT_WHOLE, Fault.LIFT_SIDE)
 
+HULL_CENTRE_X_M = 0.2
+"""Body x of the centre of the hull's outline (an ellipse), m ahead of the rear axle."""
+HULL_HALF_LENGTH_M = 0.35
+"""Half length of the hull's outline along body x, m (it spans x = -0.15 .. 0.55 m)."""
+HULL_HALF_WIDTH_M = 0.3
+"""Half width of the hull's outline along body y, m."""
+
+
+def hull_point(direction_rad: float) -> tuple[float, float]:
+    """Body-frame point (x m, y m) of the hull outline at ellipse angle ``direction_rad``
+    about the hull centre (0 = the nose, pi/2 = the left side)."""
+    return (
+        HULL_CENTRE_X_M + HULL_HALF_LENGTH_M * math.cos(direction_rad),
+        HULL_HALF_WIDTH_M * math.sin(direction_rad),
+    )
+
+
+def hull_normal(direction_rad: float) -> tuple[float, float]:
+    """Outward unit normal (body x, y) of the hull outline at :func:`hull_point`: the
+    direction in which an obstacle touching the hull there pushes back (its negative)."""
+    nx = math.cos(direction_rad) / HULL_HALF_LENGTH_M
+    ny = math.sin(direction_rad) / HULL_HALF_WIDTH_M
+    norm = math.hypot(nx, ny)
+    return nx / norm, ny / norm
+
+
+def hull_closing_speed(direction_rad: float, v_m_s: float, wz_rad_s: float) -> float:
+    """Speed (m/s) at which the hull point at ``direction_rad`` moves along its outward
+    normal when the body moves forward at ``v_m_s`` and turns at ``wz_rad_s`` about the
+    rear-axle midpoint: how fast it runs into a fixed obstacle touching it there."""
+    px, py = hull_point(direction_rad)
+    nx, ny = hull_normal(direction_rad)
+    return (v_m_s - wz_rad_s * py) * nx + wz_rad_s * px * ny
+
 
 @dataclass(frozen=True)
 class SimEvent:
@@ -50,23 +84,30 @@ class SimEvent:
     fall_s: float = 0.5
     carry_speed_m_s: float = 0.0
     direction_rad: float = 0.0
-    """Collision: where the obstacle is, body frame (0 = dead ahead, pi/2 = left)."""
+    """Collision: where the obstacle touches the hull, as the ellipse angle of
+    :func:`hull_point` (0 = dead ahead, pi/2 = left). The obstacle's surface is tangent to the
+    hull there; it pushes along the hull's inward normal (:func:`hull_normal`)."""
     obstacle_speed_m_s: float = 0.0
-    """Collision: speed of the obstacle towards the mower while it pushes, m/s."""
+    """Collision: speed of the obstacle towards the mower (along the hull normal) while it
+    pushes, m/s."""
     contact_s: float = 0.0
     """Collision: how long the obstacle moves into the mower, s."""
     wobble: tuple[tuple[float, float, float], ...] = field(default=())
     """Hand tremor/walking sway: (amplitude in size units, frequency Hz, phase rad) terms."""
 
-    def truth(self, t0_ns: int) -> TruthEvent:
-        """The ground-truth record of this event on the log clock."""
+    def truth(
+        self, t0_ns: int, start_s: float | None = None, size: float | None = None
+    ) -> TruthEvent:
+        """The ground-truth record of this event on the log clock. A collision passes the
+        time of its first contact as ``start_s`` and the closing speed then as ``size``
+        (the simulator measures both); by default the planned onset and size."""
         return TruthEvent(
             kind=self.kind.value,
             mode=self.mode,
-            start_ns=t0_ns + round(self.start_s * 1e9),
+            start_ns=t0_ns + round((self.start_s if start_s is None else start_s) * 1e9),
             end_ns=t0_ns + round(self.end_s * 1e9),
             side=self.side,
-            size=round(self.size, 4),
+            size=round(self.size if size is None else size, 4),
             size_unit=self.size_unit,
         )
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from mowerwatch.errors import SimulationError
 from mowerwatch.signals import Fault
-from mowerwatch.sim.events import SimEvent
+from mowerwatch.sim.events import SimEvent, hull_closing_speed
 from mowerwatch.sim.params import CRUISE_SPEED_M_S
 from mowerwatch.sim.seeding import rng_for
 from mowerwatch.sim.terrain import TERRAINS, TerrainSpec, terrain_spec
@@ -102,10 +102,12 @@ def _draw_event(
     *,
     min_tilt_deg: float = 6.0,
     min_height_m: float = 0.04,
+    cmd: tuple[float, float] = (CRUISE_SPEED_M_S, 0.0),
 ) -> SimEvent:
     """A randomised event of ``kind`` starting at ``start_s`` (``slope_deg``: the slope a
     standing mower stands on, for a standing wheel slip; ``min_tilt_deg`` / ``min_height_m``:
-    the smallest tilt lift, degrees, and whole lift, m)."""
+    the smallest tilt lift, degrees, and whole lift, m; ``cmd``: the commanded (forward m/s,
+    yaw rate rad/s) at the onset, which places a driving collision where the hull moves)."""
     u = rng.uniform
     wobble = tuple(
         (float(amp), float(u(0.3, 2.2)), float(u(0, 2 * math.pi)))
@@ -153,7 +155,13 @@ def _draw_event(
             obstacle = float(u(0.0, 0.5)) if rng.random() < 0.4 else 0.0
             direction = float(u(-0.25, 0.25))
             contact = float(u(0.1, 0.3))
-            size = CRUISE_SPEED_M_S * math.cos(direction) + obstacle
+            v_cmd, w_cmd = cmd
+            if v_cmd == 0.0 and w_cmd != 0.0:
+                # turning on the spot: the nose does not move forward, its leading side
+                # sweeps sideways; the obstacle stands there (same draw, mapped to 0.5-1.6 rad
+                # on the side the nose turns to)
+                direction = math.copysign(0.5 + (direction + 0.25) * 2.2, w_cmd)
+            size = hull_closing_speed(direction, v_cmd, w_cmd) + obstacle
             return SimEvent(
                 kind,
                 mode,
@@ -392,7 +400,15 @@ def _mowing_fault_builder(kind: Fault) -> PlanBuilder:
             start = float(rng.uniform(a, b)) if b > a else a
             c = plan.cmd_at(start)
             mode = "driving" if c.linear_m_s != 0.0 or c.angular_rad_s != 0.0 else "standing"
-            ev = _draw_event(kind, mode, start, rng, min_tilt_deg=5.0, min_height_m=0.03)
+            ev = _draw_event(
+                kind,
+                mode,
+                start,
+                rng,
+                min_tilt_deg=5.0,
+                min_height_m=0.03,
+                cmd=(c.linear_m_s, c.angular_rad_s),
+            )
             if ev.end_s + 2.0 > duration_s:
                 misses += 1
                 continue

@@ -3,13 +3,15 @@ steep and rough ground, and fault-free mowing on every terrain (cheap, seeded)."
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 
 import numpy as np
 import pytest
 
 from mowerwatch.signals import Fault, Group
-from mowerwatch.sim import make_plan, simulate
+from mowerwatch.sim import MowerParams, make_plan, simulate
+from mowerwatch.sim.core import LOG_EPOCH_NS, Simulator
 from mowerwatch.sim.scenarios import FAULT_CASES, Plan
 from mowerwatch.sim.suites import MOWING_TERRAINS, SUITES
 from mowerwatch.sim.terrain import TERRAINS
@@ -121,3 +123,58 @@ def test_mowing_tune_suite_shares_no_fault_or_held_out_seed_with_mowing() -> Non
     held = {e.seed for e in mowing if e.seed < 100 or e.seed >= 200}
     tune_own = {e.seed for e in tune if e.seed < 100 or e.seed >= 200}
     assert tune_own and not held & tune_own
+
+
+def test_a_collision_in_a_turn_on_the_spot_touches_the_leading_side_and_stops_the_turn() -> None:
+    def static_turn_hit(plan: Plan) -> bool:
+        return any(
+            _situation(plan, e.start_s) == "turn" and e.obstacle_speed_m_s == 0.0
+            for e in plan.events
+        )
+
+    seed = next(s for s in range(10, 60) if static_turn_hit(make_plan("mowing_collision", 60.0, s)))
+    res = simulate("mowing_collision", 60.0, seed=seed, terrain="gentle")
+    ev = next(
+        e
+        for e in res.plan.events
+        if _situation(res.plan, e.start_s) == "turn" and e.obstacle_speed_m_s == 0.0
+    )
+    w_cmd = res.plan.cmd_at(ev.start_s).angular_rad_s
+    # the contact point is on the side the nose swings to, 0.5-1.6 rad off the nose
+    assert 0.5 <= ev.direction_rad * np.sign(w_cmd) <= 1.6
+    truth = next(tr for tr in res.truth if abs(tr.start_ns / 1e9 - 1.7e9 - ev.start_s) < 0.2)
+    contact_s = truth.start_ns / 1e9 - 1.7e9
+    assert ev.start_s <= contact_s < ev.start_s + 0.1  # truth = first contact
+    assert 0.05 < truth.size < 0.25  # the hull side closes at ~0.2 x the yaw rate
+    t = res.t_s(Group.IMU)
+    yaw_rate = res.states["yaw_rate_rad_s"]
+    before = window(t, ev.start_s - 0.05, ev.start_s)
+    against = window(t, contact_s + 0.3, ev.end_s)
+    assert abs(yaw_rate[before].mean()) > 0.2  # it was turning ...
+    assert abs(yaw_rate[against].mean()) < 0.1  # ... and the static obstacle stops the turn
+    cur = np.abs(res.groups[Group.WHEELS].col("current_left_a"))
+    t_w = res.t_s(Group.WHEELS)
+    assert cur[window(t_w, contact_s + 0.3, ev.end_s)].max() > (
+        cur[window(t_w, ev.start_s - 0.4, ev.start_s)].mean() + 0.3
+    )  # the stalled wheel's current rises
+
+
+def test_every_mowing_collision_is_labelled_from_its_first_contact() -> None:
+    for terrain, seed in (("gentle", 10), ("slopes", 11), ("steep_rough", 14)):
+        res = simulate("mowing_collision", 150.0, seed=seed, terrain=terrain)
+        assert len(res.truth) == len(res.plan.events)
+        for ev, tr in zip(res.plan.events, res.truth, strict=True):
+            start_s = (tr.start_ns - LOG_EPOCH_NS) / 1e9
+            assert ev.start_s <= start_s < ev.start_s + 0.3
+            assert (tr.end_ns - LOG_EPOCH_NS) / 1e9 == pytest.approx(ev.end_s, abs=1e-6)
+            assert tr.size >= 0.0
+
+
+def test_a_collision_that_never_touches_the_hull_is_not_labelled() -> None:
+    plan = make_plan("collision_standing", 20.0, seed=0)
+    ev = plan.events[0]
+    # a static obstacle beside a mower that stands still: no contact, no force, no label
+    plan.events = [dataclasses.replace(ev, obstacle_speed_m_s=0.0)]
+    assert [tr for c in Simulator(plan, MowerParams(), 0).chunks() for tr in c.truth] == []
+    plan.events = [ev]
+    assert len([tr for c in Simulator(plan, MowerParams(), 0).chunks() for tr in c.truth]) == 1
