@@ -73,10 +73,14 @@ FEATURES: tuple[str, ...] = (
     "current_change_a",
     "wheel_cmd_rad_s",
     "wheel_speed_rad_s",
+    "speed_error_end_rad_s",
+    "current_a",
 )
 """Evidence names, unit in the suffix (``wheel_cmd_rad_s``: commanded plus measured baseline
 wheel speed magnitudes, the standing test; ``wheel_speed_rad_s``: mean wheel speed magnitude
-at the decision time)."""
+at the decision time; ``speed_error_end_rad_s``: the wheels' speed minus the command at the
+decision time, signed along the command, not against the baseline; ``current_a``: their
+mean current then, signed along the command, i.e. the drive force they deliver)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,6 +107,10 @@ class IsolationSettings(Settings):
     free_spin_rad_s: float = setting(0.5, "rad/s", gt=0.0, doc="wheels faster than commanded")
     blocked_current_a: float = setting(0.15, "A", gt=0.0, doc="current rise of a blocked mower")
     blocked_speed_rad_s: float = setting(0.3, "rad/s", gt=0.0, doc="wheels slower than commanded")
+    blocked_drive_a: float = setting(0.3, "A", gt=0.0, doc="least drive current when blocked")
+    pushing_current_a: float = setting(
+        0.55, "A", gt=0.0, doc="drive current of a mower pushing against an obstacle"
+    )
     standing_speed_rad_s: float = setting(0.5, "rad/s", gt=0.0, doc="at rest below this")
 
     @property
@@ -156,9 +164,14 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
           speed                                                    without a command or jolt
     6b    standing (command and wheels at rest)      collision     a push (no tilt, no rise)
     7     ``accel_peak_before`` >= impact_before     collision     a jolt the detectors saw late
+    7b    ``current`` >= ``pushing_current_a``       collision     the drive pushes with full
+                                                                   grip (a slip cannot take
+                                                                   that force): against an
+                                                                   obstacle met slowly
     8     ``speed_error`` >= ``free_spin``           wheel_slip    wheels faster than commanded
-    9     ``current_change`` >= blocked current and  collision     wheels held back, loaded
-          ``speed_error`` <= -blocked speed
+    9     ``current_change`` >= blocked current,     collision     wheels held back, loaded
+          ``speed_error`` <= -blocked speed and
+          ``current`` >= ``blocked_drive_a``
     10    otherwise (driving)                        wheel_slip    wheels and body disagree
     ====  =========================================  ============  ==========================
 
@@ -190,9 +203,12 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
     if f["accel_peak_before_m_s2"] >= s.impact_before_m_s2:
         return Fault.COLLISION, "impact before onset"
     err, cur = f["speed_error_rad_s"], f["current_change_a"]
+    drive = f.get("current_a", math.nan)
+    if drive >= s.pushing_current_a:
+        return Fault.COLLISION, "pushing"  # NaN compares False
     if math.isfinite(err) and err >= s.free_spin_rad_s:
         return Fault.WHEEL_SLIP, "free spin"
-    if cur >= s.blocked_current_a and err <= -s.blocked_speed_rad_s:
+    if cur >= s.blocked_current_a and err <= -s.blocked_speed_rad_s and drive >= s.blocked_drive_a:
         return Fault.COLLISION, "blocked"  # NaN compares False
     return Fault.WHEEL_SLIP, "grip lost"
 
@@ -341,6 +357,10 @@ def evidence(
         out["wheel_speed_rad_s"] = 0.5 * (_mean(np.abs(sp_l[w_end])) + _mean(np.abs(sp_r[w_end])))
         out["speed_error_rad_s"] = _mean(err[w_end]) - _mean(err[w_base])
         out["current_change_a"] = _mean(cur[w_end]) - _mean(cur[w_base])
+        out["speed_error_end_rad_s"] = _mean(err[w_end])
+        cur_l, cur_r = xw[:, wf.index("current_left_a")], xw[:, wf.index("current_right_a")]
+        drive = 0.5 * (cur_l * np.sign(cmd_l) + cur_r * np.sign(cmd_r))
+        out["current_a"] = _mean(drive[w_end])
     else:
         out["wheel_cmd_rad_s"] = 0.0
     return out

@@ -62,7 +62,19 @@ def _quiet(**changes: float) -> dict[str, float]:
         ({"wheel_cmd_rad_s": 0.0, "wheel_speed_rad_s": 1.3}, Fault.WHEEL_SLIP, "wheels turn"),
         ({"accel_peak_before_m_s2": 5.0, "speed_error_rad_s": 2.0}, Fault.COLLISION, "impact"),
         ({"speed_error_rad_s": 2.0, "current_change_a": -0.3}, Fault.WHEEL_SLIP, "free spin"),
-        ({"speed_error_rad_s": -1.0, "current_change_a": 0.4}, Fault.COLLISION, "blocked"),
+        (
+            {"speed_error_rad_s": -1.0, "current_change_a": 0.4, "current_a": 0.4},
+            Fault.COLLISION,
+            "blocked",
+        ),
+        # a mower setting off against a wall: its wheels spin up against it at full grip
+        ({"speed_error_rad_s": 2.0, "current_a": 0.8}, Fault.COLLISION, "pushing"),
+        # held back but hardly driving (a slip while slowing down): not blocked
+        (
+            {"speed_error_rad_s": -1.0, "current_change_a": 0.4, "current_a": 0.1},
+            Fault.WHEEL_SLIP,
+            "grip lost",
+        ),
         ({}, Fault.WHEEL_SLIP, "grip lost"),
     ],
 )
