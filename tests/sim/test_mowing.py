@@ -4,6 +4,7 @@ steep and rough ground, and fault-free mowing on every terrain (cheap, seeded)."
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections import Counter
 
 import numpy as np
@@ -12,6 +13,12 @@ import pytest
 from mowerwatch.signals import Fault, Group
 from mowerwatch.sim import MowerParams, make_plan, simulate
 from mowerwatch.sim.core import LOG_EPOCH_NS, Simulator
+from mowerwatch.sim.events import (
+    HULL_CENTRE_X_M,
+    hull_closing_speed,
+    hull_normal,
+    hull_point,
+)
 from mowerwatch.sim.scenarios import FAULT_CASES, Plan
 from mowerwatch.sim.suites import MOWING_TERRAINS, SUITES
 from mowerwatch.sim.terrain import TERRAINS
@@ -178,3 +185,46 @@ def test_a_collision_that_never_touches_the_hull_is_not_labelled() -> None:
     assert [tr for c in Simulator(plan, MowerParams(), 0).chunks() for tr in c.truth] == []
     plan.events = [ev]
     assert len([tr for c in Simulator(plan, MowerParams(), 0).chunks() for tr in c.truth]) == 1
+
+
+@pytest.mark.parametrize("direction", [0.0, 0.3, -0.8, 1.2, math.pi / 2, -2.5, math.pi])
+def test_hull_normal_is_the_outline_normal_and_closing_speed_its_rate(direction: float) -> None:
+    # the normal is a unit vector perpendicular to the outline's tangent, pointing outward
+    nx, ny = hull_normal(direction)
+    h = 1e-6
+    (xa, ya), (xb, yb) = hull_point(direction - h), hull_point(direction + h)
+    tx, ty = xb - xa, yb - ya
+    px, py = hull_point(direction)
+    assert math.hypot(nx, ny) == pytest.approx(1.0)
+    assert (nx * tx + ny * ty) / math.hypot(tx, ty) == pytest.approx(0.0, abs=1e-6)
+    assert nx * (px - HULL_CENTRE_X_M) + ny * py > 0.0
+    # closing speed = rate of the hull point along that normal for a body moving at (v, w)
+    # about the rear-axle midpoint (integrated over a small step in the world frame)
+    for v, w in ((0.3, 0.0), (0.0, 0.7), (0.0, -0.6), (0.3, 0.4)):
+        dt = 1e-6
+        yaw = w * dt
+        c, s = math.cos(yaw), math.sin(yaw)
+        moved = (v * dt + c * px - s * py, s * px + c * py)
+        rate = ((moved[0] - px) * nx + (moved[1] - py) * ny) / dt
+        assert hull_closing_speed(direction, v, w) == pytest.approx(rate, abs=1e-5)
+
+
+def test_a_static_obstacle_pushes_along_the_hull_normal_at_its_contact_point() -> None:
+    plan = make_plan("collision_driving", 20.0, seed=0)
+    ev = dataclasses.replace(plan.events[0], direction_rad=0.9, obstacle_speed_m_s=0.0)
+    plan.events = [ev]
+    sim = Simulator(plan, MowerParams(), 0)
+    sim._s.hand[ev.start_s] = sim._anchor(ev, 0.0, 0.0, 0.0, 0.3)
+    # the hull 5 mm past the surface along its normal, at rest: a pure spring force
+    nx, ny = hull_normal(ev.direction_rad)
+    fx, fy, mz = sim._obstacle(ev, ev.start_s + 0.05, 0.005 * nx, 0.005 * ny, 0.0, 0, 0, 0)
+    assert math.hypot(fx, fy) == pytest.approx(20000.0 * 0.005, rel=1e-6)
+    assert (fx, fy) == pytest.approx((-100.0 * nx, -100.0 * ny), rel=1e-6)  # inward normal
+    px, py = hull_point(ev.direction_rad)
+    assert mz == pytest.approx(px * fy - py * fx, rel=1e-6)  # applied at the contact point
+    # moved away from the surface: no force (one-sided)
+    assert sim._obstacle(ev, ev.start_s + 0.05, -0.01 * nx, -0.01 * ny, 0.0, 0, 0, 0) == (
+        0.0,
+        0.0,
+        0.0,
+    )
