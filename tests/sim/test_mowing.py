@@ -3,13 +3,22 @@ steep and rough ground, and fault-free mowing on every terrain (cheap, seeded)."
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections import Counter
 
 import numpy as np
 import pytest
 
 from mowerwatch.signals import Fault, Group
-from mowerwatch.sim import make_plan, simulate
+from mowerwatch.sim import MowerParams, make_plan, simulate
+from mowerwatch.sim.core import LOG_EPOCH_NS, Simulator
+from mowerwatch.sim.events import (
+    HULL_CENTRE_X_M,
+    hull_closing_speed,
+    hull_normal,
+    hull_point,
+)
 from mowerwatch.sim.scenarios import FAULT_CASES, Plan
 from mowerwatch.sim.suites import MOWING_TERRAINS, SUITES
 from mowerwatch.sim.terrain import TERRAINS
@@ -121,3 +130,101 @@ def test_mowing_tune_suite_shares_no_fault_or_held_out_seed_with_mowing() -> Non
     held = {e.seed for e in mowing if e.seed < 100 or e.seed >= 200}
     tune_own = {e.seed for e in tune if e.seed < 100 or e.seed >= 200}
     assert tune_own and not held & tune_own
+
+
+def test_a_collision_in_a_turn_on_the_spot_touches_the_leading_side_and_stops_the_turn() -> None:
+    def static_turn_hit(plan: Plan) -> bool:
+        return any(
+            _situation(plan, e.start_s) == "turn" and e.obstacle_speed_m_s == 0.0
+            for e in plan.events
+        )
+
+    seed = next(s for s in range(10, 60) if static_turn_hit(make_plan("mowing_collision", 60.0, s)))
+    res = simulate("mowing_collision", 60.0, seed=seed, terrain="gentle")
+    ev = next(
+        e
+        for e in res.plan.events
+        if _situation(res.plan, e.start_s) == "turn" and e.obstacle_speed_m_s == 0.0
+    )
+    w_cmd = res.plan.cmd_at(ev.start_s).angular_rad_s
+    # the contact point is on the side the nose swings to, 0.5-1.6 rad off the nose
+    assert 0.5 <= ev.direction_rad * np.sign(w_cmd) <= 1.6
+    truth = next(tr for tr in res.truth if abs(tr.start_ns / 1e9 - 1.7e9 - ev.start_s) < 0.2)
+    contact_s = truth.start_ns / 1e9 - 1.7e9
+    assert ev.start_s <= contact_s < ev.start_s + 0.1  # truth = first contact
+    assert 0.05 < truth.size < 0.25  # the hull side closes at ~0.2 x the yaw rate
+    t = res.t_s(Group.IMU)
+    yaw_rate = res.states["yaw_rate_rad_s"]
+    before = window(t, ev.start_s - 0.05, ev.start_s)
+    against = window(t, contact_s + 0.3, ev.end_s)
+    assert abs(yaw_rate[before].mean()) > 0.2  # it was turning ...
+    assert abs(yaw_rate[against].mean()) < 0.1  # ... and the static obstacle stops the turn
+    cur = np.abs(res.groups[Group.WHEELS].col("current_left_a"))
+    t_w = res.t_s(Group.WHEELS)
+    assert cur[window(t_w, contact_s + 0.3, ev.end_s)].max() > (
+        cur[window(t_w, ev.start_s - 0.4, ev.start_s)].mean() + 0.3
+    )  # the stalled wheel's current rises
+
+
+def test_every_mowing_collision_is_labelled_from_its_first_contact() -> None:
+    for terrain, seed in (("gentle", 10), ("slopes", 11), ("steep_rough", 14)):
+        res = simulate("mowing_collision", 150.0, seed=seed, terrain=terrain)
+        assert len(res.truth) == len(res.plan.events)
+        for ev, tr in zip(res.plan.events, res.truth, strict=True):
+            start_s = (tr.start_ns - LOG_EPOCH_NS) / 1e9
+            assert ev.start_s <= start_s < ev.start_s + 0.3
+            assert (tr.end_ns - LOG_EPOCH_NS) / 1e9 == pytest.approx(ev.end_s, abs=1e-6)
+            assert tr.size >= 0.0
+
+
+def test_a_collision_that_never_touches_the_hull_is_not_labelled() -> None:
+    plan = make_plan("collision_standing", 20.0, seed=0)
+    ev = plan.events[0]
+    # a static obstacle beside a mower that stands still: no contact, no force, no label
+    plan.events = [dataclasses.replace(ev, obstacle_speed_m_s=0.0)]
+    assert [tr for c in Simulator(plan, MowerParams(), 0).chunks() for tr in c.truth] == []
+    plan.events = [ev]
+    assert len([tr for c in Simulator(plan, MowerParams(), 0).chunks() for tr in c.truth]) == 1
+
+
+@pytest.mark.parametrize("direction", [0.0, 0.3, -0.8, 1.2, math.pi / 2, -2.5, math.pi])
+def test_hull_normal_is_the_outline_normal_and_closing_speed_its_rate(direction: float) -> None:
+    # the normal is a unit vector perpendicular to the outline's tangent, pointing outward
+    nx, ny = hull_normal(direction)
+    h = 1e-6
+    (xa, ya), (xb, yb) = hull_point(direction - h), hull_point(direction + h)
+    tx, ty = xb - xa, yb - ya
+    px, py = hull_point(direction)
+    assert math.hypot(nx, ny) == pytest.approx(1.0)
+    assert (nx * tx + ny * ty) / math.hypot(tx, ty) == pytest.approx(0.0, abs=1e-6)
+    assert nx * (px - HULL_CENTRE_X_M) + ny * py > 0.0
+    # closing speed = rate of the hull point along that normal for a body moving at (v, w)
+    # about the rear-axle midpoint (integrated over a small step in the world frame)
+    for v, w in ((0.3, 0.0), (0.0, 0.7), (0.0, -0.6), (0.3, 0.4)):
+        dt = 1e-6
+        yaw = w * dt
+        c, s = math.cos(yaw), math.sin(yaw)
+        moved = (v * dt + c * px - s * py, s * px + c * py)
+        rate = ((moved[0] - px) * nx + (moved[1] - py) * ny) / dt
+        assert hull_closing_speed(direction, v, w) == pytest.approx(rate, abs=1e-5)
+
+
+def test_a_static_obstacle_pushes_along_the_hull_normal_at_its_contact_point() -> None:
+    plan = make_plan("collision_driving", 20.0, seed=0)
+    ev = dataclasses.replace(plan.events[0], direction_rad=0.9, obstacle_speed_m_s=0.0)
+    plan.events = [ev]
+    sim = Simulator(plan, MowerParams(), 0)
+    sim._s.hand[ev.start_s] = sim._anchor(ev, 0.0, 0.0, 0.0, 0.3)
+    # the hull 5 mm past the surface along its normal, at rest: a pure spring force
+    nx, ny = hull_normal(ev.direction_rad)
+    fx, fy, mz = sim._obstacle(ev, ev.start_s + 0.05, 0.005 * nx, 0.005 * ny, 0.0, 0, 0, 0)
+    assert math.hypot(fx, fy) == pytest.approx(20000.0 * 0.005, rel=1e-6)
+    assert (fx, fy) == pytest.approx((-100.0 * nx, -100.0 * ny), rel=1e-6)  # inward normal
+    px, py = hull_point(ev.direction_rad)
+    assert mz == pytest.approx(px * fy - py * fx, rel=1e-6)  # applied at the contact point
+    # moved away from the surface: no force (one-sided)
+    assert sim._obstacle(ev, ev.start_s + 0.05, -0.01 * nx, -0.01 * ny, 0.0, 0, 0, 0) == (
+        0.0,
+        0.0,
+        0.0,
+    )
