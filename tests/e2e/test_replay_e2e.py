@@ -78,11 +78,12 @@ def lane_intervals(lane: list[tuple[int, str]], end_ns: int) -> list[tuple[int, 
 
 @pytest.fixture(scope="module")
 def replayed_back(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    """A back lift while driving: its onset label (``lift_whole``) is refined by the
-    isolation step (on the front-lift log ``pitch_lift`` labels every onset right)."""
-    out = tmp_path_factory.mktemp("back")
-    bag, rrd, report = out / "lift_back_driving.bag", out / "run.rrd", out / "report.json"
-    write_sim_log(bag, "lift_back_driving", 20.0, seed=5)
+    """A side lift while driving (uncalibrated): an onset labelled ``collision`` is renamed
+    ``lift_side`` by the isolation step while the alarm lasts (on the front-lift log
+    ``pitch_lift`` labels every onset right)."""
+    out = tmp_path_factory.mktemp("side")
+    bag, rrd, report = out / "lift_side_driving.bag", out / "run.rrd", out / "report.json"
+    write_sim_log(bag, "lift_side_driving", 20.0, seed=7)
     code, _, stderr = run("replay", str(bag), "--save", str(rrd), "--report", str(report))
     assert code == 0, stderr
     return rrd, json.loads(report.read_text())
