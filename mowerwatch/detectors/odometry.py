@@ -115,6 +115,9 @@ from mowerwatch.signals import (
     fault_code,
 )
 
+NO_RUN_NS = int(np.iinfo(np.int64).min)
+"""``MotionFlags.straight_since_ns`` where no straight run is under way."""
+
 ACCEL_COLS = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
 GYRO_COLS = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s")
 
@@ -255,6 +258,9 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     bias_learn_s: float = setting(5.0, "s", ge=0.0, doc="no alarms while the bias is learnt")
     shared_scale: bool = setting(True)
     impact_accel_m_s2: float = setting(4.0, "m/s^2", gt=0.0)
+    yaw_while_starting: bool = setting(
+        False, doc="test the yaw rate in the first second of a straight run too"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -563,24 +569,28 @@ def whole_log_batch(log: dict[Group, Any]) -> Batch:
 
 # --------------------------------------------------------------------------- Kalman filter
 
-MODES: tuple[str, ...] = ("standing", "driving")
-"""Motion modes with their own residual statistics (index 0 and 1)."""
+MODES: tuple[str, ...] = ("standing", "driving", "starting")
+"""Motion modes with their own residual statistics (index 0, 1 and 2). ``starting``: the
+first ``settle_s`` of a straight run while driving (setting off after a stop, a turn on the
+spot or an arc), where the wheels may briefly slide on a slope while the body's yaw and
+speed catch up with them (measured: every yaw-rate false alarm of 15 fault-free tuning hours
+fell 0.4-0.6 s into a straight run; docs/detectors.md)."""
 
-DEFAULT_KF_SIGMA: dict[str, tuple[float, float]] = {
-    "vx": (0.025, 0.026),
-    "vy": (0.0015, 0.008),
-    "dz": (0.0011, 0.0018),
-    "yaw_rate": (0.0104, 0.0106),
+DEFAULT_KF_SIGMA: dict[str, tuple[float, float, float]] = {
+    "vx": (0.025, 0.026, 0.026),
+    "vy": (0.0015, 0.008, 0.008),
+    "dz": (0.0011, 0.0018, 0.0018),
+    "yaw_rate": (0.0104, 0.0106, 0.0106),
 }
-"""Uncalibrated spread of each channel (m/s, m/s, m, rad/s) while standing and driving,
-rounded from a calibration on 20 min of the simulator's fault-free logs (mixed, slopes,
-rough) with the default filter settings."""
+"""Uncalibrated spread of each channel (m/s, m/s, m, rad/s) while standing, driving and
+starting, rounded from a calibration on 20 min of the simulator's fault-free logs (mixed,
+slopes, rough) with the default filter settings (starting: the driving figure)."""
 
-DEFAULT_KF_PEAK: dict[str, tuple[float, float]] = {
-    "vx": (0.10, 0.16),
-    "vy": (0.004, 0.06),
-    "dz": (0.0054, 0.019),
-    "yaw_rate": (0.033, 0.055),
+DEFAULT_KF_PEAK: dict[str, tuple[float, float, float]] = {
+    "vx": (0.10, 0.16, 0.16),
+    "vy": (0.004, 0.06, 0.06),
+    "dz": (0.0054, 0.019, 0.019),
+    "yaw_rate": (0.033, 0.055, 0.055),
 }
 """Uncalibrated largest fault-free ``|residual - mean|`` per channel and mode (same source)."""
 
@@ -599,7 +609,9 @@ class OdometryKalmanCalibration(KeyedCalibration):
     :data:`DEFAULT_KF_PEAK`)."""
 
     detector: ClassVar[str] = "odometry_kf"
-    keyed_pattern: ClassVar[str] = r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
+    keyed_pattern: ClassVar[str] = (
+        r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)"
+    )
     accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
     imu_filter_tau_s: float = param(-1.0, "s")
     """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
@@ -651,7 +663,7 @@ class OdometryKalmanDetector(Detector):
     name: ClassVar[str] = "odometry_kf"
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
-        r"yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)|imu_filter_tau_s"
+        r"yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)|imu_filter_tau_s"
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -726,7 +738,11 @@ class OdometryKalmanDetector(Detector):
             for c in self.CHANNELS
         }
         if cfg.shared_scale:
-            self.scale = {c: np.full(2, float(v.max())) for c, v in self.scale.items()}
+            # standing and driving share the larger; starting never goes below it
+            self.scale = {
+                c: np.maximum(np.full(len(MODES), float(v[:2].max())), v)
+                for c, v in self.scale.items()
+            }
         self._q_a = cfg.accel_noise_m_s2**2 / cfg.imu_rate_hz
         self._q_b = cfg.bias_walk_m_s2_sqrt_s**2
         self._r = np.diag(
@@ -907,13 +923,18 @@ class OdometryKalmanDetector(Detector):
 
     def _run(
         self, batch: Batch
-    ) -> tuple[I64Array, F64Array, F64Array, F64Array, F64Array, BoolArray]:
+    ) -> tuple[I64Array, F64Array, F64Array, F64Array, F64Array, I64Array]:
         """Filter one batch: (wheel t_ns, innovation m/s (m, 3), its sigma m/s (m, 3),
-        yaw-rate residual rad/s (m,), quaternion at each wheel sample (m, 4), driving (m,):
-        not settled standing, from :class:`~mowerwatch.detectors.segments.MotionState`)."""
+        yaw-rate residual rad/s (m,), quaternion at each wheel sample (m, 4), motion mode
+        (m,): index into :data:`MODES`, 0 settled standing, 2 the first ``settle_s`` of a
+        straight run while driving, else 1, from
+        :class:`~mowerwatch.detectors.segments.MotionState`)."""
         imu = batch[Group.IMU]
         wheels = batch[Group.WHEELS]
-        driving = ~self._motion.update(batch, wheels.t_ns).standing
+        flags = self._motion.update(batch, wheels.t_ns)
+        driving = ~flags.standing
+        starting = driving & ~flags.straight & (flags.straight_since_ns != NO_RUN_NS)
+        mode = driving.astype(np.int64) + starting.astype(np.int64)
         t_imu = imu.t_ns
         dt = dt_seconds(t_imu, self._last_t_ns)
         if len(imu):
@@ -937,7 +958,7 @@ class OdometryKalmanDetector(Detector):
             if len(imu):
                 self._last_quat = quat[-1:]
             e = np.empty((0, 3))
-            return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), driving
+            return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), mode
         # IMU rows up to (excluding) each wheel sample's time, after the carried ones
         bounds = np.searchsorted(t_imu, wheels.t_ns, side="left")
         n_pending = self._pending.shape[0]
@@ -959,7 +980,7 @@ class OdometryKalmanDetector(Detector):
             q_at[has] = quat[last_row[has]]
             self._last_quat = quat[-1:]
         self._pending = np.ascontiguousarray(rows[int(bounds[-1]) :])
-        return wheels.t_ns.copy(), innov, sig, gyro_z - yaw_wheel, q_at, driving
+        return wheels.t_ns.copy(), innov, sig, gyro_z - yaw_wheel, q_at, mode
 
     def _channels(self, innov: F64Array, yaw_res: F64Array) -> dict[str, F64Array]:
         """Test channels from the innovations (state carried exactly): leaky sums of the
@@ -1013,7 +1034,7 @@ class OdometryKalmanDetector(Detector):
         return np.asarray(t_ns - first >= learn_ns, dtype=np.bool_)
 
     def update(self, batch: Batch) -> DetectorOutput:
-        t_w, innov, _, yaw_res, q_at, driving = self._run(batch)
+        t_w, innov, _, yaw_res, q_at, mode = self._run(batch)
         m = t_w.shape[0]
         if m == 0:
             return DetectorOutput.empty()
@@ -1028,12 +1049,13 @@ class OdometryKalmanDetector(Detector):
             "dz_m": ch["dz"],
             "yaw_rate_rad_s": yaw_res,
         }
-        mode = driving.astype(np.int64)
         stats: dict[str, F64Array] = {}
         thr: dict[str, F64Array] = {}
         alarm = np.zeros(m, dtype=bool)
         for c in self.CHANNELS:
             z = (ch[c] - self.means[c][mode]) / self.scale[c][mode]
+            if c == "yaw_rate" and not self.config.yaw_while_starting:
+                z = np.where(mode == MODES.index("starting"), np.nan, z)
             ev = self._tests[c].update(np.where(warm, z, np.nan))
             stats[c], thr[c] = ev.statistic, ev.threshold
             alarm |= ev.alarm
@@ -1112,25 +1134,25 @@ class OdometryKalmanDetector(Detector):
             "imu_filter_tau_s_unit": "s",
         }
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
-        modes: list[BoolArray] = []
+        modes: list[I64Array] = []
         for log in data.logs:
             det = cls(
                 calibration=out,
                 geometry=data.geometry,
                 **{**data.rate_settings(cls), **(settings or {})},
             )
-            t_w, innov, _, yaw_res, _, driving = det._run(whole_log_batch(log))
+            t_w, innov, _, yaw_res, _, mode = det._run(whole_log_batch(log))
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():
                 parts[c].append(np.where(warm, v, np.nan))
-            modes.append(driving)
-        drive_flag = np.concatenate(modes) if modes else np.empty(0, dtype=bool)
+            modes.append(mode)
+        mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)
         n_samples = 0
         for c in cls.CHANNELS:
             vals = np.concatenate(parts[c]) if parts[c] else np.empty(0)
             unit = CHANNEL_UNITS[c]
             for i, mname in enumerate(MODES):
-                v = vals[(drive_flag == bool(i)) & np.isfinite(vals)]
+                v = vals[(mode_of == i) & np.isfinite(vals)]
                 n_samples += int(v.size) if c == "vx" else 0
                 ok = v.size > 10
                 mean = float(np.mean(v)) if ok else 0.0
