@@ -15,7 +15,12 @@ Two registered detectors:
     standstill gathered when it ends with at least ``bias_min_s``; the residuals are NaN until
     then. A pure integrator drifts without
     bound, as the thesis found (§5.1.1); ``leak_tau_s > 0`` turns it into a leaky integrator
-    (a first-order high-pass on velocity, time constant ``leak_tau_s``).
+    (a first-order high-pass on velocity, time constant ``leak_tau_s``). With
+    ``zero_at_standstill`` (opt-in) the velocity restarts at zero as each settled standstill
+    begins (a zero-velocity update) and the bias is the running mean of this log's own
+    settled-standing samples (the calibrated one, from another power-up, only until then).
+    It ends the one endless alarm, but the drift between two stops still alarms: measured
+    over 15 tuning quiet hours, 1818 false alarms instead of 15 (docs/detectors.md).
 
 ``odometry_kf`` (the improvement proposed in §6.2, default odometry)
     A Kalman filter on body velocity and accelerometer bias, ``[vx, vy, vz, bx, by, bz]``,
@@ -69,6 +74,7 @@ on the simulator (see docs/detectors.md): collisions peak at 8-44 m/s^2, slips a
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -231,6 +237,11 @@ class OdometrySettings(ResidualTest, Settle, Labels):
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
     bias_window_s: float = setting(2.0, "s", gt=0.0)
     bias_min_s: float = setting(0.5, "s", gt=0.0)
+    zero_at_standstill: bool = setting(
+        False,
+        doc="velocity back to zero as each settled standstill begins, bias from the log's "
+        "own standing samples (False: the thesis's one integration over the whole log)",
+    )
 
     def check(self) -> None:
         if not self.bias_min_s <= self.bias_window_s:
@@ -364,6 +375,10 @@ class OdometryDetector(Detector):
         self._bias_rows: list[F64Array] = []
         self._bias_time_ns = 0
         self._was_standing = False
+        self._rest_sum = np.zeros(3)  # sum of the log's settled-standing accelerations
+        self._rest_n = 0  # their count
+        self._rest_ns = 0  # and their time, ns
+        self._rest_known = False  # the log's own bias in use (zero_at_standstill)
         cfg = self.config
         self._tests = channel_evaluators(
             cfg.evaluation,
@@ -409,8 +424,12 @@ class OdometryDetector(Detector):
         bad = ~np.all(np.isfinite(acc), axis=1)
         acc = np.where(bad[:, None], 0.0, acc)  # a missing sample adds nothing
         standing = self._motion.update(batch, t).standing
-        ends = ~standing & np.concatenate(([self._was_standing], standing[:-1]))
+        prev_standing = np.concatenate(([self._was_standing], standing[:-1]))
+        ends = ~standing & prev_standing
         self._was_standing = bool(standing[-1])
+        if self.config.zero_at_standstill:
+            v = self._zupt_velocity(acc, dt, standing, standing & ~prev_standing, ends, bad)
+            return self._evaluate(t, quat, v)
         split = n
         known_from = self._bias_known
         if not self._bias_known:
@@ -442,6 +461,60 @@ class OdometryDetector(Detector):
         if not known_from:
             v[:split] = np.nan  # the thesis removes the bias measured at rest first
         v[bad] = np.nan
+        return self._evaluate(t, quat, v)
+
+    def _zupt_velocity(
+        self,
+        acc: F64Array,
+        dt: F64Array,
+        standing: BoolArray,
+        starts: BoolArray,
+        ends: BoolArray,
+        bad: BoolArray,
+    ) -> F64Array:
+        """Body velocities, m/s (n, 3), integrated from zero at the start of each settled
+        standstill (the mower is at rest there, so the velocity is known: a zero-velocity
+        update), with the bias the running mean of this log's settled-standing
+        accelerations once ``bias_window_s`` of them (or a standstill of ``bias_min_s``)
+        are in (before: the calibration's bias if any, else NaN velocities). The bias of an
+        accelerometer changes from one power-up to the next, so a calibrated one leaves a
+        residual that a pure integrator turns into a drift without bound: one alarm that
+        never ends (measured: 1.0 per hour, alarming 92-97 % of every fault-free hour)."""
+        n = acc.shape[0]
+        elig = standing & ~bad
+        dt_ns = np.round(dt * NS_PER_S).astype(np.int64)
+        cum_ns = self._rest_ns + np.cumsum(np.where(elig, dt_ns, 0))
+        cnt = self._rest_n + np.cumsum(elig)
+        # summed in sample order from the carried sum: the same additions however it is cut
+        rows = np.where(elig[:, None], acc, 0.0)
+        sums = np.cumsum(np.concatenate((self._rest_sum[None, :], rows)), axis=0)[1:]
+        full = elig & (cum_ns >= round(self.config.bias_window_s * NS_PER_S))
+        short = ends & (cum_ns >= round(self.config.bias_min_s * NS_PER_S))
+        known = self._rest_known | np.logical_or.accumulate(full | short)
+        own = sums / np.maximum(cnt, 1)[:, None]
+        fallback = np.full(3, np.nan) if self._cal_bias is None else self._cal_bias
+        bias = np.where(known[:, None], own, fallback)
+        # integrate afresh where a standstill starts and where the log's bias takes over
+        first_own = known & ~np.concatenate(([self._rest_known], known[:-1]))
+        reset = starts | first_own
+        inc = np.where(bad[:, None], 0.0, (acc - bias) * dt[:, None])
+        inc[reset] = 0.0
+        v = np.empty((n, 3))
+        cuts = np.flatnonzero(reset)
+        for a, b in itertools.pairwise([0, *cuts[cuts > 0].tolist(), n]):
+            if reset[a]:
+                self._v_m_s = np.zeros(3)
+            v[a:b] = self._integrate(inc[a:b])
+        self._rest_sum = sums[-1].copy()
+        self._rest_n = int(cnt[-1])
+        self._rest_ns = int(cum_ns[-1])
+        self._rest_known = bool(known[-1])
+        v[bad | ~np.isfinite(bias[:, 0])] = np.nan
+        return v
+
+    def _evaluate(self, t: I64Array, quat: F64Array, v: F64Array) -> DetectorOutput:
+        """Tests, labels and the output for the body velocities ``v`` m/s (n, 3)."""
+        n = t.shape[0]
         residuals = {"vy_m_s": v[:, 1], "vz_m_s": v[:, 2]}
         stats: dict[str, F64Array] = {}
         thr: dict[str, F64Array] = {}

@@ -103,11 +103,54 @@ def test_plain_integrator_learns_its_bias_from_a_standstill_shorter_than_its_win
         )
 
 
+def _stop_go_stop(accel_y_m_s2: float) -> dict[Group, GroupChunk]:
+    """6 s of IMU at rest plus ``accel_y_m_s2`` across (a bias), 0.1 m/s^2 more across while
+    a drive command runs (1.5-3.5 s), standing commands before and after."""
+    imu = _still_imu((0.0, accel_y_m_s2, 0.0), 6.0)[Group.IMU]
+    elapsed_s = (imu.t_ns - T0) / 1e9
+    names = ("quat_w", "quat_x", "quat_y", "quat_z", "accel_x_m_s2", "accel_z_m_s2")
+    cols = {c: imu.col(c) for c in names}
+    driving = (elapsed_s >= 1.5) & (elapsed_s < 3.5)
+    cols["accel_y_m_s2"] = imu.col("accel_y_m_s2") + np.where(driving, 0.1, 0.0)
+    t_cmd = T0 + np.arange(60, dtype=np.int64) * 100_000_000  # 10 Hz, never stale
+    drive_cmd = (t_cmd >= T0 + 1_500_000_000) & (t_cmd < T0 + 3_500_000_000)
+    cmd = make_chunk(
+        Group.CMD,
+        t_cmd,
+        {"linear_m_s": np.where(drive_cmd, 0.3, 0.0), "angular_rad_s": np.zeros(60)},
+    )
+    return {Group.IMU: make_chunk(Group.IMU, imu.t_ns, cols), Group.CMD: cmd}
+
+
+def test_zero_velocity_update_uses_the_logs_own_bias_and_restarts_at_each_standstill() -> None:
+    # the calibrated bias (zero) is another power-up's: this log's is 0.05 m/s^2 across
+    cal = {"accel_bias_m_s2": [0.0, 0.0, 0.0]}
+    groups = _stop_go_stop(0.05)
+    elapsed_s = (groups[Group.IMU].t_ns - T0) / 1e9
+    zupt = run(OdometryDetector(calibration=cal, zero_at_standstill=True), groups)
+    zupt = zupt.residuals["vy_m_s"]
+    thesis = run(OdometryDetector(calibration=cal), groups)
+    # one integral: the bias error and the drive's 0.2 m/s stay in it for good
+    assert thesis.residuals["vy_m_s"][-1] == pytest.approx(0.05 * 6.0 + 0.1 * 2.0, rel=0.01)
+    # the first standstill (settled 0.5-1.5 s) gives the bias, then only the drive counts
+    drive = (elapsed_s > 1.51) & (elapsed_s < 3.5)
+    np.testing.assert_allclose(zupt[drive], 0.1 * (elapsed_s[drive] - 1.5), atol=0.003)
+    # back to zero once the next standstill has settled (3.5 s + settle_s 0.5 s)
+    np.testing.assert_allclose(zupt[elapsed_s > 4.01], 0.0, atol=1e-9)
+    assert zupt[(elapsed_s > 3.6) & (elapsed_s < 3.9)].min() > 0.19  # not before
+    for seed in (1, 2):
+        det = OdometryDetector(calibration=cal, zero_at_standstill=True)
+        cut = run(det, groups, random_cuts(groups, seed=seed))
+        np.testing.assert_array_equal(cut.residuals["vy_m_s"], zupt)
+
+
 def test_plain_integrator_drifts_on_fault_free_mowing_as_the_thesis_found() -> None:
     res = simulate("fault_free_mixed", 60.0, seed=5)
     vy = run(OdometryDetector(), res.groups).residuals["vy_m_s"]
     assert np.nanmax(np.abs(vy)) > 0.1  # m/s of lateral "velocity" that is not there
-    leaky = run(OdometryDetector(leak_tau_s=1.0), res.groups).residuals["vy_m_s"]
+    leaky = run(OdometryDetector(leak_tau_s=1.0, zero_at_standstill=False), res.groups).residuals[
+        "vy_m_s"
+    ]
     assert np.nanmax(np.abs(leaky)) < np.nanmax(np.abs(vy)) / 3
 
 
