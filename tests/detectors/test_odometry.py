@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mowerwatch.detectors.base import CalibrationData
+from mowerwatch.detectors.base import CalibrationData, DetectorOutput
 from mowerwatch.detectors.odometry import (
     OdometryDetector,
     OdometryKalmanDetector,
@@ -13,10 +13,17 @@ from mowerwatch.detectors.odometry import (
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.errors import CalibrationError
 from mowerwatch.geometry import gravity_free_accel, pitch_roll_rad
-from mowerwatch.signals import FAULT_CODES, G_M_S2, Group, GroupChunk
+from mowerwatch.signals import (
+    FAULT_CODES,
+    G_M_S2,
+    TRACK_WIDTH_M,
+    WHEEL_RADIUS_M,
+    Group,
+    GroupChunk,
+)
 from mowerwatch.sim import simulate
 from tests.detectors.detkit import assert_identical, random_cuts, run
-from tests.detectors.synth import make_arx_log
+from tests.detectors.synth import make_arx_log, make_log
 
 T0 = 1_000_000_000
 
@@ -190,6 +197,38 @@ def test_kalman_odometry_tells_a_push_from_a_slide_by_the_acceleration_spike(
     onsets = np.flatnonzero(out.alarm & ~np.concatenate(([False], out.alarm[:-1])))
     first = onsets[out.t_ns[onsets] >= res.truth[0].start_ns - 100_000_000][0]
     assert FAULT_CODES[out.fault_code[first]] == label
+
+
+def _wheels_turning_alone(at_s: float) -> dict[Group, GroupChunk]:
+    """A straight drive from 6 s (standing before) whose wheels say 0.15 rad/s of yaw that
+    the gyro does not see for 0.4 s from ``at_s`` (a wheel slide), forward speed unchanged."""
+    groups, _ = make_log(drive=((6.0, 26.0),), seed=3)
+    w = groups[Group.WHEELS]
+    elapsed_s = w.t_ns / 1e9
+    d = 0.15 * TRACK_WIDTH_M / (2.0 * WHEEL_RADIUS_M)  # rad/s on each wheel, opposite ways
+    slide = np.where((elapsed_s >= at_s) & (elapsed_s < at_s + 0.4), d, 0.0)
+    cols = {c: w.col(c) for c in ("current_left_a", "current_right_a")}
+    cols["speed_left_rad_s"] = w.col("speed_left_rad_s") - slide
+    cols["speed_right_rad_s"] = w.col("speed_right_rad_s") + slide
+    return {**groups, Group.WHEELS: make_chunk(Group.WHEELS, w.t_ns, cols)}
+
+
+@pytest.mark.parametrize(
+    "at_s, yaw_while_starting, alarms",
+    [(6.2, False, False), (6.2, True, True), (16.2, False, True)],
+)
+def test_kalman_odometry_does_not_test_the_yaw_rate_as_a_straight_run_starts(
+    at_s: float, yaw_while_starting: bool, alarms: bool
+) -> None:
+    # 0.2 s into the run (the 'starting' mode: its first settle_s = 1 s) the yaw rate is not
+    # tested; 10 s into it (driving) the same mismatch crosses the threshold (the synthetic
+    # log's IMU does not see the start-up acceleration, so vx alarms as the run starts)
+    def yaw_ratio(out: DetectorOutput) -> float:
+        return float(np.nanmax(out.statistics["yaw_rate"] / out.thresholds["yaw_rate"]))
+
+    det = OdometryKalmanDetector(yaw_while_starting=yaw_while_starting)
+    assert yaw_ratio(run(OdometryKalmanDetector(), _wheels_turning_alone(40.0))) < 0.5
+    assert (yaw_ratio(run(det, _wheels_turning_alone(at_s))) > 1.0) == alarms
 
 
 @pytest.mark.parametrize("scenario", ["fault_free_mixed", "fault_free_rough"])
