@@ -26,7 +26,9 @@ Two registered detectors:
     A Kalman filter on body velocity and accelerometer bias, ``[vx, vy, vz, bx, by, bz]``,
     driven by the gravity-compensated accelerometer (with the rotating-frame term
     ``-omega x v``, ``vx`` held over each wheel period), and updated at every wheel sample
-    (18 Hz) with the velocity that valid motion implies: ``[r (w_l + w_r) / 2, 0, 0]``. The
+    (18 Hz) with the velocity that valid motion implies: ``[r (w_l + w_r) / 2, 0, 0]``
+    (not in a wheel period of partial free fall, mean vertical acceleration below
+    ``-unloaded_accel_m_s2``: the wheels are off the ground, launched by a bump). The
     updates bound the integration drift and learn the accelerometer bias online (in the
     first seconds; ``bias_learn_s`` of no alarms). With the wheels trusted (small measurement
     noise) each innovation is the velocity change the IMU saw during one wheel period and the
@@ -271,6 +273,13 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     impact_accel_m_s2: float = setting(4.0, "m/s^2", gt=0.0)
     yaw_while_starting: bool = setting(
         False, doc="test the yaw rate in the first second of a straight run too"
+    )
+    unloaded_accel_m_s2: float = setting(
+        2.5,
+        "m/s^2",
+        gt=0.0,
+        doc="a wheel period whose mean vertical acceleration is below minus this has no "
+        "ground contact: no wheel update",
     )
 
 
@@ -1039,10 +1048,15 @@ class OdometryKalmanDetector(Detector):
         sums, self.seg_peak_m_s2 = self._segments(all_rows, bounds + n_pending)
         w_l = wheels.col("speed_left_rad_s")
         w_r = wheels.col("speed_right_rad_s")
-        v_wheel = self.wheel_radius_m * (w_l + w_r) / 2.0
+        t_s = sums[:, 6]
+        # a wheel period in (partial) free fall: the wheels are off the ground (launched by
+        # a bump), so their speeds say nothing of the body's motion until it lands
+        a_up = np.zeros(m)
+        np.divide(sums[:, 2], t_s, out=a_up, where=t_s > 0)
+        unloaded = a_up < -self.config.unloaded_accel_m_s2
+        v_wheel = np.where(unloaded, np.nan, self.wheel_radius_m * (w_l + w_r) / 2.0)
         yaw_wheel = self.wheel_radius_m * (w_r - w_l) / self.track_width_m
         innov, sig = self._filter(sums, v_wheel)
-        t_s = sums[:, 6]
         gyro_z = np.full(m, np.nan)
         np.divide(sums[:, 5], t_s, out=gyro_z, where=t_s > 0)
         # quaternion of the last IMU row before each wheel sample (else the carried one)

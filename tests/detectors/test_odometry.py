@@ -16,6 +16,7 @@ from mowerwatch.geometry import gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
     FAULT_CODES,
     G_M_S2,
+    GROUP_FIELDS,
     TRACK_WIDTH_M,
     WHEEL_RADIUS_M,
     Group,
@@ -229,6 +230,44 @@ def test_kalman_odometry_does_not_test_the_yaw_rate_as_a_straight_run_starts(
     det = OdometryKalmanDetector(yaw_while_starting=yaw_while_starting)
     assert yaw_ratio(run(OdometryKalmanDetector(), _wheels_turning_alone(40.0))) < 0.5
     assert (yaw_ratio(run(det, _wheels_turning_alone(at_s))) > 1.0) == alarms
+
+
+def _bump_launch(at_s: float) -> dict[Group, GroupChunk]:
+    """A straight drive (6-26 s) launched by a bump at ``at_s``: 0.1 s falling at 3.5 m/s^2
+    while both wheels, unloaded, spin 1.5 rad/s faster, then 0.1 s of landing (+3.5 m/s^2)."""
+    groups, _ = make_log(drive=((6.0, 26.0),), seed=4)
+    imu, w = groups[Group.IMU], groups[Group.WHEELS]
+    t_imu, t_w = imu.t_ns / 1e9, w.t_ns / 1e9
+    fall = (t_imu >= at_s) & (t_imu < at_s + 0.1)
+    land = (t_imu >= at_s + 0.1) & (t_imu < at_s + 0.2)
+    names = [c for c in GROUP_FIELDS[Group.IMU] if c != "accel_z_m_s2"]
+    cols = {c: imu.col(c) for c in names}
+    cols["accel_z_m_s2"] = imu.col("accel_z_m_s2") - 3.5 * fall + 3.5 * land
+    spin = np.where((t_w >= at_s) & (t_w < at_s + 0.1), 1.5, 0.0)
+    wcols = {c: w.col(c) for c in ("current_left_a", "current_right_a")}
+    wcols["speed_left_rad_s"] = w.col("speed_left_rad_s") + spin
+    wcols["speed_right_rad_s"] = w.col("speed_right_rad_s") + spin
+    return {
+        **groups,
+        Group.IMU: make_chunk(Group.IMU, imu.t_ns, cols),
+        Group.WHEELS: make_chunk(Group.WHEELS, w.t_ns, wcols),
+    }
+
+
+@pytest.mark.parametrize("unloaded_accel_m_s2, quiet", [(2.5, True), (1e9, False)])
+def test_kalman_odometry_does_not_compare_with_wheels_off_the_ground(
+    unloaded_accel_m_s2: float, quiet: bool
+) -> None:
+    # the wheel periods in free fall get no wheel update: the landing cancels the launch in
+    # the prediction, and the spinning wheels are not compared (1e9: never unloaded)
+    out = run(OdometryKalmanDetector(unloaded_accel_m_s2=unloaded_accel_m_s2), _bump_launch(16.0))
+    t_s = out.t_ns / 1e9
+    near = (t_s > 15.5) & (t_s < 17.5)
+    peak = max(
+        float(np.nanmax((out.statistics[c] / out.thresholds[c])[near])) for c in out.statistics
+    )
+    assert (peak < 1.0) == quiet
+    assert out.alarm[near].any() != quiet
 
 
 @pytest.mark.parametrize("scenario", ["fault_free_mixed", "fault_free_rough"])
