@@ -411,13 +411,16 @@ def test_time_is_seconds_iso_or_ns() -> None:
 
 
 KNOWN_NEEDS_MORE_WARMUP = {
-    ("lift_whole_standing.bag", "odometry_kf", 2),
     ("lift_whole_standing.bag", "odometry_kf", 3),
+    ("lift_whole_standing.bag", "odometry_kf", 5),
 }
 """Alarms that a clip starting the declared warm-up before them does not reproduce. Both
 are odometry_kf alarms during a long standstill: its bias is learned at the start of a
-standstill, so its state depends on where the standstill began, however long ago (measured:
-alarm 3 comes back only from the log's start; alarm 2 from a 5 s warm-up but not from 12 s).
+standstill, so its state depends on where the standstill began, however long ago (measured
+when they were alarms 3 and 2: the one at 18.06 s comes back only from the log's start, the
+one at 13.44 s from a 5 s warm-up but not from 12 s). They are alarms 5 and 3 since
+odometry_kf skips its wheel update in free fall, which splits the lift's first alarm in two
+(9.33 s and 9.72 s) and the put-down's (13.44 s and 13.61 s).
 The clip's fallback (doubling the warm-up up to the log's start) must reproduce them."""
 
 
