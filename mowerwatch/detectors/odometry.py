@@ -15,13 +15,20 @@ Two registered detectors:
     standstill gathered when it ends with at least ``bias_min_s``; the residuals are NaN until
     then. A pure integrator drifts without
     bound, as the thesis found (§5.1.1); ``leak_tau_s > 0`` turns it into a leaky integrator
-    (a first-order high-pass on velocity, time constant ``leak_tau_s``).
+    (a first-order high-pass on velocity, time constant ``leak_tau_s``). With
+    ``zero_at_standstill`` (opt-in) the velocity restarts at zero as each settled standstill
+    begins (a zero-velocity update) and the bias is the running mean of this log's own
+    settled-standing samples (the calibrated one, from another power-up, only until then).
+    It ends the one endless alarm, but the drift between two stops still alarms: measured
+    over 15 tuning quiet hours, 1818 false alarms instead of 15 (docs/detectors.md).
 
 ``odometry_kf`` (the improvement proposed in §6.2, default odometry)
     A Kalman filter on body velocity and accelerometer bias, ``[vx, vy, vz, bx, by, bz]``,
     driven by the gravity-compensated accelerometer (with the rotating-frame term
     ``-omega x v``, ``vx`` held over each wheel period), and updated at every wheel sample
-    (18 Hz) with the velocity that valid motion implies: ``[r (w_l + w_r) / 2, 0, 0]``. The
+    (18 Hz) with the velocity that valid motion implies: ``[r (w_l + w_r) / 2, 0, 0]``
+    (not in a wheel period of partial free fall, mean vertical acceleration below
+    ``-unloaded_accel_m_s2``: the wheels are off the ground, launched by a bump). The
     updates bound the integration drift and learn the accelerometer bias online (in the
     first seconds; ``bias_learn_s`` of no alarms). With the wheels trusted (small measurement
     noise) each innovation is the velocity change the IMU saw during one wheel period and the
@@ -69,6 +76,7 @@ on the simulator (see docs/detectors.md): collisions peak at 8-44 m/s^2, slips a
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -114,6 +122,9 @@ from mowerwatch.signals import (
     I64Array,
     fault_code,
 )
+
+NO_RUN_NS = int(np.iinfo(np.int64).min)
+"""``MotionFlags.straight_since_ns`` where no straight run is under way."""
 
 ACCEL_COLS = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
 GYRO_COLS = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s")
@@ -228,6 +239,11 @@ class OdometrySettings(ResidualTest, Settle, Labels):
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
     bias_window_s: float = setting(2.0, "s", gt=0.0)
     bias_min_s: float = setting(0.5, "s", gt=0.0)
+    zero_at_standstill: bool = setting(
+        False,
+        doc="velocity back to zero as each settled standstill begins, bias from the log's "
+        "own standing samples (False: the thesis's one integration over the whole log)",
+    )
 
     def check(self) -> None:
         if not self.bias_min_s <= self.bias_window_s:
@@ -255,6 +271,16 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     bias_learn_s: float = setting(5.0, "s", ge=0.0, doc="no alarms while the bias is learnt")
     shared_scale: bool = setting(True)
     impact_accel_m_s2: float = setting(4.0, "m/s^2", gt=0.0)
+    yaw_while_starting: bool = setting(
+        False, doc="test the yaw rate in the first second of a straight run too"
+    )
+    unloaded_accel_m_s2: float = setting(
+        2.5,
+        "m/s^2",
+        gt=0.0,
+        doc="a wheel period whose mean vertical acceleration is below minus this has no "
+        "ground contact: no wheel update",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -358,6 +384,10 @@ class OdometryDetector(Detector):
         self._bias_rows: list[F64Array] = []
         self._bias_time_ns = 0
         self._was_standing = False
+        self._rest_sum = np.zeros(3)  # sum of the log's settled-standing accelerations
+        self._rest_n = 0  # their count
+        self._rest_ns = 0  # and their time, ns
+        self._rest_known = False  # the log's own bias in use (zero_at_standstill)
         cfg = self.config
         self._tests = channel_evaluators(
             cfg.evaluation,
@@ -403,8 +433,12 @@ class OdometryDetector(Detector):
         bad = ~np.all(np.isfinite(acc), axis=1)
         acc = np.where(bad[:, None], 0.0, acc)  # a missing sample adds nothing
         standing = self._motion.update(batch, t).standing
-        ends = ~standing & np.concatenate(([self._was_standing], standing[:-1]))
+        prev_standing = np.concatenate(([self._was_standing], standing[:-1]))
+        ends = ~standing & prev_standing
         self._was_standing = bool(standing[-1])
+        if self.config.zero_at_standstill:
+            v = self._zupt_velocity(acc, dt, standing, standing & ~prev_standing, ends, bad)
+            return self._evaluate(t, quat, v)
         split = n
         known_from = self._bias_known
         if not self._bias_known:
@@ -436,6 +470,60 @@ class OdometryDetector(Detector):
         if not known_from:
             v[:split] = np.nan  # the thesis removes the bias measured at rest first
         v[bad] = np.nan
+        return self._evaluate(t, quat, v)
+
+    def _zupt_velocity(
+        self,
+        acc: F64Array,
+        dt: F64Array,
+        standing: BoolArray,
+        starts: BoolArray,
+        ends: BoolArray,
+        bad: BoolArray,
+    ) -> F64Array:
+        """Body velocities, m/s (n, 3), integrated from zero at the start of each settled
+        standstill (the mower is at rest there, so the velocity is known: a zero-velocity
+        update), with the bias the running mean of this log's settled-standing
+        accelerations once ``bias_window_s`` of them (or a standstill of ``bias_min_s``)
+        are in (before: the calibration's bias if any, else NaN velocities). The bias of an
+        accelerometer changes from one power-up to the next, so a calibrated one leaves a
+        residual that a pure integrator turns into a drift without bound: one alarm that
+        never ends (measured: 1.0 per hour, alarming 92-97 % of every fault-free hour)."""
+        n = acc.shape[0]
+        elig = standing & ~bad
+        dt_ns = np.round(dt * NS_PER_S).astype(np.int64)
+        cum_ns = self._rest_ns + np.cumsum(np.where(elig, dt_ns, 0))
+        cnt = self._rest_n + np.cumsum(elig)
+        # summed in sample order from the carried sum: the same additions however it is cut
+        rows = np.where(elig[:, None], acc, 0.0)
+        sums = np.cumsum(np.concatenate((self._rest_sum[None, :], rows)), axis=0)[1:]
+        full = elig & (cum_ns >= round(self.config.bias_window_s * NS_PER_S))
+        short = ends & (cum_ns >= round(self.config.bias_min_s * NS_PER_S))
+        known = self._rest_known | np.logical_or.accumulate(full | short)
+        own = sums / np.maximum(cnt, 1)[:, None]
+        fallback = np.full(3, np.nan) if self._cal_bias is None else self._cal_bias
+        bias = np.where(known[:, None], own, fallback)
+        # integrate afresh where a standstill starts and where the log's bias takes over
+        first_own = known & ~np.concatenate(([self._rest_known], known[:-1]))
+        reset = starts | first_own
+        inc = np.where(bad[:, None], 0.0, (acc - bias) * dt[:, None])
+        inc[reset] = 0.0
+        v = np.empty((n, 3))
+        cuts = np.flatnonzero(reset)
+        for a, b in itertools.pairwise([0, *cuts[cuts > 0].tolist(), n]):
+            if reset[a]:
+                self._v_m_s = np.zeros(3)
+            v[a:b] = self._integrate(inc[a:b])
+        self._rest_sum = sums[-1].copy()
+        self._rest_n = int(cnt[-1])
+        self._rest_ns = int(cum_ns[-1])
+        self._rest_known = bool(known[-1])
+        v[bad | ~np.isfinite(bias[:, 0])] = np.nan
+        return v
+
+    def _evaluate(self, t: I64Array, quat: F64Array, v: F64Array) -> DetectorOutput:
+        """Tests, labels and the output for the body velocities ``v`` m/s (n, 3)."""
+        n = t.shape[0]
         residuals = {"vy_m_s": v[:, 1], "vz_m_s": v[:, 2]}
         stats: dict[str, F64Array] = {}
         thr: dict[str, F64Array] = {}
@@ -563,24 +651,28 @@ def whole_log_batch(log: dict[Group, Any]) -> Batch:
 
 # --------------------------------------------------------------------------- Kalman filter
 
-MODES: tuple[str, ...] = ("standing", "driving")
-"""Motion modes with their own residual statistics (index 0 and 1)."""
+MODES: tuple[str, ...] = ("standing", "driving", "starting")
+"""Motion modes with their own residual statistics (index 0, 1 and 2). ``starting``: the
+first ``settle_s`` of a straight run while driving (setting off after a stop, a turn on the
+spot or an arc), where the wheels may briefly slide on a slope while the body's yaw and
+speed catch up with them (measured: every yaw-rate false alarm of 15 fault-free tuning hours
+fell 0.4-0.6 s into a straight run; docs/detectors.md)."""
 
-DEFAULT_KF_SIGMA: dict[str, tuple[float, float]] = {
-    "vx": (0.025, 0.026),
-    "vy": (0.0015, 0.008),
-    "dz": (0.0011, 0.0018),
-    "yaw_rate": (0.0104, 0.0106),
+DEFAULT_KF_SIGMA: dict[str, tuple[float, float, float]] = {
+    "vx": (0.025, 0.026, 0.026),
+    "vy": (0.0015, 0.008, 0.008),
+    "dz": (0.0011, 0.0018, 0.0018),
+    "yaw_rate": (0.0104, 0.0106, 0.0106),
 }
-"""Uncalibrated spread of each channel (m/s, m/s, m, rad/s) while standing and driving,
-rounded from a calibration on 20 min of the simulator's fault-free logs (mixed, slopes,
-rough) with the default filter settings."""
+"""Uncalibrated spread of each channel (m/s, m/s, m, rad/s) while standing, driving and
+starting, rounded from a calibration on 20 min of the simulator's fault-free logs (mixed,
+slopes, rough) with the default filter settings (starting: the driving figure)."""
 
-DEFAULT_KF_PEAK: dict[str, tuple[float, float]] = {
-    "vx": (0.10, 0.16),
-    "vy": (0.004, 0.06),
-    "dz": (0.0054, 0.019),
-    "yaw_rate": (0.033, 0.055),
+DEFAULT_KF_PEAK: dict[str, tuple[float, float, float]] = {
+    "vx": (0.10, 0.16, 0.16),
+    "vy": (0.004, 0.06, 0.06),
+    "dz": (0.0054, 0.019, 0.019),
+    "yaw_rate": (0.033, 0.055, 0.055),
 }
 """Uncalibrated largest fault-free ``|residual - mean|`` per channel and mode (same source)."""
 
@@ -599,7 +691,9 @@ class OdometryKalmanCalibration(KeyedCalibration):
     :data:`DEFAULT_KF_PEAK`)."""
 
     detector: ClassVar[str] = "odometry_kf"
-    keyed_pattern: ClassVar[str] = r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)"
+    keyed_pattern: ClassVar[str] = (
+        r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)"
+    )
     accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
     imu_filter_tau_s: float = param(-1.0, "s")
     """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
@@ -651,7 +745,7 @@ class OdometryKalmanDetector(Detector):
     name: ClassVar[str] = "odometry_kf"
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
-        r"yaw_rate)_(?:standing|driving)_(?:mean|sigma|peak)|imu_filter_tau_s"
+        r"yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)|imu_filter_tau_s"
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -726,7 +820,11 @@ class OdometryKalmanDetector(Detector):
             for c in self.CHANNELS
         }
         if cfg.shared_scale:
-            self.scale = {c: np.full(2, float(v.max())) for c, v in self.scale.items()}
+            # standing and driving share the larger; starting never goes below it
+            self.scale = {
+                c: np.maximum(np.full(len(MODES), float(v[:2].max())), v)
+                for c, v in self.scale.items()
+            }
         self._q_a = cfg.accel_noise_m_s2**2 / cfg.imu_rate_hz
         self._q_b = cfg.bias_walk_m_s2_sqrt_s**2
         self._r = np.diag(
@@ -907,13 +1005,18 @@ class OdometryKalmanDetector(Detector):
 
     def _run(
         self, batch: Batch
-    ) -> tuple[I64Array, F64Array, F64Array, F64Array, F64Array, BoolArray]:
+    ) -> tuple[I64Array, F64Array, F64Array, F64Array, F64Array, I64Array]:
         """Filter one batch: (wheel t_ns, innovation m/s (m, 3), its sigma m/s (m, 3),
-        yaw-rate residual rad/s (m,), quaternion at each wheel sample (m, 4), driving (m,):
-        not settled standing, from :class:`~mowerwatch.detectors.segments.MotionState`)."""
+        yaw-rate residual rad/s (m,), quaternion at each wheel sample (m, 4), motion mode
+        (m,): index into :data:`MODES`, 0 settled standing, 2 the first ``settle_s`` of a
+        straight run while driving, else 1, from
+        :class:`~mowerwatch.detectors.segments.MotionState`)."""
         imu = batch[Group.IMU]
         wheels = batch[Group.WHEELS]
-        driving = ~self._motion.update(batch, wheels.t_ns).standing
+        flags = self._motion.update(batch, wheels.t_ns)
+        driving = ~flags.standing
+        starting = driving & ~flags.straight & (flags.straight_since_ns != NO_RUN_NS)
+        mode = driving.astype(np.int64) + starting.astype(np.int64)
         t_imu = imu.t_ns
         dt = dt_seconds(t_imu, self._last_t_ns)
         if len(imu):
@@ -937,7 +1040,7 @@ class OdometryKalmanDetector(Detector):
             if len(imu):
                 self._last_quat = quat[-1:]
             e = np.empty((0, 3))
-            return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), driving
+            return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), mode
         # IMU rows up to (excluding) each wheel sample's time, after the carried ones
         bounds = np.searchsorted(t_imu, wheels.t_ns, side="left")
         n_pending = self._pending.shape[0]
@@ -945,10 +1048,15 @@ class OdometryKalmanDetector(Detector):
         sums, self.seg_peak_m_s2 = self._segments(all_rows, bounds + n_pending)
         w_l = wheels.col("speed_left_rad_s")
         w_r = wheels.col("speed_right_rad_s")
-        v_wheel = self.wheel_radius_m * (w_l + w_r) / 2.0
+        t_s = sums[:, 6]
+        # a wheel period in (partial) free fall: the wheels are off the ground (launched by
+        # a bump), so their speeds say nothing of the body's motion until it lands
+        a_up = np.zeros(m)
+        np.divide(sums[:, 2], t_s, out=a_up, where=t_s > 0)
+        unloaded = a_up < -self.config.unloaded_accel_m_s2
+        v_wheel = np.where(unloaded, np.nan, self.wheel_radius_m * (w_l + w_r) / 2.0)
         yaw_wheel = self.wheel_radius_m * (w_r - w_l) / self.track_width_m
         innov, sig = self._filter(sums, v_wheel)
-        t_s = sums[:, 6]
         gyro_z = np.full(m, np.nan)
         np.divide(sums[:, 5], t_s, out=gyro_z, where=t_s > 0)
         # quaternion of the last IMU row before each wheel sample (else the carried one)
@@ -959,7 +1067,7 @@ class OdometryKalmanDetector(Detector):
             q_at[has] = quat[last_row[has]]
             self._last_quat = quat[-1:]
         self._pending = np.ascontiguousarray(rows[int(bounds[-1]) :])
-        return wheels.t_ns.copy(), innov, sig, gyro_z - yaw_wheel, q_at, driving
+        return wheels.t_ns.copy(), innov, sig, gyro_z - yaw_wheel, q_at, mode
 
     def _channels(self, innov: F64Array, yaw_res: F64Array) -> dict[str, F64Array]:
         """Test channels from the innovations (state carried exactly): leaky sums of the
@@ -1013,7 +1121,7 @@ class OdometryKalmanDetector(Detector):
         return np.asarray(t_ns - first >= learn_ns, dtype=np.bool_)
 
     def update(self, batch: Batch) -> DetectorOutput:
-        t_w, innov, _, yaw_res, q_at, driving = self._run(batch)
+        t_w, innov, _, yaw_res, q_at, mode = self._run(batch)
         m = t_w.shape[0]
         if m == 0:
             return DetectorOutput.empty()
@@ -1028,12 +1136,13 @@ class OdometryKalmanDetector(Detector):
             "dz_m": ch["dz"],
             "yaw_rate_rad_s": yaw_res,
         }
-        mode = driving.astype(np.int64)
         stats: dict[str, F64Array] = {}
         thr: dict[str, F64Array] = {}
         alarm = np.zeros(m, dtype=bool)
         for c in self.CHANNELS:
             z = (ch[c] - self.means[c][mode]) / self.scale[c][mode]
+            if c == "yaw_rate" and not self.config.yaw_while_starting:
+                z = np.where(mode == MODES.index("starting"), np.nan, z)
             ev = self._tests[c].update(np.where(warm, z, np.nan))
             stats[c], thr[c] = ev.statistic, ev.threshold
             alarm |= ev.alarm
@@ -1112,25 +1221,25 @@ class OdometryKalmanDetector(Detector):
             "imu_filter_tau_s_unit": "s",
         }
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
-        modes: list[BoolArray] = []
+        modes: list[I64Array] = []
         for log in data.logs:
             det = cls(
                 calibration=out,
                 geometry=data.geometry,
                 **{**data.rate_settings(cls), **(settings or {})},
             )
-            t_w, innov, _, yaw_res, _, driving = det._run(whole_log_batch(log))
+            t_w, innov, _, yaw_res, _, mode = det._run(whole_log_batch(log))
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():
                 parts[c].append(np.where(warm, v, np.nan))
-            modes.append(driving)
-        drive_flag = np.concatenate(modes) if modes else np.empty(0, dtype=bool)
+            modes.append(mode)
+        mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)
         n_samples = 0
         for c in cls.CHANNELS:
             vals = np.concatenate(parts[c]) if parts[c] else np.empty(0)
             unit = CHANNEL_UNITS[c]
             for i, mname in enumerate(MODES):
-                v = vals[(drive_flag == bool(i)) & np.isfinite(vals)]
+                v = vals[(mode_of == i) & np.isfinite(vals)]
                 n_samples += int(v.size) if c == "vx" else 0
                 ok = v.size > 10
                 mean = float(np.mean(v)) if ok else 0.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mowerwatch.detectors.base import CalibrationData
+from mowerwatch.detectors.base import CalibrationData, DetectorOutput
 from mowerwatch.detectors.odometry import (
     OdometryDetector,
     OdometryKalmanDetector,
@@ -13,10 +13,18 @@ from mowerwatch.detectors.odometry import (
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.errors import CalibrationError
 from mowerwatch.geometry import gravity_free_accel, pitch_roll_rad
-from mowerwatch.signals import FAULT_CODES, G_M_S2, Group, GroupChunk
+from mowerwatch.signals import (
+    FAULT_CODES,
+    G_M_S2,
+    GROUP_FIELDS,
+    TRACK_WIDTH_M,
+    WHEEL_RADIUS_M,
+    Group,
+    GroupChunk,
+)
 from mowerwatch.sim import simulate
 from tests.detectors.detkit import assert_identical, random_cuts, run
-from tests.detectors.synth import make_arx_log
+from tests.detectors.synth import make_arx_log, make_log
 
 T0 = 1_000_000_000
 
@@ -103,11 +111,54 @@ def test_plain_integrator_learns_its_bias_from_a_standstill_shorter_than_its_win
         )
 
 
+def _stop_go_stop(accel_y_m_s2: float) -> dict[Group, GroupChunk]:
+    """6 s of IMU at rest plus ``accel_y_m_s2`` across (a bias), 0.1 m/s^2 more across while
+    a drive command runs (1.5-3.5 s), standing commands before and after."""
+    imu = _still_imu((0.0, accel_y_m_s2, 0.0), 6.0)[Group.IMU]
+    elapsed_s = (imu.t_ns - T0) / 1e9
+    names = ("quat_w", "quat_x", "quat_y", "quat_z", "accel_x_m_s2", "accel_z_m_s2")
+    cols = {c: imu.col(c) for c in names}
+    driving = (elapsed_s >= 1.5) & (elapsed_s < 3.5)
+    cols["accel_y_m_s2"] = imu.col("accel_y_m_s2") + np.where(driving, 0.1, 0.0)
+    t_cmd = T0 + np.arange(60, dtype=np.int64) * 100_000_000  # 10 Hz, never stale
+    drive_cmd = (t_cmd >= T0 + 1_500_000_000) & (t_cmd < T0 + 3_500_000_000)
+    cmd = make_chunk(
+        Group.CMD,
+        t_cmd,
+        {"linear_m_s": np.where(drive_cmd, 0.3, 0.0), "angular_rad_s": np.zeros(60)},
+    )
+    return {Group.IMU: make_chunk(Group.IMU, imu.t_ns, cols), Group.CMD: cmd}
+
+
+def test_zero_velocity_update_uses_the_logs_own_bias_and_restarts_at_each_standstill() -> None:
+    # the calibrated bias (zero) is another power-up's: this log's is 0.05 m/s^2 across
+    cal = {"accel_bias_m_s2": [0.0, 0.0, 0.0]}
+    groups = _stop_go_stop(0.05)
+    elapsed_s = (groups[Group.IMU].t_ns - T0) / 1e9
+    zupt = run(OdometryDetector(calibration=cal, zero_at_standstill=True), groups)
+    zupt = zupt.residuals["vy_m_s"]
+    thesis = run(OdometryDetector(calibration=cal), groups)
+    # one integral: the bias error and the drive's 0.2 m/s stay in it for good
+    assert thesis.residuals["vy_m_s"][-1] == pytest.approx(0.05 * 6.0 + 0.1 * 2.0, rel=0.01)
+    # the first standstill (settled 0.5-1.5 s) gives the bias, then only the drive counts
+    drive = (elapsed_s > 1.51) & (elapsed_s < 3.5)
+    np.testing.assert_allclose(zupt[drive], 0.1 * (elapsed_s[drive] - 1.5), atol=0.003)
+    # back to zero once the next standstill has settled (3.5 s + settle_s 0.5 s)
+    np.testing.assert_allclose(zupt[elapsed_s > 4.01], 0.0, atol=1e-9)
+    assert zupt[(elapsed_s > 3.6) & (elapsed_s < 3.9)].min() > 0.19  # not before
+    for seed in (1, 2):
+        det = OdometryDetector(calibration=cal, zero_at_standstill=True)
+        cut = run(det, groups, random_cuts(groups, seed=seed))
+        np.testing.assert_array_equal(cut.residuals["vy_m_s"], zupt)
+
+
 def test_plain_integrator_drifts_on_fault_free_mowing_as_the_thesis_found() -> None:
     res = simulate("fault_free_mixed", 60.0, seed=5)
     vy = run(OdometryDetector(), res.groups).residuals["vy_m_s"]
     assert np.nanmax(np.abs(vy)) > 0.1  # m/s of lateral "velocity" that is not there
-    leaky = run(OdometryDetector(leak_tau_s=1.0), res.groups).residuals["vy_m_s"]
+    leaky = run(OdometryDetector(leak_tau_s=1.0, zero_at_standstill=False), res.groups).residuals[
+        "vy_m_s"
+    ]
     assert np.nanmax(np.abs(leaky)) < np.nanmax(np.abs(vy)) / 3
 
 
@@ -147,6 +198,76 @@ def test_kalman_odometry_tells_a_push_from_a_slide_by_the_acceleration_spike(
     onsets = np.flatnonzero(out.alarm & ~np.concatenate(([False], out.alarm[:-1])))
     first = onsets[out.t_ns[onsets] >= res.truth[0].start_ns - 100_000_000][0]
     assert FAULT_CODES[out.fault_code[first]] == label
+
+
+def _wheels_turning_alone(at_s: float) -> dict[Group, GroupChunk]:
+    """A straight drive from 6 s (standing before) whose wheels say 0.15 rad/s of yaw that
+    the gyro does not see for 0.4 s from ``at_s`` (a wheel slide), forward speed unchanged."""
+    groups, _ = make_log(drive=((6.0, 26.0),), seed=3)
+    w = groups[Group.WHEELS]
+    elapsed_s = w.t_ns / 1e9
+    d = 0.15 * TRACK_WIDTH_M / (2.0 * WHEEL_RADIUS_M)  # rad/s on each wheel, opposite ways
+    slide = np.where((elapsed_s >= at_s) & (elapsed_s < at_s + 0.4), d, 0.0)
+    cols = {c: w.col(c) for c in ("current_left_a", "current_right_a")}
+    cols["speed_left_rad_s"] = w.col("speed_left_rad_s") - slide
+    cols["speed_right_rad_s"] = w.col("speed_right_rad_s") + slide
+    return {**groups, Group.WHEELS: make_chunk(Group.WHEELS, w.t_ns, cols)}
+
+
+@pytest.mark.parametrize(
+    "at_s, yaw_while_starting, alarms",
+    [(6.2, False, False), (6.2, True, True), (16.2, False, True)],
+)
+def test_kalman_odometry_does_not_test_the_yaw_rate_as_a_straight_run_starts(
+    at_s: float, yaw_while_starting: bool, alarms: bool
+) -> None:
+    # 0.2 s into the run (the 'starting' mode: its first settle_s = 1 s) the yaw rate is not
+    # tested; 10 s into it (driving) the same mismatch crosses the threshold (the synthetic
+    # log's IMU does not see the start-up acceleration, so vx alarms as the run starts)
+    def yaw_ratio(out: DetectorOutput) -> float:
+        return float(np.nanmax(out.statistics["yaw_rate"] / out.thresholds["yaw_rate"]))
+
+    det = OdometryKalmanDetector(yaw_while_starting=yaw_while_starting)
+    assert yaw_ratio(run(OdometryKalmanDetector(), _wheels_turning_alone(40.0))) < 0.5
+    assert (yaw_ratio(run(det, _wheels_turning_alone(at_s))) > 1.0) == alarms
+
+
+def _bump_launch(at_s: float) -> dict[Group, GroupChunk]:
+    """A straight drive (6-26 s) launched by a bump at ``at_s``: 0.1 s falling at 3.5 m/s^2
+    while both wheels, unloaded, spin 1.5 rad/s faster, then 0.1 s of landing (+3.5 m/s^2)."""
+    groups, _ = make_log(drive=((6.0, 26.0),), seed=4)
+    imu, w = groups[Group.IMU], groups[Group.WHEELS]
+    t_imu, t_w = imu.t_ns / 1e9, w.t_ns / 1e9
+    fall = (t_imu >= at_s) & (t_imu < at_s + 0.1)
+    land = (t_imu >= at_s + 0.1) & (t_imu < at_s + 0.2)
+    names = [c for c in GROUP_FIELDS[Group.IMU] if c != "accel_z_m_s2"]
+    cols = {c: imu.col(c) for c in names}
+    cols["accel_z_m_s2"] = imu.col("accel_z_m_s2") - 3.5 * fall + 3.5 * land
+    spin = np.where((t_w >= at_s) & (t_w < at_s + 0.1), 1.5, 0.0)
+    wcols = {c: w.col(c) for c in ("current_left_a", "current_right_a")}
+    wcols["speed_left_rad_s"] = w.col("speed_left_rad_s") + spin
+    wcols["speed_right_rad_s"] = w.col("speed_right_rad_s") + spin
+    return {
+        **groups,
+        Group.IMU: make_chunk(Group.IMU, imu.t_ns, cols),
+        Group.WHEELS: make_chunk(Group.WHEELS, w.t_ns, wcols),
+    }
+
+
+@pytest.mark.parametrize("unloaded_accel_m_s2, quiet", [(2.5, True), (1e9, False)])
+def test_kalman_odometry_does_not_compare_with_wheels_off_the_ground(
+    unloaded_accel_m_s2: float, quiet: bool
+) -> None:
+    # the wheel periods in free fall get no wheel update: the landing cancels the launch in
+    # the prediction, and the spinning wheels are not compared (1e9: never unloaded)
+    out = run(OdometryKalmanDetector(unloaded_accel_m_s2=unloaded_accel_m_s2), _bump_launch(16.0))
+    t_s = out.t_ns / 1e9
+    near = (t_s > 15.5) & (t_s < 17.5)
+    peak = max(
+        float(np.nanmax((out.statistics[c] / out.thresholds[c])[near])) for c in out.statistics
+    )
+    assert (peak < 1.0) == quiet
+    assert out.alarm[near].any() != quiet
 
 
 @pytest.mark.parametrize("scenario", ["fault_free_mixed", "fault_free_rough"])
