@@ -23,8 +23,15 @@ way it is floored at :data:`SIGMA_FLOOR`. A window whose spread
 exceeds ``reject_factor`` times the sigma in force (for the very first window without
 calibration: times :data:`SIGMA_PRIOR`), or whose halves' means differ by more than
 :data:`TREND_FACTOR` sigmas (a drift), holds a force, not rest: it is discarded and the
-next ``learn_s`` is tried. Nothing is evaluated while learning, so the detector is blind
-for ``settle_s + learn_s`` after the mower stops.
+next ``learn_s`` is tried; a wheel window is also rejected while its mean speed exceeds
+that limit (the mower still coasting after the stop).
+
+**While learning.** A standing mower is not blind while its reference is learned (``settle_s
++ learn_s`` after each stop, longer while windows are rejected on rough ground): each gyro is
+tested against the rate bias kept from the last accepted reference (it does not change with
+the pose), ``|gyro - bias| > LEARN_GYRO_SIGMA`` sigmas for :data:`LEARN_GYRO_SAMPLES` samples
+in a row alarms. A lift or a kick soon after a stop would otherwise fall into a rejected
+window and never be evaluated.
 
 **Re-arm.** After an IMU alarm, once the gyro channels have been quiet for ``rearm_s``
 (the mower is still again: set down in a new pose, or held still in the air), the IMU
@@ -40,7 +47,10 @@ channels need no re-arm.
 **Evaluation.** ``z = (x - reference) / sigma`` per channel, evaluated with the chosen
 evaluation (CUSUM by default) at the channel's own rate; the false-alarm budget
 ``false_alarms_per_hour`` (or ``alpha`` for the Gaussian test) is split evenly over the
-channels. Gyro, pitch, roll and the wheels use a larger CUSUM drift (:data:`MIN_DRIFT_SIGMA`). The
+channels. Every channel has its own least CUSUM drift (:data:`MIN_DRIFT_SIGMA`, 3-5 sigmas:
+a mower standing on rough ground creeps and tilts at 2-4 sigmas for seconds), and the IMU
+channels enter the CUSUM clipped (:data:`CLIP_FRACTION`: a jolt of one or two samples does
+not alarm). The
 channel states restart with every standing period. Wheel channels hold their
 last alarm level between wheel samples. The alarm is a level, raised after ``min_alarm_s``
 and held ``hold_s`` after the last alarming sample (bridges chatter).
@@ -88,6 +98,7 @@ from mowerwatch.detectors.common import (
     setting,
 )
 from mowerwatch.detectors.evaluation import (
+    Cusum,
     Debounce,
     Evaluated,
     Hold,
@@ -168,24 +179,29 @@ sample (2 pi / 2048 ticks * 18 Hz = 0.055 rad/s), so an isolated tick of dither 
 stays far below the threshold."""
 
 MIN_DRIFT_SIGMA: dict[str, float] = {
-    "gyro_x": 3.0,
-    "gyro_y": 3.0,
-    "gyro_z": 3.0,
-    "accel_x": 2.0,
-    "accel_y": 2.0,
-    "accel_z": 2.0,
-    "accel_norm": 2.0,
-    "pitch": 3.0,
-    "roll": 3.0,
-    "wheel_left": 2.5,
-    "wheel_right": 2.5,
+    "gyro_x": 5.0,
+    "gyro_y": 5.0,
+    "gyro_z": 5.0,
+    "accel_x": 4.0,
+    "accel_y": 4.0,
+    "accel_z": 4.0,
+    "accel_norm": 4.0,
+    "pitch": 5.0,
+    "roll": 5.0,
+    "wheel_left": 8.0,
+    "wheel_right": 8.0,
 }
-"""Least CUSUM drift (sigmas) per channel. Gyro: a lift turns the body at hundreds of
-sigmas, while a mower settling after a disturbance creeps at about one sigma for many
-seconds. Pitch/roll only need to show a tilt that persists (a lift is several degrees).
-Wheels: after a stop on a slope the mower creeps downhill by one or two encoder ticks per
-wheel sample (0.055-0.11 rad/s, 1-2 sigmas) for several seconds, which a 0.5-sigma drift
-summed into an alarm 3-4 s after the stop; a push or a slide turns them at 1-4 rad/s."""
+"""Least CUSUM drift (sigmas) per channel. A mower standing on rough or steep ground is not
+still: its speed loop lets it creep by an encoder tick now and then, and as it creeps over the
+rough surface it tilts and turns slowly, at 2-4 sigmas for many seconds (measured on the
+tuning hours, ``bench_quiet_hours.py --seed-base 5000``; docs/detectors.md). Gyro: a lift
+turns the body at hundreds of sigmas (5 deg/s = 40 sigmas), the creep at 3-4. Accel: x/y
+follow the tilt (gravity shifts between the axes); all four share one drift, so that the
+label's comparison of horizontal and vertical evidence stays fair under the clipped CUSUM.
+Pitch/roll only need to show a tilt that persists (a lift is several degrees; 5 sigmas = 0.9
+deg). Wheels (sigma floored at 0.05 rad/s): after a stop the mower coasts, creeps by one or
+two encoder ticks per wheel sample (0.055-0.11 rad/s) and on bumpy ground rolls off a bump at
+up to 0.3 rad/s (3 cm/s) seconds after the stop; a push or a slide turns them at 1-4 rad/s."""
 
 TREND_FACTOR = 1.0
 """A reference window is rejected when the means of its two halves differ by more than this
@@ -203,6 +219,26 @@ LEARNED_SIGMA_MARGIN = 1.15
 Such a sigma is the median spread of a few 1 s windows: for white noise its 95 % upper bound
 is already ~1.1 sigma, more for correlated noise; thresholds set from an underestimate alarm
 on plain noise. A calibration table's sigma (fitted on minutes of rest) is used as it is."""
+
+LEARN_GYRO_SIGMA = 25.0
+"""While a standing period's reference is still being learned (or its windows are rejected
+because they hold a force), each gyro is tested against the rate bias kept from the last
+accepted reference: ``|gyro - bias| > LEARN_GYRO_SIGMA * sigma`` for
+:data:`LEARN_GYRO_SAMPLES` samples in a row alarms. A lift or a kick turns the body at
+hundreds of sigmas within a few samples; a mower rocking to rest after a stop, or creeping on
+rough ground, stays below about 10 sigmas (docs/detectors.md, measured on the tuning hours)."""
+
+LEARN_GYRO_SAMPLES = 3
+"""Consecutive gyro samples beyond :data:`LEARN_GYRO_SIGMA` for the learning-time test."""
+
+CLIP_FRACTION = 0.45
+"""IMU channels under the CUSUM: each standardised sample enters the statistic clipped to
+``drift + CLIP_FRACTION * threshold`` sigmas, so that it takes at least three samples in a
+row far beyond the drift to alarm (a clipped CUSUM). A mower creeping on rough ground drops
+off a root edge now and then: a jolt of one or two IMU samples (20 sigmas of accel z at
+1-2 samples, measured on the tuning hours), which an unclipped CUSUM alarms on; a lift
+or a kick lasts tens of samples (a kick's contact 0.06-0.2 s, a lift's rise 0.3-1 s). The
+residuals are shown unclipped."""
 
 REST_TIMEOUT_S = 15.0
 """Longest wait (s, from the re-arm) for a rotation-free window; after it, a window that is
@@ -298,6 +334,15 @@ class _ChannelGroup:
             )
             for c in names
         ]
+        # the clipped CUSUM on the IMU channels (CLIP_FRACTION); the wheels are not clipped
+        self.clip = np.array(
+            [
+                ev.drift_sigma + CLIP_FRACTION * ev.threshold_sigma
+                if isinstance(ev, Cusum) and not zero_reference
+                else math.inf
+                for ev in self.evaluators
+            ]
+        )
         self.cal_sigma = np.array(
             [owner.calibrated_sigma.get(c, math.nan) for c in names], dtype=np.float64
         )
@@ -312,6 +357,10 @@ class _ChannelGroup:
 
     def reset(self) -> None:
         self.window_sigmas: list[F64Array] = []  # accepted windows (learned noise)
+        # gyro rate bias of the last accepted reference (kept across standing periods) and
+        # each gyro's run of samples beyond LEARN_GYRO_SIGMA while learning
+        self.gyro_bias = np.full(len(self.rearm_idx or []), np.nan)
+        self.learn_run = np.zeros(len(self.rearm_idx or []), dtype=np.int64)
         self.reset_period()
         for ev in self.evaluators:
             ev.reset()
@@ -334,6 +383,7 @@ class _ChannelGroup:
         self.reference = np.full(len(self.names), np.nan)
         self.last_x = np.full(len(self.names), np.nan)  # last finite value (following channels)
         self.sigma = np.full(len(self.names), np.nan)
+        self.learn_run = np.zeros(len(self.rearm_idx or []), dtype=np.int64)
 
     def sigma_in_force(self) -> F64Array:
         learned = (
@@ -354,6 +404,10 @@ class _ChannelGroup:
         known = self.sigma_in_force()
         limit = self.owner.config.reject_factor * np.where(np.isfinite(known), known, self.prior)
         bad = np.isfinite(spread) & (spread > limit)
+        if self.zero_reference:
+            # a standing wheel reads 0: a window still coasting (rolling off a bump after the
+            # stop, at 0.1-0.3 rad/s for a few seconds) is not rest either
+            bad |= np.isfinite(ref) & (np.abs(ref) > limit)
         if not self.zero_reference and x.shape[0] >= 4:
             # a still window has no trend: the halves' means agree to within ~2 sigma/sqrt(n)
             half = x.shape[0] // 2
@@ -379,9 +433,37 @@ class _ChannelGroup:
             self.reference[self.rearm_idx] = self.kept_reference[self.rearm_idx]
         self.sigma = self.sigma_in_force()
         self.learning = False
+        if self.rearm_idx:
+            self.gyro_bias = self.reference[self.rearm_idx].copy()
         for ev in self.evaluators:
             ev.reset()
         return True
+
+    def _learning_test(
+        self, x: F64Array, stat: F64Array, thr: F64Array, alarm: BoolArray, side: I8Array
+    ) -> None:
+        """The gyro test while learning (:data:`LEARN_GYRO_SIGMA`) on rows ``x`` (m, k);
+        fills the gyro columns of ``stat`` (|z|), ``thr``, ``alarm`` and ``side`` in place."""
+        g = self.rearm_idx
+        if not g or not np.isfinite(self.gyro_bias).any() or x.shape[0] == 0:
+            return
+        sigma = self.sigma_in_force()[g]
+        z = (x[:, g] - self.gyro_bias) / sigma
+        over = np.abs(z) > LEARN_GYRO_SIGMA
+        run = np.zeros(over.shape, dtype=np.int64)
+        for c in range(over.shape[1]):
+            # length of the run of exceedances ending at each row, carried across pieces
+            o = over[:, c]
+            idx = np.arange(o.shape[0])
+            last_off = np.maximum.accumulate(np.where(~o, idx, -1))
+            carry = np.where(last_off < 0, self.learn_run[c], 0)
+            run[:, c] = np.where(o, idx - last_off + carry, 0)
+        self.learn_run = run[-1].copy()
+        finite = np.isfinite(z)
+        stat[:, g] = np.where(finite, np.abs(z), np.nan)
+        thr[:, g] = np.where(finite, LEARN_GYRO_SIGMA, np.nan)
+        alarm[:, g] = run >= LEARN_GYRO_SAMPLES
+        side[:, g] = np.where(alarm[:, g], np.sign(z), 0).astype(np.int8)
 
     def run(self, t_ns: I64Array, x: F64Array, standing: BoolArray) -> tuple[F64Array, Evaluated]:
         """Residuals (n, k) and stacked evaluation for one batch's rows of this group.
@@ -413,12 +495,16 @@ class _ChannelGroup:
                 stop = j if done.size == 0 else i + int(done[0])
                 self.buf_t.append(t_ns[i:stop])
                 self.buf_x.append(x[i:stop])
+                if self.rearm_idx:
+                    self._learning_test(
+                        x[i:stop], stat[i:stop], thr[i:stop], alarm[i:stop], side[i:stop]
+                    )
                 if done.size:
                     self._finish_window()
                 i = stop
                 continue
             ref, ref_after, last_x = self._reference_rows(x[i:j])
-            z = (x[i:j] - ref) / self.sigma
+            z = np.clip((x[i:j] - ref) / self.sigma, -self.clip, self.clip)
             outs = [ev.update(z[:, c]) for c, ev in enumerate(self.evaluators)]
             piece_alarm = np.column_stack([o.alarm for o in outs])
             stop = j if self.rearm_idx is None else self._rearm_point(t_ns[i:j], piece_alarm, i)

@@ -57,7 +57,12 @@ def test_standstill_stays_quiet_on_a_fault_free_log() -> None:
     t_s = out.t_ns / NS
     evaluated = np.isfinite(out.statistics["gyro_y"])
     assert evaluated[(t_s > 2.1) & (t_s < 6.0)].all() and evaluated[t_s > 28.1].all()
-    assert not evaluated[(t_s > 6.0) & (t_s < 28.0)].any()
+    # driving and settling: nothing; the second pause's reference window (27-28 s): the
+    # gyros against the bias kept from the first pause, the other channels not yet
+    assert not evaluated[(t_s > 6.0) & (t_s < 27.0)].any()
+    learning = (t_s > 27.05) & (t_s < 27.95)
+    assert evaluated[learning].all()
+    assert not np.isfinite(out.statistics["roll"][learning]).any()
 
 
 def test_standstill_ignores_forces_while_driving() -> None:
@@ -73,7 +78,24 @@ def test_a_force_inside_the_reference_window_is_not_learned_as_noise() -> None:
     learned = np.median(np.vstack(det._imu.window_sigmas), axis=0)
     roll = list(det._imu.names).index("roll")
     assert learned[roll] < 0.005  # rest noise (0.002 rad), not the tilt ramp
-    assert found[0][1] == "lift_side" and 29.9 <= found[0][0] <= 30.0
+    # the gyro test of the learning time finds the lift itself, not only its set-down
+    assert found[0][1] == "lift_side" and 27.2 <= found[0][0] <= 27.3
+    assert any(29.9 <= t_s <= 30.0 for t_s, _ in found)
+
+
+def test_a_lift_soon_after_a_stop_is_found_while_the_reference_is_learned() -> None:
+    # issue 12 (held-out lift_side/standing miss): the first window after a stop on rough
+    # ground is rejected (the mower still settles), the next one holds the lift, and every
+    # window after it too while the mower is held up: without the learning-time gyro test
+    # the lift was never evaluated
+    for fault, label in (("lift_side", "lift_side"), ("lift_front", "lift_front")):
+        data, _ = make_log(fault=fault, fault_t_s=27.5, fault_len_s=4.0)
+        found = onsets_s(run(Standstill(), data), 0)
+        assert found and 27.5 <= found[0][0] < 27.6 and found[0][1] == label
+        # the very first pause has no kept gyro bias: a lift there waits for a reference
+        early, _ = make_log(fault=fault, fault_t_s=1.5, fault_len_s=3.0)
+        out = run(Standstill(), early)
+        assert not np.isfinite(out.statistics["gyro_x"][out.t_ns < 2 * NS]).any()
 
 
 def test_without_commands_the_wheels_tell_standing_and_a_lift_is_found() -> None:
@@ -225,7 +247,9 @@ def test_a_slow_settling_tilt_in_a_pause_is_followed_and_a_lift_is_still_found()
     lift = _with_tilt(data, 30.0, 30.5, 5.0)
     found = onsets_s(run(Standstill(calibration=table), lift), 0)
     fixed = onsets_s(run(Standstill(calibration=table, follow_s=0.0), lift), 0)
-    assert found and 30.0 <= found[0][0] < 30.1 and found[:2] == fixed[:2]
+    assert found and 30.0 <= found[0][0] < 30.1 and found[0] == fixed[0]
+    assert [label for _, label in found[:2]] == [label for _, label in fixed[:2]]
+    assert all(abs(a[0] - b[0]) < 0.01 for a, b in zip(found[:2], fixed[:2], strict=True))
     assert any(label == "lift_back" for _, label in found)
 
 
