@@ -377,6 +377,7 @@ class _ChannelGroup:
         self.learning = True
         self.kept_reference: F64Array | None = None
         self.rearmed_ns: int | None = None  # when the re-arm rule fired (re-learning)
+        self.period_start_ns: int | None = None  # first standing sample of this period
         self.buf_t: list[I64Array] = []
         self.buf_x: list[F64Array] = []
         self.window_start_ns: int | None = None
@@ -416,12 +417,20 @@ class _ChannelGroup:
                 trend = np.abs(np.nanmean(x[half:], axis=0) - np.nanmean(x[:half], axis=0))
             scale = np.maximum(np.where(np.isfinite(known), known, spread), self.floor)
             bad |= np.isfinite(trend) & (trend > TREND_FACTOR * scale)
-            if self.kept_reference is not None and self.rearm_idx and self.rearmed_ns is not None:
-                # after an alarm, rest means the body no longer turns: gyros at their kept bias
-                g = self.rearm_idx
-                waited_ns = int(np.concatenate(self.buf_t)[-1]) - self.rearmed_ns
+            g = self.rearm_idx
+            bias = (
+                self.kept_reference[g]
+                if self.kept_reference is not None and g
+                else (self.gyro_bias if g else None)
+            )
+            since = self.rearmed_ns if self.rearmed_ns is not None else self.period_start_ns
+            if bias is not None and g and since is not None:
+                # rest means the body no longer turns: the gyros read the rate bias kept from
+                # the last accepted reference (after an alarm: this period's), also after a
+                # plain stop or a set-down during learning (the speed loop creeps for seconds)
+                waited_ns = int(np.concatenate(self.buf_t)[-1]) - since
                 if waited_ns < round(REST_TIMEOUT_S * NS_PER_S):
-                    turn = np.abs(ref[g] - self.kept_reference[g])
+                    turn = np.abs(ref[g] - bias)
                     bad[g] |= np.isfinite(turn) & (turn > REST_FACTOR * scale[g])
         self.buf_t, self.buf_x = [], []
         self.window_start_ns = None
@@ -491,6 +500,8 @@ class _ChannelGroup:
             if self.learning:
                 if self.window_start_ns is None:
                     self.window_start_ns = int(t_ns[i])
+                if self.period_start_ns is None:
+                    self.period_start_ns = int(t_ns[i])
                 done = np.flatnonzero(t_ns[i:j] - self.window_start_ns >= learn_ns)
                 stop = j if done.size == 0 else i + int(done[0])
                 self.buf_t.append(t_ns[i:stop])

@@ -95,6 +95,7 @@ class IsolationSettings(Settings):
     impact_before_s: float = setting(1.0, "s", ge=0.0, le=5.0, doc="impact search before onset")
     tilt_driving_deg: float = setting(2.5, "deg", gt=0.0, doc="tilt change of a lift, driving")
     tilt_standing_deg: float = setting(1.0, "deg", gt=0.0, doc="tilt change of a lift, standing")
+    roll_standing_deg: float = setting(0.5, "deg", gt=0.0, doc="roll of a side lift, standing")
     impact_m_s2: float = setting(8.0, "m/s^2", gt=0.0, doc="horizontal impact of a collision")
     impact_before_m_s2: float = setting(4.0, "m/s^2", gt=0.0, doc="impact before the onset")
     rise_m: float = setting(0.01, "m", gt=0.0, doc="rise of a whole lift (accelerometer)")
@@ -144,7 +145,8 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
     rule  evidence                                   class         physics
     ====  =========================================  ============  ==========================
     1     ``accel_peak`` >= ``impact_m_s2``          collision     a hit: a horizontal jolt
-    2     abs(``tilt_left``) >= tilt, > abs(fwd)     lift_side     one side raised (roll)
+    2     abs(``tilt_left``) >= tilt (standing:      lift_side     one side raised (roll)
+          ``roll_standing_deg``), > abs(fwd)
     3     ``tilt_fwd`` >= tilt and ``kf_rise`` >=    lift_back     nose down about the caster
           ``back_rise_m`` (or no odometry_kf)                      line: the IMU rises too
     3b    ``tilt_fwd`` >= tilt, ``kf_rise`` below    lift_front    nose down about the rear
@@ -172,7 +174,9 @@ def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, st
     tilt = s.tilt_standing_deg if standing else s.tilt_driving_deg
     if f["accel_peak_m_s2"] >= s.impact_m_s2:
         return Fault.COLLISION, "impact"
-    if abs(tl) >= tilt and abs(tl) > abs(tf):
+    # a small side lift of a standing mower rolls it slowly: 5-7 deg over up to 1 s is only
+    # 0.7-0.9 deg at the decision time, and at rest nothing else rolls it (a push jolts: rule 1)
+    if abs(tl) >= (s.roll_standing_deg if standing else tilt) and abs(tl) > abs(tf):
         return Fault.LIFT_SIDE, "roll"
     kf_rise = f.get("kf_rise_m", math.nan)
     if tf >= tilt:

@@ -264,3 +264,40 @@ def test_a_cut_inside_a_disturbance_does_not_move_the_rearm() -> None:
         np.testing.assert_array_equal(whole.fault_code, cut.fault_code)
         for k, r in whole.residuals.items():
             np.testing.assert_array_equal(r, cut.residuals[k], err_msg=k)
+
+
+def _with_yaw(data: dict[Group, GroupChunk], start_s: float, rate: Any) -> dict[Group, GroupChunk]:
+    """The log with ``rate(dt)`` (rad/s, ``dt`` = s since ``start_s``) added to gyro z from
+    ``start_s`` on."""
+    imu = data[Group.IMU]
+    t_s = imu.t_ns / NS
+    values = imu.values.copy()
+    dt_s = np.clip(t_s - start_s, 0.0, None)
+    values[:, GROUP_FIELDS[Group.IMU].index("gyro_z_rad_s")] += np.where(
+        t_s >= start_s, rate(dt_s), 0.0
+    )
+    fields = dict(zip(GROUP_FIELDS[Group.IMU], values.T, strict=True))
+    return {**data, Group.IMU: make_chunk(Group.IMU, imu.t_ns, fields)}
+
+
+def test_a_reference_learned_while_the_mower_still_turns_after_a_stop_is_not_taken() -> None:
+    # issue 12 (tuning logs): after a stop, or a set-down while the reference was learned,
+    # the speed loop turns the standing mower at ~8 gyro sigmas, decaying over ~6 s: too
+    # slowly for the trend test, so a window still turning became the gyro reference and
+    # the decay itself summed into a gyro-z external_force 5-10 s later. Every window must
+    # now show the gyros at the rate bias kept from the last accepted reference (the first
+    # pause's), as after a re-arm; a lift in that wait is still found by the gyro test.
+    table = Standstill.fit(CalibrationData([make_log(seed=s)[0] for s in (3, 4)]))
+    for seed in range(3):
+        data, _ = make_log(duration_s=60.0, seed=seed)  # standing from 26 s
+        turning = _with_yaw(data, 26.0, lambda dt: -0.002 * 12.0 * np.exp(-dt / 6.0))
+        assert onsets_s(run(Standstill(calibration=table), turning), 0) == [], seed
+        lift, _ = make_log(duration_s=60.0, seed=seed, fault="lift_side", fault_t_s=33.0)
+        found = onsets_s(
+            run(
+                Standstill(calibration=table),
+                _with_yaw(lift, 26.0, lambda dt: -0.002 * 12.0 * np.exp(-dt / 6.0)),
+            ),
+            0,
+        )
+        assert found and 33.0 <= found[0][0] < 33.15 and found[0][1] == "lift_side", found

@@ -394,3 +394,17 @@ def test_the_recording_shows_why_each_label_was_chosen(tmp_path: Path) -> None:
         assert level == "INFO"
         assert f": {a.fault} by " in text and f"(onset {a.onset_fault})" in text
         assert "tilt_fwd_deg" in text and "kf_rise_m" in text
+
+
+def test_a_small_slow_side_lift_of_a_standing_mower_is_named_by_its_roll() -> None:
+    # issue 12 (tuning logs, side lifts of 5-7 deg in pauses): rising over up to 1 s, the
+    # mower has rolled only 0.7-0.9 deg at the decision time, no impact, a little rise; at
+    # the 1 deg tilt of a standing lift this fell through to "push at rest" (collision)
+    slow = {"tilt_left_deg": -0.7, "tilt_fwd_deg": 0.05, "accel_peak_m_s2": 0.2}
+    slow |= {"kf_rise_m": 0.002, "rise_m": 0.004, "wheel_cmd_rad_s": 0.0}
+    assert isolate(_quiet(**slow), S) == (Fault.LIFT_SIDE, "roll")
+    # driving, the same roll is no evidence (rough ground rolls the mower by more)
+    assert isolate(_quiet(**slow | {"wheel_cmd_rad_s": 10.0}), S)[0] is not Fault.LIFT_SIDE
+    # a push at rest jolts (rule 1) before its roll is looked at; below the roll: a push
+    assert isolate(_quiet(**slow | {"accel_peak_m_s2": 15.0}), S)[0] is Fault.COLLISION
+    assert isolate(_quiet(**slow | {"tilt_left_deg": 0.3}), S)[0] is Fault.COLLISION
