@@ -240,6 +240,14 @@ off a root edge now and then: a jolt of one or two IMU samples (20 sigmas of acc
 or a kick lasts tens of samples (a kick's contact 0.06-0.2 s, a lift's rise 0.3-1 s). The
 residuals are shown unclipped."""
 
+LEAN_FRACTION = 0.5
+"""A CUSUM channel whose statistic has reached this fraction of its threshold without alarming
+*leans* (side +-2, the sign of its residual). For the labels only: a tilt lift of a standing
+mower pushes the IMU up (``accel_z`` / ``accel_norm`` alarm) two or three samples before the
+gyro about the lifted axis alarms; that gyro already leans, and names the lift (side / front
+/ back) where the vertical alarm alone said ``lift_whole`` (tuning logs: side lifts of 5-10
+deg in pauses, standstill's first label lift_side 6 -> see docs/detectors.md)."""
+
 REST_TIMEOUT_S = 15.0
 """Longest wait (s, from the re-arm) for a rotation-free window; after it, a window that is
 otherwise still is accepted as before (the rate bias itself may have shifted)."""
@@ -523,7 +531,11 @@ class _ChannelGroup:
                 stat[i:stop, c] = o.statistic[: stop - i]
                 thr[i:stop, c] = o.threshold[: stop - i]
                 alarm[i:stop, c] = o.alarm[: stop - i]
-                side[i:stop, c] = o.side[: stop - i]
+                # a channel building up (statistic at least LEAN_FRACTION of the threshold,
+                # not yet alarming) leans to the side of its residual: side +-2
+                lean = (~o.alarm) & (o.statistic >= LEAN_FRACTION * o.threshold)
+                both = np.where(lean, 2 * np.sign(z[:, c]), o.side).astype(np.int8)
+                side[i:stop, c] = both[: stop - i]
             resid[i:stop] = x[i:stop] - ref[: stop - i]
             if stop == j:  # (a re-arm relearns the reference from scratch)
                 self.reference, self.last_x = ref_after, last_x
@@ -892,5 +904,13 @@ def _labels(score: F64Array, sides: F64Array) -> tuple[I8Array, BoolArray]:
     horiz = np.maximum(s["accel_x"], s["accel_y"])
     vert = np.maximum(s["accel_z"], s["accel_norm"])
     assign((horiz > 0) & (horiz >= vert), Fault.COLLISION)
-    assign(vert > 0, Fault.LIFT_WHOLE)
+    # a tilt lift pushes the IMU up a few samples before its rate alarms: a vertical alarm
+    # while exactly one gyro (x or y) is building up is the start of that tilt
+    lean_x = np.abs(sides[:, ci["gyro_x"]]) == 2
+    lean_y = np.abs(sides[:, ci["gyro_y"]]) == 2
+    up = vert > 0
+    assign(up & lean_x & ~lean_y, Fault.LIFT_SIDE)
+    assign(up & lean_y & ~lean_x & (gyro_y < 0), Fault.LIFT_FRONT)
+    assign(up & lean_y & ~lean_x & (gyro_y > 0), Fault.LIFT_BACK)
+    assign(up, Fault.LIFT_WHOLE)
     return codes, strong

@@ -301,3 +301,42 @@ def test_a_reference_learned_while_the_mower_still_turns_after_a_stop_is_not_tak
             0,
         )
         assert found and 33.0 <= found[0][0] < 33.15 and found[0][1] == "lift_side", found
+
+
+def _with_steps(
+    data: dict[Group, GroupChunk], steps: dict[str, tuple[float, float]]
+) -> dict[Group, GroupChunk]:
+    """The log with IMU field ``name`` raised by ``size`` (its unit) from ``t_s`` on, for
+    ``steps = {name: (t_s, size)}``."""
+    imu = data[Group.IMU]
+    t_s = imu.t_ns / NS
+    values = imu.values.copy()
+    for name, (t0_s, size) in steps.items():
+        values[:, GROUP_FIELDS[Group.IMU].index(name)] += np.where(t_s >= t0_s - 1e-9, size, 0.0)
+    fields = dict(zip(GROUP_FIELDS[Group.IMU], values.T, strict=True))
+    return {**data, Group.IMU: make_chunk(Group.IMU, imu.t_ns, fields)}
+
+
+@pytest.mark.parametrize(("gyro", "label"), [("gyro_x", "lift_side"), ("gyro_y", "lift_front")])
+def test_a_vertical_push_while_a_gyro_builds_up_is_named_as_that_tilt_lift(
+    gyro: str, label: str
+) -> None:
+    # issue 12 (tuning logs: side lifts of 5-10 deg in pauses, 12 of 19 first labelled
+    # lift_whole): a tilt lift pushes the IMU up (accel z, 10 sigmas) a sample before the
+    # gyro about the lifted axis starts (7 sigmas, nose up: gyro y < 0); the vertical
+    # alarm comes while that gyro builds up but before it alarms
+    table = Standstill.fit(CalibrationData([make_log(seed=s)[0] for s in (3, 4)]))
+    dt = 1.0 / 180.0
+    rate = (1.0 if gyro == "gyro_x" else -1.0) * 7.0 * table[f"{gyro}_sigma"]
+    for seed in range(3):
+        data, _ = make_log(seed=seed)  # standing from 26 s, evaluated from 28 s
+        steps = {"accel_z_m_s2": (30.0, 0.3), f"{gyro}_rad_s": (30.0 + dt, rate)}
+        found = onsets_s(run(Standstill(calibration=table), _with_steps(data, steps)), 0)
+        assert found and 30.0 <= found[0][0] < 30.03, found
+        assert found[0][1] == label, found
+    # the vertical push alone is a whole lift
+    data, _ = make_log(seed=0)
+    found = onsets_s(
+        run(Standstill(calibration=table), _with_steps(data, {"accel_z_m_s2": (30.0, 0.3)})), 0
+    )
+    assert found and found[0][1] == "lift_whole", found
