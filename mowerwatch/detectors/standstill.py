@@ -226,7 +226,8 @@ because they hold a force), each gyro is tested against the rate bias kept from 
 accepted reference: ``|gyro - bias| > LEARN_GYRO_SIGMA * sigma`` for
 :data:`LEARN_GYRO_SAMPLES` samples in a row alarms. A lift or a kick turns the body at
 hundreds of sigmas within a few samples; a mower rocking to rest after a stop, or creeping on
-rough ground, stays below about 10 sigmas (docs/detectors.md, measured on the tuning hours)."""
+rough ground, stays below about 10 sigmas (docs/detectors.md, measured on the tuning hours).
+Times ``threshold_scale``, as every other threshold."""
 
 LEARN_GYRO_SAMPLES = 3
 """Consecutive gyro samples beyond :data:`LEARN_GYRO_SIGMA` for the learning-time test."""
@@ -466,7 +467,8 @@ class _ChannelGroup:
             return
         sigma = self.sigma_in_force()[g]
         z = (x[:, g] - self.gyro_bias) / sigma
-        over = np.abs(z) > LEARN_GYRO_SIGMA
+        limit = LEARN_GYRO_SIGMA * self.owner.config.threshold_scale  # scaled like the rest
+        over = np.abs(z) > limit
         run = np.zeros(over.shape, dtype=np.int64)
         for c in range(over.shape[1]):
             # length of the run of exceedances ending at each row, carried across pieces
@@ -478,7 +480,7 @@ class _ChannelGroup:
         self.learn_run = run[-1].copy()
         finite = np.isfinite(z)
         stat[:, g] = np.where(finite, np.abs(z), np.nan)
-        thr[:, g] = np.where(finite, LEARN_GYRO_SIGMA, np.nan)
+        thr[:, g] = np.where(finite, limit, np.nan)
         alarm[:, g] = run >= LEARN_GYRO_SAMPLES
         side[:, g] = np.where(alarm[:, g], np.sign(z), 0).astype(np.int8)
 

@@ -11,6 +11,7 @@ import pytest
 import mowerwatch.detectors  # noqa: F401  (registers every built-in detector)
 from mowerwatch.detectors.base import REGISTRY
 from mowerwatch.detectors.evaluation import Cusum, GaussianTest, make_evaluator
+from mowerwatch.detectors.standstill import LEARN_GYRO_SIGMA
 from tests.detectors.detkit import assert_identical, run, sim_log
 
 NAMES = sorted(REGISTRY)
@@ -34,6 +35,13 @@ def test_threshold_scale_two_doubles_every_threshold_series(name: str, variant: 
             # where both runs evaluate (standstill re-learns its reference after each alarm,
             # so fewer alarms at scale 2 move its learning windows, where thresholds are NaN)
             both = np.isfinite(thr) & np.isfinite(two.thresholds[key])
+            if name == "standstill":
+                # its gyros are also tested while the reference is learned (LEARN_GYRO_SIGMA,
+                # scaled too): compare where both runs are learning, or both evaluating
+                learning_one = thr == LEARN_GYRO_SIGMA
+                learning_two = two.thresholds[key] == 2.0 * LEARN_GYRO_SIGMA
+                both &= learning_one == learning_two
+                assert not (two.thresholds[key] == LEARN_GYRO_SIGMA).any(), key
             if both.any():
                 seen_finite.add(key)
             np.testing.assert_array_equal(two.thresholds[key][both], 2.0 * thr[both], key)
