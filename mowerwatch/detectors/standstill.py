@@ -23,8 +23,15 @@ way it is floored at :data:`SIGMA_FLOOR`. A window whose spread
 exceeds ``reject_factor`` times the sigma in force (for the very first window without
 calibration: times :data:`SIGMA_PRIOR`), or whose halves' means differ by more than
 :data:`TREND_FACTOR` sigmas (a drift), holds a force, not rest: it is discarded and the
-next ``learn_s`` is tried. Nothing is evaluated while learning, so the detector is blind
-for ``settle_s + learn_s`` after the mower stops.
+next ``learn_s`` is tried; a wheel window is also rejected while its mean speed exceeds
+that limit (the mower still coasting after the stop).
+
+**While learning.** A standing mower is not blind while its reference is learned (``settle_s
++ learn_s`` after each stop, longer while windows are rejected on rough ground): each gyro is
+tested against the rate bias kept from the last accepted reference (it does not change with
+the pose), ``|gyro - bias| > LEARN_GYRO_SIGMA`` sigmas for :data:`LEARN_GYRO_SAMPLES` samples
+in a row alarms. A lift or a kick soon after a stop would otherwise fall into a rejected
+window and never be evaluated.
 
 **Re-arm.** After an IMU alarm, once the gyro channels have been quiet for ``rearm_s``
 (the mower is still again: set down in a new pose, or held still in the air), the IMU
@@ -40,7 +47,10 @@ channels need no re-arm.
 **Evaluation.** ``z = (x - reference) / sigma`` per channel, evaluated with the chosen
 evaluation (CUSUM by default) at the channel's own rate; the false-alarm budget
 ``false_alarms_per_hour`` (or ``alpha`` for the Gaussian test) is split evenly over the
-channels. Gyro, pitch, roll and the wheels use a larger CUSUM drift (:data:`MIN_DRIFT_SIGMA`). The
+channels. Every channel has its own least CUSUM drift (:data:`MIN_DRIFT_SIGMA`, 3-5 sigmas:
+a mower standing on rough ground creeps and tilts at 2-4 sigmas for seconds), and the IMU
+channels enter the CUSUM clipped (:data:`CLIP_FRACTION`: a jolt of one or two samples does
+not alarm). The
 channel states restart with every standing period. Wheel channels hold their
 last alarm level between wheel samples. The alarm is a level, raised after ``min_alarm_s``
 and held ``hold_s`` after the last alarming sample (bridges chatter).
@@ -88,6 +98,7 @@ from mowerwatch.detectors.common import (
     setting,
 )
 from mowerwatch.detectors.evaluation import (
+    Cusum,
     Debounce,
     Evaluated,
     Hold,
@@ -168,24 +179,29 @@ sample (2 pi / 2048 ticks * 18 Hz = 0.055 rad/s), so an isolated tick of dither 
 stays far below the threshold."""
 
 MIN_DRIFT_SIGMA: dict[str, float] = {
-    "gyro_x": 3.0,
-    "gyro_y": 3.0,
-    "gyro_z": 3.0,
-    "accel_x": 2.0,
-    "accel_y": 2.0,
-    "accel_z": 2.0,
-    "accel_norm": 2.0,
-    "pitch": 3.0,
-    "roll": 3.0,
-    "wheel_left": 2.5,
-    "wheel_right": 2.5,
+    "gyro_x": 5.0,
+    "gyro_y": 5.0,
+    "gyro_z": 5.0,
+    "accel_x": 4.0,
+    "accel_y": 4.0,
+    "accel_z": 4.0,
+    "accel_norm": 4.0,
+    "pitch": 5.0,
+    "roll": 5.0,
+    "wheel_left": 8.0,
+    "wheel_right": 8.0,
 }
-"""Least CUSUM drift (sigmas) per channel. Gyro: a lift turns the body at hundreds of
-sigmas, while a mower settling after a disturbance creeps at about one sigma for many
-seconds. Pitch/roll only need to show a tilt that persists (a lift is several degrees).
-Wheels: after a stop on a slope the mower creeps downhill by one or two encoder ticks per
-wheel sample (0.055-0.11 rad/s, 1-2 sigmas) for several seconds, which a 0.5-sigma drift
-summed into an alarm 3-4 s after the stop; a push or a slide turns them at 1-4 rad/s."""
+"""Least CUSUM drift (sigmas) per channel. A mower standing on rough or steep ground is not
+still: its speed loop lets it creep by an encoder tick now and then, and as it creeps over the
+rough surface it tilts and turns slowly, at 2-4 sigmas for many seconds (measured on the
+tuning hours, ``bench_quiet_hours.py --seed-base 5000``; docs/detectors.md). Gyro: a lift
+turns the body at hundreds of sigmas (5 deg/s = 40 sigmas), the creep at 3-4. Accel: x/y
+follow the tilt (gravity shifts between the axes); all four share one drift, so that the
+label's comparison of horizontal and vertical evidence stays fair under the clipped CUSUM.
+Pitch/roll only need to show a tilt that persists (a lift is several degrees; 5 sigmas = 0.9
+deg). Wheels (sigma floored at 0.05 rad/s): after a stop the mower coasts, creeps by one or
+two encoder ticks per wheel sample (0.055-0.11 rad/s) and on bumpy ground rolls off a bump at
+up to 0.3 rad/s (3 cm/s) seconds after the stop; a push or a slide turns them at 1-4 rad/s."""
 
 TREND_FACTOR = 1.0
 """A reference window is rejected when the means of its two halves differ by more than this
@@ -203,6 +219,35 @@ LEARNED_SIGMA_MARGIN = 1.15
 Such a sigma is the median spread of a few 1 s windows: for white noise its 95 % upper bound
 is already ~1.1 sigma, more for correlated noise; thresholds set from an underestimate alarm
 on plain noise. A calibration table's sigma (fitted on minutes of rest) is used as it is."""
+
+LEARN_GYRO_SIGMA = 25.0
+"""While a standing period's reference is still being learned (or its windows are rejected
+because they hold a force), each gyro is tested against the rate bias kept from the last
+accepted reference: ``|gyro - bias| > LEARN_GYRO_SIGMA * sigma`` for
+:data:`LEARN_GYRO_SAMPLES` samples in a row alarms. A lift or a kick turns the body at
+hundreds of sigmas within a few samples; a mower rocking to rest after a stop, or creeping on
+rough ground, stays below about 10 sigmas (docs/detectors.md, measured on the tuning hours).
+Times ``threshold_scale``, as every other threshold."""
+
+LEARN_GYRO_SAMPLES = 3
+"""Consecutive gyro samples beyond :data:`LEARN_GYRO_SIGMA` for the learning-time test."""
+
+CLIP_FRACTION = 0.45
+"""IMU channels under the CUSUM: each standardised sample enters the statistic clipped to
+``drift + CLIP_FRACTION * threshold`` sigmas, so that it takes at least three samples in a
+row far beyond the drift to alarm (a clipped CUSUM). A mower creeping on rough ground drops
+off a root edge now and then: a jolt of one or two IMU samples (20 sigmas of accel z at
+1-2 samples, measured on the tuning hours), which an unclipped CUSUM alarms on; a lift
+or a kick lasts tens of samples (a kick's contact 0.06-0.2 s, a lift's rise 0.3-1 s). The
+residuals are shown unclipped."""
+
+LEAN_FRACTION = 0.5
+"""A CUSUM channel whose statistic has reached this fraction of its threshold without alarming
+*leans* (side +-2, the sign of its residual). For the labels only: a tilt lift of a standing
+mower pushes the IMU up (``accel_z`` / ``accel_norm`` alarm) two or three samples before the
+gyro about the lifted axis alarms; that gyro already leans, and names the lift (side / front
+/ back) where the vertical alarm alone said ``lift_whole`` (tuning logs: side lifts of 5-10
+deg in pauses, standstill's first label lift_side 6 -> see docs/detectors.md)."""
 
 REST_TIMEOUT_S = 15.0
 """Longest wait (s, from the re-arm) for a rotation-free window; after it, a window that is
@@ -298,6 +343,15 @@ class _ChannelGroup:
             )
             for c in names
         ]
+        # the clipped CUSUM on the IMU channels (CLIP_FRACTION); the wheels are not clipped
+        self.clip = np.array(
+            [
+                ev.drift_sigma + CLIP_FRACTION * ev.threshold_sigma
+                if isinstance(ev, Cusum) and not zero_reference
+                else math.inf
+                for ev in self.evaluators
+            ]
+        )
         self.cal_sigma = np.array(
             [owner.calibrated_sigma.get(c, math.nan) for c in names], dtype=np.float64
         )
@@ -312,6 +366,10 @@ class _ChannelGroup:
 
     def reset(self) -> None:
         self.window_sigmas: list[F64Array] = []  # accepted windows (learned noise)
+        # gyro rate bias of the last accepted reference (kept across standing periods) and
+        # each gyro's run of samples beyond LEARN_GYRO_SIGMA while learning
+        self.gyro_bias = np.full(len(self.rearm_idx or []), np.nan)
+        self.learn_run = np.zeros(len(self.rearm_idx or []), dtype=np.int64)
         self.reset_period()
         for ev in self.evaluators:
             ev.reset()
@@ -328,12 +386,14 @@ class _ChannelGroup:
         self.learning = True
         self.kept_reference: F64Array | None = None
         self.rearmed_ns: int | None = None  # when the re-arm rule fired (re-learning)
+        self.period_start_ns: int | None = None  # first standing sample of this period
         self.buf_t: list[I64Array] = []
         self.buf_x: list[F64Array] = []
         self.window_start_ns: int | None = None
         self.reference = np.full(len(self.names), np.nan)
         self.last_x = np.full(len(self.names), np.nan)  # last finite value (following channels)
         self.sigma = np.full(len(self.names), np.nan)
+        self.learn_run = np.zeros(len(self.rearm_idx or []), dtype=np.int64)
 
     def sigma_in_force(self) -> F64Array:
         learned = (
@@ -354,6 +414,10 @@ class _ChannelGroup:
         known = self.sigma_in_force()
         limit = self.owner.config.reject_factor * np.where(np.isfinite(known), known, self.prior)
         bad = np.isfinite(spread) & (spread > limit)
+        if self.zero_reference:
+            # a standing wheel reads 0: a window still coasting (rolling off a bump after the
+            # stop, at 0.1-0.3 rad/s for a few seconds) is not rest either
+            bad |= np.isfinite(ref) & (np.abs(ref) > limit)
         if not self.zero_reference and x.shape[0] >= 4:
             # a still window has no trend: the halves' means agree to within ~2 sigma/sqrt(n)
             half = x.shape[0] // 2
@@ -362,12 +426,20 @@ class _ChannelGroup:
                 trend = np.abs(np.nanmean(x[half:], axis=0) - np.nanmean(x[:half], axis=0))
             scale = np.maximum(np.where(np.isfinite(known), known, spread), self.floor)
             bad |= np.isfinite(trend) & (trend > TREND_FACTOR * scale)
-            if self.kept_reference is not None and self.rearm_idx and self.rearmed_ns is not None:
-                # after an alarm, rest means the body no longer turns: gyros at their kept bias
-                g = self.rearm_idx
-                waited_ns = int(np.concatenate(self.buf_t)[-1]) - self.rearmed_ns
+            g = self.rearm_idx
+            bias = (
+                self.kept_reference[g]
+                if self.kept_reference is not None and g
+                else (self.gyro_bias if g else None)
+            )
+            since = self.rearmed_ns if self.rearmed_ns is not None else self.period_start_ns
+            if bias is not None and g and since is not None:
+                # rest means the body no longer turns: the gyros read the rate bias kept from
+                # the last accepted reference (after an alarm: this period's), also after a
+                # plain stop or a set-down during learning (the speed loop creeps for seconds)
+                waited_ns = int(np.concatenate(self.buf_t)[-1]) - since
                 if waited_ns < round(REST_TIMEOUT_S * NS_PER_S):
-                    turn = np.abs(ref[g] - self.kept_reference[g])
+                    turn = np.abs(ref[g] - bias)
                     bad[g] |= np.isfinite(turn) & (turn > REST_FACTOR * scale[g])
         self.buf_t, self.buf_x = [], []
         self.window_start_ns = None
@@ -379,9 +451,38 @@ class _ChannelGroup:
             self.reference[self.rearm_idx] = self.kept_reference[self.rearm_idx]
         self.sigma = self.sigma_in_force()
         self.learning = False
+        if self.rearm_idx:
+            self.gyro_bias = self.reference[self.rearm_idx].copy()
         for ev in self.evaluators:
             ev.reset()
         return True
+
+    def _learning_test(
+        self, x: F64Array, stat: F64Array, thr: F64Array, alarm: BoolArray, side: I8Array
+    ) -> None:
+        """The gyro test while learning (:data:`LEARN_GYRO_SIGMA`) on rows ``x`` (m, k);
+        fills the gyro columns of ``stat`` (|z|), ``thr``, ``alarm`` and ``side`` in place."""
+        g = self.rearm_idx
+        if not g or not np.isfinite(self.gyro_bias).any() or x.shape[0] == 0:
+            return
+        sigma = self.sigma_in_force()[g]
+        z = (x[:, g] - self.gyro_bias) / sigma
+        limit = LEARN_GYRO_SIGMA * self.owner.config.threshold_scale  # scaled like the rest
+        over = np.abs(z) > limit
+        run = np.zeros(over.shape, dtype=np.int64)
+        for c in range(over.shape[1]):
+            # length of the run of exceedances ending at each row, carried across pieces
+            o = over[:, c]
+            idx = np.arange(o.shape[0])
+            last_off = np.maximum.accumulate(np.where(~o, idx, -1))
+            carry = np.where(last_off < 0, self.learn_run[c], 0)
+            run[:, c] = np.where(o, idx - last_off + carry, 0)
+        self.learn_run = run[-1].copy()
+        finite = np.isfinite(z)
+        stat[:, g] = np.where(finite, np.abs(z), np.nan)
+        thr[:, g] = np.where(finite, limit, np.nan)
+        alarm[:, g] = run >= LEARN_GYRO_SAMPLES
+        side[:, g] = np.where(alarm[:, g], np.sign(z), 0).astype(np.int8)
 
     def run(self, t_ns: I64Array, x: F64Array, standing: BoolArray) -> tuple[F64Array, Evaluated]:
         """Residuals (n, k) and stacked evaluation for one batch's rows of this group.
@@ -409,16 +510,22 @@ class _ChannelGroup:
             if self.learning:
                 if self.window_start_ns is None:
                     self.window_start_ns = int(t_ns[i])
+                if self.period_start_ns is None:
+                    self.period_start_ns = int(t_ns[i])
                 done = np.flatnonzero(t_ns[i:j] - self.window_start_ns >= learn_ns)
                 stop = j if done.size == 0 else i + int(done[0])
                 self.buf_t.append(t_ns[i:stop])
                 self.buf_x.append(x[i:stop])
+                if self.rearm_idx:
+                    self._learning_test(
+                        x[i:stop], stat[i:stop], thr[i:stop], alarm[i:stop], side[i:stop]
+                    )
                 if done.size:
                     self._finish_window()
                 i = stop
                 continue
             ref, ref_after, last_x = self._reference_rows(x[i:j])
-            z = (x[i:j] - ref) / self.sigma
+            z = np.clip((x[i:j] - ref) / self.sigma, -self.clip, self.clip)
             outs = [ev.update(z[:, c]) for c, ev in enumerate(self.evaluators)]
             piece_alarm = np.column_stack([o.alarm for o in outs])
             stop = j if self.rearm_idx is None else self._rearm_point(t_ns[i:j], piece_alarm, i)
@@ -426,7 +533,11 @@ class _ChannelGroup:
                 stat[i:stop, c] = o.statistic[: stop - i]
                 thr[i:stop, c] = o.threshold[: stop - i]
                 alarm[i:stop, c] = o.alarm[: stop - i]
-                side[i:stop, c] = o.side[: stop - i]
+                # a channel building up (statistic at least LEAN_FRACTION of the threshold,
+                # not yet alarming) leans to the side of its residual: side +-2
+                lean = (~o.alarm) & (o.statistic >= LEAN_FRACTION * o.threshold)
+                both = np.where(lean, 2 * np.sign(z[:, c]), o.side).astype(np.int8)
+                side[i:stop, c] = both[: stop - i]
             resid[i:stop] = x[i:stop] - ref[: stop - i]
             if stop == j:  # (a re-arm relearns the reference from scratch)
                 self.reference, self.last_x = ref_after, last_x
@@ -795,5 +906,13 @@ def _labels(score: F64Array, sides: F64Array) -> tuple[I8Array, BoolArray]:
     horiz = np.maximum(s["accel_x"], s["accel_y"])
     vert = np.maximum(s["accel_z"], s["accel_norm"])
     assign((horiz > 0) & (horiz >= vert), Fault.COLLISION)
-    assign(vert > 0, Fault.LIFT_WHOLE)
+    # a tilt lift pushes the IMU up a few samples before its rate alarms: a vertical alarm
+    # while exactly one gyro (x or y) is building up is the start of that tilt
+    lean_x = np.abs(sides[:, ci["gyro_x"]]) == 2
+    lean_y = np.abs(sides[:, ci["gyro_y"]]) == 2
+    up = vert > 0
+    assign(up & lean_x & ~lean_y, Fault.LIFT_SIDE)
+    assign(up & lean_y & ~lean_x & (gyro_y < 0), Fault.LIFT_FRONT)
+    assign(up & lean_y & ~lean_x & (gyro_y > 0), Fault.LIFT_BACK)
+    assign(up, Fault.LIFT_WHOLE)
     return codes, strong

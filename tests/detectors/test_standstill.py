@@ -57,7 +57,12 @@ def test_standstill_stays_quiet_on_a_fault_free_log() -> None:
     t_s = out.t_ns / NS
     evaluated = np.isfinite(out.statistics["gyro_y"])
     assert evaluated[(t_s > 2.1) & (t_s < 6.0)].all() and evaluated[t_s > 28.1].all()
-    assert not evaluated[(t_s > 6.0) & (t_s < 28.0)].any()
+    # driving and settling: nothing; the second pause's reference window (27-28 s): the
+    # gyros against the bias kept from the first pause, the other channels not yet
+    assert not evaluated[(t_s > 6.0) & (t_s < 27.0)].any()
+    learning = (t_s > 27.05) & (t_s < 27.95)
+    assert evaluated[learning].all()
+    assert not np.isfinite(out.statistics["roll"][learning]).any()
 
 
 def test_standstill_ignores_forces_while_driving() -> None:
@@ -73,7 +78,24 @@ def test_a_force_inside_the_reference_window_is_not_learned_as_noise() -> None:
     learned = np.median(np.vstack(det._imu.window_sigmas), axis=0)
     roll = list(det._imu.names).index("roll")
     assert learned[roll] < 0.005  # rest noise (0.002 rad), not the tilt ramp
-    assert found[0][1] == "lift_side" and 29.9 <= found[0][0] <= 30.0
+    # the gyro test of the learning time finds the lift itself, not only its set-down
+    assert found[0][1] == "lift_side" and 27.2 <= found[0][0] <= 27.3
+    assert any(29.9 <= t_s <= 30.0 for t_s, _ in found)
+
+
+def test_a_lift_soon_after_a_stop_is_found_while_the_reference_is_learned() -> None:
+    # issue 12 (held-out lift_side/standing miss): the first window after a stop on rough
+    # ground is rejected (the mower still settles), the next one holds the lift, and every
+    # window after it too while the mower is held up: without the learning-time gyro test
+    # the lift was never evaluated
+    for fault, label in (("lift_side", "lift_side"), ("lift_front", "lift_front")):
+        data, _ = make_log(fault=fault, fault_t_s=27.5, fault_len_s=4.0)
+        found = onsets_s(run(Standstill(), data), 0)
+        assert found and 27.5 <= found[0][0] < 27.6 and found[0][1] == label
+        # the very first pause has no kept gyro bias: a lift there waits for a reference
+        early, _ = make_log(fault=fault, fault_t_s=1.5, fault_len_s=3.0)
+        out = run(Standstill(), early)
+        assert not np.isfinite(out.statistics["gyro_x"][out.t_ns < 2 * NS]).any()
 
 
 def test_without_commands_the_wheels_tell_standing_and_a_lift_is_found() -> None:
@@ -225,7 +247,9 @@ def test_a_slow_settling_tilt_in_a_pause_is_followed_and_a_lift_is_still_found()
     lift = _with_tilt(data, 30.0, 30.5, 5.0)
     found = onsets_s(run(Standstill(calibration=table), lift), 0)
     fixed = onsets_s(run(Standstill(calibration=table, follow_s=0.0), lift), 0)
-    assert found and 30.0 <= found[0][0] < 30.1 and found[:2] == fixed[:2]
+    assert found and 30.0 <= found[0][0] < 30.1 and found[0] == fixed[0]
+    assert [label for _, label in found[:2]] == [label for _, label in fixed[:2]]
+    assert all(abs(a[0] - b[0]) < 0.01 for a, b in zip(found[:2], fixed[:2], strict=True))
     assert any(label == "lift_back" for _, label in found)
 
 
@@ -240,3 +264,79 @@ def test_a_cut_inside_a_disturbance_does_not_move_the_rearm() -> None:
         np.testing.assert_array_equal(whole.fault_code, cut.fault_code)
         for k, r in whole.residuals.items():
             np.testing.assert_array_equal(r, cut.residuals[k], err_msg=k)
+
+
+def _with_yaw(data: dict[Group, GroupChunk], start_s: float, rate: Any) -> dict[Group, GroupChunk]:
+    """The log with ``rate(dt)`` (rad/s, ``dt`` = s since ``start_s``) added to gyro z from
+    ``start_s`` on."""
+    imu = data[Group.IMU]
+    t_s = imu.t_ns / NS
+    values = imu.values.copy()
+    dt_s = np.clip(t_s - start_s, 0.0, None)
+    values[:, GROUP_FIELDS[Group.IMU].index("gyro_z_rad_s")] += np.where(
+        t_s >= start_s, rate(dt_s), 0.0
+    )
+    fields = dict(zip(GROUP_FIELDS[Group.IMU], values.T, strict=True))
+    return {**data, Group.IMU: make_chunk(Group.IMU, imu.t_ns, fields)}
+
+
+def test_a_reference_learned_while_the_mower_still_turns_after_a_stop_is_not_taken() -> None:
+    # issue 12 (tuning logs): after a stop, or a set-down while the reference was learned,
+    # the speed loop turns the standing mower at ~8 gyro sigmas, decaying over ~6 s: too
+    # slowly for the trend test, so a window still turning became the gyro reference and
+    # the decay itself summed into a gyro-z external_force 5-10 s later. Every window must
+    # now show the gyros at the rate bias kept from the last accepted reference (the first
+    # pause's), as after a re-arm; a lift in that wait is still found by the gyro test.
+    table = Standstill.fit(CalibrationData([make_log(seed=s)[0] for s in (3, 4)]))
+    for seed in range(3):
+        data, _ = make_log(duration_s=60.0, seed=seed)  # standing from 26 s
+        turning = _with_yaw(data, 26.0, lambda dt: -0.002 * 12.0 * np.exp(-dt / 6.0))
+        assert onsets_s(run(Standstill(calibration=table), turning), 0) == [], seed
+        lift, _ = make_log(duration_s=60.0, seed=seed, fault="lift_side", fault_t_s=33.0)
+        found = onsets_s(
+            run(
+                Standstill(calibration=table),
+                _with_yaw(lift, 26.0, lambda dt: -0.002 * 12.0 * np.exp(-dt / 6.0)),
+            ),
+            0,
+        )
+        assert found and 33.0 <= found[0][0] < 33.15 and found[0][1] == "lift_side", found
+
+
+def _with_steps(
+    data: dict[Group, GroupChunk], steps: dict[str, tuple[float, float]]
+) -> dict[Group, GroupChunk]:
+    """The log with IMU field ``name`` raised by ``size`` (its unit) from ``t_s`` on, for
+    ``steps = {name: (t_s, size)}``."""
+    imu = data[Group.IMU]
+    t_s = imu.t_ns / NS
+    values = imu.values.copy()
+    for name, (t0_s, size) in steps.items():
+        values[:, GROUP_FIELDS[Group.IMU].index(name)] += np.where(t_s >= t0_s - 1e-9, size, 0.0)
+    fields = dict(zip(GROUP_FIELDS[Group.IMU], values.T, strict=True))
+    return {**data, Group.IMU: make_chunk(Group.IMU, imu.t_ns, fields)}
+
+
+@pytest.mark.parametrize(("gyro", "label"), [("gyro_x", "lift_side"), ("gyro_y", "lift_front")])
+def test_a_vertical_push_while_a_gyro_builds_up_is_named_as_that_tilt_lift(
+    gyro: str, label: str
+) -> None:
+    # issue 12 (tuning logs: side lifts of 5-10 deg in pauses, 12 of 19 first labelled
+    # lift_whole): a tilt lift pushes the IMU up (accel z, 10 sigmas) a sample before the
+    # gyro about the lifted axis starts (7 sigmas, nose up: gyro y < 0); the vertical
+    # alarm comes while that gyro builds up but before it alarms
+    table = Standstill.fit(CalibrationData([make_log(seed=s)[0] for s in (3, 4)]))
+    dt = 1.0 / 180.0
+    rate = (1.0 if gyro == "gyro_x" else -1.0) * 7.0 * table[f"{gyro}_sigma"]
+    for seed in range(3):
+        data, _ = make_log(seed=seed)  # standing from 26 s, evaluated from 28 s
+        steps = {"accel_z_m_s2": (30.0, 0.3), f"{gyro}_rad_s": (30.0 + dt, rate)}
+        found = onsets_s(run(Standstill(calibration=table), _with_steps(data, steps)), 0)
+        assert found and 30.0 <= found[0][0] < 30.03, found
+        assert found[0][1] == label, found
+    # the vertical push alone is a whole lift
+    data, _ = make_log(seed=0)
+    found = onsets_s(
+        run(Standstill(calibration=table), _with_steps(data, {"accel_z_m_s2": (30.0, 0.3)})), 0
+    )
+    assert found and found[0][1] == "lift_whole", found
