@@ -41,7 +41,10 @@ def test_pitch_current_is_blind_outside_straight_driving_odometry_never(
     straight = _straight_share(src)
     assert 0.2 < straight < 0.9  # the log has both straight legs and turns/pauses
     names = ("pitch_current_static", "odometry")
-    detectors, skipped = build_detectors(src.available, RunSpec(config=config, names=names))
+    # pitch-current put back into the combined decision (out by default), odometry left out
+    pcs = {**config.get("pitch_current_static", {}), "in_combined": True}
+    spec = RunSpec(config={**config, "pitch_current_static": pcs}, names=names)
+    detectors, skipped = build_detectors(src.available, spec)
     assert not skipped
     run = run_source(src, detectors, skipped=skipped, require_truth=False)
     ev = score_runs([run])
@@ -52,7 +55,7 @@ def test_pitch_current_is_blind_outside_straight_driving_odometry_never(
     # at least where the mower is not driving straight, and not everywhere
     assert 1.0 - straight - 0.02 <= pitch < 0.95
     assert odo < 0.01  # decides at every IMU sample from the first
-    # combined (odometry is not in it): blind where pitch-current is
+    # combined (pitch-current its only member): blind where pitch-current is
     assert ev.detectors[COMBINED].blind_fraction() == pytest.approx(pitch)
     js = ev.to_dict()["detectors"]["pitch_current_static"]
     assert set(js["blind_fraction"]) == {"all", "driving", "standing"}
