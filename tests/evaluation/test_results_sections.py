@@ -54,7 +54,7 @@ def test_an_unknown_section_is_refused(sections: ModuleType, tmp_path: Path) -> 
 
 def test_sections_option_keeps_page_order_and_rejects_unknown_names(results: ModuleType) -> None:
     assert results.parse_sections("quiet,mowing") == ["mowing", "quiet"]
-    assert results.parse_sections("all") == ["thesis", "mowing", "quiet", "sweep"]
+    assert results.parse_sections("all") == ["thesis", "mowing", "quiet", "sweep", "layouts"]
     with pytest.raises(SystemExit, match="unknown nope"):
         results.parse_sections("mowing,nope")
 
