@@ -17,15 +17,8 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-ESC_STATUS_MSG = """\
-uint8 status
-float32 current
-uint32 tacho
-int16 rpm
-float32 temperature_motor
-float32 temperature_pcb
-"""
-ESC_TYPE = "mower_msgs/msg/ESCStatus"
+from mowerwatch.sim.layouts import ESC_STATUS_MSG
+from mowerwatch.sim.layouts import ESC_STATUS_TYPE as ESC_TYPE
 
 
 def typestore(kind: str = "mcap", custom: bool = True) -> Typestore:
