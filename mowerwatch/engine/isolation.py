@@ -113,6 +113,13 @@ class IsolationSettings(Settings):
         0.55, "A", gt=0.0, doc="drive current of a mower pushing against an obstacle"
     )
     standing_speed_rad_s: float = setting(0.5, "rad/s", gt=0.0, doc="at rest below this")
+    set_down_s: float = setting(
+        10.0,
+        "s",
+        ge=0.0,
+        doc="a tilt within this of a tilt lift's onset that brings the attitude back toward the "
+        "one before that lift is its set-down (named as that lift); 0: off",
+    )
 
     @property
     def history_ns(self) -> int:
@@ -281,6 +288,28 @@ def _mean(x: F64Array) -> float:
     return float(np.mean(x)) if x.shape[0] else math.nan
 
 
+def _mean_z_world(
+    imu: tuple[I64Array, F64Array], lo_ns: int, hi_ns: int
+) -> tuple[float, float] | None:
+    """Mean world x, y components of the body z axis over IMU rows with ``lo < t <= hi``
+    (unitless, ~ tilt in rad for small tilts); None without finite attitudes there."""
+    t, x = imu
+    m = (t > lo_ns) & (t <= hi_ns)
+    f = GROUP_FIELDS[Group.IMU]
+    q = x[m][:, [f.index(c) for c in QUAT_FIELDS]]
+    if not q.shape[0] or not np.isfinite(q).all():
+        return None
+    zxy, _ = _body_z_world(q)
+    mean = zxy.mean(axis=0)
+    return float(mean[0]), float(mean[1])
+
+
+TILT_LIFTS: frozenset[str] = frozenset(
+    {Fault.LIFT_FRONT.value, Fault.LIFT_BACK.value, Fault.LIFT_SIDE.value}
+)
+"""Lifts that tilt the mower: setting one down tilts it back (see ``set_down_s``)."""
+
+
 def evidence(
     imu: tuple[I64Array, F64Array],
     wheels: tuple[I64Array, F64Array],
@@ -395,6 +424,8 @@ class Isolator:
         """Forget the input history."""
         self._hist = {g: _History(len(GROUP_FIELDS[g])) for g in _GROUPS}
         self._height = _History(1)
+        self._lift: tuple[str, int, tuple[float, float]] | None = None
+        """The latest tilt lift named: class, onset ns and the attitude before it."""
 
     def observe(self, batch: Batch) -> None:
         """Add a batch's inputs to the history."""
@@ -430,7 +461,44 @@ class Isolator:
         fault, rule = isolate(f, s)
         if fault is not None and wheels[0].shape[0] == 0:
             fault, rule = None, "no wheel samples in the window"
-        return Isolation(onset_ns, t_ns, None if fault is None else fault.value, rule, f)
+        name = None if fault is None else fault.value
+        if name in TILT_LIFTS:
+            name, rule = self._set_down(name, rule, imu, onset_ns, t_ns)
+        return Isolation(onset_ns, t_ns, name, rule, f)
+
+    def _set_down(
+        self,
+        name: str,
+        rule: str,
+        imu: tuple[I64Array, F64Array],
+        onset_ns: int,
+        t_ns: int,
+    ) -> tuple[str, str]:
+        """A tilt named within ``set_down_s`` of the previous tilt lift's onset that brings
+        the attitude at least ``tilt_driving_deg`` closer to the one before that lift is the
+        lift's set-down (the nose coming down after a front lift reads as a back lift):
+        named as that lift, rule ``set down``. Otherwise the tilt is a lift of its own and
+        its attitude before the onset is kept for the next decision."""
+        s = self.settings
+        ref1 = onset_ns - round(s.lookback_s * NS_PER_S)
+        before = _mean_z_world(imu, ref1 - round(s.reference_s * NS_PER_S), ref1)
+        now = _mean_z_world(imu, t_ns - round(s.end_s * NS_PER_S), t_ns)
+        prev = self._lift
+        if (
+            prev is not None
+            and now is not None
+            and before is not None
+            and prev[0] != name
+            and onset_ns - prev[1] <= round(s.set_down_s * NS_PER_S)
+        ):
+            ground = prev[2]
+            off_now = math.degrees(math.hypot(now[0] - ground[0], now[1] - ground[1]))
+            off_before = math.degrees(math.hypot(before[0] - ground[0], before[1] - ground[1]))
+            if off_now + s.tilt_driving_deg <= off_before:
+                return prev[0], "set down"
+        if before is not None:
+            self._lift = (name, onset_ns, before)
+        return name, rule
 
 
 def fault_index(fault: str) -> int:

@@ -420,3 +420,28 @@ def test_a_small_slow_side_lift_of_a_standing_mower_is_named_by_its_roll() -> No
     # a push at rest jolts (rule 1) before its roll is looked at; below the roll: a push
     assert isolate(_quiet(**slow | {"accel_peak_m_s2": 15.0}), S)[0] is Fault.COLLISION
     assert isolate(_quiet(**slow | {"tilt_left_deg": 0.3}), S)[0] is Fault.COLLISION
+
+
+# -- a lift set down again ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("set_down_s", "labels"),
+    [(10.0, ["lift_front", "lift_front"]), (0.0, ["lift_front", "lift_back"])],
+)
+def test_a_front_lift_set_down_again_keeps_the_lifts_name(
+    set_down_s: float, labels: list[str]
+) -> None:
+    """The shipped front lift: as it is set down the nose comes down (a back lift's sign) and
+    a second alarm starts; its tilt brings the mower back toward the attitude before the
+    lift, so the isolation names it as the front lift (rule ``set down``), not a back lift."""
+    from mowerwatch.engine.isolation import IsolationSettings
+    from mowerwatch.engine.setup import make_detectors
+    from mowerwatch.sources.rosbag_source import open_log
+
+    src = open_log(Path(__file__).resolve().parents[2] / "samples" / "lift_front_driving.bag")
+    dets, skipped = make_detectors(src.available)
+    settings = IsolationSettings(set_down_s=set_down_s)
+    res = replay(src, dets, MemorySink(), skipped=skipped, isolation=settings)
+    assert [a.fault for a in res.alarms] == labels
+    assert [a.onset_fault for a in res.alarms] == ["lift_front", "lift_back"]
