@@ -719,15 +719,49 @@ def compare_reports(paths: Sequence[Path], rules: MatchRules) -> Comparison:
     return cmp
 
 
-def intervals_from_lane(lane: Sequence[tuple[int, str]], t_end_ns: int) -> list[AlarmInterval]:
+_ISOLATION_LINE = re.compile(
+    r"^isolation (?P<dt>[0-9.]+) s after onset: (?P<fault>\S+)(?P<kept> \(kept\))? by .*?"
+    r"\(onset (?P<onset>\S+)\)"
+)
+"""A line of the recording's isolation text log (``Isolation.text``)."""
+
+
+def intervals_from_lane(
+    lane: Sequence[tuple[int, str]],
+    t_end_ns: int,
+    isolations: Sequence[tuple[int, str]] = (),
+) -> list[AlarmInterval]:
     """Alarm intervals from a state lane's transitions (``none`` = no alarm); an alarm
-    still on at the last transition ends at ``t_end_ns``."""
+    still on at the last transition ends at ``t_end_ns``. With the recording's isolation
+    decisions ``(t_ns, line)`` the intervals are those of the report: a lane change at a
+    decision's time from its onset label to its class is the isolation renaming the alarm
+    (one interval, ``fault`` the class, ``onset_fault`` the onset label), and an alarm that
+    cleared before its decision gets the decision's class."""
     out: list[AlarmInterval] = []
     for k, (t, state) in enumerate(lane):
         if state == "none":
             continue
         end = lane[k + 1][0] if k + 1 < len(lane) else max(t_end_ns, t)
         out.append(AlarmInterval(t, end, state))
+    for t_r, line in isolations:
+        m = _ISOLATION_LINE.match(line)
+        if m is None or m["kept"]:
+            continue
+        onset_ns = t_r - round(float(m["dt"]) * 1e9)
+        # the interval of that onset: its start within the text's 10 ms rounding
+        near = [i for i, a in enumerate(out) if abs(a.start_ns - onset_ns) <= 6_000_000]
+        if not near:
+            continue
+        i = min(near, key=lambda j: abs(out[j].start_ns - onset_ns))
+        a = out[i]
+        if a.fault != m["onset"] or a.onset_fault is not None:
+            continue
+        end = a.end_ns
+        nxt = out[i + 1] if i + 1 < len(out) else None
+        if nxt is not None and nxt.start_ns == t_r == end and nxt.fault == m["fault"]:
+            end = nxt.end_ns  # the lane switched to the class at the decision: one alarm
+            del out[i + 1]
+        out[i] = AlarmInterval(a.start_ns, end, m["fault"], m["onset"], t_r)
     return out
 
 
@@ -749,7 +783,9 @@ def compare_recordings(paths: Sequence[Path], save: Path, rules: MatchRules) -> 
     try:
         entries: list[tuple[str, ReplayResult, dict[str, dict[str, Any]]]] = []
         for name in names:
-            alarms = intervals_from_lane(merged.alarms[name], merged.t_end_ns)
+            alarms = intervals_from_lane(
+                merged.alarms[name], merged.t_end_ns, merged.isolations.get(name, ())
+            )
             result = ReplayResult(
                 source_name=log,
                 profile_name="",

@@ -1219,6 +1219,9 @@ class MergedRecordings:
     groups: dict[Group, tuple[str, ...]]
     input_name: str = ""
     """The log's file name (property ``input_file`` of the baseline), if recorded."""
+    isolations: dict[str, list[tuple[int, str]]] = field(default_factory=dict)
+    """Per variant the isolation step's decisions ``(t_ns, text)`` (log clock, the line of
+    :data:`ISOLATION_PATH`): what renamed a combined alarm after its onset."""
 
 
 def _variant_entity(path: str, name: str, baseline: bool) -> str | None:
@@ -1279,6 +1282,7 @@ def merge_recordings(
     sink = RerunSink(recording_name=recording_name, save=save)
     sink._begun = True
     alarms: dict[str, list[tuple[int, str]]] = {}
+    isolations: dict[str, list[tuple[int, str]]] = {}
     t_lo: int | None = None
     t_hi: int | None = None
     signal_paths: set[str] = set()
@@ -1286,6 +1290,7 @@ def merge_recordings(
         for i, (name, _, chunks) in enumerate(loaded):
             detectors: dict[str, None] = {}
             lane: list[tuple[int, str]] = []
+            decisions: list[tuple[int, str]] = []
             for chunk in chunks:
                 entity = chunk.entity_path
                 target = _variant_entity(entity, name, i == 0)
@@ -1306,6 +1311,14 @@ def merge_recordings(
                     lo, hi = int(times.min()), int(times.max())
                     t_lo = lo if t_lo is None else min(t_lo, lo)
                     t_hi = hi if t_hi is None else max(t_hi, hi)
+                if entity == ISOLATION_PATH:
+                    text_col = next((c for c in batch.schema.names if c.endswith(":text")), None)
+                    if text_col is not None:
+                        for t, txt in zip(
+                            times.tolist(), batch.column(text_col).to_pylist(), strict=True
+                        ):
+                            txt = txt[-1] if isinstance(txt, list) else txt
+                            decisions.append((int(t), str(txt)))
                 if entity == ALARMS_PATH and "StateChange:state" in batch.schema.names:
                     for t, st in zip(
                         times.tolist(), batch.column("StateChange:state").to_pylist(), strict=True
@@ -1314,6 +1327,7 @@ def merge_recordings(
             sink._variant_infos[name] = [DetectorInfo(d, d, (), ()) for d in detectors]
             sink._event_paths.add(f"{variant_path(name)}/events")
             alarms[name] = sorted(lane)
+            isolations[name] = sorted(decisions)
     except BaseException:
         sink.abort()
         raise
@@ -1322,7 +1336,7 @@ def merge_recordings(
         if ent.path in signal_paths:
             groups[ent.group] = groups.get(ent.group, ()) + ent.fields
     sink._first_t_ns = t_lo
-    return MergedRecordings(sink, alarms, t_lo or 0, t_hi or 0, groups, input_name)
+    return MergedRecordings(sink, alarms, t_lo or 0, t_hi or 0, groups, input_name, isolations)
 
 
 # -- reading recordings back ---------------------------------------------------------

@@ -284,3 +284,38 @@ def test_sigterm_mid_compare_leaves_valid_outputs_marked_interrupted(
     assert 0 < doc["variants"][0]["summary"]["duration_s"] < 599
     assert rrdutil.verify(rrd).returncode == 0
     assert not partial.exists()
+
+
+def test_intervals_from_a_recordings_lane_follow_its_isolation_decisions() -> None:
+    """A lane that switches to the isolation's class at the decision time is one alarm with
+    the class as its fault (as in report.json); an alarm that cleared before its decision
+    gets the class too; a kept onset label stays."""
+    from mowerwatch.apps.compare import intervals_from_lane
+
+    s = 1_000_000_000
+    lane = [
+        (10 * s, "lift_back"),
+        (10 * s + s // 5, "lift_front"),
+        (11 * s, "none"),
+        (20 * s, "collision"),
+        (20 * s + s // 10, "none"),
+        (30 * s, "wheel_slip"),
+        (31 * s, "none"),
+    ]
+    head = "isolation 0.20 s after onset:"
+    lines = [
+        (10 * s + s // 5, f"{head} lift_front by set down (onset lift_back); a 1"),
+        (20 * s + s // 5, f"{head} lift_side by roll (onset collision); a 1"),
+        (30 * s + s // 5, f"{head} wheel_slip (kept) by no IMU (onset wheel_slip); a 1"),
+    ]
+    got = [
+        (a.start_ns, a.end_ns, a.fault, a.onset_fault)
+        for a in intervals_from_lane(lane, 40 * s, lines)
+    ]
+    assert got == [
+        (10 * s, 11 * s, "lift_front", "lift_back"),
+        (20 * s, 20 * s + s // 10, "lift_side", "collision"),
+        (30 * s, 31 * s, "wheel_slip", None),
+    ]  # fmt: skip
+    plain = intervals_from_lane(lane, 40 * s)  # without the decisions: the lane as it is
+    assert [a.fault for a in plain] == ["lift_back", "lift_front", "collision", "wheel_slip"]
