@@ -5,7 +5,8 @@ The live source (:class:`~mowerwatch.sources.foxglove.FoxgloveSource`) goes thro
 watermark merge, detectors and sink. What is live-only is here:
 
 * :class:`AlarmPrinter`, a sink wrapped around the real one (or none), prints one line when
-  the combined alarm starts (with its label), changes label, and ends, and measures the
+  the combined alarm starts (with its label), changes label, is renamed by the isolation
+  step (``LABEL``), and ends, and measures the
   **latency** of each start: wall time the line is printed minus the arrival of the newest
   message at or before the alarm's sample time (:meth:`FoxgloveSource.arrival_s`).
 * the raw recording (``--record``), written as messages arrive;
@@ -48,6 +49,8 @@ class AlarmLine:
     label: str
     previous: str
     latency_s: float | None
+    renamed: bool = False
+    """The isolation step renamed the alarm (``previous`` its onset label): not a new alarm."""
 
 
 class AlarmPrinter:
@@ -68,11 +71,19 @@ class AlarmPrinter:
         self.lines: list[AlarmLine] = []
         self._code = 0
         self._t0: int | None = None
+        self._pending: list[tuple[int, int, float | None]] = []
+        """Changes of the combined level not printed yet: (t_ns, code, latency s); printed
+        with the engine's event texts, which tell a rename by the isolation step."""
 
     @property
     def start_latencies_s(self) -> list[float]:
-        """Latency of every alarm start or label change, s."""
-        return [a.latency_s for a in self.lines if a.label != "none" and a.latency_s is not None]
+        """Latency of every alarm start (a new lead label included; not the isolation's
+        renames), s."""
+        return [
+            a.latency_s
+            for a in self.lines
+            if a.label != "none" and not a.renamed and a.latency_s is not None
+        ]
 
     def begin(
         self,
@@ -97,26 +108,43 @@ class AlarmPrinter:
             self.inner.log_detector(name, out)
 
     def log_combined(self, t_ns: I64Array, fault_code: I8Array) -> None:
-        """Forward, then print each change with its latency."""
+        """Forward, measure each change's latency; printed with the event texts that
+        follow (:meth:`log_events`)."""
         if self.inner is not None:
             self.inner.log_combined(t_ns, fault_code)
+        self._flush({})
         for t, c in zip(t_ns.tolist(), fault_code.tolist(), strict=True):
-            previous = FAULT_CODES[self._code]
-            label = FAULT_CODES[int(c)]
-            self._code = int(c)
-            rel = (int(t) - (self._t0 or int(t))) * 1e-9
-            clock = time.strftime("%H:%M:%S")
-            if previous != "none":
-                self.print_line(f"{clock}  END    {previous:<16} t = {rel:9.2f} s")
             latency: float | None = None
-            if label != "none":
+            if c:
                 arrived = self.source.arrival_s(int(t))
-                after = ""
                 if arrived is not None:
                     latency = max(0.0, self.clock() - arrived)
-                    after = f"  ({latency:.2f} s after its message arrived)"
-                self.print_line(f"{clock}  ALARM  {label:<16} t = {rel:9.2f} s{after}")
-            self.lines.append(AlarmLine(int(t), label, previous, latency))
+            self._pending.append((int(t), int(c), latency))
+
+    def _flush(self, texts: dict[int, str]) -> None:
+        """Print the pending changes: an alarm's start and end, or (the engine's text says
+        ``(isolation)``) the isolation step renaming it."""
+        for t, c, latency in self._pending:
+            previous = FAULT_CODES[self._code]
+            label = FAULT_CODES[c]
+            self._code = c
+            rel = (t - (self._t0 or t)) * 1e-9
+            clock = time.strftime("%H:%M:%S")
+            renamed = previous != "none" and c != 0 and texts.get(t, "").endswith("(isolation)")
+            if renamed:
+                self.print_line(
+                    f"{clock}  LABEL  {label:<16} t = {rel:9.2f} s  (isolation; onset {previous})"
+                )
+            else:
+                if previous != "none":
+                    self.print_line(f"{clock}  END    {previous:<16} t = {rel:9.2f} s")
+                if label != "none":
+                    after = (
+                        "" if latency is None else f"  ({latency:.2f} s after its message arrived)"
+                    )
+                    self.print_line(f"{clock}  ALARM  {label:<16} t = {rel:9.2f} s{after}")
+            self.lines.append(AlarmLine(t, label, previous, latency, renamed))
+        self._pending = []
 
     def log_issues(self, issues: StreamIssues) -> None:
         """Forward."""
@@ -124,9 +152,10 @@ class AlarmPrinter:
             self.inner.log_issues(issues)
 
     def log_events(self, t_ns: list[int], texts: list[str], levels: list[str]) -> None:
-        """Forward."""
+        """Forward; print the pending alarm changes with these texts."""
         if self.inner is not None:
             self.inner.log_events(t_ns, texts, levels)
+        self._flush(dict(zip(t_ns, texts, strict=True)))
 
     def log_truth(self, events: list[TruthEvent]) -> None:
         """Forward."""
@@ -139,7 +168,8 @@ class AlarmPrinter:
             self.inner.log_properties(properties)
 
     def close(self) -> None:
-        """Forward."""
+        """Print what is pending, forward."""
+        self._flush({})
         if self.inner is not None:
             self.inner.close()
 

@@ -434,7 +434,7 @@ def test_watch_waits_for_the_topics_of_nodes_that_start_after_the_bridge(
     assert "/imu/data" in source.subscribed
     run = run_live(srv, source, tmp_path, "live.bag")
     # the lift is found and named; setting the mower down again may raise a second alarm
-    # (nose down: pitch_lift and odometry_kf read it as a back lift, docs/results_history.md)
+    # (nose down; the isolation's set-down rule names it as the lift, docs/detectors.md)
     assert run.result.alarms and run.result.alarms[0].fault == "lift_front"
     truth = run.result.truth[0]
     assert all(a.start_ns < truth.end_ns for a in run.result.alarms), run.result.alarms
@@ -492,8 +492,10 @@ def test_alarm_printer_prints_start_label_change_and_end_with_exact_latency() ->
     code = FAULT_CODES.index
     t = np.array([10_000_000_000, 11_000_000_000, 12_000_000_000], dtype=np.int64)
     c = np.array([code("lift_front"), code("lift_whole"), 0], dtype=np.int8)
-    printer.log_combined(t[:1], c[:1])
+    printer.log_combined(t[:1], c[:1])  # as the engine does: the event texts follow
+    printer.log_events([int(t[0])], ["ALARM lift_front"], ["WARN"])
     printer.log_combined(t[1:], c[1:])
+    printer.log_events([int(x) for x in t[1:]], ["ALARM lift_whole", "alarm cleared"], ["WARN"] * 2)
     assert [ln.split()[1:3] for ln in lines] == [
         ["ALARM", "lift_front"],
         ["END", "lift_front"],
@@ -502,3 +504,26 @@ def test_alarm_printer_prints_start_label_change_and_end_with_exact_latency() ->
     ]
     assert printer.start_latencies_s == [2.5, 1.5]  # 12.5 s printed - 10 s / 11 s arrived
     assert "(2.50 s after its message arrived)" in lines[0]
+
+
+def test_alarm_printer_prints_a_rename_by_the_isolation_as_a_label_not_a_new_alarm() -> None:
+    import numpy as np
+
+    from mowerwatch.apps.watch import AlarmPrinter
+    from mowerwatch.signals import FAULT_CODES
+
+    lines: list[str] = []
+    printer = AlarmPrinter(None, cast(FoxgloveSource, _Arrivals()), lines.append, lambda: 12.5)
+    code = FAULT_CODES.index
+    t = np.array([10_000_000_000, 10_200_000_000, 11_000_000_000], dtype=np.int64)
+    c = np.array([code("lift_back"), code("lift_front"), 0], dtype=np.int8)
+    printer.log_combined(t, c)
+    texts = ["ALARM lift_back", "ALARM label lift_front (isolation)", "alarm cleared"]
+    printer.log_events([int(x) for x in t], texts, ["WARN"] * 3)
+    assert [ln.split()[1:3] for ln in lines] == [
+        ["ALARM", "lift_back"],
+        ["LABEL", "lift_front"],
+        ["END", "lift_front"],
+    ]
+    assert "(isolation; onset lift_back)" in lines[1]
+    assert printer.start_latencies_s == [2.5]  # the rename is not an alarm start
