@@ -114,7 +114,7 @@ class IsolationSettings(Settings):
     )
     standing_speed_rad_s: float = setting(0.5, "rad/s", gt=0.0, doc="at rest below this")
     set_down_s: float = setting(
-        10.0,
+        4.0,
         "s",
         ge=0.0,
         doc="a tilt within this of a tilt lift's onset that brings the attitude back toward the "

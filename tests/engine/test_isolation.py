@@ -427,10 +427,10 @@ def test_a_small_slow_side_lift_of_a_standing_mower_is_named_by_its_roll() -> No
 
 @pytest.mark.parametrize(
     ("set_down_s", "labels"),
-    [(10.0, ["lift_front", "lift_front"]), (0.0, ["lift_front", "lift_back"])],
+    [(None, ["lift_front", "lift_front"]), (0.0, ["lift_front", "lift_back"])],
 )
 def test_a_front_lift_set_down_again_keeps_the_lifts_name(
-    set_down_s: float, labels: list[str]
+    set_down_s: float | None, labels: list[str]
 ) -> None:
     """The shipped front lift: as it is set down the nose comes down (a back lift's sign) and
     a second alarm starts; its tilt brings the mower back toward the attitude before the
@@ -441,7 +441,7 @@ def test_a_front_lift_set_down_again_keeps_the_lifts_name(
 
     src = open_log(Path(__file__).resolve().parents[2] / "samples" / "lift_front_driving.bag")
     dets, skipped = make_detectors(src.available)
-    settings = IsolationSettings(set_down_s=set_down_s)
+    settings = IsolationSettings() if set_down_s is None else IsolationSettings(set_down_s=0.0)
     res = replay(src, dets, MemorySink(), skipped=skipped, isolation=settings)
     assert [a.fault for a in res.alarms] == labels
     assert [a.onset_fault for a in res.alarms] == ["lift_front", "lift_back"]
