@@ -719,13 +719,6 @@ def compare_reports(paths: Sequence[Path], rules: MatchRules) -> Comparison:
     return cmp
 
 
-_ISOLATION_LINE = re.compile(
-    r"^isolation (?P<dt>[0-9.]+) s after onset: (?P<fault>\S+)(?P<kept> \(kept\))? by .*?"
-    r"\(onset (?P<onset>\S+)\)"
-)
-"""A line of the recording's isolation text log (``Isolation.text``)."""
-
-
 def intervals_from_lane(
     lane: Sequence[tuple[int, str]],
     t_end_ns: int,
@@ -743,25 +736,30 @@ def intervals_from_lane(
             continue
         end = lane[k + 1][0] if k + 1 < len(lane) else max(t_end_ns, t)
         out.append(AlarmInterval(t, end, state))
+    from mowerwatch.engine.isolation import parse_text
+
     for t_r, line in isolations:
-        m = _ISOLATION_LINE.match(line)
-        if m is None or m["kept"]:
+        parsed = parse_text(line)
+        if parsed is None:
             continue
-        onset_ns = t_r - round(float(m["dt"]) * 1e9)
+        dt_s, fault, onset = parsed
+        if fault is None:  # the onset label was kept
+            continue
+        onset_ns = t_r - round(dt_s * 1e9)
         # the interval of that onset: its start within the text's 10 ms rounding
         near = [i for i, a in enumerate(out) if abs(a.start_ns - onset_ns) <= 6_000_000]
         if not near:
             continue
         i = min(near, key=lambda j: abs(out[j].start_ns - onset_ns))
         a = out[i]
-        if a.fault != m["onset"] or a.onset_fault is not None:
+        if a.fault != onset or a.onset_fault is not None:
             continue
         end = a.end_ns
         nxt = out[i + 1] if i + 1 < len(out) else None
-        if nxt is not None and nxt.start_ns == t_r == end and nxt.fault == m["fault"]:
+        if nxt is not None and nxt.start_ns == t_r == end and nxt.fault == fault:
             end = nxt.end_ns  # the lane switched to the class at the decision: one alarm
             del out[i + 1]
-        out[i] = AlarmInterval(a.start_ns, end, m["fault"], m["onset"], t_r)
+        out[i] = AlarmInterval(a.start_ns, end, fault, onset, t_r)
     return out
 
 

@@ -38,6 +38,7 @@ Baseline: the ``baseline_s`` before ``onset - baseline_gap_s``. Time is the log'
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -151,6 +152,22 @@ class Isolation:
         return (
             f"isolation {dt:.2f} s after onset: {name} by {self.rule} (onset {onset_fault}); {ev}"
         )
+
+
+_TEXT_LINE = re.compile(
+    r"^isolation (?P<dt>[0-9.]+) s after onset: (?P<fault>\S+)(?P<kept> \(kept\))? by .*?"
+    r"\(onset (?P<onset>\S+)\)"
+)
+
+
+def parse_text(line: str) -> tuple[float, str | None, str] | None:
+    """Read back a line of :meth:`Isolation.text` (as a recording keeps it): the decision's
+    delay after the onset, s (to 0.01 s), its class (None: the onset label was kept) and the
+    onset label; None for another line."""
+    m = _TEXT_LINE.match(line)
+    if m is None:
+        return None
+    return float(m["dt"]), None if m["kept"] else m["fault"], m["onset"]
 
 
 def isolate(f: dict[str, float], s: IsolationSettings) -> tuple[Fault | None, str]:
@@ -339,11 +356,11 @@ def evidence(
     m_base = sel(ti, b0, b1)
     m_end = sel(ti, t_ns - round(s.end_s * ns), t_ns)
     ref1 = onset_ns - round(s.lookback_s * ns)
-    m_ref = sel(ti, ref1 - round(s.reference_s * ns), ref1)
-    if m_end.any() and m_ref.any() and np.isfinite(q[m_end]).all() and np.isfinite(q[m_ref]).all():
-        zxy, yaw = _body_z_world(q)
-        d = zxy[m_end].mean(axis=0) - zxy[m_ref].mean(axis=0)
-        psi = float(yaw[m_end][-1])
+    end_z = _mean_z_world(imu, t_ns - round(s.end_s * ns), t_ns)
+    ref_z = _mean_z_world(imu, ref1 - round(s.reference_s * ns), ref1)
+    if end_z is not None and ref_z is not None:
+        d = (end_z[0] - ref_z[0], end_z[1] - ref_z[1])
+        psi = float(_body_z_world(q[m_end][-1:])[1][0])
         c, sn = math.cos(psi), math.sin(psi)
         # body z axis tilts forward when the nose goes down, to the right when the left rises
         out["tilt_fwd_deg"] = math.degrees(c * d[0] + sn * d[1])

@@ -387,7 +387,11 @@ def _write_chunks(
             sink.write(TF_STATIC_TOPIC, t0_ns, ser.tf_static(t0_ns, offset))
             counts[TF_STATIC_TOPIC] = 1
         for chunk in chunks:
-            msgs = pending + chunk_messages(chunk, params, ser, seqs, layout, esc)
+            msgs = pending + [
+                m
+                for m in chunk_messages(chunk, params, ser, seqs, layout, esc)
+                if truth_topic or m[2] != TRUTH_TOPIC
+            ]
             msgs.sort(key=lambda m: (m[0], m[1]))
             # anything received after the next chunk's first stamp waits for that chunk
             imu_t = chunk.groups[Group.IMU].t_ns
@@ -396,15 +400,13 @@ def _write_chunks(
             while cut < len(msgs) and msgs[cut][0] < horizon:
                 cut += 1
             for log_ns, _, topic, data in msgs[:cut]:
-                if topic in counts or topic == TF_STATIC_TOPIC:
-                    sink.write(topic, log_ns, data)
-                    counts[topic] += 1
+                sink.write(topic, log_ns, data)
+                counts[topic] += 1
             pending = msgs[cut:]
             truth += chunk.truth
         for log_ns, _, topic, data in pending:
-            if topic in counts or topic == TF_STATIC_TOPIC:
-                sink.write(topic, log_ns, data)
-                counts[topic] += 1
+            sink.write(topic, log_ns, data)
+            counts[topic] += 1
         sink.close()
     except OSError as err:  # a full disk, a read-only folder: the old file is kept
         sink.abort()
