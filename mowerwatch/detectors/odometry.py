@@ -639,6 +639,73 @@ def imu_filter_tau_s(logs: list[dict[Group, Any]]) -> float:
     return tau if math.isfinite(tau) else -1.0
 
 
+WHEEL_DELAY_MAX_S = 0.5
+"""Largest wheel-behind-IMU delay :func:`wheel_delay_s` searches, either sign, s."""
+
+WHEEL_DELAY_MIN_GAIN = 0.1
+"""A fitted wheel delay is kept only if it lowers the yaw-rate mismatch's RMS by this
+fraction against no delay; else 0 (on the simulator's logs the best delay is within one IMU
+sample of 0 and gains nothing)."""
+
+
+def wheel_delay_s(logs: list[dict[Group, Any]], geometry: MowerGeometry) -> tuple[float, float]:
+    """How far the wheel samples lag the IMU, s, and the RMS gain it gives (fraction).
+
+    A log's wheel and IMU messages may be stamped at different points of the pipeline (a
+    robot's odometry published from its controller lags its IMU by a few hundred
+    milliseconds on some robots). For each candidate delay ``d`` (steps of one IMU period,
+    at least 5 ms, up to :data:`WHEEL_DELAY_MAX_S` either way) the gyro's mean yaw rate over
+    each wheel period, shifted back by ``d``, is compared with the wheels' yaw rate
+    ``r (w_r - w_l) / track`` where either is moving; the ``d`` with the least RMS
+    difference is returned if it beats ``d = 0`` by :data:`WHEEL_DELAY_MIN_GAIN`, else 0.
+    """
+    parts: list[tuple[F64Array, F64Array, F64Array, F64Array, BoolArray]] = []
+    rate = 0.0
+    for log in logs:
+        imu, wheels = log.get(Group.IMU), log.get(Group.WHEELS)
+        if imu is None or wheels is None or len(imu) < 3 or len(wheels) < 3:
+            continue
+        gz = imu.col("gyro_z_rad_s")
+        ok = np.isfinite(gz)
+        if ok.sum() < 3:
+            continue
+        t0 = int(imu.t_ns[ok][0])
+        ti = (imu.t_ns[ok] - t0) * 1e-9
+        # integral of the gyro's yaw rate, each row covering the interval ending at it
+        g = np.concatenate(([0.0], np.cumsum(gz[ok][1:] * np.diff(ti))))
+        tw = (wheels.t_ns - t0) * 1e-9
+        w_l, w_r = wheels.col("speed_left_rad_s"), wheels.col("speed_right_rad_s")
+        yw = geometry.wheel_radius_m * (w_r - w_l) / geometry.track_width_m
+        moving = (np.abs(yw) > 0.05) | (np.abs(geometry.wheel_radius_m * (w_l + w_r) / 2) > 0.05)
+        inside = (tw - WHEEL_DELAY_MAX_S > ti[0]) & (tw + WHEEL_DELAY_MAX_S < ti[-1])
+        per = np.diff(tw)
+        use = inside[1:] & inside[:-1] & moving[1:] & np.isfinite(yw[1:]) & (per > 0)
+        parts.append((ti, g, tw, yw, use))
+        rate = max(rate, 1.0 / float(np.median(np.diff(ti))))
+    if not parts or rate <= 0:
+        return 0.0, 0.0
+    step = max(1.0 / rate, 0.005)
+    n = int(WHEEL_DELAY_MAX_S / step)
+    cands = np.arange(-n, n + 1) * step
+    sq = np.zeros(cands.shape[0])
+    count = 0
+    for ti, g, tw, yw, use in parts:
+        per = np.diff(tw)[use]
+        count += int(use.sum())
+        for j, d in enumerate(cands.tolist()):
+            gq = np.interp(tw - d, ti, g)
+            diff = np.diff(gq)[use] / per - yw[1:][use]
+            sq[j] += float(np.sum(diff**2))
+    if count < 20:
+        return 0.0, 0.0
+    zero = int(np.argmin(np.abs(cands)))
+    best = int(np.argmin(sq))
+    if sq[zero] <= 0:
+        return 0.0, 0.0
+    gain = 1.0 - float(np.sqrt(sq[best] / sq[zero]))
+    return (float(cands[best]), gain) if gain >= WHEEL_DELAY_MIN_GAIN else (0.0, gain)
+
+
 def whole_log_batch(log: dict[Group, Any]) -> Batch:
     """One batch holding a whole calibration log."""
     chunks = {g: log.get(g) or GroupChunk.empty(g) for g in Group}
@@ -697,6 +764,9 @@ class OdometryKalmanCalibration(KeyedCalibration):
     accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
     imu_filter_tau_s: float = param(-1.0, "s")
     """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
+    wheel_delay_s: float = param(0.0, "s")
+    """How far the wheel samples lag the IMU: a wheel sample stamped t describes the motion
+    up to ``t - wheel_delay_s`` (:func:`wheel_delay_s`)."""
 
 
 def kf_label(
@@ -745,7 +815,8 @@ class OdometryKalmanDetector(Detector):
     name: ClassVar[str] = "odometry_kf"
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
-        r"yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)|imu_filter_tau_s"
+        r"yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)|imu_filter_tau_s|"
+        r"wheel_delay_(?:s|gain)"
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -832,6 +903,7 @@ class OdometryKalmanDetector(Detector):
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.wheel_rate_hz))
         self._lever = lever_arm(self.geometry, cal.imu_filter_tau_s)
+        self._delay_ns = round(cal.wheel_delay_s * NS_PER_S)
         self.reset()
 
     @property
@@ -869,6 +941,8 @@ class OdometryKalmanDetector(Detector):
         self._x = np.concatenate((np.zeros(3), self._bias0))
         self._p = np.diag([0.1**2] * 3 + [self.config.bias_sigma0_m_s2**2] * 3)
         self._pending = np.empty((0, 8))
+        self._pending_t = np.empty(0, dtype=np.int64)  # their times, ns
+        self._pending_q = np.empty((0, 4))  # their quaternions
         self._last_quat = np.array([[1.0, 0.0, 0.0, 0.0]])
         self._peaks_m_s2 = np.zeros(max(self._hist.n - 1, 0))  # last wheel periods' peaks
         self.seg_peak_m_s2 = np.empty(0)
@@ -1034,18 +1108,19 @@ class OdometryKalmanDetector(Detector):
             )  # |a| along the ground
         )
         m = len(wheels)
-        if m == 0:
-            self.seg_peak_m_s2 = np.zeros(0)
-            self._pending = np.concatenate((self._pending, rows))
-            if len(imu):
-                self._last_quat = quat[-1:]
-            e = np.empty((0, 3))
-            return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), mode
-        # IMU rows up to (excluding) each wheel sample's time, after the carried ones
-        bounds = np.searchsorted(t_imu, wheels.t_ns, side="left")
         n_pending = self._pending.shape[0]
         all_rows = np.concatenate((self._pending, rows)) if n_pending else rows
-        sums, self.seg_peak_m_s2 = self._segments(all_rows, bounds + n_pending)
+        all_t = np.concatenate((self._pending_t, t_imu)) if n_pending else t_imu
+        all_q = np.concatenate((self._pending_q, quat)) if n_pending else quat
+        if m == 0:
+            self.seg_peak_m_s2 = np.zeros(0)
+            self._pending, self._pending_t, self._pending_q = all_rows, all_t, all_q
+            e = np.empty((0, 3))
+            return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), mode
+        # IMU rows (the carried ones first) up to, excluding, each wheel sample's time less
+        # the wheels' delay behind the IMU (wheel_delay_s)
+        bounds = np.searchsorted(all_t, wheels.t_ns - self._delay_ns, side="left")
+        sums, self.seg_peak_m_s2 = self._segments(all_rows, bounds)
         w_l = wheels.col("speed_left_rad_s")
         w_r = wheels.col("speed_right_rad_s")
         t_s = sums[:, 6]
@@ -1062,11 +1137,14 @@ class OdometryKalmanDetector(Detector):
         # quaternion of the last IMU row before each wheel sample (else the carried one)
         last_row = bounds - 1
         q_at = np.repeat(self._last_quat, m, axis=0)
-        if len(imu):
-            has = last_row >= 0
-            q_at[has] = quat[last_row[has]]
-            self._last_quat = quat[-1:]
-        self._pending = np.ascontiguousarray(rows[int(bounds[-1]) :])
+        has = last_row >= 0
+        q_at[has] = all_q[last_row[has]]
+        end = int(bounds[-1])
+        if end > 0:
+            self._last_quat = all_q[end - 1 : end].copy()
+        self._pending = np.ascontiguousarray(all_rows[end:])
+        self._pending_t = all_t[end:].copy()
+        self._pending_q = all_q[end:].copy()
         return wheels.t_ns.copy(), innov, sig, gyro_z - yaw_wheel, q_at, mode
 
     def _channels(self, innov: F64Array, yaw_res: F64Array) -> dict[str, F64Array]:
@@ -1189,7 +1267,16 @@ class OdometryKalmanDetector(Detector):
         standard deviation of the gravity-free acceleration while driving (sets the process
         noise). Innovation mean/sigma per channel: from running the filter on the logs.
         """
-        base = OdometryDetector.fit(data, settings={"evaluation": "gaussian"})
+        try:
+            base = OdometryDetector.fit(data, settings={"evaluation": "gaussian"})
+        except CalibrationError:
+            # no standing stretch: the filter learns the bias online from zero
+            # (bias_learn_s), as it does without a calibration
+            base = {
+                "accel_bias_m_s2": [0.0, 0.0, 0.0],
+                "accel_bias_m_s2_stderr": [math.nan] * 3,
+                "imu_filter_tau_s": imu_filter_tau_s(data.logs),
+            }
         geo = data.geometry if data.geometry is not None else MowerGeometry()
         rules = SegmentRules(wheel_radius_m=geo.wheel_radius_m, track_width_m=geo.track_width_m)
         drive_rows = []
@@ -1220,6 +1307,10 @@ class OdometryKalmanDetector(Detector):
             "imu_filter_tau_s": base["imu_filter_tau_s"],
             "imu_filter_tau_s_unit": "s",
         }
+        delay, gain = wheel_delay_s(data.logs, geo)
+        out["wheel_delay_s"] = delay
+        out["wheel_delay_s_unit"] = "s"
+        out["wheel_delay_gain"] = gain
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[I64Array] = []
         for log in data.logs:

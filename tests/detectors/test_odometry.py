@@ -6,9 +6,13 @@ import numpy as np
 import pytest
 
 from mowerwatch.detectors.base import CalibrationData, DetectorOutput
+from mowerwatch.detectors.common import MowerGeometry
 from mowerwatch.detectors.odometry import (
+    DEFAULT_KF_SIGMA,
+    WHEEL_DELAY_MIN_GAIN,
     OdometryDetector,
     OdometryKalmanDetector,
+    wheel_delay_s,
 )
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.errors import CalibrationError
@@ -294,10 +298,54 @@ def test_kalman_fit_recovers_the_accelerometer_bias_and_the_channel_spreads() ->
     assert not run(det, make_arx_log(seed=33).chunks).alarm.any()
 
 
-def test_kalman_fit_without_a_standing_segment_names_what_is_missing() -> None:
+def test_kalman_fit_without_a_standing_segment_learns_the_bias_online() -> None:
+    # a robot that never stands still in its log (e.g. a public Husky bag): the bias starts
+    # at zero (the filter learns it in bias_learn_s) and the driving spreads are still fitted
     log = make_arx_log(seed=3, duration_s=10.0, stand_s=0.2).chunks
     with pytest.raises(CalibrationError, match="standing-still"):
-        OdometryKalmanDetector.fit(CalibrationData([log]))
+        OdometryDetector.fit(CalibrationData([log]))
+    out = OdometryKalmanDetector.fit(CalibrationData([log]))
+    assert out["accel_bias_m_s2"] == [0.0, 0.0, 0.0]
+    assert out["vx_driving_sigma"] > 0 and out["vx_driving_sigma"] != DEFAULT_KF_SIGMA["vx"][1]
+
+
+def _wheels_stamped_late(
+    groups: dict[Group, GroupChunk], delay_s: float
+) -> dict[Group, GroupChunk]:
+    """``groups`` with every wheel message stamped ``delay_s`` later than the motion it
+    describes (as a robot whose odometry leaves its controller late)."""
+    w = groups[Group.WHEELS]
+    late = GroupChunk(Group.WHEELS, w.t_ns + round(delay_s * 1e9), w.values)
+    return {**groups, Group.WHEELS: late}
+
+
+def test_wheel_delay_is_found_and_zero_when_there_is_none() -> None:
+    groups = simulate("fault_free_mowing", 90.0, seed=3, terrain="gentle").groups
+    geo = MowerGeometry()
+    assert wheel_delay_s([dict(groups)], geo)[0] == 0.0
+    delay, gain = wheel_delay_s([_wheels_stamped_late(dict(groups), 0.25)], geo)
+    assert abs(delay - 0.25) <= 1.0 / 180.0 + 1e-9
+    assert gain > WHEEL_DELAY_MIN_GAIN
+
+
+def test_a_fitted_wheel_delay_realigns_the_yaw_test_and_keeps_cut_invariance() -> None:
+    groups = _wheels_stamped_late(
+        dict(simulate("fault_free_mowing", 60.0, seed=4, terrain="gentle").groups), 0.25
+    )
+    plain = run(OdometryKalmanDetector(), groups)
+    aligned = run(OdometryKalmanDetector(calibration={"wheel_delay_s": 0.25}), groups)
+    rms = {
+        k: float(np.sqrt(np.nanmean(o.residuals["yaw_rate_rad_s"] ** 2)))
+        for k, o in (("plain", plain), ("aligned", aligned))
+    }
+    assert rms["aligned"] < 0.5 * rms["plain"]
+    for seed in (1, 2):
+        cut = run(
+            OdometryKalmanDetector(calibration={"wheel_delay_s": 0.25}),
+            groups,
+            random_cuts(groups, seed=seed),
+        )
+        assert_identical(aligned, cut)
 
 
 @pytest.mark.parametrize("cls", [OdometryDetector, OdometryKalmanDetector])

@@ -1,0 +1,156 @@
+"""Operating points: false alarms per quiet hour against detection, delay and labels.
+
+Run (not in CI; about 5 minutes per point on 2 cores)::
+
+    .venv/bin/python benchmarks/bench_operating_points.py [--set-key odometry_kf.tail_margin]
+        [--values 1.25,1.5,1.75,2.0] [--suite-dir DIR] [--hours-per-terrain 6] [--workers 2]
+
+For each value of one detector setting (default ``odometry_kf.tail_margin``, the margin by
+which its thresholds clear the largest fault-free residual seen in calibration):
+
+1. the held-out ``mowing`` suite (``mowerwatch simulate --suite mowing --out DIR``, made in
+   ``--suite-dir`` when it is not there), calibrated with ``mowerwatch calibrate`` on its
+   fault-free seeds 100+ and scored with ``mowerwatch evaluate`` on every other log, with the
+   setting added to the calibrated table: ``combined`` detected, first label right, median
+   and p95 delay, the weakest case;
+2. the quiet hours of ``benchmarks/bench_quiet_hours.py`` (``--hours-per-terrain`` hours per
+   terrain, seeds ``--seed-base``+; 1000+: the test hours) with the same setting:
+   ``combined`` false alarms per hour.
+
+It prints one row per value, so the trade-off between the false-alarm target and the
+detection targets is read off one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_quiet_hours as quiet
+
+from mowerwatch.sim.suites import CALIBRATION_SEEDS_FROM, MOWING_TERRAINS
+from mowerwatch.truth import load_truth, sidecar_path
+
+
+def cli(*args: str) -> None:
+    """Run one mowerwatch subcommand with this interpreter; stop on failure."""
+    cmd = [sys.executable, "-c", "from mowerwatch.cli import main; main()", *args]
+    proc = subprocess.run(cmd, check=False, stdout=subprocess.DEVNULL)
+    if proc.returncode != 0:
+        raise SystemExit(f"mowerwatch {args[0]} failed (exit {proc.returncode})")
+
+
+def suite_logs(folder: Path) -> tuple[list[Path], list[Path]]:
+    """(calibration logs, scored logs) of a mowing suite folder: fault-free seeds 100-199
+    calibrate, every other log with a truth sidecar is scored."""
+    logs = sorted(p for p in folder.glob("*.bag") if sidecar_path(p).exists())
+    cal = []
+    for p in logs:
+        seed = int(p.stem.rsplit("_s", 1)[1])
+        if not load_truth(sidecar_path(p)) and CALIBRATION_SEEDS_FROM <= seed < 200:
+            cal.append(p)
+    return cal, [p for p in logs if p not in cal]
+
+
+def with_value(config_text: str, key: str, value: float, out: Path) -> Path:
+    """The calibration file with ``key = value`` in the detector's table."""
+    name, _, setting = key.partition(".")
+    lines = config_text.split("\n")
+    i = lines.index(f"[{name}]")
+    lines.insert(i + 1, f"{setting} = {value!r}")
+    out.write_text("\n".join(lines))
+    return out
+
+
+def suite_figures(doc: dict[str, Any]) -> dict[str, Any]:
+    """``combined``'s figures from an evaluation JSON."""
+    ev = [e for e in doc["events"] if e["detector"] == "combined"]
+    hit = [e for e in ev if e["detected"]]
+    delays = np.array([e["delay_s"] for e in hit]) if hit else np.array([np.nan])
+    cases: dict[str, list[int]] = {}
+    for e in ev:
+        c = cases.setdefault(e["case"], [0, 0])
+        c[0] += 1
+        c[1] += int(e["detected"])
+    weak = min(cases.items(), key=lambda kv: kv[1][1] / kv[1][0])
+    return {
+        "events": len(ev),
+        "detected": len(hit),
+        "first_label_right": sum(
+            bool(e["detected"]) and e["alarm_fault"] == e["case"].split("/")[0] for e in ev
+        ),
+        "median_s": float(np.median(delays)),
+        "p95_s": float(np.percentile(delays, 95)),
+        "weakest": f"{weak[0]} {weak[1][1]}/{weak[1][0]}",
+        "suite_false_alarms": sum(1 for f in doc["false_alarms"] if f["detector"] == "combined"),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--set-key", default="odometry_kf.tail_margin")
+    ap.add_argument("--values", default="1.25,1.5,1.75,2.0")
+    ap.add_argument("--suite-dir", type=Path, default=Path("runs/mowing"))
+    ap.add_argument("--hours-per-terrain", type=int, default=6)
+    ap.add_argument("--seed-base", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    values = [float(v) for v in args.values.split(",")]
+    t0 = time.perf_counter()
+    if not (args.suite_dir / "suite.json").exists():
+        cli("simulate", "--suite", "mowing", "--out", str(args.suite_dir))
+    cal, scored = suite_logs(args.suite_dir)
+    quiet_base = quiet.calibrate(list(MOWING_TERRAINS), 10.0)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="points-") as tmp:
+        base = Path(tmp) / "mower.toml"
+        cli("calibrate", *map(str, cal), "--out", str(base))
+        text = base.read_text()
+        for v in values:
+            cfg = with_value(text, args.set_key, v, Path(tmp) / f"m{v}.toml")
+            out = Path(tmp) / f"eval{v}.json"
+            cli("evaluate", *map(str, scored), "--config", str(cfg), "--json", str(out))
+            row = {"value": v, **suite_figures(json.loads(out.read_text()))}
+            config = quiet.with_setting(quiet_base, f"{args.set_key}={v!r}")
+            jobs = [
+                (t, args.seed_base + 100 * i + k, 3600.0, config, "default")
+                for i, t in enumerate(MOWING_TERRAINS)
+                for k in range(args.hours_per_terrain)
+            ]
+            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                res = list(pool.map(quiet.run_one, jobs))
+            hours = sum(r["hours"] for r in res)
+            fa = sum(r["false_alarms"][quiet.COMBINED] for r in res)
+            row.update(quiet_hours=hours, quiet_false_alarms=fa, per_hour=fa / hours)
+            rows.append(row)
+            print(f"  {args.set_key} = {v:g}: {row}", flush=True)
+    print(f"\n{args.set_key} against the targets (combined; {time.perf_counter() - t0:.0f} s):\n")
+    print(
+        "| value | detected | first label right | median / p95 s | weakest case | "
+        "quiet false alarms | per hour |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['value']:g} | {r['detected']}/{r['events']} | {r['first_label_right']} | "
+            f"{r['median_s']:.2f} / {r['p95_s']:.2f} | {r['weakest']} | "
+            f"{r['quiet_false_alarms']} in {r['quiet_hours']:.0f} h | {r['per_hour']:.2f} |"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
