@@ -109,7 +109,7 @@ from mowerwatch.detectors.evaluation import (
     make_evaluator,
 )
 from mowerwatch.detectors.segments import NS_PER_S, MotionState, SegmentRules, motion_flags
-from mowerwatch.errors import CalibrationError
+from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import QUAT_FIELDS, LeverArm, gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
     Batch,
@@ -640,7 +640,7 @@ def imu_filter_tau_s(logs: list[dict[Group, Any]]) -> float:
 
 
 WHEEL_DELAY_MAX_S = 0.5
-"""Largest wheel-behind-IMU delay :func:`wheel_delay_s` searches, either sign, s."""
+"""Largest wheel-behind-IMU delay :func:`wheel_delay_s` searches, s."""
 
 WHEEL_DELAY_MIN_GAIN = 0.1
 """A fitted wheel delay is kept only if it lowers the yaw-rate mismatch's RMS by this
@@ -654,7 +654,8 @@ def wheel_delay_s(logs: list[dict[Group, Any]], geometry: MowerGeometry) -> tupl
     A log's wheel and IMU messages may be stamped at different points of the pipeline (a
     robot's odometry published from its controller lags its IMU by a few hundred
     milliseconds on some robots). For each candidate delay ``d`` (steps of one IMU period,
-    at least 5 ms, up to :data:`WHEEL_DELAY_MAX_S` either way) the gyro's mean yaw rate over
+    at least 5 ms, from 0 up to :data:`WHEEL_DELAY_MAX_S`; an IMU behind the wheels is not
+    searched: waiting for its rows would hold every wheel sample back) the gyro's mean yaw rate over
     each wheel period, shifted back by ``d``, is compared with the wheels' yaw rate
     ``r (w_r - w_l) / track`` where either is moving; the ``d`` with the least RMS
     difference is returned if it beats ``d = 0`` by :data:`WHEEL_DELAY_MIN_GAIN`, else 0.
@@ -686,7 +687,7 @@ def wheel_delay_s(logs: list[dict[Group, Any]], geometry: MowerGeometry) -> tupl
         return 0.0, 0.0
     step = max(1.0 / rate, 0.005)
     n = int(WHEEL_DELAY_MAX_S / step)
-    cands = np.arange(-n, n + 1) * step
+    cands = np.arange(0, n + 1) * step
     sq = np.zeros(cands.shape[0])
     count = 0
     for ti, g, tw, yw, use in parts:
@@ -698,7 +699,7 @@ def wheel_delay_s(logs: list[dict[Group, Any]], geometry: MowerGeometry) -> tupl
             sq[j] += float(np.sum(diff**2))
     if count < 20:
         return 0.0, 0.0
-    zero = int(np.argmin(np.abs(cands)))
+    zero = 0
     best = int(np.argmin(sq))
     if sq[zero] <= 0:
         return 0.0, 0.0
@@ -765,8 +766,8 @@ class OdometryKalmanCalibration(KeyedCalibration):
     imu_filter_tau_s: float = param(-1.0, "s")
     """The IMU's attitude-filter time constant for the lever-arm compensation (-1: none)."""
     wheel_delay_s: float = param(0.0, "s")
-    """How far the wheel samples lag the IMU: a wheel sample stamped t describes the motion
-    up to ``t - wheel_delay_s`` (:func:`wheel_delay_s`)."""
+    """How far the wheel samples lag the IMU, >= 0: a wheel sample stamped t describes the
+    motion up to ``t - wheel_delay_s`` (:func:`wheel_delay_s`)."""
 
 
 def kf_label(
@@ -903,6 +904,12 @@ class OdometryKalmanDetector(Detector):
         )
         self._hist = AttitudeHistory(round(cfg.label_window_s * cfg.wheel_rate_hz))
         self._lever = lever_arm(self.geometry, cal.imu_filter_tau_s)
+        if not cal.wheel_delay_s >= 0.0:
+            # a negative delay (the IMU behind the wheels) would need IMU rows not yet received
+            raise ConfigError(
+                f"[{self.name}] wheel_delay_s = {cal.wheel_delay_s!r}: must be >= 0 s "
+                "(the wheels' delay behind the IMU)"
+            )
         self._delay_ns = round(cal.wheel_delay_s * NS_PER_S)
         self.reset()
 

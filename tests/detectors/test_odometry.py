@@ -15,7 +15,7 @@ from mowerwatch.detectors.odometry import (
     wheel_delay_s,
 )
 from mowerwatch.engine.batching import make_chunk
-from mowerwatch.errors import CalibrationError
+from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
     FAULT_CODES,
@@ -326,6 +326,14 @@ def test_wheel_delay_is_found_and_zero_when_there_is_none() -> None:
     delay, gain = wheel_delay_s([_wheels_stamped_late(dict(groups), 0.25)], geo)
     assert abs(delay - 0.25) <= 1.0 / 180.0 + 1e-9
     assert gain > WHEEL_DELAY_MIN_GAIN
+    # wheels stamped early (the IMU behind them) are not searched: that would need IMU rows
+    # from after each wheel sample
+    assert wheel_delay_s([_wheels_stamped_late(dict(groups), -0.25)], geo)[0] == 0.0
+
+
+def test_a_negative_wheel_delay_is_refused() -> None:
+    with pytest.raises(ConfigError, match="wheel_delay_s"):
+        OdometryKalmanDetector(calibration={"wheel_delay_s": -0.1})
 
 
 def test_a_fitted_wheel_delay_realigns_the_yaw_test_and_keeps_cut_invariance() -> None:
