@@ -10,7 +10,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from mowerwatch.cli import calibrate, evaluate
+from mowerwatch.cli import get_app
 from mowerwatch.config import load_config
 from mowerwatch.engine.replay import replay
 from mowerwatch.engine.setup import make_detectors
@@ -33,15 +33,7 @@ S = 1_000_000_000
 
 @pytest.fixture(scope="module")
 def app() -> typer.Typer:
-    app = typer.Typer()
-
-    @app.callback()
-    def _root() -> None:
-        """Test shell."""
-
-    evaluate.register(app)
-    calibrate.register(app)
-    return app
+    return get_app()
 
 
 def _bag(folder: Path, name: str = "drive.bag", seconds: float = 6.0) -> Path:

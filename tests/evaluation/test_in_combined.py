@@ -6,10 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import typer
 from typer.testing import CliRunner
 
-from mowerwatch.cli import evaluate
+from mowerwatch.cli import get_app
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.engine.setup import make_detectors
 from mowerwatch.errors import ConfigError
@@ -64,13 +63,7 @@ def test_a_wrong_type_is_refused_naming_the_detector_and_the_key(value: object) 
 
 
 def test_evaluate_refuses_a_wrong_type_with_one_error_line(tmp_path: Path) -> None:
-    app = typer.Typer()
-
-    @app.callback()
-    def _root() -> None:
-        """Test shell."""
-
-    evaluate.register(app)
+    app = get_app()
     store = typestore("ros1")
     bag = write_log(
         tmp_path / "d.bag", "ros1", DEFAULT_TOPICS, default_messages(2.0, store=store), store=store
