@@ -38,6 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_quiet_hours as quiet
 
+from mowerwatch.config import load_config, write_config
 from mowerwatch.sim.suites import CALIBRATION_SEEDS_FROM, MOWING_TERRAINS
 from mowerwatch.truth import load_truth, sidecar_path
 
@@ -60,16 +61,6 @@ def suite_logs(folder: Path) -> tuple[list[Path], list[Path]]:
         if not load_truth(sidecar_path(p)) and CALIBRATION_SEEDS_FROM <= seed < 200:
             cal.append(p)
     return cal, [p for p in logs if p not in cal]
-
-
-def with_value(config_text: str, key: str, value: float, out: Path) -> Path:
-    """The calibration file with ``key = value`` in the detector's table."""
-    name, _, setting = key.partition(".")
-    lines = config_text.split("\n")
-    i = lines.index(f"[{name}]")
-    lines.insert(i + 1, f"{setting} = {value!r}")
-    out.write_text("\n".join(lines))
-    return out
 
 
 def suite_figures(doc: dict[str, Any]) -> dict[str, Any]:
@@ -116,9 +107,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="points-") as tmp:
         base = Path(tmp) / "mower.toml"
         cli("calibrate", *map(str, cal), "--out", str(base))
-        text = base.read_text()
+        calibrated = load_config(base)
         for v in values:
-            cfg = with_value(text, args.set_key, v, Path(tmp) / f"m{v}.toml")
+            cfg = Path(tmp) / f"m{v}.toml"
+            write_config(cfg, quiet.with_setting(calibrated, f"{args.set_key}={v!r}"))
             out = Path(tmp) / f"eval{v}.json"
             cli("evaluate", *map(str, scored), "--config", str(cfg), "--json", str(out))
             row = {"value": v, **suite_figures(json.loads(out.read_text()))}

@@ -655,8 +655,8 @@ def wheel_delay_s(logs: list[dict[Group, Any]], geometry: MowerGeometry) -> tupl
     robot's odometry published from its controller lags its IMU by a few hundred
     milliseconds on some robots). For each candidate delay ``d`` (steps of one IMU period,
     at least 5 ms, from 0 up to :data:`WHEEL_DELAY_MAX_S`; an IMU behind the wheels is not
-    searched: waiting for its rows would hold every wheel sample back) the gyro's mean yaw rate over
-    each wheel period, shifted back by ``d``, is compared with the wheels' yaw rate
+    searched: waiting for its rows would hold every wheel sample back) the gyro's mean yaw
+    rate over each wheel period, shifted back by ``d``, is compared with the wheels' yaw rate
     ``r (w_r - w_l) / track`` where either is moving; the ``d`` with the least RMS
     difference is returned if it beats ``d = 0`` by :data:`WHEEL_DELAY_MIN_GAIN`, else 0.
     """
@@ -699,11 +699,10 @@ def wheel_delay_s(logs: list[dict[Group, Any]], geometry: MowerGeometry) -> tupl
             sq[j] += float(np.sum(diff**2))
     if count < 20:
         return 0.0, 0.0
-    zero = 0
-    best = int(np.argmin(sq))
-    if sq[zero] <= 0:
+    best = int(np.argmin(sq))  # candidate 0 is no delay
+    if sq[0] <= 0:
         return 0.0, 0.0
-    gain = 1.0 - float(np.sqrt(sq[best] / sq[zero]))
+    gain = 1.0 - float(np.sqrt(sq[best] / sq[0]))
     return (float(cands[best]), gain) if gain >= WHEEL_DELAY_MIN_GAIN else (0.0, gain)
 
 
