@@ -108,7 +108,13 @@ from mowerwatch.detectors.evaluation import (
     Evaluator,
     make_evaluator,
 )
-from mowerwatch.detectors.segments import NS_PER_S, MotionState, SegmentRules, motion_flags
+from mowerwatch.detectors.segments import (
+    NO_RUN_NS,
+    NS_PER_S,
+    MotionState,
+    SegmentRules,
+    motion_flags,
+)
 from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import QUAT_FIELDS, LeverArm, gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
@@ -122,9 +128,6 @@ from mowerwatch.signals import (
     I64Array,
     fault_code,
 )
-
-NO_RUN_NS = int(np.iinfo(np.int64).min)
-"""``MotionFlags.straight_since_ns`` where no straight run is under way."""
 
 ACCEL_COLS = ("accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
 GYRO_COLS = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s")

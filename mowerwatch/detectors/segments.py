@@ -46,6 +46,9 @@ NS_PER_S = 1_000_000_000
 _NONE = np.iinfo(np.int64).min
 """Sentinel for "no such time" in int64 time arrays."""
 
+NO_RUN_NS = int(_NONE)
+"""``MotionFlags.straight_since_ns`` where no straight run is under way."""
+
 
 @dataclass(frozen=True)
 class SegmentRules:
