@@ -30,7 +30,15 @@ Two registered detectors:
     (not in a wheel period of partial free fall, mean vertical acceleration below
     ``-unloaded_accel_m_s2``: the wheels are off the ground, launched by a bump). The
     updates bound the integration drift and learn the accelerometer bias online (in the
-    first seconds; ``bias_learn_s`` of no alarms). With the wheels trusted (small measurement
+    first seconds; ``bias_learn_s`` of no alarms). The vertical axis carries two more terms,
+    ``c = [cx, cy]`` (m/s^2), for a constant tilt error of the orientation (an attitude
+    filter's offset from a gyro bias, an IMU frame mounted askew): it adds ``cx up_x + cy
+    up_y`` (``up``: world up in body axes) to the vertical gravity-free acceleration, nothing
+    on flat ground and a sign that flips with the heading on a slope, so mowing up and down
+    a slope teaches it (``tilt_sigma0_m_s2``, ``tilt_walk_m_s2_sqrt_s``; only from vertical
+    innovations within ``tilt_gate_sigma`` of their sigma, not from bumps and lifts). Measured
+    on 12 tuning hours on steep rough slopes: the 5 false alarms of ``dz`` gone (16 -> 11),
+    docs/results_history.md. With the wheels trusted (small measurement
     noise) each innovation is the velocity change the IMU saw during one wheel period and the
     wheels did not, so the test channels accumulate them with time constant
     ``accumulate_tau_s`` (leaky sums, exact across batches):
@@ -116,7 +124,13 @@ from mowerwatch.detectors.segments import (
     motion_flags,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
-from mowerwatch.geometry import QUAT_FIELDS, LeverArm, gravity_free_accel, pitch_roll_rad
+from mowerwatch.geometry import (
+    QUAT_FIELDS,
+    LeverArm,
+    gravity_free_accel,
+    pitch_roll_rad,
+    up_in_body,
+)
 from mowerwatch.signals import (
     Batch,
     BoolArray,
@@ -264,6 +278,22 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     accel_noise_m_s2: float = setting(1.0, "m/s^2", gt=0.0)
     bias_walk_m_s2_sqrt_s: float = setting(0.01, "m/s^2/sqrt(s)", ge=0.0)
     bias_sigma0_m_s2: float = setting(0.2, "m/s^2", ge=0.0)
+    tilt_sigma0_m_s2: float = setting(
+        0.1,
+        "m/s^2",
+        ge=0.0,
+        doc="start spread of the tilt terms (g times the orientation's tilt error, per unit "
+        "of world up along body x and y) in the vertical acceleration; 0 (with "
+        "tilt_walk_m_s2_sqrt_s = 0): no tilt terms",
+    )
+    tilt_walk_m_s2_sqrt_s: float = setting(0.001, "m/s^2/sqrt(s)", ge=0.0)
+    tilt_gate_sigma: float = setting(
+        3.0,
+        "1",
+        gt=0.0,
+        doc="the tilt terms learn only from vertical innovations within this many of their "
+        "predicted sigmas (not from bumps and lifts)",
+    )
     wheel_speed_sigma_m_s: float = setting(0.01, "m/s", gt=0.0)
     lateral_sigma_m_s: float = setting(0.005, "m/s", gt=0.0)
     imu_rate_hz: float = setting(180.0, "Hz", gt=0.0)
@@ -901,6 +931,8 @@ class OdometryKalmanDetector(Detector):
             }
         self._q_a = cfg.accel_noise_m_s2**2 / cfg.imu_rate_hz
         self._q_b = cfg.bias_walk_m_s2_sqrt_s**2
+        self._q_c = cfg.tilt_walk_m_s2_sqrt_s**2
+        self._tilt = cfg.tilt_sigma0_m_s2 > 0.0 or cfg.tilt_walk_m_s2_sqrt_s > 0.0
         self._r = np.diag(
             [cfg.wheel_speed_sigma_m_s**2, cfg.lateral_sigma_m_s**2, cfg.lateral_sigma_m_s**2]
         )
@@ -949,7 +981,12 @@ class OdometryKalmanDetector(Detector):
         self._last_t_ns: int | None = None
         self._x = np.concatenate((np.zeros(3), self._bias0))
         self._p = np.diag([0.1**2] * 3 + [self.config.bias_sigma0_m_s2**2] * 3)
-        self._pending = np.empty((0, 8))
+        # the vertical axis' tilt terms c (m/s^2) and the covariance of [vz, bz, cx, cy]
+        self._c = np.zeros(2)
+        self._pz = np.diag(
+            [0.1**2, self.config.bias_sigma0_m_s2**2] + [self.config.tilt_sigma0_m_s2**2] * 2
+        )
+        self._pending = np.empty((0, 10))
         self._pending_t = np.empty(0, dtype=np.int64)  # their times, ns
         self._pending_q = np.empty((0, 4))  # their quaternions
         self._last_quat = np.array([[1.0, 0.0, 0.0, 0.0]])
@@ -1049,11 +1086,18 @@ class OdometryKalmanDetector(Detector):
             (float(p[i, i]), float(p[i, i + 3]), float(p[i + 3, i]), float(p[i + 3, i + 3]))
             for i in range(3)
         )
-        shared = by == bz and rs[1] == rs[2]
+        tilt = self._tilt
+        shared = not tilt and by == bz and rs[1] == rs[2]
         x0, x1, x2, b0, b1, b2 = self._x.tolist()
+        c0, c1 = self._c.tolist()
+        # the vertical block [vz, bz, cx, cy]'s covariance, symmetric: its upper triangle
+        z00, z01, z02, z03, z11, z12, z13, z22, z23, z33 = self._pz[np.triu_indices(4)].tolist()
+        q_c = self._q_c
+        gate2 = self.config.tilt_gate_sigma**2
         predict, update = self._predict, self._update
         ok = np.isfinite(v_wheel) & (sums[:, 6] > 0)
         cols = (sums[:, 0], sums[:, 1], sums[:, 2], sums[:, 4], sums[:, 5], sums[:, 6])
+        ups = sums[:, 8:10].tolist()
         for k, (sa0, sa1, sa2, sw1, sw2, t, z0, upd) in enumerate(
             zip(*(c.tolist() for c in cols), v_wheel.tolist(), ok.tolist(), strict=True)
         ):
@@ -1061,25 +1105,61 @@ class OdometryKalmanDetector(Detector):
             vx = x0
             x0 = x0 + (sa0 - b0 * t)
             x1 = x1 + ((sa1 - sw2 * vx) - b1 * t)
-            x2 = x2 + ((sa2 + sw1 * vx) - b2 * t)
             q = (q_a * t + q_b * t**3 / 3.0, -q_b * t**2 / 2.0, q_b * t)
             bx = predict(bx, t, q)
             by = predict(by, t, q)
-            bz = by if shared else predict(bz, t, q)
+            if tilt:
+                # vz += int(a_z) - bz T - cx int(up_x) - cy int(up_y); F = I + e0 f^T
+                ux, uy = ups[k]
+                x2 = x2 + ((sa2 + sw1 * vx) - b2 * t - c0 * ux - c1 * uy)
+                w0 = -t * z01 - ux * z02 - uy * z03  # w = P f, f = (0, -t, -ux, -uy)
+                w1 = -t * z11 - ux * z12 - uy * z13
+                w2 = -t * z12 - ux * z22 - uy * z23
+                w3 = -t * z13 - ux * z23 - uy * z33
+                z00 = z00 + 2.0 * w0 + (-t * w1 - ux * w2 - uy * w3) + q[0]
+                z01, z02, z03 = z01 + w1 + q[1], z02 + w2, z03 + w3
+                z11 += q[2]
+                z22 += q_c * t
+                z33 += q_c * t
+            else:
+                x2 = x2 + ((sa2 + sw1 * vx) - b2 * t)
+                bz = by if shared else predict(bz, t, q)
             if not upd:
                 continue
             e0, e1, e2 = z0 - x0, 0.0 - x1, 0.0 - x2
             innov[k] = (e0, e1, e2)
-            sig[k] = (bx[0] + rs[0], by[0] + rs[1], bz[0] + rs[2])  # variances until below
+            var_z = z00 if tilt else bz[0]
+            sig[k] = (bx[0] + rs[0], by[0] + rs[1], var_z + rs[2])  # variances until below
             bx, kv0, kb0 = update(bx, rs[0])
             by, kv1, kb1 = update(by, rs[1])
-            if shared:
+            if tilt:
+                # update with H = e0: P -= g c^T, c = P e0, g = c / s. For an outlier (a bump,
+                # a lift) the tilt terms learn nothing: a Schmidt update (their gains zero,
+                # Joseph form), which leaves their own block unreduced and is otherwise alike
+                s_z = z00 + rs[2]
+                g0, g1, g2, g3 = z00 / s_z, z01 / s_z, z02 / s_z, z03 / s_z
+                if e2 * e2 <= gate2 * s_z:
+                    z22, z23, z33 = z22 - g2 * z02, z23 - g2 * z03, z33 - g3 * z03
+                else:
+                    g2 = g3 = 0.0
+                z11, z12, z13 = z11 - g1 * z01, z12 - g1 * z02, z13 - g1 * z03
+                z00, z01, z02, z03 = z00 - g0 * z00, z01 - g0 * z01, z02 - g0 * z02, z03 - g0 * z03
+                kv2, kb2 = g0, g1
+                c0, c1 = c0 + g2 * e2, c1 + g3 * e2
+            elif shared:
                 bz, kv2, kb2 = by, kv1, kb1
             else:
                 bz, kv2, kb2 = update(bz, rs[2])
             x0, x1, x2 = x0 + kv0 * e0, x1 + kv1 * e1, x2 + kv2 * e2
             b0, b1, b2 = b0 + kb0 * e0, b1 + kb1 * e1, b2 + kb2 * e2
         self._x = np.array([x0, x1, x2, b0, b1, b2])
+        self._c = np.array([c0, c1])
+        if tilt:
+            pz = np.empty((4, 4))
+            pz[np.triu_indices(4)] = (z00, z01, z02, z03, z11, z12, z13, z22, z23, z33)
+            pz[np.tril_indices(4, -1)] = pz.T[np.tril_indices(4, -1)]
+            self._pz = pz
+            bz = (z00, z01, z01, z11)
         p = np.zeros((6, 6))
         for i, blk in enumerate((bx, by, bz)):
             p[i, i], p[i, i + 3], p[i + 3, i], p[i + 3, i + 3] = blk
@@ -1107,14 +1187,16 @@ class OdometryKalmanDetector(Detector):
         quat = imu.cols(*QUAT_FIELDS)
         gyro = imu.cols(*GYRO_COLS)
         acc = self._lever.to_axle(gravity_free_accel(imu.cols(*ACCEL_COLS), quat), gyro, dt)
+        up = up_in_body(quat)
         ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
         rows = np.column_stack(
             (
                 np.where(ok[:, None], acc, 0.0) * dt[:, None],
                 np.where(ok[:, None], gyro, 0.0) * dt[:, None],
                 np.where(ok, dt, 0.0),
-                np.where(ok, np.hypot(acc[:, 0], acc[:, 1]), 0.0),
-            )  # |a| along the ground
+                np.where(ok, np.hypot(acc[:, 0], acc[:, 1]), 0.0),  # |a| along the ground
+                np.where(ok[:, None], up[:, :2], 0.0) * dt[:, None],  # world up in body x, y
+            )
         )
         m = len(wheels)
         n_pending = self._pending.shape[0]

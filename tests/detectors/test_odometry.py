@@ -16,13 +16,14 @@ from mowerwatch.detectors.odometry import (
 )
 from mowerwatch.engine.batching import make_chunk
 from mowerwatch.errors import CalibrationError, ConfigError
-from mowerwatch.geometry import gravity_free_accel, pitch_roll_rad
+from mowerwatch.geometry import QUAT_FIELDS, gravity_free_accel, pitch_roll_rad
 from mowerwatch.signals import (
     FAULT_CODES,
     G_M_S2,
     GROUP_FIELDS,
     TRACK_WIDTH_M,
     WHEEL_RADIUS_M,
+    F64Array,
     Group,
     GroupChunk,
 )
@@ -376,3 +377,51 @@ def test_plain_integrator_is_cut_invariant_when_its_bias_window_closes_at_a_batc
     # cut right after the sample that completes the bias window (found in CI by hypothesis)
     cut = run(OdometryDetector(), data, [int(whole.t_ns[first - 1])])
     assert_identical(whole, cut)
+
+
+def _orientation_tilted(
+    groups: dict[Group, GroupChunk], rotvec_rad: tuple[float, float, float]
+) -> dict[Group, GroupChunk]:
+    """``groups`` with the IMU's orientation off by a constant body-frame rotation
+    ``rotvec_rad`` (an attitude filter's tilt error, or its frame mounted askew), the
+    accelerometer and gyro untouched."""
+    from scipy.spatial.transform import Rotation
+
+    imu = groups[Group.IMU]
+    names = GROUP_FIELDS[Group.IMU]
+    cols = [names.index(f) for f in QUAT_FIELDS]
+    q = imu.values[:, cols]
+    rot = Rotation.from_quat(q[:, [1, 2, 3, 0]]) * Rotation.from_rotvec(rotvec_rad)
+    values = imu.values.copy()
+    values[:, cols] = rot.as_quat()[:, [3, 0, 1, 2]]
+    return {**groups, Group.IMU: GroupChunk(Group.IMU, imu.t_ns, values)}
+
+
+def test_kalman_odometry_learns_a_tilted_orientation_from_the_slopes() -> None:
+    # a tilt error of the orientation adds g * tilt * (world up along body x, for a tilt
+    # about body y) to the vertical gravity-free acceleration: nothing on flat ground, a
+    # sign that flips with the heading on a slope. Mowing up and down 15-20 deg slopes, the
+    # filter's tilt terms learn it and the unexplained height change stays smaller than
+    # without them (measured: 0.0038 against 0.0058 m RMS after two minutes)
+    groups = dict(simulate("fault_free_mowing", 240.0, seed=2, terrain="steep_rough").groups)
+    tilt = 0.03  # rad about body y (1.7 deg: an attitude filter's error, a frame askew)
+    tilted = _orientation_tilted(groups, (0.0, tilt, 0.0))
+    off = {"tilt_sigma0_m_s2": 0.0, "tilt_walk_m_s2_sqrt_s": 0.0}
+    dz: dict[str, float] = {}
+    learnt: dict[str, F64Array] = {}
+    for name, g, settings in (
+        ("with", tilted, {}),
+        ("without", tilted, off),
+        ("reference", groups, {}),
+    ):
+        det = OdometryKalmanDetector(**settings)
+        out = run(det, g)
+        late = out.t_ns >= out.t_ns[0] + 120 * 1_000_000_000  # after two minutes
+        dz[name] = float(np.sqrt(np.nanmean(out.residuals["dz_m"][late] ** 2)))
+        learnt[name] = det._c.copy()
+    assert dz["with"] < 0.75 * dz["without"]
+    # against the untilted log, the term of up along x moved by most of -g * tilt (measured
+    # 70 % in four minutes, 80 % in ten: the slopes teach it slowly), the other hardly
+    change = (learnt["with"] - learnt["reference"]) / (G_M_S2 * tilt)
+    assert -1.1 < change[0] < -0.5
+    assert abs(change[1]) < 0.3
