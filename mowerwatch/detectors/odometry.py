@@ -38,7 +38,7 @@ Two registered detectors:
     a slope teaches it (``tilt_sigma0_m_s2``, ``tilt_walk_m_s2_sqrt_s``; only from vertical
     innovations within ``tilt_gate_sigma`` of their sigma, not from bumps and lifts). Measured
     on 12 tuning hours on steep rough slopes: the 5 false alarms of ``dz`` gone (16 -> 11),
-    docs/results_history.md. With the wheels trusted (small measurement
+    docs/detectors.md. With the wheels trusted (small measurement
     noise) each innovation is the velocity change the IMU saw during one wheel period and the
     wheels did not, so the test channels accumulate them with time constant
     ``accumulate_tau_s`` (leaky sums, exact across batches):
@@ -279,14 +279,14 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     bias_walk_m_s2_sqrt_s: float = setting(0.01, "m/s^2/sqrt(s)", ge=0.0)
     bias_sigma0_m_s2: float = setting(0.2, "m/s^2", ge=0.0)
     tilt_sigma0_m_s2: float = setting(
-        0.1,
+        0.03,
         "m/s^2",
         ge=0.0,
         doc="start spread of the tilt terms (g times the orientation's tilt error, per unit "
         "of world up along body x and y) in the vertical acceleration; 0 (with "
         "tilt_walk_m_s2_sqrt_s = 0): no tilt terms",
     )
-    tilt_walk_m_s2_sqrt_s: float = setting(0.001, "m/s^2/sqrt(s)", ge=0.0)
+    tilt_walk_m_s2_sqrt_s: float = setting(0.0003, "m/s^2/sqrt(s)", ge=0.0)
     tilt_gate_sigma: float = setting(
         3.0,
         "1",

@@ -29,7 +29,17 @@ clears its margin times that peak, as the other detectors do.
 Turns on the spot: a drive wheel climbing a root while the body pivots tilts it about y for
 longer than a caster does on a straight leg. While the commanded forward speed is at most
 ``spin_max_speed_m_s`` and ``|gyro_z|`` exceeds ``spin_rate_rad_s``, and for
-``spin_settle_s`` after, every deviation is 0 (no test; the calibration sees the same).
+``spin_settle_s`` after, the nose-up tests have their own fault-free peaks, fitted on those
+samples of the calibration logs only (``dpitch_<ms>ms_peak_up<tier>_spin_rad``, with at least
+``MIN_SPIN_S`` of turning), and a wider margin, ``spin_margin``: a few minutes of turns in
+calibration see only part of their tail (over 12 tuning hours on rough, steep and bumpy
+ground the largest nose-up deviation in a turn reached 2.1 times the calibrated spin peak;
+nose down 3.1). There the deviation is scaled by ``margin * peak / (spin_margin * spin
+peak)``, at most 1, so that the same threshold stands for the spin peak times
+``spin_margin`` and a turn is never tested more finely than driving. The nose-down tests
+stay off while turning (a back lift in a turn is found by the current models and the
+odometry filter within 0.1-0.2 s), and so does every test without a spin peak (calibration
+logs without turns on the spot or without commands).
 
 ``evaluation = "cusum"`` (the shared setting) runs Page's test on the same standardised
 deviations; the scales are sized for the Gaussian test's single-sample threshold, so the
@@ -74,6 +84,8 @@ DEFAULT_SIGMA_RAD = 0.01
 """Uncalibrated fault-free spread of each window's pitch change, rad."""
 DEFAULT_PEAK_RAD = 0.07
 """Uncalibrated largest fault-free pitch change (about 4 deg, rough ground), rad."""
+MIN_SPIN_S = 10.0
+"""Least time turning on the spot (s, summed over the calibration logs) to fit spin peaks."""
 SIDES: tuple[str, ...] = ("up", "down")
 """The two sides of a pitch change: nose up (front lift, pitch falls) and nose down (back lift)."""
 TIERS: tuple[str, ...] = ("", "_held")
@@ -98,7 +110,9 @@ def window_key(window_s: float) -> str:
     return f"dpitch_{round(window_s * 1000)}ms"
 
 
-PEAK_KEYS = r"dpitch_\d+ms_(?:mean|sigma|peak_up|peak_down|peak_up_held|peak_down_held)_rad"
+PEAK_KEYS = (
+    r"dpitch_\d+ms_(?:mean|sigma|peak_up|peak_down|peak_up_held|peak_down_held)(?:_spin)?_rad"
+)
 """Pattern of the per-window calibration keys."""
 
 
@@ -127,6 +141,9 @@ class PitchLiftSettings(ResidualTest):
     spin_rate_rad_s: float = setting(0.2, "rad/s", gt=0.0)
     spin_settle_s: float = setting(0.5, "s", ge=0.0)
     spin_max_speed_m_s: float = setting(0.05, "m/s", ge=0.0)
+    spin_margin: float = setting(
+        3.0, "1", gt=0.0, doc="nose-up tests while turning on the spot, times the spin peak"
+    )
 
     def check(self) -> None:
         try:
@@ -141,7 +158,7 @@ class PitchLiftDetector(Detector):
 
     name: ClassVar[str] = "pitch_lift"
     title: ClassVar[str] = "Pitch change over 0.25/0.5/1 s beyond the terrain's (front/back lift)"
-    calibration_keys: ClassVar[str] = r"windows_s|hold_s|" + PEAK_KEYS
+    calibration_keys: ClassVar[str] = r"windows_s|hold_s|spin_s|" + PEAK_KEYS
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
         Group.IMU: ("gyro_y_rad_s", "gyro_z_rad_s"),
     }
@@ -169,6 +186,8 @@ class PitchLiftDetector(Detector):
         self.sigmas: dict[str, float] = {}
         self.peaks: dict[str, float] = {}
         """``<window>_<side>`` -> largest fault-free deviation on that side, rad."""
+        self.spin_peaks: dict[str, float] = {}
+        """The same while turning on the spot, rad (NaN: not calibrated, not tested there)."""
         self.scales: dict[str, float] = {}
         """``<window>_<side>`` -> spread the side's test standardises with, rad."""
         self._hold_n = max(1, round(c.hold_s * c.imu_rate_hz) + 1)
@@ -183,6 +202,7 @@ class PitchLiftDetector(Detector):
                         continue
                     ks = f"{k}_{side}{tier}"
                     self.peaks[ks] = cal.value(f"{k}_peak_{side}{tier}_rad", DEFAULT_PEAK_RAD)
+                    self.spin_peaks[ks] = cal.value(f"{k}_peak_{side}{tier}_spin_rad", math.nan)
                     self.scales[ks] = effective_sigma(
                         "gaussian",
                         self.sigmas[k],
@@ -193,7 +213,17 @@ class PitchLiftDetector(Detector):
                         c.false_alarms_per_hour,
                         c.imu_rate_hz,
                     )
+        self.spin_factor: dict[str, float] = {}
+        """What a deviation is multiplied by while turning on the spot (0: not tested)."""
+        for ks, sp in self.spin_peaks.items():
+            margin = c.hold_margin if ks.endswith("_held") else c.tail_margin
+            # nose up only: a back lift in a turn is the current models' and odometry's
+            tested = sp > 0 and ks.startswith(tuple(f"{k}_up" for k in self._n))
+            self.spin_factor[ks] = (
+                min(1.0, margin * self.peaks[ks] / (c.spin_margin * sp)) if tested else 0.0
+            )
         self._held = WindowMin(self._hold_n, len(SIDES))
+        self._held_spin = WindowMin(self._hold_n, len(SIDES))
         self._spin = WindowSums(max(1, round(c.spin_settle_s * c.imu_rate_hz) + 1))
         self._sums = WindowSums(max(self._n.values()))
         self.reset()
@@ -230,6 +260,7 @@ class PitchLiftDetector(Detector):
         c = self.config
         self._sums.reset()
         self._held.reset()
+        self._held_spin.reset()
         self._spin.reset()
         self._cmd_v = math.nan
         self._last_t_ns: int | None = None
@@ -294,28 +325,46 @@ class PitchLiftDetector(Detector):
         counts = c_all[d:, 0] - np.nan_to_num(c_all[:m, 0])
         return np.asarray(counts > 0.5, dtype=np.bool_)
 
-    def deviations(self, batch: Batch) -> tuple[I64Array, dict[str, F64Array], dict[str, F64Array]]:
-        """Per IMU sample: t_ns, the pitch change of each window (rad, key ``dpitch_<ms>ms``)
-        and each test's one-sided deviation (rad >= 0, key ``dpitch_<ms>ms_<side><tier>``;
-        NaN where undefined)."""
+    def deviation_parts(
+        self, batch: Batch
+    ) -> tuple[I64Array, dict[str, F64Array], dict[str, F64Array], dict[str, F64Array], BoolArray]:
+        """Per IMU sample: t_ns, the pitch change of each window (rad, key ``dpitch_<ms>ms``),
+        each test's one-sided deviation (rad >= 0, key ``dpitch_<ms>ms_<side><tier>``; NaN
+        where undefined) as the driving test sees it (0 while turning on the spot) and as the
+        spin test sees it (unscaled; the held tier over those samples too), and whether the
+        mower turned on the spot (:meth:`spinning`)."""
         t, changes = self.pitch_changes(batch)
         spun = self.spinning(batch)
-        fast: list[F64Array] = []
+        raw: dict[str, F64Array] = {}
         for k, r in changes.items():
             mean = self.means[k]
             with np.errstate(invalid="ignore"):
-                fast += [
-                    np.where(spun, 0.0, np.maximum(mean - r, 0.0)),
-                    np.where(spun, 0.0, np.maximum(r - mean, 0.0)),
-                ]
-        cols = np.column_stack(fast) if t.shape[0] else np.empty((0, 2 * len(self._n)))
-        dev: dict[str, F64Array] = {}
-        for i, (k, side) in enumerate((k, side) for k in self._n for side in SIDES):
-            dev[f"{k}_{side}"] = cols[:, i]
+                raw[f"{k}_up"] = np.maximum(mean - r, 0.0)
+                raw[f"{k}_down"] = np.maximum(r - mean, 0.0)
+        drive = {ks: np.where(spun, 0.0, v) for ks, v in raw.items()}
+        spin = dict(raw)
         k = self._held_key
-        held = self._held.update(np.column_stack([dev[f"{k}_{side}"] for side in SIDES]))
+        if t.shape[0]:
+            held = self._held.update(np.column_stack([drive[f"{k}_{side}"] for side in SIDES]))
+            held_spin = self._held_spin.update(
+                np.column_stack([raw[f"{k}_{side}"] for side in SIDES])
+            )
+        else:
+            held = held_spin = np.empty((0, len(SIDES)))
         for i, side in enumerate(SIDES):
-            dev[f"{k}_{side}_held"] = held[:, i]
+            drive[f"{k}_{side}_held"] = held[:, i]
+            spin[f"{k}_{side}_held"] = held_spin[:, i]
+        return t, changes, drive, spin, spun
+
+    def deviations(self, batch: Batch) -> tuple[I64Array, dict[str, F64Array], dict[str, F64Array]]:
+        """Per IMU sample: t_ns, the pitch change of each window (rad) and each test's
+        deviation (rad >= 0; NaN where undefined): the driving one, or while turning on the
+        spot the spin one times ``spin_factor`` (see :meth:`deviation_parts`)."""
+        t, changes, drive, spin, spun = self.deviation_parts(batch)
+        dev = {
+            ks: np.where(spun, spin[ks] * self.spin_factor[ks], v) if self.spin_factor[ks] else v
+            for ks, v in drive.items()
+        }
         return t, changes, dev
 
     def update(self, batch: Batch) -> DetectorOutput:
@@ -384,18 +433,29 @@ class PitchLiftDetector(Detector):
             raise CalibrationError(f"{cls.name}: no log with an IMU pitch rate")
         det = cls(calibration=out, windows_s=windows_s, hold_s=hold_s, **data.rate_settings(cls))
         peaks: dict[str, float] = {}
+        spin_peaks: dict[str, float] = {}
+        spin_s = 0.0
         for log in data.logs:
             det.reset()
-            _, _, dev = det.deviations(whole_log_batch(log))
-            for ks, d in dev.items():
+            _, _, drive, spin, spun = det.deviation_parts(whole_log_batch(log))
+            spin_s += float(spun.sum()) / det.config.imu_rate_hz
+            for ks, d in drive.items():
                 ok = d[np.isfinite(d)]
                 peaks[ks] = max(peaks.get(ks, 0.0), float(ok.max()) if ok.size else 0.0)
+                d_spin = spin[ks][spun]
+                ok = d_spin[np.isfinite(d_spin)]
+                spin_peaks[ks] = max(spin_peaks.get(ks, 0.0), float(ok.max()) if ok.size else 0.0)
         for k in vals:
             for test in (f"{side}{tier}" for side in SIDES for tier in TIERS):
                 if f"{k}_{test}" not in peaks:
                     continue
                 out[f"{k}_peak_{test}_rad"] = peaks[f"{k}_{test}"]
                 out[f"{k}_peak_{test}_rad_unit"] = "rad"
+                if spin_s >= MIN_SPIN_S:
+                    out[f"{k}_peak_{test}_spin_rad"] = spin_peaks[f"{k}_{test}"]
+                    out[f"{k}_peak_{test}_spin_rad_unit"] = "rad"
+        out["spin_s"] = spin_s
+        out["spin_s_unit"] = "s"
         out["n_samples"] = int(n_min)
         out["residual_sigma"] = max(out[f"{k}_sigma_rad"] for k in vals)
         return out

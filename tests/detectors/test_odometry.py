@@ -402,26 +402,31 @@ def test_kalman_odometry_learns_a_tilted_orientation_from_the_slopes() -> None:
     # about body y) to the vertical gravity-free acceleration: nothing on flat ground, a
     # sign that flips with the heading on a slope. Mowing up and down 15-20 deg slopes, the
     # filter's tilt terms learn it and the unexplained height change stays smaller than
-    # without them (measured: 0.0038 against 0.0058 m RMS after two minutes)
+    # without them. The default prior (0.03 m/s^2) is sized for the simulator's attitude
+    # filter (a few mrad); an IMU mounted 1.7 deg askew wants a wider one, as set here
+    # (measured: 0.0038 against 0.0058 m RMS after two minutes; 0.0054 with the default)
     groups = dict(simulate("fault_free_mowing", 240.0, seed=2, terrain="steep_rough").groups)
-    tilt = 0.03  # rad about body y (1.7 deg: an attitude filter's error, a frame askew)
+    tilt = 0.03  # rad about body y
     tilted = _orientation_tilted(groups, (0.0, tilt, 0.0))
+    wide = {"tilt_sigma0_m_s2": 0.1, "tilt_walk_m_s2_sqrt_s": 0.001}
     off = {"tilt_sigma0_m_s2": 0.0, "tilt_walk_m_s2_sqrt_s": 0.0}
     dz: dict[str, float] = {}
     learnt: dict[str, F64Array] = {}
     for name, g, settings in (
-        ("with", tilted, {}),
+        ("wide", tilted, wide),
+        ("default", tilted, {}),
         ("without", tilted, off),
-        ("reference", groups, {}),
+        ("reference", groups, wide),
     ):
         det = OdometryKalmanDetector(**settings)
         out = run(det, g)
         late = out.t_ns >= out.t_ns[0] + 120 * 1_000_000_000  # after two minutes
         dz[name] = float(np.sqrt(np.nanmean(out.residuals["dz_m"][late] ** 2)))
         learnt[name] = det._c.copy()
-    assert dz["with"] < 0.75 * dz["without"]
+    assert dz["wide"] < 0.75 * dz["without"]
+    assert dz["wide"] < dz["default"] < dz["without"]
     # against the untilted log, the term of up along x moved by most of -g * tilt (measured
     # 70 % in four minutes, 80 % in ten: the slopes teach it slowly), the other hardly
-    change = (learnt["with"] - learnt["reference"]) / (G_M_S2 * tilt)
+    change = (learnt["wide"] - learnt["reference"]) / (G_M_S2 * tilt)
     assert -1.1 < change[0] < -0.5
     assert abs(change[1]) < 0.3

@@ -191,3 +191,61 @@ def test_a_nose_up_while_turning_on_the_spot_is_not_tested() -> None:
     out = run(PitchLiftDetector(), spinning)
     assert not out.alarm.any()
     assert_identical(out, run(PitchLiftDetector(), spinning, random_cuts(spinning, seed=3)))
+
+
+def _spin_log(nose_deg: float) -> dict[Group, GroupChunk]:
+    """10 s turning on the spot at 0.8 rad/s; at 5 s the nose goes up (``nose_deg`` > 0)
+    or down by ``abs(nose_deg)`` over 0.3 s and stays there."""
+    n = 180 * 10
+    t = np.arange(n, dtype=np.int64) * NS // 180
+    imu = np.zeros((n, 10))
+    imu[900:954, 4] = -np.radians(nose_deg) / 0.3
+    imu[:, 5] = 0.8
+    imu[:, 6] = 1.0
+    ct = t[::18]
+    cmd = np.zeros((ct.shape[0], 2))
+    cmd[:, 1] = 0.8
+    return {Group.IMU: GroupChunk(Group.IMU, t, imu), Group.CMD: GroupChunk(Group.CMD, ct, cmd)}
+
+
+def test_a_turn_on_the_spot_is_tested_nose_up_against_its_own_peaks() -> None:
+    """Calibrated with spin peaks, a held 10 deg nose-up in a turn is a front lift when the
+    turns' own peaks times ``spin_margin`` (3) are below it, not when they are above; the
+    nose-down side stays untested in turns."""
+    drive = {
+        **{f"dpitch_{ms}ms_peak_{s}_rad": 0.06 for ms in (250, 500, 1000) for s in ("up", "down")},
+        **{f"dpitch_1000ms_peak_{s}_held_rad": 0.04 for s in ("up", "down")},
+    }
+
+    def with_spin(peak_rad: float) -> dict[str, float]:
+        return {**drive, **{k.replace("_rad", "_spin_rad"): peak_rad for k in drive}}
+
+    calm = PitchLiftDetector(calibration=with_spin(0.05))  # 3 x 0.05 rad = 8.6 deg
+    assert calm.spin_factor["dpitch_1000ms_up"] == pytest.approx(2.0 * 0.06 / (3.0 * 0.05))
+    assert calm.spin_factor["dpitch_1000ms_up_held"] == pytest.approx(1.75 * 0.04 / 0.15)
+    assert calm.spin_factor["dpitch_1000ms_down"] == 0.0
+    quiet = PitchLiftDetector(calibration=with_spin(0.01))
+    assert quiet.spin_factor["dpitch_1000ms_up"] == 1.0  # never finer than driving
+    out = run(calm, _spin_log(10.0))
+    assert set(out.fault_code[out.alarm].tolist()) == {FAULT_CODES.index("lift_front")}
+    log = _spin_log(10.0)
+    assert_identical(out, run(calm, log, random_cuts(log, seed=4)))
+    assert not run(calm, _spin_log(-10.0)).alarm.any()  # nose down: not tested in turns
+    rough = PitchLiftDetector(calibration=with_spin(0.08))  # 3 x 0.08 rad = 13.8 deg
+    assert not run(rough, _spin_log(10.0)).alarm.any()
+
+
+def test_fit_writes_spin_peaks_only_with_enough_turning() -> None:
+    data = _spin_log(0.0)
+    imu = data[Group.IMU]
+    values = imu.values.copy()
+    values[:, 4] = np.random.default_rng(5).normal(0.0, 0.01, imu.values.shape[0])
+    noisy = {**data, Group.IMU: GroupChunk(Group.IMU, imu.t_ns, values)}
+    fitted = PitchLiftDetector.fit(CalibrationData([noisy]))
+    assert fitted["spin_s"] == pytest.approx(10.0, abs=0.1)
+    assert fitted["dpitch_1000ms_peak_up_held_spin_rad"] > 0.0
+    # only 10 s of the log can be turning; without commands nothing is
+    no_cmd = {Group.IMU: noisy[Group.IMU]}
+    fitted = PitchLiftDetector.fit(CalibrationData([no_cmd]))
+    assert fitted["spin_s"] == 0.0
+    assert not any(k.endswith("_spin_rad") for k in fitted)
