@@ -36,11 +36,13 @@ Two registered detectors:
     up_y`` (``up``: world up in body axes) to the vertical gravity-free acceleration, nothing
     on flat ground and a sign that flips with the heading on a slope, so mowing up and down
     a slope teaches it (``tilt_sigma0_m_s2``, ``tilt_walk_m_s2_sqrt_s``; only from vertical
-    innovations within ``tilt_gate_sigma`` of their sigma, not from bumps and lifts). Measured
-    on 12 tuning hours on steep rough slopes: the 5 false alarms of ``dz`` gone (16 -> 11),
-    docs/detectors.md. With the wheels trusted (small measurement
-    noise) each innovation is the velocity change the IMU saw during one wheel period and the
-    wheels did not, so the test channels accumulate them with time constant
+    innovations within ``tilt_gate_sigma`` of their sigma, not from bumps and lifts). Opt-in
+    (off by default): on 12 tuning hours on steep rough slopes they removed the 5 false
+    alarms of ``dz`` (16 -> 11), but on the 30 held-out hours the count stayed 14 and the
+    thesis suite lost 4 of 134 driving faults (docs/detectors.md). With the wheels trusted
+    (small measurement noise) each innovation is the velocity change the IMU saw during one
+    wheel period and the wheels did not, so the test channels accumulate them with time
+    constant
     ``accumulate_tau_s`` (leaky sums, exact across batches):
 
     * ``vx_m_s`` / ``vy_m_s``: along-track / lateral velocity the IMU saw and the wheels did
@@ -279,14 +281,15 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     bias_walk_m_s2_sqrt_s: float = setting(0.01, "m/s^2/sqrt(s)", ge=0.0)
     bias_sigma0_m_s2: float = setting(0.2, "m/s^2", ge=0.0)
     tilt_sigma0_m_s2: float = setting(
-        0.03,
+        0.0,
         "m/s^2",
         ge=0.0,
         doc="start spread of the tilt terms (g times the orientation's tilt error, per unit "
         "of world up along body x and y) in the vertical acceleration; 0 (with "
-        "tilt_walk_m_s2_sqrt_s = 0): no tilt terms",
+        "tilt_walk_m_s2_sqrt_s = 0): no tilt terms. Opt-in: 0.03 for a few mrad, 0.1 for "
+        "an IMU a degree or two askew",
     )
-    tilt_walk_m_s2_sqrt_s: float = setting(0.0003, "m/s^2/sqrt(s)", ge=0.0)
+    tilt_walk_m_s2_sqrt_s: float = setting(0.0, "m/s^2/sqrt(s)", ge=0.0)
     tilt_gate_sigma: float = setting(
         3.0,
         "1",

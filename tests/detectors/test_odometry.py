@@ -401,21 +401,21 @@ def test_kalman_odometry_learns_a_tilted_orientation_from_the_slopes() -> None:
     # a tilt error of the orientation adds g * tilt * (world up along body x, for a tilt
     # about body y) to the vertical gravity-free acceleration: nothing on flat ground, a
     # sign that flips with the heading on a slope. Mowing up and down 15-20 deg slopes, the
-    # filter's tilt terms learn it and the unexplained height change stays smaller than
-    # without them. The default prior (0.03 m/s^2) is sized for the simulator's attitude
-    # filter (a few mrad); an IMU mounted 1.7 deg askew wants a wider one, as set here
-    # (measured: 0.0038 against 0.0058 m RMS after two minutes; 0.0054 with the default)
+    # filter's (opt-in) tilt terms learn it and the unexplained height change stays smaller
+    # than without them. A prior for a few mrad (0.03 m/s^2) learns a 1.7 deg tilt slowly;
+    # the wide one, for an IMU mounted askew, fast (measured: dz RMS after two minutes
+    # 0.0038 m wide, 0.0054 narrow, 0.0058 without)
     groups = dict(simulate("fault_free_mowing", 240.0, seed=2, terrain="steep_rough").groups)
     tilt = 0.03  # rad about body y
     tilted = _orientation_tilted(groups, (0.0, tilt, 0.0))
     wide = {"tilt_sigma0_m_s2": 0.1, "tilt_walk_m_s2_sqrt_s": 0.001}
-    off = {"tilt_sigma0_m_s2": 0.0, "tilt_walk_m_s2_sqrt_s": 0.0}
+    narrow = {"tilt_sigma0_m_s2": 0.03, "tilt_walk_m_s2_sqrt_s": 0.0003}
     dz: dict[str, float] = {}
     learnt: dict[str, F64Array] = {}
     for name, g, settings in (
         ("wide", tilted, wide),
-        ("default", tilted, {}),
-        ("without", tilted, off),
+        ("narrow", tilted, narrow),
+        ("without", tilted, {}),
         ("reference", groups, wide),
     ):
         det = OdometryKalmanDetector(**settings)
@@ -423,8 +423,9 @@ def test_kalman_odometry_learns_a_tilted_orientation_from_the_slopes() -> None:
         late = out.t_ns >= out.t_ns[0] + 120 * 1_000_000_000  # after two minutes
         dz[name] = float(np.sqrt(np.nanmean(out.residuals["dz_m"][late] ** 2)))
         learnt[name] = det._c.copy()
+    assert np.all(learnt["without"] == 0.0)  # the default: no tilt terms
     assert dz["wide"] < 0.75 * dz["without"]
-    assert dz["wide"] < dz["default"] < dz["without"]
+    assert dz["wide"] < dz["narrow"] < dz["without"]
     # against the untilted log, the term of up along x moved by most of -g * tilt (measured
     # 70 % in four minutes, 80 % in ten: the slopes teach it slowly), the other hardly
     change = (learnt["wide"] - learnt["reference"]) / (G_M_S2 * tilt)

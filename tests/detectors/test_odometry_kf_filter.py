@@ -50,7 +50,7 @@ def matrix_step(
 
 @pytest.mark.parametrize("tilt", [True, False])
 def test_block_filter_matches_the_matrix_filter_over_many_steps(tilt: bool) -> None:
-    settings = {} if tilt else {"tilt_sigma0_m_s2": 0.0, "tilt_walk_m_s2_sqrt_s": 0.0}
+    settings = {"tilt_sigma0_m_s2": 0.03, "tilt_walk_m_s2_sqrt_s": 0.0003} if tilt else {}
     det = REGISTRY["odometry_kf"](**settings)
     assert isinstance(det, OdometryKalmanDetector)
     rng = np.random.default_rng(7)
@@ -91,4 +91,4 @@ def test_block_filter_matches_the_matrix_filter_over_many_steps(tilt: bool) -> N
         gated = np.abs(innov[:, 2]) > det.config.tilt_gate_sigma * sig[:, 2]
         assert 0 < gated.sum() < m // 2  # both kinds of update were taken
     else:
-        assert np.all(det._c == 0.0)  # no tilt terms: the 6-state filter exactly
+        assert np.all(det._c == 0.0)  # no tilt terms (the default): the 6-state filter exactly
