@@ -33,8 +33,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_quiet_hours as quiet
 
@@ -64,26 +62,20 @@ def suite_logs(folder: Path) -> tuple[list[Path], list[Path]]:
 
 
 def suite_figures(doc: dict[str, Any]) -> dict[str, Any]:
-    """``combined``'s figures from an evaluation JSON."""
-    ev = [e for e in doc["events"] if e["detector"] == "combined"]
-    hit = [e for e in ev if e["detected"]]
-    delays = np.array([e["delay_s"] for e in hit]) if hit else np.array([np.nan])
-    cases: dict[str, list[int]] = {}
-    for e in ev:
-        c = cases.setdefault(e["case"], [0, 0])
-        c[0] += 1
-        c[1] += int(e["detected"])
-    weak = min(cases.items(), key=lambda kv: kv[1][1] / kv[1][0])
+    """``combined``'s figures from an evaluation JSON (``mowerwatch evaluate --json``: its
+    summary over all events and per case)."""
+    combined = doc["detectors"]["combined"]
+    a = combined["all"]
+    cases = [c for c in combined["cases"].values() if c["n_events"]]
+    weak = min(cases, key=lambda c: c["detected"] / c["n_events"])
     return {
-        "events": len(ev),
-        "detected": len(hit),
-        "first_label_right": sum(
-            bool(e["detected"]) and e["alarm_fault"] == e["case"].split("/")[0] for e in ev
-        ),
-        "median_s": float(np.median(delays)),
-        "p95_s": float(np.percentile(delays, 95)),
-        "weakest": f"{weak[0]} {weak[1][1]}/{weak[1][0]}",
-        "suite_false_alarms": sum(1 for f in doc["false_alarms"] if f["detector"] == "combined"),
+        "events": a["n_events"],
+        "detected": a["detected"],
+        "first_label_right": a["first_label_correct"],
+        "median_s": a["delay_median_s"],
+        "p95_s": a["delay_p95_s"],
+        "weakest": f"{weak['case']} {weak['detected']}/{weak['n_events']}",
+        "suite_false_alarms": a["false_alarms"],
     }
 
 

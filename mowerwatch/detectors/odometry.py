@@ -42,8 +42,7 @@ Two registered detectors:
     thesis suite lost 4 of 134 driving faults (docs/detectors.md). With the wheels trusted
     (small measurement noise) each innovation is the velocity change the IMU saw during one
     wheel period and the wheels did not, so the test channels accumulate them with time
-    constant
-    ``accumulate_tau_s`` (leaky sums, exact across batches):
+    constant ``accumulate_tau_s`` (leaky sums, exact across batches):
 
     * ``vx_m_s`` / ``vy_m_s``: along-track / lateral velocity the IMU saw and the wheels did
       not (a collision, a slip, a held mower; a side push),
@@ -1190,7 +1189,9 @@ class OdometryKalmanDetector(Detector):
         quat = imu.cols(*QUAT_FIELDS)
         gyro = imu.cols(*GYRO_COLS)
         acc = self._lever.to_axle(gravity_free_accel(imu.cols(*ACCEL_COLS), quat), gyro, dt)
-        up = up_in_body(quat)
+        # world up in body x, y for the tilt terms (gravity_free_accel computed it too; off,
+        # nothing reads the columns)
+        up = up_in_body(quat)[:, :2] if self._tilt else np.zeros((len(imu), 2))
         ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyro), axis=1)
         rows = np.column_stack(
             (
@@ -1198,7 +1199,7 @@ class OdometryKalmanDetector(Detector):
                 np.where(ok[:, None], gyro, 0.0) * dt[:, None],
                 np.where(ok, dt, 0.0),
                 np.where(ok, np.hypot(acc[:, 0], acc[:, 1]), 0.0),  # |a| along the ground
-                np.where(ok[:, None], up[:, :2], 0.0) * dt[:, None],  # world up in body x, y
+                np.where(ok[:, None], up, 0.0) * dt[:, None],  # world up in body x, y
             )
         )
         m = len(wheels)

@@ -188,6 +188,8 @@ class PitchLiftDetector(Detector):
         """``<window>_<side>`` -> largest fault-free deviation on that side, rad."""
         self.spin_peaks: dict[str, float] = {}
         """The same while turning on the spot, rad (NaN: not calibrated, not tested there)."""
+        self.spin_factor: dict[str, float] = {}
+        """What a deviation is multiplied by while turning on the spot (0: not tested)."""
         self.scales: dict[str, float] = {}
         """``<window>_<side>`` -> spread the side's test standardises with, rad."""
         self._hold_n = max(1, round(c.hold_s * c.imu_rate_hz) + 1)
@@ -202,7 +204,14 @@ class PitchLiftDetector(Detector):
                         continue
                     ks = f"{k}_{side}{tier}"
                     self.peaks[ks] = cal.value(f"{k}_peak_{side}{tier}_rad", DEFAULT_PEAK_RAD)
-                    self.spin_peaks[ks] = cal.value(f"{k}_peak_{side}{tier}_spin_rad", math.nan)
+                    sp = cal.value(f"{k}_peak_{side}{tier}_spin_rad", math.nan)
+                    self.spin_peaks[ks] = sp
+                    # nose up only: a back lift in a turn is the current models' and odometry's
+                    self.spin_factor[ks] = (
+                        min(1.0, margin * self.peaks[ks] / (c.spin_margin * sp))
+                        if side == "up" and sp > 0
+                        else 0.0
+                    )
                     self.scales[ks] = effective_sigma(
                         "gaussian",
                         self.sigmas[k],
@@ -213,15 +222,6 @@ class PitchLiftDetector(Detector):
                         c.false_alarms_per_hour,
                         c.imu_rate_hz,
                     )
-        self.spin_factor: dict[str, float] = {}
-        """What a deviation is multiplied by while turning on the spot (0: not tested)."""
-        for ks, sp in self.spin_peaks.items():
-            margin = c.hold_margin if ks.endswith("_held") else c.tail_margin
-            # nose up only: a back lift in a turn is the current models' and odometry's
-            tested = sp > 0 and ks.startswith(tuple(f"{k}_up" for k in self._n))
-            self.spin_factor[ks] = (
-                min(1.0, margin * self.peaks[ks] / (c.spin_margin * sp)) if tested else 0.0
-            )
         self._held = WindowMin(self._hold_n, len(SIDES))
         self._held_spin = WindowMin(self._hold_n, len(SIDES))
         self._spin = WindowSums(max(1, round(c.spin_settle_s * c.imu_rate_hz) + 1))
