@@ -9,10 +9,17 @@ body frame from fault-free logs:
   rest (``|gyro| < 0.05 rad/s``, ``|accel|`` within 1 m/s^2 of g), rotated onto +z by the
   smallest rotation;
 * **yaw of the mount** from driving: the levelled horizontal specific force against the body
-  acceleration the wheels give (``dv/dt`` forward, ``v * yaw_rate`` to the left, both
-  smoothed over 0.5 s), as the angle that best maps one onto the other (2-D Procrustes, rows
-  where the wheel acceleration exceeds 0.1 m/s^2). Without such driving the yaw stays 0 and
-  the table says so.
+  acceleration (the wheels' ``dv/dt`` forward; their ``v`` times the gyro's levelled yaw
+  rate to the left, as skid-steer wheels overstate turns), both smoothed over 0.5 s and then
+  less their moving mean over :data:`HIGH_PASS_S` (the gravity a slope adds changes slowly),
+  as the angle that best maps one onto the other (2-D Procrustes, rows where the wheel
+  acceleration exceeds 0.1 m/s^2). Its standard error comes from the same fit on
+  :data:`YAW_BLOCKS` consecutive blocks of those rows (the rows themselves, smoothed over
+  0.5 s, are far from independent). Without such driving, when the two do not agree
+  (:data:`MIN_YAW_AGREEMENT`), or when the yaw is within :data:`YAW_SIGNIFICANCE` standard
+  errors of 0, the yaw stays 0 and the table says why. (Before, without the high-pass and
+  with the wheels' turn rate, the public Jackal bag's first 30 s fitted -66 deg, its blocks
+  spread over 92 deg, and replay turned its straight IMU by that much.)
 
 The table ``[imu_mount]`` of ``mower.toml`` holds ``R`` as extrinsic x-y-z Euler angles
 (``roll_deg``, ``pitch_deg``, ``yaw_deg``) with standard errors, and ``apply``: true only when
@@ -36,7 +43,6 @@ from scipy.spatial.transform import Rotation
 from mowerwatch.errors import ConfigError
 from mowerwatch.signals import (
     GROUP_FIELDS,
-    TRACK_WIDTH_M,
     WHEEL_RADIUS_M,
     BoolArray,
     F64Array,
@@ -58,6 +64,18 @@ MIN_REST_ROWS = 50
 """Rows at rest needed for roll and pitch."""
 MIN_DRIVE_ROWS = 50
 """Rows of clear wheel acceleration needed for the yaw."""
+HIGH_PASS_S = 3.0
+"""The yaw fit compares the levelled specific force and the wheels' acceleration less their
+moving mean over this long, s (slopes out, speed changes and turns in)."""
+YAW_BLOCKS = 6
+"""The yaw is also fitted on this many consecutive blocks of the driving rows."""
+MIN_YAW_AGREEMENT = 0.3
+"""The yaw is used only when the turned specific force and the wheels' acceleration agree
+at least this well (``yaw_fit_agreement``: 1 = equal up to a scale, 0 = unrelated; the
+simulator's logs 0.82-0.99, the public Husky bag 0.41-0.46 and Jackal bag 0.58-0.78, an
+IMU whose horizontal axes read noise 0.05-0.19)."""
+YAW_SIGNIFICANCE = 3.0
+"""A yaw within this many standard errors (from the blocks' spread) of 0 is left at 0."""
 
 
 @dataclass(frozen=True)
@@ -109,10 +127,12 @@ def _smooth(x: F64Array, n: int) -> F64Array:
 
 
 def _wheel_accel(
-    imu_t_ns: I64Array, wheels: GroupChunk, radius_m: float, track_m: float
+    imu_t_ns: I64Array, wheels: GroupChunk, radius_m: float, yaw_rate: F64Array
 ) -> F64Array | None:
-    """(n, 2) body acceleration from the wheels at the IMU times: dv/dt and v * yaw rate.
-    Rows at one instant (two ESC topics) count once, the last one."""
+    """(n, 2) body acceleration at the IMU times: the wheels' ``dv/dt`` and ``v * yaw rate``
+    with the gyro's levelled yaw rate (rad/s, one per IMU row; a mount's yaw does not change
+    it, and skid-steer wheels overstate the turn). Rows at one instant (two ESC topics) count
+    once, the last one."""
     cols = GROUP_FIELDS[Group.WHEELS]
     t_ns = wheels.t_ns
     last = np.append(t_ns[1:] != t_ns[:-1], True) if t_ns.shape[0] else t_ns.astype(bool)
@@ -125,15 +145,17 @@ def _wheel_accel(
     t = (t_ns[ok] - t0).astype(np.float64) * 1e-9
     imu_t = (imu_t_ns - t0).astype(np.float64) * 1e-9
     v = radius_m * (wl[ok] + wr[ok]) / 2.0
-    w = radius_m * (wr[ok] - wl[ok]) / track_m
     period = float(np.median(np.diff(t))) if t.shape[0] > 1 else 0.0
     if period <= 0.0:
         return None
     n = max(1, round(0.5 / period))
-    v_s, w_s = _smooth(v, n), _smooth(w, n)
+    v_s = _smooth(v, n)
     dv = np.gradient(v_s, t)
     ax = np.interp(imu_t, t, dv, left=np.nan, right=np.nan)
-    ay = np.interp(imu_t, t, v_s * w_s, left=np.nan, right=np.nan)
+    imu_period = float(np.median(np.diff(imu_t))) if imu_t.shape[0] > 1 else 0.0
+    n_imu = max(1, round(0.5 / imu_period)) if imu_period > 0.0 else 1
+    v_imu = np.interp(imu_t, t, v_s, left=np.nan, right=np.nan)
+    ay = v_imu * _smooth(np.asarray(yaw_rate, dtype=np.float64), n_imu)
     return np.column_stack([ax, ay])
 
 
@@ -141,7 +163,6 @@ def fit_mount(
     logs: Sequence[Mapping[Group, GroupChunk]],
     *,
     radius_m: float = WHEEL_RADIUS_M,
-    track_m: float = TRACK_WIDTH_M,
 ) -> dict[str, Any]:
     """The ``[imu_mount]`` table from fault-free logs (see the module docstring).
 
@@ -171,27 +192,61 @@ def fit_mount(
         imu, wheels = log.get(Group.IMU), log.get(Group.WHEELS)
         if imu is None or wheels is None or not len(imu) or not len(wheels):
             continue
-        body = _wheel_accel(imu.t_ns, wheels, radius_m, track_m)
+        yaw_rate = (imu.values[:, _GYR] @ level.as_matrix().T)[:, 2]
+        body = _wheel_accel(imu.t_ns, wheels, radius_m, yaw_rate)
         if body is None:
             continue
         lev = imu.values[:, _ACC] @ level.as_matrix().T
         period = float(np.median(np.diff(imu.t_ns))) * 1e-9 if len(imu) > 1 else 0.0
         n = max(1, round(0.5 / period)) if period > 0 else 1
         m = np.column_stack([_smooth(lev[:, 0], n), _smooth(lev[:, 1], n)])
+        # both less their HIGH_PASS_S moving mean: what a slope adds to the levelled specific
+        # force (gravity along it) changes slowly, a speed change or a turn does not
+        nh = max(1, round(HIGH_PASS_S / period)) if period > 0 else 1
+        m = m - np.column_stack([_smooth(m[:, 0], nh), _smooth(m[:, 1], nh)])
+        body = body - np.column_stack([_smooth(body[:, 0], nh), _smooth(body[:, 1], nh)])
         use = np.isfinite(body).all(axis=1) & (np.linalg.norm(body, axis=1) > 0.1)
         meas.append(m[use])
         ref.append(body[use])
     m_all = np.concatenate(meas) if meas else np.empty((0, 2))
     r_all = np.concatenate(ref) if ref else np.empty((0, 2))
     yaw_rad, yaw_se, yaw_source = 0.0, float("nan"), "not estimated: no driving acceleration"
+    agreement = float("nan")
     if m_all.shape[0] >= MIN_DRIVE_ROWS:
         cross = m_all[:, 0] * r_all[:, 1] - m_all[:, 1] * r_all[:, 0]
         dot = m_all[:, 0] * r_all[:, 0] + m_all[:, 1] * r_all[:, 1]
         yaw_rad = math.atan2(float(cross.sum()), float(dot.sum()))
-        each = np.arctan2(cross, dot) - yaw_rad
-        each = (each + np.pi) % (2 * np.pi) - np.pi
-        yaw_se = float(np.degrees(np.std(each)) / math.sqrt(m_all.shape[0]))
+        # 1: the turned specific force is the wheels' acceleration up to a scale; 0: unrelated
+        agreement = math.hypot(float(cross.sum()), float(dot.sum())) / math.sqrt(
+            float(np.sum(m_all**2)) * float(np.sum(r_all**2))
+        )
+        # the same fit on YAW_BLOCKS consecutive blocks of rows: their spread about the whole
+        # fit, not the rows' (smoothed over 0.5 s, so far from independent), gives the error
+        sums = np.array(
+            [
+                (float(c.sum()), float(d.sum()))
+                for c, d in zip(
+                    np.array_split(cross, YAW_BLOCKS), np.array_split(dot, YAW_BLOCKS), strict=True
+                )
+            ]
+        )
+        dev = (np.arctan2(sums[:, 0], sums[:, 1]) - yaw_rad + np.pi) % (2 * np.pi) - np.pi
+        spread = float(np.degrees(np.sqrt(np.mean(dev**2))))
+        yaw_se = spread / math.sqrt(YAW_BLOCKS)
         yaw_source = "driving: levelled specific force against the wheels' acceleration"
+        if not agreement >= MIN_YAW_AGREEMENT:
+            yaw_source = (
+                "not estimated: the IMU's horizontal specific force does not follow the "
+                f"wheels' acceleration at any yaw (agreement {agreement:.2f} < "
+                f"{MIN_YAW_AGREEMENT:g})"
+            )
+            yaw_rad = 0.0
+        elif not abs(math.degrees(yaw_rad)) > YAW_SIGNIFICANCE * yaw_se:
+            yaw_source = (
+                f"driving: {math.degrees(yaw_rad):.1f} +- {yaw_se:.1f} deg, within "
+                f"{YAW_SIGNIFICANCE:g} standard errors of 0: kept at 0"
+            )
+            yaw_rad = 0.0
     total = Rotation.from_euler("z", yaw_rad) * level
     roll, pitch, yaw = (float(a) for a in total.as_euler("xyz", degrees=True))
     tilt_deg = math.degrees(math.acos(max(-1.0, min(1.0, float(up[2])))))
@@ -210,6 +265,7 @@ def fit_mount(
         "tilt_at_rest_deg": tilt_deg,
         "n_rest": int(acc.shape[0]),
         "n_drive": int(m_all.shape[0]),
+        "yaw_fit_agreement": agreement,
         "rotation": "extrinsic x-y-z Euler angles of R: body vector = R imu vector",
         "yaw_source": yaw_source,
     }

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from mowerwatch.cli import _register_all, app
 from mowerwatch.config import load_config
-from mowerwatch.signals import GROUP_FIELDS, Group
+from mowerwatch.signals import GROUP_FIELDS, Group, GroupChunk
 from mowerwatch.sim import simulate
 from mowerwatch.sim.api import SimResult
 from mowerwatch.sources.mounting import Mount, fit_mount
@@ -52,7 +52,39 @@ def test_fit_mount_recovers_a_sideways_quarter_turned_imu(run: SimResult) -> Non
     assert table["apply"] is True
     err = Mount.from_table(table).rotation * TRUE_MOUNT.inv()
     assert math.degrees(err.magnitude()) < 3.0
-    assert table["n_drive"] >= 50 and table["yaw_deg_stderr"] < 3.0
+    # the error comes from the spread of six blocks of the driving: honest, not tiny
+    assert table["n_drive"] >= 50 and table["yaw_deg_stderr"] < 15.0
+
+
+@pytest.mark.parametrize("seed", [7, 8, 9])
+def test_a_yaw_the_driving_does_not_pin_down_is_left_at_zero(run: SimResult, seed: int) -> None:
+    """An IMU whose horizontal specific force does not follow the wheels' acceleration (here:
+    replaced by seeded noise of the same size) gets no yaw, whatever angle the fit lands on."""
+    from mowerwatch.signals import GroupChunk
+
+    imu = run.groups[Group.IMU]
+    vals = imu.values.copy()
+    rng = np.random.default_rng(seed)
+    size = float(np.std(vals[:, 0:2]))
+    vals[:, 0:2] = rng.standard_normal((vals.shape[0], 2)) * size
+    log = dict(run.groups)
+    log[Group.IMU] = GroupChunk(Group.IMU, imu.t_ns, vals)
+    table = fit_mount([log])
+    assert table["yaw_source"].startswith("not estimated: the IMU's horizontal specific force")
+    assert table["yaw_fit_agreement"] < 0.3
+    assert table["apply"] is False and table["yaw_deg"] == pytest.approx(0.0, abs=3.0)
+
+
+def test_a_slope_does_not_turn_a_straight_imu(run: SimResult) -> None:
+    """Fault-free mowing on steep rough slopes with a straight IMU: the gravity the slopes add
+    to the levelled specific force is high-passed away, so the yaw is 0 within a few
+    degrees, with a small error, and agrees well with the wheels."""
+    del run
+    res = simulate("fault_free_mowing", 300.0, seed=100, terrain="steep_rough")
+    table = fit_mount([res.groups])
+    assert table["yaw_fit_agreement"] > 0.6
+    assert abs(table["yaw_deg"]) < 3.0 and table["yaw_deg_stderr"] < 5.0
+    assert table["apply"] is False
 
 
 def test_a_z_up_imu_is_left_alone(run: SimResult) -> None:
@@ -103,3 +135,30 @@ def test_a_bad_mount_table_is_one_error_line(run: SimResult, tmp_path: Path) -> 
     assert result.exit_code == 2
     lines = [ln for ln in result.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("ERROR: [imu_mount] needs numbers")
+
+
+def _first_s(log: dict[Group, GroupChunk], seconds: float) -> dict[Group, GroupChunk]:
+    t0 = min(int(c.t_ns[0]) for c in log.values() if len(c))
+    keep = {g: c.t_ns < t0 + int(seconds * 1e9) for g, c in log.items()}
+    return {g: GroupChunk(g, c.t_ns[keep[g]], c.values[keep[g]]) for g, c in log.items()}
+
+
+def test_the_public_bags_get_the_mount_their_driving_shows() -> None:
+    """The Jackal's IMU is mounted straight (a launch reads +10 m/s^2 on its x while the wheels
+    speed up): its first 30 s, once fitted at -66 deg and applied, now leave it unrotated.
+    The Husky's IMU lies on its side (gravity on +y): the whole bag fits a yaw near -88 deg,
+    its first and second 200 s agree within 20 deg of that. Skipped without the bags."""
+    from mowerwatch.engine.replay import collect
+    from mowerwatch.sources.rosbag_source import open_log
+    from tests.sources.test_real_logs import HUSKY, JACKAL, real_log
+
+    jackal = collect(open_log(real_log(JACKAL)))
+    for log in (_first_s(jackal, 30.0), jackal):
+        table = fit_mount([log])
+        assert table["apply"] is False and abs(table["yaw_deg"]) < 1.0
+        assert table["yaw_fit_agreement"] > 0.3
+    husky = collect(open_log(real_log(HUSKY)))
+    whole = fit_mount([husky])
+    assert whole["apply"] is True and whole["yaw_deg"] == pytest.approx(-88.0, abs=5.0)
+    first = fit_mount([_first_s(husky, 200.0)])
+    assert first["yaw_deg"] == pytest.approx(whole["yaw_deg"], abs=20.0)
