@@ -19,6 +19,11 @@ which its thresholds clear the largest fault-free residual seen in calibration):
 
 It prints one row per value, so the trade-off between the false-alarm target and the
 detection targets is read off one run.
+
+``--calibration-min 10,30,60`` sweeps the calibration instead: for each length, every
+detector is fitted (default settings) on that many minutes of ``fault_free_mowing`` per
+terrain (seeds 100+, the suite's calibration seeds; 10 min is the suite's own calibration),
+and that one table scores both the suite and the quiet hours. How long must a user calibrate?
 """
 
 from __future__ import annotations
@@ -79,6 +84,74 @@ def suite_figures(doc: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def quiet_false_alarms(config: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    """Quiet hours (``bench_quiet_hours.run_one`` in a pool) under ``config``: hours and
+    ``combined`` false alarms."""
+    jobs = [
+        (t, args.seed_base + 100 * i + k, 3600.0, config, "default")
+        for i, t in enumerate(MOWING_TERRAINS)
+        for k in range(args.hours_per_terrain)
+    ]
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        res = list(pool.map(quiet.run_one, jobs))
+    hours = sum(r["hours"] for r in res)
+    fa = sum(r["false_alarms"][quiet.COMBINED] for r in res)
+    return {"quiet_hours": hours, "quiet_false_alarms": fa, "per_hour": fa / hours}
+
+
+def score(
+    stem: Path,
+    suite_config: dict[str, Any],
+    quiet_config: dict[str, Any],
+    scored: list[Path],
+    args: argparse.Namespace,
+) -> dict[str, Any]:
+    """One point: ``mowerwatch evaluate`` of the suite's scored logs under ``suite_config``
+    (written to ``stem``.toml) and the quiet hours under ``quiet_config``."""
+    cfg, out = stem.with_suffix(".toml"), stem.with_suffix(".json")
+    write_config(cfg, suite_config)
+    cli("evaluate", *map(str, scored), "--config", str(cfg), "--json", str(out))
+    return {**suite_figures(json.loads(out.read_text())), **quiet_false_alarms(quiet_config, args)}
+
+
+def calibration_sweep(args: argparse.Namespace, minutes: list[float]) -> int:
+    """``--calibration-min``: one row per calibration length (see the module docstring)."""
+    t0 = time.perf_counter()
+    if not (args.suite_dir / "suite.json").exists():
+        cli("simulate", "--suite", "mowing", "--out", str(args.suite_dir))
+    _, scored = suite_logs(args.suite_dir)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="points-") as tmp:
+        for m in minutes:
+            config = quiet.calibrate(list(MOWING_TERRAINS), m)
+            row = {"minutes": m, **score(Path(tmp) / f"cal{m}", config, config, scored, args)}
+            rows.append(row)
+            print(f"  calibration {m:g} min per terrain: {row}", flush=True)
+    firsts = [f"{m:g} min ({len(MOWING_TERRAINS) * m:g} min in all)" for m in minutes]
+    title = f"Calibration length against the targets (combined; {time.perf_counter() - t0:.0f} s)"
+    table(title, "calibration per terrain", firsts, rows, args.json)
+    return 0
+
+
+def table(title: str, head: str, firsts: list[str], rows: list[dict[str, Any]], out: Any) -> None:
+    """Print the rows as a markdown table under ``title`` (first column ``head``: ``firsts``)
+    and write them as JSON to ``out`` when given."""
+    print(f"\n{title}:\n")
+    print(
+        f"| {head} | detected | first label right | median / p95 s | weakest case | "
+        "quiet false alarms | per hour |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for first, r in zip(firsts, rows, strict=True):
+        print(
+            f"| {first} | {r['detected']}/{r['events']} | {r['first_label_right']} | "
+            f"{r['median_s']:.2f} / {r['p95_s']:.2f} | {r['weakest']} | "
+            f"{r['quiet_false_alarms']} in {r['quiet_hours']:.0f} h | {r['per_hour']:.2f} |"
+        )
+    if out:
+        out.write_text(json.dumps(rows, indent=1) + "\n")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--set-key", default="odometry_kf.tail_margin")
@@ -88,7 +161,13 @@ def main() -> int:
     ap.add_argument("--seed-base", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path)
+    ap.add_argument(
+        "--calibration-min",
+        help="comma list of calibration minutes per terrain to sweep instead of a setting",
+    )
     args = ap.parse_args()
+    if args.calibration_min:
+        return calibration_sweep(args, [float(v) for v in args.calibration_min.split(",")])
     values = [float(v) for v in args.values.split(",")]
     t0 = time.perf_counter()
     if not (args.suite_dir / "suite.json").exists():
@@ -101,38 +180,17 @@ def main() -> int:
         cli("calibrate", *map(str, cal), "--out", str(base))
         calibrated = load_config(base)
         for v in values:
-            cfg = Path(tmp) / f"m{v}.toml"
-            write_config(cfg, quiet.with_setting(calibrated, f"{args.set_key}={v!r}"))
-            out = Path(tmp) / f"eval{v}.json"
-            cli("evaluate", *map(str, scored), "--config", str(cfg), "--json", str(out))
-            row = {"value": v, **suite_figures(json.loads(out.read_text()))}
-            config = quiet.with_setting(quiet_base, f"{args.set_key}={v!r}")
-            jobs = [
-                (t, args.seed_base + 100 * i + k, 3600.0, config, "default")
-                for i, t in enumerate(MOWING_TERRAINS)
-                for k in range(args.hours_per_terrain)
-            ]
-            with ProcessPoolExecutor(max_workers=args.workers) as pool:
-                res = list(pool.map(quiet.run_one, jobs))
-            hours = sum(r["hours"] for r in res)
-            fa = sum(r["false_alarms"][quiet.COMBINED] for r in res)
-            row.update(quiet_hours=hours, quiet_false_alarms=fa, per_hour=fa / hours)
+            item = f"{args.set_key}={v!r}"
+            suite_config = quiet.with_setting(calibrated, item)
+            quiet_config = quiet.with_setting(quiet_base, item)
+            row = {
+                "value": v,
+                **score(Path(tmp) / f"m{v}", suite_config, quiet_config, scored, args),
+            }
             rows.append(row)
             print(f"  {args.set_key} = {v:g}: {row}", flush=True)
-    print(f"\n{args.set_key} against the targets (combined; {time.perf_counter() - t0:.0f} s):\n")
-    print(
-        "| value | detected | first label right | median / p95 s | weakest case | "
-        "quiet false alarms | per hour |"
-    )
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(
-            f"| {r['value']:g} | {r['detected']}/{r['events']} | {r['first_label_right']} | "
-            f"{r['median_s']:.2f} / {r['p95_s']:.2f} | {r['weakest']} | "
-            f"{r['quiet_false_alarms']} in {r['quiet_hours']:.0f} h | {r['per_hour']:.2f} |"
-        )
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+    title = f"{args.set_key} against the targets (combined; {time.perf_counter() - t0:.0f} s)"
+    table(title, "value", [f"{v:g}" for v in values], rows, args.json)
     return 0
 
 
