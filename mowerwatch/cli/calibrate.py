@@ -55,6 +55,18 @@ def _summary_lines(doc: dict[str, dict[str, object]]) -> list[str]:
     return lines
 
 
+def _lone_peak_lines(doc: dict[str, dict[str, object]]) -> list[str]:
+    """A warning per threshold that rests on one excursion of the calibration logs (a
+    ``*_peak_source`` saying so: the place to look at, and what it costs)."""
+    lines = []
+    for name, table in doc.items():
+        for key, value in table.items():
+            if key.endswith("_peak_source") and isinstance(value, str):
+                peak = key.removesuffix("_source")
+                lines.append(f"  warning: {name}.{peak} = {table.get(peak)!s:.6}: {value}")
+    return lines
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``calibrate`` command."""
 
@@ -116,3 +128,5 @@ def register(app: typer.Typer) -> None:
             typer.echo(line)
         for line in doc["meta"].get("not_calibrated", []):
             typer.echo(f"  not calibrated: {line}")
+        for line in _lone_peak_lines(doc):
+            typer.echo(line)

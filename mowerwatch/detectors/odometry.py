@@ -843,6 +843,30 @@ def kf_label(
     return Fault.WHEEL_SLIP  # the wheels and the body disagree without a lift
 
 
+LONE_PEAK_RATIO = 3.0
+"""A calibration peak this many times the largest excursion elsewhere is reported as lone."""
+LONE_PEAK_GAP_S = 5.0
+"""How far (s, same log) "elsewhere" starts from the peak."""
+
+
+def lone_peak(dev: F64Array, t_s: F64Array, log_k: I64Array) -> tuple[int, float, float] | None:
+    """Where a calibration residual's largest deviation stands alone: ``(log index, s after
+    the log's first message, ratio)`` when it is at least :data:`LONE_PEAK_RATIO` times the
+    largest deviation outside :data:`LONE_PEAK_GAP_S` of it (or in other logs), else None.
+    ``dev``: absolute deviations from the mean, one per sample, with their times and logs."""
+    if dev.shape[0] == 0:
+        return None
+    j = int(np.argmax(dev))
+    away = (log_k != log_k[j]) | (np.abs(t_s - t_s[j]) > LONE_PEAK_GAP_S)
+    if not away.any():
+        return None
+    rest = float(np.max(dev[away]))
+    ratio = float(dev[j]) / rest if rest > 0 else math.inf
+    if not ratio >= LONE_PEAK_RATIO:
+        return None
+    return int(log_k[j]), float(t_s[j]), ratio
+
+
 @register
 class OdometryKalmanDetector(Detector):
     """Kalman filter on body velocity with the wheels as velocity measurement (§6.2)."""
@@ -1408,7 +1432,9 @@ class OdometryKalmanDetector(Detector):
         out["wheel_delay_gain"] = gain
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[I64Array] = []
-        for log in data.logs:
+        times: list[F64Array] = []
+        which: list[I64Array] = []
+        for k, log in enumerate(data.logs):
             det = cls(
                 calibration=out,
                 geometry=data.geometry,
@@ -1419,13 +1445,19 @@ class OdometryKalmanDetector(Detector):
             for c, v in det._channels(innov, yaw_res).items():
                 parts[c].append(np.where(warm, v, np.nan))
             modes.append(mode)
+            t_first = min((int(g.t_ns[0]) for g in log.values() if len(g)), default=0)
+            times.append((t_w - t_first) / NS_PER_S)
+            which.append(np.full(t_w.shape[0], k, dtype=np.int64))
         mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)
+        t_of = np.concatenate(times) if times else np.empty(0)
+        log_of = np.concatenate(which) if which else np.empty(0, dtype=np.int64)
         n_samples = 0
         for c in cls.CHANNELS:
             vals = np.concatenate(parts[c]) if parts[c] else np.empty(0)
             unit = CHANNEL_UNITS[c]
             for i, mname in enumerate(MODES):
-                v = vals[(mode_of == i) & np.isfinite(vals)]
+                sel = (mode_of == i) & np.isfinite(vals)
+                v = vals[sel]
                 n_samples += int(v.size) if c == "vx" else 0
                 ok = v.size > 10
                 mean = float(np.mean(v)) if ok else 0.0
@@ -1437,6 +1469,16 @@ class OdometryKalmanDetector(Detector):
                 out[f"{c}_{mname}_sigma_unit"] = unit
                 out[f"{c}_{mname}_peak"] = peak
                 out[f"{c}_{mname}_peak_unit"] = unit
+                if ok:
+                    lone = lone_peak(np.abs(v - mean), t_of[sel], log_of[sel])
+                    if lone is not None:
+                        log_k, at_s, ratio = lone
+                        out[f"{c}_{mname}_peak_source"] = (
+                            f"one excursion, {ratio:.1f}x the largest elsewhere: log "
+                            f"{log_k + 1} of {len(data.logs)} at {at_s:.1f} s (a knock or a "
+                            "fault there sets this threshold: check it; leave that log out, "
+                            "or calibrate on a part without it)"
+                        )
         out["n_samples"] = n_samples
         out["residual_sigma"] = out["vx_driving_sigma"]
         return out

@@ -431,3 +431,44 @@ def test_kalman_odometry_learns_a_tilted_orientation_from_the_slopes() -> None:
     change = (learnt["wide"] - learnt["reference"]) / (G_M_S2 * tilt)
     assert -1.1 < change[0] < -0.5
     assert abs(change[1]) < 0.3
+
+
+def test_lone_peak_reports_one_excursion_standing_alone() -> None:
+    from mowerwatch.detectors.odometry import lone_peak
+
+    rng = np.random.default_rng(5)
+    t = np.arange(2000) * 0.05
+    dev = np.abs(rng.normal(0.0, 0.03, t.shape[0]))
+    logs = np.repeat(np.array([0, 1]), 1000)
+    spike = dev.copy()
+    spike[1500] = 1.0  # log 1 (the second), 75 s into the concatenation
+    found = lone_peak(spike, t, logs)
+    assert found is not None and found[0] == 1 and found[1] == pytest.approx(75.0)
+    assert found[2] > 3.0
+    twice = spike.copy()
+    twice[200] = 0.9  # a second excursion in the other log: no longer alone
+    assert lone_peak(twice, t, logs) is None
+    near = spike.copy()
+    near[1540] = 0.9  # 2 s later in the same log: the same excursion, still alone
+    assert lone_peak(near, t, logs) is not None
+    assert lone_peak(dev, t, logs) is None  # noise only
+
+
+def test_calibration_names_a_collision_left_in_its_logs() -> None:
+    """A hit left in the calibration logs would set the channel's threshold: the table says
+    where it is (``*_peak_source``) and ``calibrate`` prints it as a warning; fault-free
+    logs say nothing."""
+    from mowerwatch.calibration import calibrate_logs
+    from mowerwatch.cli.calibrate import _lone_peak_lines
+    from tests.detectors.detkit import sim_log
+
+    quiet = sim_log("fault_free_mowing", 120.0, 7)[0]
+    hit = sim_log("collision_driving", 40.0, 2)[0]
+    clean = calibrate_logs([quiet], detectors=["odometry_kf"], strict=False)
+    assert not [k for k in clean["odometry_kf"] if k.endswith("_peak_source")]
+    tables = calibrate_logs([quiet, hit], detectors=["odometry_kf"], strict=False)
+    sources = {k: v for k, v in tables["odometry_kf"].items() if k.endswith("_peak_source")}
+    assert "vx_driving_peak_source" in sources
+    assert all("log 2 of 2 at 8." in v for v in sources.values())  # the hit: 8.2 s in
+    lines = _lone_peak_lines(tables)
+    assert lines and all(line.startswith("  warning: odometry_kf.") for line in lines)
