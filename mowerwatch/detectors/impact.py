@@ -47,7 +47,7 @@ from mowerwatch.detectors.common import (
     setting,
 )
 from mowerwatch.detectors.evaluation import Evaluator, make_evaluator
-from mowerwatch.detectors.odometry import whole_log_batch
+from mowerwatch.detectors.odometry import lone_peak_source, whole_log_batch
 from mowerwatch.detectors.pitch_current_arx import effective_sigma
 from mowerwatch.detectors.running import WindowSums
 from mowerwatch.errors import CalibrationError
@@ -208,9 +208,15 @@ class ImpactDetector(Detector):
     def fit(cls, data: CalibrationData) -> dict[str, Any]:
         """Fault-free spread (about zero) and largest value of the impulse residual."""
         parts: list[F64Array] = []
-        for log in data.logs:
-            _, r = cls(**data.rate_settings(cls)).impulses(whole_log_batch(log))
-            parts.append(r[np.isfinite(r)])
+        times: list[F64Array] = []
+        which: list[I64Array] = []
+        for k, log in enumerate(data.logs):
+            t, r = cls(**data.rate_settings(cls)).impulses(whole_log_batch(log))
+            ok = np.isfinite(r)
+            parts.append(r[ok])
+            t_first = min((int(g.t_ns[0]) for g in log.values() if len(g)), default=0)
+            times.append((t[ok] - t_first) / 1e9)
+            which.append(np.full(int(ok.sum()), k, dtype=np.int64))
         v = np.concatenate(parts) if parts else np.empty(0)
         if v.size < 100:
             raise CalibrationError(
@@ -218,7 +224,7 @@ class ImpactDetector(Detector):
                 "need a log of at least a few seconds)"
             )
         sigma = float(max(np.sqrt(np.mean(v * v)), MIN_SIGMA_M_S2))
-        return {
+        out: dict[str, Any] = {
             "impulse_sigma_m_s2": sigma,
             "impulse_sigma_m_s2_unit": "m/s^2",
             "impulse_peak_m_s2": float(v.max()),
@@ -226,3 +232,7 @@ class ImpactDetector(Detector):
             "n_samples": int(v.size),
             "residual_sigma": sigma,
         }
+        src = lone_peak_source(v, np.concatenate(times), np.concatenate(which), len(data.logs))
+        if src is not None:
+            out["impulse_peak_m_s2_source"] = src
+        return out

@@ -867,6 +867,20 @@ def lone_peak(dev: F64Array, t_s: F64Array, log_k: I64Array) -> tuple[int, float
     return int(log_k[j]), float(t_s[j]), ratio
 
 
+def lone_peak_source(dev: F64Array, t_s: F64Array, log_k: I64Array, n_logs: int) -> str | None:
+    """The ``*_peak_source`` text of :func:`lone_peak` (None when the peak is not alone):
+    where to look, and why it matters. ``n_logs``: how many calibration logs there were."""
+    lone = lone_peak(dev, t_s, log_k)
+    if lone is None:
+        return None
+    k, at_s, ratio = lone
+    return (
+        f"one excursion, {ratio:.1f}x the largest elsewhere: log {k + 1} of {n_logs} at "
+        f"{at_s:.1f} s (a knock or a fault there sets this threshold: check it; leave that "
+        "log out, or calibrate on a part without it)"
+    )
+
+
 @register
 class OdometryKalmanDetector(Detector):
     """Kalman filter on body velocity with the wheels as velocity measurement (§6.2)."""
@@ -1469,16 +1483,9 @@ class OdometryKalmanDetector(Detector):
                 out[f"{c}_{mname}_sigma_unit"] = unit
                 out[f"{c}_{mname}_peak"] = peak
                 out[f"{c}_{mname}_peak_unit"] = unit
-                if ok:
-                    lone = lone_peak(np.abs(v - mean), t_of[sel], log_of[sel])
-                    if lone is not None:
-                        log_k, at_s, ratio = lone
-                        out[f"{c}_{mname}_peak_source"] = (
-                            f"one excursion, {ratio:.1f}x the largest elsewhere: log "
-                            f"{log_k + 1} of {len(data.logs)} at {at_s:.1f} s (a knock or a "
-                            "fault there sets this threshold: check it; leave that log out, "
-                            "or calibrate on a part without it)"
-                        )
+                src = lone_peak_source(np.abs(v - mean), t_of[sel], log_of[sel], len(data.logs))
+                if ok and src is not None:
+                    out[f"{c}_{mname}_peak_source"] = src
         out["n_samples"] = n_samples
         out["residual_sigma"] = out["vx_driving_sigma"]
         return out

@@ -455,20 +455,22 @@ def test_lone_peak_reports_one_excursion_standing_alone() -> None:
 
 
 def test_calibration_names_a_collision_left_in_its_logs() -> None:
-    """A hit left in the calibration logs would set the channel's threshold: the table says
-    where it is (``*_peak_source``) and ``calibrate`` prints it as a warning; fault-free
-    logs say nothing."""
+    """A hit left in the calibration logs would set the thresholds of ``odometry_kf`` and
+    ``impact``: their tables say where it is (``*_source``) and ``calibrate`` prints it as
+    a warning; fault-free logs say nothing."""
     from mowerwatch.calibration import calibrate_logs
     from mowerwatch.cli.calibrate import _lone_peak_lines
     from tests.detectors.detkit import sim_log
 
     quiet = sim_log("fault_free_mowing", 120.0, 7)[0]
     hit = sim_log("collision_driving", 40.0, 2)[0]
-    clean = calibrate_logs([quiet], detectors=["odometry_kf"], strict=False)
-    assert not [k for k in clean["odometry_kf"] if k.endswith("_peak_source")]
-    tables = calibrate_logs([quiet, hit], detectors=["odometry_kf"], strict=False)
-    sources = {k: v for k, v in tables["odometry_kf"].items() if k.endswith("_peak_source")}
-    assert "vx_driving_peak_source" in sources
+    names = ["odometry_kf", "impact"]
+    clean = calibrate_logs([quiet], detectors=names, strict=False)
+    assert not [k for n in names for k in clean[n] if k.endswith("_source")]
+    tables = calibrate_logs([quiet, hit], detectors=names, strict=False)
+    sources = {k: v for n in names for k, v in tables[n].items() if k.endswith("_source")}
+    assert {"vx_driving_peak_source", "impulse_peak_m_s2_source"} <= set(sources)
     assert all("log 2 of 2 at 8." in v for v in sources.values())  # the hit: 8.2 s in
     lines = _lone_peak_lines(tables)
-    assert lines and all(line.startswith("  warning: odometry_kf.") for line in lines)
+    assert len(lines) == len(sources) and all(line.startswith("  warning: ") for line in lines)
+    assert any(line.startswith("  warning: impact.impulse_peak_m_s2 = ") for line in lines)
