@@ -11,8 +11,6 @@ from mowerwatch.errors import CalibrationError
 
 START_HELP = "Use each log only from this many seconds after its first message."
 END_HELP = "Use each log only up to this many seconds after its first message."
-LONE = "one excursion"
-"""How a calibration's ``*_source`` text starts when its peak stands alone."""
 
 
 def _geometry_lines(doc: dict[str, dict[str, object]]) -> list[str]:
@@ -61,10 +59,16 @@ def _lone_peak_lines(doc: dict[str, dict[str, object]]) -> list[str]:
     """A warning per threshold that rests on one excursion of the calibration logs (a
     ``*_source`` saying so, :func:`mowerwatch.detectors.odometry.lone_peak_source`: the place
     to look at, and what it costs)."""
+    from mowerwatch.detectors.odometry import LONE_PEAK_TEXT
+
     lines = []
     for name, table in doc.items():
         for key, value in table.items():
-            if key.endswith("_source") and isinstance(value, str) and value.startswith(LONE):
+            if (
+                key.endswith("_source")
+                and isinstance(value, str)
+                and value.startswith(LONE_PEAK_TEXT)
+            ):
                 peak = key.removesuffix("_source")
                 lines.append(f"  warning: {name}.{peak} = {table.get(peak)!s:.6}: {value}")
     return lines

@@ -47,7 +47,7 @@ from mowerwatch.detectors.common import (
     setting,
 )
 from mowerwatch.detectors.evaluation import Evaluator, make_evaluator
-from mowerwatch.detectors.odometry import lone_peak_source, whole_log_batch
+from mowerwatch.detectors.odometry import lone_peak_source, sample_places, whole_log_batch
 from mowerwatch.detectors.pitch_current_arx import effective_sigma
 from mowerwatch.detectors.running import WindowSums
 from mowerwatch.errors import CalibrationError
@@ -208,15 +208,13 @@ class ImpactDetector(Detector):
     def fit(cls, data: CalibrationData) -> dict[str, Any]:
         """Fault-free spread (about zero) and largest value of the impulse residual."""
         parts: list[F64Array] = []
-        times: list[F64Array] = []
-        which: list[I64Array] = []
-        for k, log in enumerate(data.logs):
-            t, r = cls(**data.rate_settings(cls)).impulses(whole_log_batch(log))
+        stamps: list[I64Array] = []
+        batches = [whole_log_batch(log) for log in data.logs]
+        for batch in batches:
+            t, r = cls(**data.rate_settings(cls)).impulses(batch)
             ok = np.isfinite(r)
             parts.append(r[ok])
-            t_first = min((int(g.t_ns[0]) for g in log.values() if len(g)), default=0)
-            times.append((t[ok] - t_first) / 1e9)
-            which.append(np.full(int(ok.sum()), k, dtype=np.int64))
+            stamps.append(t[ok])
         v = np.concatenate(parts) if parts else np.empty(0)
         if v.size < 100:
             raise CalibrationError(
@@ -232,7 +230,7 @@ class ImpactDetector(Detector):
             "n_samples": int(v.size),
             "residual_sigma": sigma,
         }
-        src = lone_peak_source(v, np.concatenate(times), np.concatenate(which), len(data.logs))
+        src = lone_peak_source(v, *sample_places(stamps, batches), len(batches))
         if src is not None:
             out["impulse_peak_m_s2_source"] = src
         return out

@@ -87,7 +87,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -843,6 +843,8 @@ def kf_label(
     return Fault.WHEEL_SLIP  # the wheels and the body disagree without a lift
 
 
+LONE_PEAK_TEXT = "one excursion"
+"""How a ``*_source`` text of :func:`lone_peak_source` starts (``calibrate`` warns on it)."""
 LONE_PEAK_RATIO = 3.0
 """A calibration peak this many times the largest excursion elsewhere is reported as lone."""
 LONE_PEAK_GAP_S = 5.0
@@ -867,6 +869,17 @@ def lone_peak(dev: F64Array, t_s: F64Array, log_k: I64Array) -> tuple[int, float
     return int(log_k[j]), float(t_s[j]), ratio
 
 
+def sample_places(t_ns: Sequence[I64Array], batches: Sequence[Batch]) -> tuple[F64Array, I64Array]:
+    """Where each sample of several calibration logs lies, for :func:`lone_peak`: seconds
+    after its log's first message and the log's index, concatenated in log order. ``t_ns[k]``:
+    the sample times of log ``k``; ``batches[k]``: its :func:`whole_log_batch`."""
+    if not t_ns:
+        return np.empty(0), np.empty(0, dtype=np.int64)
+    t_s = [(t - (b.t_start_ns + 1)) / NS_PER_S for t, b in zip(t_ns, batches, strict=True)]
+    log_k = [np.full(t.shape[0], k, dtype=np.int64) for k, t in enumerate(t_ns)]
+    return np.concatenate(t_s), np.concatenate(log_k)
+
+
 def lone_peak_source(dev: F64Array, t_s: F64Array, log_k: I64Array, n_logs: int) -> str | None:
     """The ``*_peak_source`` text of :func:`lone_peak` (None when the peak is not alone):
     where to look, and why it matters. ``n_logs``: how many calibration logs there were."""
@@ -875,7 +888,7 @@ def lone_peak_source(dev: F64Array, t_s: F64Array, log_k: I64Array, n_logs: int)
         return None
     k, at_s, ratio = lone
     return (
-        f"one excursion, {ratio:.1f}x the largest elsewhere: log {k + 1} of {n_logs} at "
+        f"{LONE_PEAK_TEXT}, {ratio:.1f}x the largest elsewhere: log {k + 1} of {n_logs} at "
         f"{at_s:.1f} s (a knock or a fault there sets this threshold: check it; leave that "
         "log out, or calibrate on a part without it)"
     )
@@ -1446,25 +1459,22 @@ class OdometryKalmanDetector(Detector):
         out["wheel_delay_gain"] = gain
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[I64Array] = []
-        times: list[F64Array] = []
-        which: list[I64Array] = []
-        for k, log in enumerate(data.logs):
+        stamps: list[I64Array] = []
+        batches = [whole_log_batch(log) for log in data.logs]
+        for batch in batches:
             det = cls(
                 calibration=out,
                 geometry=data.geometry,
                 **{**data.rate_settings(cls), **(settings or {})},
             )
-            t_w, innov, _, yaw_res, _, mode = det._run(whole_log_batch(log))
+            t_w, innov, _, yaw_res, _, mode = det._run(batch)
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():
                 parts[c].append(np.where(warm, v, np.nan))
             modes.append(mode)
-            t_first = min((int(g.t_ns[0]) for g in log.values() if len(g)), default=0)
-            times.append((t_w - t_first) / NS_PER_S)
-            which.append(np.full(t_w.shape[0], k, dtype=np.int64))
+            stamps.append(t_w)
         mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)
-        t_of = np.concatenate(times) if times else np.empty(0)
-        log_of = np.concatenate(which) if which else np.empty(0, dtype=np.int64)
+        t_of, log_of = sample_places(stamps, batches)
         n_samples = 0
         for c in cls.CHANNELS:
             vals = np.concatenate(parts[c]) if parts[c] else np.empty(0)
@@ -1483,9 +1493,10 @@ class OdometryKalmanDetector(Detector):
                 out[f"{c}_{mname}_sigma_unit"] = unit
                 out[f"{c}_{mname}_peak"] = peak
                 out[f"{c}_{mname}_peak_unit"] = unit
-                src = lone_peak_source(np.abs(v - mean), t_of[sel], log_of[sel], len(data.logs))
-                if ok and src is not None:
-                    out[f"{c}_{mname}_peak_source"] = src
+                if ok:
+                    src = lone_peak_source(np.abs(v - mean), t_of[sel], log_of[sel], len(batches))
+                    if src is not None:
+                        out[f"{c}_{mname}_peak_source"] = src
         out["n_samples"] = n_samples
         out["residual_sigma"] = out["vx_driving_sigma"]
         return out

@@ -126,13 +126,18 @@ def _smooth(x: F64Array, n: int) -> F64Array:
     return np.asarray(np.convolve(x, k, mode="same"))
 
 
+def _smooth2(x: F64Array, n: int) -> F64Array:
+    """Both columns of an (m, 2) array through :func:`_smooth`."""
+    return np.column_stack([_smooth(x[:, 0], n), _smooth(x[:, 1], n)])
+
+
 def _wheel_accel(
     imu_t_ns: I64Array, wheels: GroupChunk, radius_m: float, yaw_rate: F64Array
 ) -> F64Array | None:
     """(n, 2) body acceleration at the IMU times: the wheels' ``dv/dt`` and ``v * yaw rate``
-    with the gyro's levelled yaw rate (rad/s, one per IMU row; a mount's yaw does not change
-    it, and skid-steer wheels overstate the turn). Rows at one instant (two ESC topics) count
-    once, the last one."""
+    with ``yaw_rate`` the gyro's levelled, smoothed yaw rate (rad/s, one per IMU row; a
+    mount's yaw does not change it, and skid-steer wheels overstate the turn). Rows at one
+    instant (two ESC topics) count once, the last one."""
     cols = GROUP_FIELDS[Group.WHEELS]
     t_ns = wheels.t_ns
     last = np.append(t_ns[1:] != t_ns[:-1], True) if t_ns.shape[0] else t_ns.astype(bool)
@@ -152,10 +157,7 @@ def _wheel_accel(
     v_s = _smooth(v, n)
     dv = np.gradient(v_s, t)
     ax = np.interp(imu_t, t, dv, left=np.nan, right=np.nan)
-    imu_period = float(np.median(np.diff(imu_t))) if imu_t.shape[0] > 1 else 0.0
-    n_imu = max(1, round(0.5 / imu_period)) if imu_period > 0.0 else 1
-    v_imu = np.interp(imu_t, t, v_s, left=np.nan, right=np.nan)
-    ay = v_imu * _smooth(np.asarray(yaw_rate, dtype=np.float64), n_imu)
+    ay = np.interp(imu_t, t, v_s, left=np.nan, right=np.nan) * yaw_rate
     return np.column_stack([ax, ay])
 
 
@@ -192,19 +194,18 @@ def fit_mount(
         imu, wheels = log.get(Group.IMU), log.get(Group.WHEELS)
         if imu is None or wheels is None or not len(imu) or not len(wheels):
             continue
-        yaw_rate = (imu.values[:, _GYR] @ level.as_matrix().T)[:, 2]
+        period = float(np.median(np.diff(imu.t_ns))) * 1e-9 if len(imu) > 1 else 0.0
+        n = max(1, round(0.5 / period)) if period > 0 else 1
+        yaw_rate = _smooth((imu.values[:, _GYR] @ level.as_matrix().T)[:, 2], n)
         body = _wheel_accel(imu.t_ns, wheels, radius_m, yaw_rate)
         if body is None:
             continue
-        lev = imu.values[:, _ACC] @ level.as_matrix().T
-        period = float(np.median(np.diff(imu.t_ns))) * 1e-9 if len(imu) > 1 else 0.0
-        n = max(1, round(0.5 / period)) if period > 0 else 1
-        m = np.column_stack([_smooth(lev[:, 0], n), _smooth(lev[:, 1], n)])
+        m = _smooth2(imu.values[:, _ACC] @ level.as_matrix().T, n)
         # both less their HIGH_PASS_S moving mean: what a slope adds to the levelled specific
         # force (gravity along it) changes slowly, a speed change or a turn does not
         nh = max(1, round(HIGH_PASS_S / period)) if period > 0 else 1
-        m = m - np.column_stack([_smooth(m[:, 0], nh), _smooth(m[:, 1], nh)])
-        body = body - np.column_stack([_smooth(body[:, 0], nh), _smooth(body[:, 1], nh)])
+        m = m - _smooth2(m, nh)
+        body = body - _smooth2(body, nh)
         use = np.isfinite(body).all(axis=1) & (np.linalg.norm(body, axis=1) > 0.1)
         meas.append(m[use])
         ref.append(body[use])
