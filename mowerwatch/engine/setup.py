@@ -284,12 +284,16 @@ def prepare_log_replay(
     salvage: bool = False,
 ) -> LogReplay:
     """Open ``path`` with ``profile`` and build its detectors from ``config`` (the steps of
-    ``mowerwatch replay LOG``). Raises LogReadError / ProfileError / ConfigError."""
+    ``mowerwatch replay LOG``), with the IMU turned by the config's ``[imu_mount]`` when it
+    says ``apply`` (the rows the detectors were calibrated on). Raises LogReadError /
+    ProfileError / ConfigError."""
     from mowerwatch.engine.replay import file_sha256
+    from mowerwatch.sources.mounting import apply_config_mount
     from mowerwatch.sources.rosbag_source import open_log
 
     source = open_log(Path(path), profile, salvage=salvage)
     try:
+        apply_config_mount(source, config)
         detectors, skipped = make_detectors(
             source.available,
             config,

@@ -92,15 +92,25 @@ def test_a_z_up_imu_is_left_alone(run: SimResult) -> None:
     assert table["apply"] is False and table["tilt_at_rest_deg"] < 5.0
 
 
-def test_calibrate_writes_the_mount_and_replay_applies_it(run: SimResult, tmp_path: Path) -> None:
-    path = _write(tmp_path / "side.bag", run, TRUE_MOUNT)
+@pytest.fixture(scope="module")
+def side_calibrated(run: SimResult, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The sideways-IMU log and the mower.toml ``calibrate`` wrote for it."""
+    tmp = tmp_path_factory.mktemp("side")
+    path = _write(tmp / "side.bag", run, TRUE_MOUNT)
     _register_all()
+    cfg = tmp / "mower.toml"
+    cal = CliRunner().invoke(app, ["calibrate", str(path), "--out", str(cfg)])
+    assert cal.exit_code == 0, cal.output
+    return path, cfg
+
+
+def test_calibrate_writes_the_mount_and_replay_applies_it(
+    side_calibrated: tuple[Path, Path], tmp_path: Path
+) -> None:
+    path, cfg = side_calibrated
     cli = CliRunner()
     bare = cli.invoke(app, ["replay", str(path)])
     assert bare.exit_code == 0 and "not mounted z-up" in bare.output
-    cfg = tmp_path / "mower.toml"
-    cal = cli.invoke(app, ["calibrate", str(path), "--out", str(cfg)])
-    assert cal.exit_code == 0, cal.output
     table = load_config(cfg)["imu_mount"]
     err = Mount.from_table(table).rotation * TRUE_MOUNT.inv()
     assert math.degrees(err.magnitude()) < 3.0
@@ -111,6 +121,28 @@ def test_calibrate_writes_the_mount_and_replay_applies_it(run: SimResult, tmp_pa
     doc = json.loads(rep.read_text())
     assert not [w for w in doc["warnings"] if "z-up" in w]
     assert len(doc["alarms"]) <= 3  # fault-free: the mount is not read as a tilt
+
+
+def test_the_library_replay_and_clip_turn_the_imu_as_replay_does(
+    side_calibrated: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """``prepare_log_replay`` (what ``clip`` and library users call) applies the config's
+    mount too: before, it did not, and a clip of a sideways IMU ran on unturned rows."""
+    from mowerwatch.engine.setup import prepare_log_replay
+
+    path, cfg = side_calibrated
+    config = dict(load_config(cfg))
+    turned = prepare_log_replay(path, config=config).run()
+    assert not [w for w in turned.warnings if "z-up" in w]
+    bare = prepare_log_replay(path).run()
+    assert [w for w in bare.warnings if "z-up" in w]
+    out = tmp_path / "bundle"
+    done = CliRunner().invoke(
+        app, ["clip", str(path), "--config", str(cfg), "--at", "40", "--out", str(out)]
+    )
+    assert done.exit_code == 0, done.output
+    clip_doc = json.loads((out / "report.json").read_text())
+    assert not [w for w in clip_doc["warnings"] if "z-up" in w]
 
 
 def test_mount_turns_the_imu_quaternion_into_the_body_orientation() -> None:
