@@ -74,6 +74,30 @@ def _lone_peak_lines(doc: dict[str, dict[str, object]]) -> list[str]:
     return lines
 
 
+def _envelope_lines(doc: dict[str, dict[str, object]]) -> list[str]:
+    """What ``odometry_kf``'s calibration logs covered (:mod:`mowerwatch.detectors.envelope`),
+    and a warning per motion mode they did not hold."""
+    from mowerwatch.detectors.envelope import Envelope
+    from mowerwatch.detectors.odometry import MODES
+
+    table = doc.get("odometry_kf")
+    if not table:
+        return []
+    env = Envelope.from_table({k: v for k, v in table.items() if isinstance(v, float | int)}, MODES)
+    if env is None:
+        return []
+    rate = table.get("fit_wheel_rate_hz")
+    rate_hz = float(rate) if isinstance(rate, float | int) else 18.0
+    lines = [f"  odometry_kf covered: {env.describe(rate_hz)}"]
+    lines += [
+        f"  warning: odometry_kf: the logs hold no {mode} (fewer than 10 wheel samples): "
+        f"its {mode} thresholds are the simulated reference mower's, and replay says how "
+        "long a log spends there"
+        for mode in env.missing_modes(rate_hz)
+    ]
+    return lines
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``calibrate`` command."""
 
@@ -135,5 +159,5 @@ def register(app: typer.Typer) -> None:
             typer.echo(line)
         for line in doc["meta"].get("not_calibrated", []):
             typer.echo(f"  not calibrated: {line}")
-        for line in _lone_peak_lines(doc):
+        for line in _envelope_lines(doc) + _lone_peak_lines(doc):
             typer.echo(line)

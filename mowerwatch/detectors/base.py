@@ -190,6 +190,11 @@ class Detector(ABC):
         """Whether a calibration table was given."""
         return self.calibration is not None
 
+    def run_warnings(self) -> list[str]:
+        """Lines about the replay so far that the engine adds to its warnings at the end
+        (e.g. time outside what the calibration covered); none by default."""
+        return []
+
     def with_settings(self, **overrides: Any) -> Self:
         """A new detector of the same class, calibration and geometry, with ``overrides``
         replacing some settings (validated like the constructor's)."""

@@ -112,6 +112,7 @@ from mowerwatch.detectors.common import (
     param,
     setting,
 )
+from mowerwatch.detectors.envelope import Envelope, EnvelopeTally
 from mowerwatch.detectors.evaluation import (
     Debounce,
     Evaluator,
@@ -741,6 +742,26 @@ def wheel_delay_s(logs: list[dict[Group, Any]], geometry: MowerGeometry) -> tupl
     return (float(cands[best]), gain) if gain >= WHEEL_DELAY_MIN_GAIN else (0.0, gain)
 
 
+def _envelope(
+    batches: Sequence[Batch],
+    mode: I64Array,
+    warm: BoolArray,
+    geometry: MowerGeometry,
+    rate_hz: float,
+) -> dict[str, float | str]:
+    """The ``envelope_*`` keys of :class:`~mowerwatch.detectors.envelope.Envelope` from the
+    calibration batches' wheel speeds (``mode`` and ``warm``: per wheel sample of all
+    batches in order; ``rate_hz``: the wheel rate)."""
+    wl = [b[Group.WHEELS].col("speed_left_rad_s") for b in batches]
+    wr = [b[Group.WHEELS].col("speed_right_rad_s") for b in batches]
+    left = np.concatenate(wl) if wl else np.empty(0)
+    right = np.concatenate(wr) if wr else np.empty(0)
+    speed = geometry.wheel_radius_m * 0.5 * (left + right)
+    yaw = geometry.wheel_radius_m * (right - left) / geometry.track_width_m
+    env = Envelope.fit(speed[warm], yaw[warm], mode[warm], MODES, MODES.index("driving"), rate_hz)
+    return env.to_table()
+
+
 def whole_log_batch(log: dict[Group, Any]) -> Batch:
     """One batch holding a whole calibration log."""
     chunks = {g: log.get(g) or GroupChunk.empty(g) for g in Group}
@@ -780,6 +801,12 @@ DEFAULT_KF_PEAK: dict[str, tuple[float, float, float]] = {
 
 CHANNEL_UNITS: dict[str, str] = {"vx": "m/s", "vy": "m/s", "dz": "m", "yaw_rate": "rad/s"}
 
+ENVELOPE_KEYS = (
+    r"envelope_(?:standing_s|driving_s|starting_s|speed_min_m_s|speed_max_m_s|"
+    r"yaw_rate_max_rad_s)"
+)
+"""The calibration keys of the motion the calibration covered (:mod:`.envelope`)."""
+
 GRIP_LOST_DZ_RATIO = 0.5
 """``dz`` statistic/threshold ratio above which an onset without impact whose wheels lost
 their grip is a whole lift rather than a slip (a slip does not raise the body)."""
@@ -794,7 +821,7 @@ class OdometryKalmanCalibration(KeyedCalibration):
 
     detector: ClassVar[str] = "odometry_kf"
     keyed_pattern: ClassVar[str] = (
-        r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)"
+        r"(?:vx|vy|dz|yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)|" + ENVELOPE_KEYS
     )
     accel_bias_m_s2: tuple[float, ...] | None = param(None, "m/s^2", kind=tuple)
     imu_filter_tau_s: float = param(-1.0, "s")
@@ -902,7 +929,7 @@ class OdometryKalmanDetector(Detector):
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
         r"yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)|imu_filter_tau_s|"
-        r"wheel_delay_(?:s|gain)"
+        r"wheel_delay_(?:s|gain)|" + ENVELOPE_KEYS
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -998,6 +1025,8 @@ class OdometryKalmanDetector(Detector):
                 "(the wheels' delay behind the IMU)"
             )
         self._delay_ns = round(cal.wheel_delay_s * NS_PER_S)
+        envelope = Envelope.from_table(cal.keyed, MODES)
+        self._tally = None if envelope is None else EnvelopeTally(envelope, self.wheel_rate_hz)
         self.reset()
 
     @property
@@ -1061,6 +1090,13 @@ class OdometryKalmanDetector(Detector):
         )
         self._latch = FaultLatch()
         self._alarm = False
+        if self._tally is not None:
+            self._tally.reset()
+
+    def run_warnings(self) -> list[str]:
+        """The share of the replay outside the motion the calibration covered, and the
+        alarms that began there (:mod:`mowerwatch.detectors.envelope`), as one line."""
+        return [] if self._tally is None else self._tally.warnings(self.name)
 
     @property
     def alarm(self) -> bool:
@@ -1397,8 +1433,24 @@ class OdometryKalmanDetector(Detector):
             )
             return fault_code(label)
 
+        was_alarm = self._alarm
         codes = self._latch.apply(alarm, onset)
         self._alarm = bool(codes[-1] > 0)
+        if self._tally is not None:
+            on = codes > 0
+            onsets = on & ~np.concatenate(([was_alarm], on[:-1]))
+            speed = (
+                self.wheel_radius_m
+                * 0.5
+                * (wheels.col("speed_left_rad_s") + wheels.col("speed_right_rad_s"))
+            )
+            # time counts while judged and not alarming (an alarm's own wheel spin is the
+            # fault's doing, not the calibration's); onsets by the motion before them
+            judged = warm & ~on & np.any([np.isfinite(v) for v in stats.values()], axis=0)
+            reasons = self._tally.envelope.reasons(
+                speed, yaw_wheel, mode, MODES.index("driving"), self.wheel_rate_hz
+            )
+            self._tally.update(reasons, judged, onsets)
         return DetectorOutput(
             t_ns=t_w, residuals=residuals, statistics=stats, thresholds=thr, fault_code=codes
         )
@@ -1459,6 +1511,7 @@ class OdometryKalmanDetector(Detector):
         out["wheel_delay_gain"] = gain
         parts: dict[str, list[F64Array]] = {c: [] for c in cls.CHANNELS}
         modes: list[I64Array] = []
+        warms: list[BoolArray] = []
         stamps: list[I64Array] = []
         batches = [whole_log_batch(log) for log in data.logs]
         for batch in batches:
@@ -1472,9 +1525,12 @@ class OdometryKalmanDetector(Detector):
             for c, v in det._channels(innov, yaw_res).items():
                 parts[c].append(np.where(warm, v, np.nan))
             modes.append(mode)
+            warms.append(warm)
             stamps.append(t_w)
         mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)
         t_of, log_of = sample_places(stamps, batches)
+        warm_of = np.concatenate(warms) if warms else np.empty(0, dtype=bool)
+        out.update(_envelope(batches, mode_of, warm_of, geo, data.rate_hz(Group.WHEELS)))
         n_samples = 0
         for c in cls.CHANNELS:
             vals = np.concatenate(parts[c]) if parts[c] else np.empty(0)

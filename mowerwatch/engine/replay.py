@@ -105,6 +105,7 @@ def replay(
 
     warnings = list(source.warnings())
     warnings += [w for d in detectors for w in getattr(d, "rate_warnings", ())]
+    warnings += [w for d in detectors for w in d.run_warnings()]
     warnings += coverage_warnings(
         {g: c.accepted for g, c in merger.counts().items()}, source.topic_stats(), detectors
     )
