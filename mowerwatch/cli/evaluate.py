@@ -132,6 +132,7 @@ def register(app: typer.Typer) -> None:
             assumed_fault_free_line,
             breakdown_tables,
             evaluation_table,
+            log_warning_lines,
             rich_table,
         )
 
@@ -181,6 +182,8 @@ def register(app: typer.Typer) -> None:
         assumed = assumed_fault_free_line(ev)
         if assumed is not None:
             console.print(assumed, highlight=False)
+        for line in log_warning_lines(ev):
+            console.print(line, highlight=False, soft_wrap=True)
         for i, name in enumerate(shown):
             tables = breakdown_tables(ev, name)  # the last two are every detector's
             for title, header, rows in tables if i == len(shown) - 1 else tables[:-2]:

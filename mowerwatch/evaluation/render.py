@@ -246,6 +246,13 @@ def assumed_fault_free_line(ev: Evaluation) -> str | None:
     )
 
 
+def log_warning_lines(ev: Evaluation) -> list[str]:
+    """One line per warning of a scored log's replay (``warning: LOG: text``), as a replay
+    of that log prints them: a score means little for a log replayed with damage, an IMU
+    read as mounted otherwise, or far outside what the calibration covered."""
+    return [f"warning: {e['log']}: {w}" for e in ev.logs for w in e.get("warnings") or []]
+
+
 def markdown_table(header: tuple[str, ...] | list[str], rows: list[list[str]]) -> str:
     """A GitHub markdown table."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

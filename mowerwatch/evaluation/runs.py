@@ -76,6 +76,9 @@ class LogRun:
     time_range_s: tuple[float | None, float | None] | None = None
     """The part of the log replayed, s after its first message (None: all of it)."""
     in_combined: tuple[str, ...] | None = None
+    warnings: list[str] = field(default_factory=list)
+    """The replay's warnings, as report.json has them (damage, rejected topics, an IMU not
+    mounted z-up, time outside what the calibration covered, ...)."""
 
 
 @dataclass(frozen=True)
@@ -348,6 +351,7 @@ def run_source(
         blind=sink.blind_spans(result.t_start_ns, result.t_end_ns),
         fault_free_assumed=assumed,
         in_combined=tuple(d.name for d in detectors if d.in_combined),
+        warnings=list(result.warnings),
     )
 
 
@@ -514,4 +518,5 @@ def score_runs(
         entry["truth"] = "assumed fault-free" if run.fault_free_assumed else "given"
         if run.time_range_s is not None:
             entry["time_range_s"] = list(run.time_range_s)
+        entry["warnings"] = list(run.warnings)
     return ev

@@ -194,3 +194,25 @@ def test_the_public_bags_get_the_mount_their_driving_shows() -> None:
     assert whole["apply"] is True and whole["yaw_deg"] == pytest.approx(-88.0, abs=5.0)
     first = fit_mount([_first_s(husky, 200.0)])
     assert first["yaw_deg"] == pytest.approx(whole["yaw_deg"], abs=20.0)
+
+
+def test_evaluate_shows_each_logs_replay_warnings(
+    side_calibrated: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A score of a log read with its IMU on its side means little: ``evaluate`` prints the
+    replay's warnings per log and keeps them in its JSON (``logs[].warnings``)."""
+    path, cfg = side_calibrated
+    out = tmp_path / "ev.json"
+    cli = CliRunner()
+    bare = cli.invoke(app, ["evaluate", str(path), "--fault-free", "--json", str(out)])
+    assert bare.exit_code == 0, bare.output
+    assert f"warning: {path.name}: " in bare.output and "not mounted z-up" in bare.output
+    (entry,) = json.loads(out.read_text())["logs"]
+    assert any("z-up" in w for w in entry["warnings"])
+    turned = cli.invoke(
+        app, ["evaluate", str(path), "--fault-free", "--config", str(cfg), "--json", str(out)]
+    )
+    assert turned.exit_code == 0, turned.output
+    assert "not mounted z-up" not in turned.output
+    (entry,) = json.loads(out.read_text())["logs"]
+    assert not [w for w in entry["warnings"] if "z-up" in w]
