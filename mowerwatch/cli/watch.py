@@ -66,7 +66,8 @@ def register(app: typer.Typer) -> None:
         from mowerwatch.outputs import check_outputs
         from mowerwatch.sinks.raw_recorder import RECORD_SUFFIXES
         from mowerwatch.sinks.report import build_report, write_report
-        from mowerwatch.sources.foxglove import open_foxglove
+        from mowerwatch.sources.foxglove import config_imu_rate_hz, open_foxglove
+        from mowerwatch.sources.mounting import apply_config_mount
         from mowerwatch.stopping import current_stop
 
         # SIGINT/SIGTERM: the source stops reading, the engine finishes what arrived, and the
@@ -91,13 +92,20 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(config)
         if wait < 0:
             raise fail(f"--wait must be >= 0, got {wait}")
-        source = open_foxglove(url, profile, stall_s=stall, wait_s=wait)
+        source = open_foxglove(
+            url, profile, stall_s=stall, wait_s=wait, imu_rate_hz=config_imu_rate_hz(cfg)
+        )
         try:
+            # the IMU rows turned by the config's [imu_mount], as replay --config turns them
+            apply_config_mount(source, cfg)
             typer.echo(
                 f"watching {url} ({source.profile_name} profile): " + ", ".join(source.subscribed)
             )
             for topic, why in sorted(source.unreadable.items()):
                 typer.echo(f"warning: {topic} left out: {why}", err=True)
+            orientation = source.orientation_source
+            if orientation.startswith("estimated"):
+                typer.echo(f"imu orientation {orientation}")
             # a live feed cannot measure its rates up front: the config's, else the
             # calibration's fitted rates, else the reference mower's (said below)
             detectors, skipped = make_detectors(source.available, cfg, detector or None)
@@ -120,6 +128,8 @@ def register(app: typer.Typer) -> None:
                 config_path=config,
             )
             props["live_started_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+            if orientation:
+                props["imu.orientation"] = orientation
             sink = options.open_rerun_sink(
                 url, save=save, spawn=spawn, connect=connect, recording_id=recording_id(props)
             )
@@ -154,6 +164,7 @@ def register(app: typer.Typer) -> None:
             saved.append(f"{run.recorded_messages} messages recorded to {record}")
         if report is not None:
             doc = build_report(run.result, input_path=None, sha256=None, recording=save)
+            doc["input"]["orientation"] = orientation or None  # as replay's report
             doc["live"] = live_report(run)
             write_report(report, doc)
             saved.append(f"report written to {report}")

@@ -17,7 +17,13 @@ sample, which needs a Python call per sample.
 Causal and cut-invariant: the filter is one VQF object fed every IMU row once, in log order;
 its state is carried from one chunk to the next, so the estimate does not depend on where the
 log is cut (tested). VQF needs a fixed sample period: the median log-time step of the IMU
-topic's first 200 messages, read before the replay starts.
+topic's first 200 messages, read before the replay starts (a live stream: of its first
+messages as they arrive, see :mod:`mowerwatch.sources.foxglove`).
+
+One pipeline for every source: :class:`ImuSteps` holds the decision (:meth:`ImuSteps.choose`)
+and the per-row steps (:meth:`ImuSteps.apply`: the ``[imu_mount]`` rotation, the estimate,
+the mounting check), so that a log file and a live stream turn, estimate and check the same
+rows the same way.
 
 Rule for "no usable orientation" (:func:`orientation_problem`): the profile maps none, the
 first message says ``orientation_covariance[0] == -1``, or the first messages' quaternions
@@ -27,14 +33,21 @@ the sensor noise; a constant one is a placeholder).
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Sequence
-from typing import cast
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from vqf import VQF
 
+from mowerwatch.geometry import QUAT_FIELDS
 from mowerwatch.signals import GROUP_FIELDS, F64Array, Group
+from mowerwatch.sources.decode import compile_getter
+
+if TYPE_CHECKING:
+    from mowerwatch.sources.mounting import Mount
+    from mowerwatch.sources.profiles import ResolvedTopic
 
 _COLS = GROUP_FIELDS[Group.IMU]
 ACC = slice(_COLS.index("accel_x_m_s2"), _COLS.index("accel_x_m_s2") + 3)
@@ -46,6 +59,32 @@ METHOD = "VQF 6D (vqf) from gyro_* and accel_*"
 
 CONSTANT_MIN_MESSAGES = 10
 """A quaternion is called constant only when at least this many first messages agree."""
+
+PROBE_MESSAGES = 200
+"""First messages of the IMU topic a source reads to judge its orientation and to measure
+the filter's sample period."""
+
+DEFAULT_PERIOD_S = 0.01
+"""The filter's sample period when fewer than two of those messages are readable, s."""
+
+IMU_MOTION_FIELDS = (
+    "accel_x_m_s2",
+    "accel_y_m_s2",
+    "accel_z_m_s2",
+    "gyro_x_rad_s",
+    "gyro_y_rad_s",
+    "gyro_z_rad_s",
+)
+"""The IMU fields the estimate is made from: without all of them there is none."""
+
+
+def median_period_s(times_ns: Iterable[int]) -> float | None:
+    """The median positive step of consecutive times (ns, in arrival order), s; None with
+    fewer than two increasing times."""
+    steps = [b - a for a, b in itertools.pairwise(int(t) for t in times_ns) if b > a]
+    if not steps:
+        return None
+    return float(sorted(steps)[len(steps) // 2]) * 1e-9
 
 
 def orientation_problem(quats: Sequence[Sequence[float]]) -> str:
@@ -92,6 +131,84 @@ class AttitudeEstimator:
             if good[k]:
                 self._vqf.update(gyr[k], acc[k])
             values[k, QUAT] = self._vqf.getQuat6D()
+
+
+class ImuSteps:
+    """What every source does to its IMU rows, in log order (a log file and a live stream
+    alike): the mounting rotation (:attr:`mount`, from ``[imu_mount]``), the estimated
+    attitude when the source has no usable orientation (:attr:`estimator`), and the check
+    that gravity at rest is on +z (:class:`GravityCheck`). ``name`` prefixes the warning."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.mount: Mount | None = None
+        self.estimator: AttitudeEstimator | None = None
+        self.gravity = GravityCheck()
+        self.orientation_source = ""
+        """Where ``imu.quat_*`` comes from: ``"log"``, ``"estimated: ..."`` or ``""`` (no
+        IMU, or one without all of :data:`IMU_MOTION_FIELDS`)."""
+
+    def choose(
+        self,
+        imu: ResolvedTopic | None,
+        have: list[str],
+        first_msgs: Callable[[], Sequence[Any]],
+        period: Callable[[], tuple[float, str]],
+    ) -> bool:
+        """Decide where the orientation comes from (rule in the module docstring) and set up
+        the estimator when the source has no usable one; return whether it did.
+
+        ``imu``: the IMU topic as the profile binds it; ``have``: the IMU fields the source
+        gives (the quaternion fields are appended when estimating); ``first_msgs()``: up to
+        :data:`PROBE_MESSAGES` first messages of the topic, deserialized (called only when
+        the quaternion is mapped and available); ``period()``: the sample period, s, and how
+        it was found (appended to :attr:`orientation_source`; called only when estimating).
+        """
+        if imu is None or not all(f in have for f in IMU_MOTION_FIELDS):
+            return False
+        if not all(f in have for f in QUAT_FIELDS):
+            mapped = {fm.signal for fm in imu.spec.fields}
+            reason = (
+                "the log gives no orientation (orientation_covariance[0] = -1)"
+                if all(f in mapped for f in QUAT_FIELDS)
+                else "the profile maps no orientation"
+            )
+        else:
+            paths = {fm.signal: fm for fm in imu.spec.fields}
+            getters = [compile_getter(paths[f]) for f in QUAT_FIELDS]
+            quats = []
+            for msg in first_msgs():
+                try:
+                    quats.append([g(msg) for g in getters])
+                except Exception:  # an unreadable field: the read counts that message
+                    continue
+            reason = orientation_problem(quats)
+        if not reason:
+            self.orientation_source = "log"
+            return False
+        period_s, how = period()
+        self.estimator = AttitudeEstimator(period_s)
+        self.orientation_source = (
+            f"estimated: {METHOD} at {1.0 / period_s:.1f} Hz{how}, because {reason}"
+        )
+        for f in QUAT_FIELDS:
+            if f not in have:
+                have.append(f)
+        return True
+
+    def apply(self, values: F64Array) -> str:
+        """Run the steps on IMU rows ``values`` (n, GROUP_FIELDS[imu]) in place; return the
+        mounting warning (``"<name>: gravity at rest ..."``) once, on the call that decides
+        it, else ``""``."""
+        if self.mount is not None:
+            self.mount.apply(values)
+        if self.estimator is not None:
+            self.estimator.apply(values)
+        if not self.gravity.done:
+            self.gravity.observe(values)
+            if self.gravity.message:
+                return f"{self.name}: {self.gravity.message}"
+        return ""
 
 
 GRAVITY_M_S2 = 9.82

@@ -12,6 +12,15 @@ binary message data (opcode 0x01: uint32 subscription id, uint64 receive time ns
 * **Same mapping as replay.** The profile is chosen as for a log (explicit, else the first
   fitting built-in, else auto-detection); payloads are decoded by the same
   :class:`~mowerwatch.sources.decode.TopicDecoder` / ``GroupAssembler`` as a log file's.
+* **Same IMU rows as replay.** IMU rows go through the same
+  :class:`~mowerwatch.sources.attitude.ImuSteps` as a log's: the ``[imu_mount]`` rotation
+  (:meth:`FoxgloveSource.set_mount`), the estimated attitude when the stream has no usable
+  orientation, and the "not mounted z-up" check (a warning). The orientation is judged on the
+  first :data:`~mowerwatch.sources.attitude.PROBE_MESSAGES` IMU messages (awaited up to
+  ``peek_s``), and the filter's period is the median step of their receive times, as a log's
+  is of its first messages' log times; with fewer than two, the config's ``imu_rate_hz``
+  (``open_foxglove(imu_rate_hz=...)``), else the reference mower's 180 Hz.
+  :attr:`FoxgloveSource.orientation_source` says which.
 * **Time.** ``log_ns`` is the receive time the server stamps on each message (the robot's
   clock); ``t_ns`` the header stamp where set (the same rule as for logs).
 * **Flushing.** Messages are decoded every ``flush_s`` of wall time; the last chunk of each
@@ -30,19 +39,28 @@ binary message data (opcode 0x01: uint32 subscription id, uint64 receive time ns
 from __future__ import annotations
 
 import json
+import math
 import queue
 import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mowerwatch.errors import MowerwatchError, ProfileError
+from mowerwatch.geometry import QUAT_FIELDS
+from mowerwatch.rates import DEFAULT_RATES_HZ
 from mowerwatch.signals import GROUP_FIELDS, F64Array, Group
+from mowerwatch.sources.attitude import (
+    IMU_MOTION_FIELDS,
+    PROBE_MESSAGES,
+    ImuSteps,
+    median_period_s,
+)
 from mowerwatch.sources.base import RawChunk, TopicStats
 from mowerwatch.sources.decode import GroupAssembler, TopicDecoder, compile_getter
 from mowerwatch.sources.profiles import (
@@ -58,6 +76,9 @@ from mowerwatch.sources.profiles import (
     resolve,
 )
 from mowerwatch.truth import TRUTH_TOPIC, TruthEvent
+
+if TYPE_CHECKING:
+    from mowerwatch.sources.mounting import Mount
 
 SUBPROTOCOLS = ("foxglove.websocket.v1", "foxglove.sdk.v1")
 """Offered in this order; foxglove_bridge picks the first, SDK-based servers the second."""
@@ -334,7 +355,10 @@ class FoxgloveSource:
     ``duration_s`` (wall clock from the first :meth:`chunks` call) has passed, or (when
     ``until`` is given) ``until()`` returns True; it may be iterated once.
     ``on_message(topic, log_ns, data)`` sees every received message of a subscribed topic
-    (the recorder); ``on_event(text)`` every live event line (stall, outage, resumption).
+    (the recorder); ``on_event(text)`` every live event line (stall, outage, resumption,
+    the mounting warning). The first IMU messages in ``pending`` decide the orientation
+    (see the module docstring); ``imu_rate_hz`` (Hz) is the filter's rate when fewer than two
+    of them arrived within the ``peek_s`` (s) :func:`open_foxglove` waited for them.
     """
 
     def __init__(
@@ -350,6 +374,8 @@ class FoxgloveSource:
         flush_s: float = 0.1,
         stall_s: float = 1.0,
         history_s: float = 60.0,
+        imu_rate_hz: float | None = None,
+        peek_s: float = 3.0,
     ) -> None:
         self.client = client
         self.url = client.url
@@ -385,6 +411,7 @@ class FoxgloveSource:
         self._bufs: dict[str, _TopicBuf] = {}
         available: dict[Group, list[str]] = {g: [] for g in GROUP_FIELDS}
         topics: dict[Group, list[str]] = {g: [] for g in GROUP_FIELDS}
+        derived: dict[Group, list[str]] = {g: [] for g in GROUP_FIELDS}
         for rt in mapping.resolved:
             spec = rt.spec
             ch = channels[rt.topic]
@@ -401,12 +428,30 @@ class FoxgloveSource:
                     sigs = [s for s in sigs if s not in rule.signals]
             available[spec.group] += sigs
             topics[spec.group].append(rt.topic)
+            if spec.derives_wheel_speed or spec.differentiates_position:
+                derived[spec.group] += [s for s in spec.signals if s.startswith("speed_")]
+        self._imu = ImuSteps(self.name)
+        imu = next((rt for rt in mapping.resolved if rt.spec.group is Group.IMU), None)
+        probe = [a for a in pending if imu is not None and a.topic == imu.topic][:PROBE_MESSAGES]
+        if self._imu.choose(
+            imu,
+            available[Group.IMU],
+            lambda: _deserialize(probe, channels, typestore),
+            lambda: imu_period_s([a.log_ns for a in probe], imu_rate_hz, peek_s),
+        ):
+            derived[Group.IMU] += QUAT_FIELDS
+        self.orientation_source = self._imu.orientation_source
+        """Where ``imu.quat_*`` comes from: ``"log"`` (the stream's own), ``"estimated: ..."``
+        (with the period used and how it was found), or ``""`` without an IMU."""
         self.available: dict[Group, tuple[str, ...]] = {
             g: tuple(f for f in GROUP_FIELDS[g] if f in available[g]) for g in GROUP_FIELDS
         }
         self.group_topics: dict[Group, tuple[str, ...]] = {
             g: tuple(topics[g]) for g in GROUP_FIELDS
         }
+        self.derived: dict[Group, tuple[str, ...]] = {g: tuple(derived[g]) for g in GROUP_FIELDS}
+        """Fields computed rather than received (wheel speeds from a body twist, the
+        estimated quaternion), as for a log."""
         self.truth_topic = next(
             (t for t in channels if normalize_topic(t) == TRUTH_TOPIC and t not in self._bufs),
             None,
@@ -437,6 +482,12 @@ class FoxgloveSource:
     def subscribed(self) -> tuple[str, ...]:
         """Topics this source subscribes to (mapped topics, then the truth topic)."""
         return (*self._bufs, *([self.truth_topic] if self.truth_topic else []))
+
+    def set_mount(self, mount: Mount | None) -> None:
+        """Rotate every IMU row into the body frame with ``mount`` (from ``mower.toml``
+        ``[imu_mount]``, see :func:`~mowerwatch.sources.mounting.apply_config_mount`), as a
+        log source does; call before :meth:`chunks`."""
+        self._imu.mount = mount
 
     def stop(self) -> None:
         """Ask :meth:`chunks` to finish (thread- and signal-safe); it flushes and returns."""
@@ -473,8 +524,9 @@ class FoxgloveSource:
         return sorted(out.values(), key=lambda s: s.topic)
 
     def warnings(self) -> list[str]:
-        """Left-out topics; stalls, outages and server warnings one line each, or (when
-        :attr:`on_event` showed them as they happened) one line counting them."""
+        """Left-out topics and the mounting warning (as a log's); stalls, outages and server
+        warnings one line each, or (when :attr:`on_event` showed them as they happened) one
+        line counting them."""
         out = list(self._warnings)
         if self.on_event is not None and (self.stalls or self.outages):
             out.append(
@@ -611,6 +663,8 @@ class FoxgloveSource:
             if rows is None:
                 continue
             t_ns, log_ns, values = rows
+            if group is Group.IMU:
+                self._imu_rows(values)
             walls = np.array([wall_by_log[int(x)] for x in log_ns], dtype=np.float64)
             self._remember(group, t_ns, walls)
             out.append(RawChunk(group, t_ns, log_ns, values))
@@ -620,6 +674,16 @@ class FoxgloveSource:
                 last.group, last.t_ns, last.log_ns, last.values, self._max_log_ns + 1
             )
         yield from out
+
+    def _imu_rows(self, values: F64Array) -> None:
+        """Mounting rotation, estimated attitude, mounting check, as for a log
+        (:meth:`ImuSteps.apply <mowerwatch.sources.attitude.ImuSteps.apply>`); the mounting
+        warning is kept for :meth:`warnings` and shown at once through :attr:`on_event`."""
+        warning = self._imu.apply(values)
+        if warning:
+            self._warnings.append(warning)
+            if self.on_event is not None:
+                self.on_event(warning)
 
     def _remember(self, group: Group, t_ns: Any, walls: F64Array) -> None:
         hist = self._history[group]
@@ -658,6 +722,65 @@ class FoxgloveSource:
                 self.stalls.append(stall)
                 what = "no message yet" if last is None else "no message"
                 self._event(f"{topic} stalled: {what} for {self.stall_s:.1f} s")
+
+
+def imu_period_s(
+    times_ns: list[int], imu_rate_hz: float | None, peek_s: float
+) -> tuple[float, str]:
+    """The attitude filter's sample period, s, and how it was found (a clause for
+    :attr:`FoxgloveSource.orientation_source`): the median step of the receive times
+    ``times_ns`` (ns) of the first IMU messages, as a log's is measured; with fewer than two
+    increasing ones (waited for ``peek_s`` s), ``imu_rate_hz`` (the config's, Hz), else the
+    simulated reference mower's rate, which the detectors then assume too
+    (:data:`~mowerwatch.rates.DEFAULT_RATES_HZ`)."""
+    period = median_period_s(times_ns)
+    if period is not None:
+        return period, f" (median step of the first {len(times_ns)} IMU messages' receive times)"
+    few = f"{len(times_ns)} IMU message(s) within {peek_s:g} s are too few to measure it"
+    if imu_rate_hz is not None and math.isfinite(imu_rate_hz) and imu_rate_hz > 0:
+        return 1.0 / imu_rate_hz, f" (the config's imu_rate_hz: {few})"
+    default_hz = DEFAULT_RATES_HZ[Group.IMU]
+    return 1.0 / default_hz, f" (the reference mower's rate: {few}, no imu_rate_hz configured)"
+
+
+def config_imu_rate_hz(config: Mapping[str, Any] | None) -> float | None:
+    """The IMU rate a ``mower.toml`` mapping states, Hz: the first detector table's
+    ``imu_rate_hz`` setting, else the first ``fit_imu_rate_hz`` its calibration recorded;
+    None when there is neither (a live stream's period then comes from the default)."""
+    from mowerwatch.config import RESERVED_TABLES
+
+    tables = [
+        t
+        for name, t in (config or {}).items()
+        if name not in RESERVED_TABLES and isinstance(t, Mapping)
+    ]
+    for key in ("imu_rate_hz", "fit_imu_rate_hz"):
+        for table in tables:
+            v = table.get(key)
+            if (
+                isinstance(v, (int, float))
+                and not isinstance(v, bool)
+                and math.isfinite(v)
+                and v > 0
+            ):
+                return float(v)
+    return None
+
+
+def _deserialize(
+    arrivals: list[Arrival], channels: dict[str, Advertised], typestore: Any
+) -> list[Any]:
+    """Messages as they arrived, deserialized by their channel's schema (undecodable ones left
+    out: the decoder counts them when they are read)."""
+    out: list[Any] = []
+    for arr in arrivals:
+        ch = channels[arr.topic]
+        deser = typestore.deserialize_cdr if ch.encoding == "cdr" else typestore.deserialize_ros1
+        try:
+            out.append(deser(arr.data, normalize_msgtype(ch.schema_name)))
+        except Exception:  # a damaged message
+            continue
+    return out
 
 
 def _fmt_ns(t_ns: int | None) -> str:
@@ -713,15 +836,20 @@ def open_foxglove(
     stall_s: float = 1.0,
     retry_s: float = 0.5,
     wait_s: float = 0.0,
+    imu_rate_hz: float | None = None,
 ) -> FoxgloveSource:
     """Connect to a Foxglove WebSocket server and bind a profile to what it advertises.
 
     Waits for the connection (``open_timeout_s``) and the advertisements (until none came for
     ``discover_s``), parses the schemas, chooses the profile (explicit, first fitting
     built-in, else auto-detection from the first JointState messages), subscribes, and waits
-    up to ``peek_s`` for the first message of topics whose availability rules need one.
+    up to ``peek_s`` (s) for the first message of topics whose availability rules need one
+    and for the first :data:`~mowerwatch.sources.attitude.PROBE_MESSAGES` IMU messages (to
+    judge the orientation and measure the rate, as a log's first messages are read).
     ``wait_s``: while the profile does not fit (topics not advertised yet), keep taking
-    advertisements for up to this long. Raises LiveSourceError / ProfileError (one line).
+    advertisements for up to this long. ``imu_rate_hz``: the IMU rate (Hz, e.g.
+    :func:`config_imu_rate_hz` of the config) for the attitude filter when too few IMU
+    messages arrive to measure it. Raises LiveSourceError / ProfileError (one line).
     """
     if not url.startswith(("ws://", "wss://")):
         raise LiveSourceError(f"{url!r} is not a WebSocket URL (ws://HOST:PORT)")
@@ -735,7 +863,9 @@ def open_foxglove(
     client = FoxgloveClient(url, open_timeout_s=open_timeout_s, retry_s=retry_s)
     client.start()
     try:
-        return _bind(client, prof, open_timeout_s, discover_s, peek_s, flush_s, stall_s, wait_s)
+        return _bind(
+            client, prof, open_timeout_s, discover_s, peek_s, flush_s, stall_s, wait_s, imu_rate_hz
+        )
     except BaseException:
         client.close()
         raise
@@ -822,6 +952,7 @@ def _bind(
     flush_s: float,
     stall_s: float,
     wait_s: float,
+    imu_rate_hz: float | None = None,
 ) -> FoxgloveSource:
     try:
         first = client.items.get(timeout=open_timeout_s + 1.0)
@@ -854,9 +985,20 @@ def _bind(
     wanted = {rt.topic for rt in mapping.resolved}
     truth = {t for t in readable if normalize_topic(t) == TRUTH_TOPIC and t not in wanted}
     client.want(wanted | truth)
+    deadline = time.monotonic() + peek_s
     rules = {rt.topic for rt in mapping.resolved if rt.spec.unavailable_when}
     if rules:
         _peek(client, rules, pending, channels, store, first_msgs, peek_s)
+    imu = next(
+        (
+            rt.topic
+            for rt in mapping.resolved
+            if rt.spec.group is Group.IMU and all(f in rt.spec.signals for f in IMU_MOTION_FIELDS)
+        ),
+        None,
+    )
+    if imu is not None:  # the first IMU messages, to judge the orientation and the rate
+        _await_messages(client, imu, PROBE_MESSAGES, pending, channels, deadline)
     return FoxgloveSource(
         client,
         readable | {t: channels[t] for t in unreadable},
@@ -867,7 +1009,31 @@ def _bind(
         first_msgs=first_msgs,
         flush_s=flush_s,
         stall_s=stall_s,
+        imu_rate_hz=imu_rate_hz,
+        peek_s=peek_s,
     )
+
+
+def _await_messages(
+    client: FoxgloveClient,
+    topic: str,
+    n: int,
+    pending: list[Arrival],
+    channels: dict[str, Advertised],
+    deadline: float,
+) -> None:
+    """Take items until ``n`` messages of ``topic`` are pending or the monotonic ``deadline``
+    (s) has passed."""
+    looked = 0  # pending arrivals counted so far
+    found = 0  # of them on ``topic``
+
+    def enough() -> bool:
+        nonlocal looked, found
+        found += sum(1 for arr in pending[looked:] if arr.topic == topic)
+        looked = len(pending)
+        return found >= n
+
+    _drain_until(client, pending, channels, enough, max(0.0, deadline - time.monotonic()))
 
 
 __all__ = [
@@ -879,6 +1045,8 @@ __all__ = [
     "LiveSourceError",
     "Outage",
     "Stall",
+    "config_imu_rate_hz",
+    "imu_period_s",
     "open_foxglove",
     "parse_schema",
 ]

@@ -22,7 +22,6 @@ silently), and only truth events that overlap the range are kept.
 
 from __future__ import annotations
 
-import itertools
 import json
 from collections import Counter
 from collections.abc import Iterator
@@ -38,13 +37,13 @@ from mowerwatch.geometry import QUAT_FIELDS
 from mowerwatch.rates import SampleRate
 from mowerwatch.signals import GROUP_FIELDS, Group
 from mowerwatch.sources.attitude import (
-    METHOD,
-    AttitudeEstimator,
-    GravityCheck,
-    orientation_problem,
+    DEFAULT_PERIOD_S,
+    PROBE_MESSAGES,
+    ImuSteps,
+    median_period_s,
 )
 from mowerwatch.sources.base import RawChunk, TopicStats
-from mowerwatch.sources.decode import GroupAssembler, TopicDecoder, compile_getter
+from mowerwatch.sources.decode import GroupAssembler, TopicDecoder
 from mowerwatch.sources.mounting import Mount
 from mowerwatch.sources.profiles import (
     JOINT_STATE_TYPE,
@@ -64,14 +63,6 @@ CHUNK_MESSAGES = 4096
 """Default number of buffered messages (all topics) after which every group is flushed."""
 
 STRING_TYPE = "std_msgs/msg/String"
-IMU_MOTION_FIELDS = (
-    "accel_x_m_s2",
-    "accel_y_m_s2",
-    "accel_z_m_s2",
-    "gyro_x_rad_s",
-    "gyro_y_rad_s",
-    "gyro_z_rad_s",
-)
 
 
 def _peek(raw: RawLog, conn_ids: set[int], typestore_deser: Any, msgtype: str) -> Any | None:
@@ -184,9 +175,7 @@ class LogSource:
             if spec.derives_wheel_speed or spec.differentiates_position:
                 derived[spec.group] += [s for s in spec.signals if s.startswith("speed_")]
         order = GROUP_FIELDS
-        self._estimator: AttitudeEstimator | None = None
-        self._mount: Mount | None = None
-        self._gravity = GravityCheck()
+        self._imu = ImuSteps(self.name)
         self._attitude_rule(available, derived)
         self.available = {g: tuple(f for f in order[g] if f in available[g]) for g in order}
         self.group_topics = {g: tuple(topics[g]) for g in order}
@@ -209,42 +198,20 @@ class LogSource:
     def _attitude_rule(
         self, available: dict[Group, list[str]], derived: dict[Group, list[str]]
     ) -> None:
-        """Decide where the orientation comes from (rule in :mod:`mowerwatch.sources.attitude`)
-        and set up the estimator when the log has no usable one."""
+        """Decide where the orientation comes from (:meth:`ImuSteps.choose
+        <mowerwatch.sources.attitude.ImuSteps.choose>`, as a live stream does) and set up the
+        estimator when the log has no usable one, at the period :func:`_imu_period_s`."""
         imu = next((rt for rt in self.mapping.resolved if rt.spec.group is Group.IMU), None)
-        have = available[Group.IMU]
-        if imu is None or not all(f in have for f in IMU_MOTION_FIELDS):
-            return
-        reason = ""
-        if not all(f in have for f in QUAT_FIELDS):
-            mapped = {fm.signal for fm in imu.spec.fields}
-            reason = (
-                "the log gives no orientation (orientation_covariance[0] = -1)"
-                if all(f in mapped for f in QUAT_FIELDS)
-                else "the profile maps no orientation"
-            )
-        else:
-            paths = {fm.signal: fm for fm in imu.spec.fields}
-            getters = [compile_getter(paths[f]) for f in QUAT_FIELDS]
-            quats = []
-            for msg in _peek_many(self.raw, self.topic_conns[imu.topic], self._deser, imu.msgtype):
-                try:
-                    quats.append([g(msg) for g in getters])
-                except Exception:  # an unreadable field: the read counts that message
-                    continue
-            reason = orientation_problem(quats)
-        if not reason:
-            self.orientation_source = "log"
-            return
-        period_s = _imu_period_s(self.raw, self.topic_conns[imu.topic])
-        self._estimator = AttitudeEstimator(period_s)
-        self.orientation_source = (
-            f"estimated: {METHOD} at {1.0 / period_s:.1f} Hz, because {reason}"
-        )
-        for f in QUAT_FIELDS:
-            if f not in have:
-                have.append(f)
-            derived[Group.IMU].append(f)
+        conns = self.topic_conns[imu.topic] if imu is not None else set()
+        msgtype = imu.msgtype if imu is not None else ""
+        if self._imu.choose(
+            imu,
+            available[Group.IMU],
+            lambda: _peek_many(self.raw, conns, self._deser, msgtype),
+            lambda: (_imu_period_s(self.raw, conns), ""),
+        ):
+            derived[Group.IMU] += QUAT_FIELDS
+        self.orientation_source = self._imu.orientation_source
 
     @property
     def time_range_ns(self) -> tuple[int, int] | None:
@@ -449,18 +416,14 @@ class LogSource:
     def set_mount(self, mount: Mount | None) -> None:
         """Rotate every IMU row into the body frame with ``mount`` (from ``mower.toml``
         ``[imu_mount]``, see :mod:`mowerwatch.sources.mounting`); call before :meth:`chunks`."""
-        self._mount = mount
+        self._imu.mount = mount
 
     def _imu_rows(self, values: Any) -> None:
-        """Mounting rotation, estimated attitude (when the log has none), mounting check."""
-        if self._mount is not None:
-            self._mount.apply(values)
-        if self._estimator is not None:
-            self._estimator.apply(values)
-        if not self._gravity.done:
-            self._gravity.observe(values)
-            if self._gravity.message:
-                self._warnings.append(f"{self.name}: {self._gravity.message}")
+        """Mounting rotation, estimated attitude (when the log has none), mounting check
+        (:meth:`ImuSteps.apply <mowerwatch.sources.attitude.ImuSteps.apply>`)."""
+        warning = self._imu.apply(values)
+        if warning:
+            self._warnings.append(warning)
 
     def _read_truth(self, raws: list[bytes]) -> None:
         events: list[TruthEvent] = []
@@ -485,24 +448,22 @@ class LogSource:
         self.truth = sorted(events, key=lambda e: (e.start_ns, e.end_ns, e.kind))
 
 
-def _imu_period_s(raw: RawLog, conn_ids: set[int], n: int = 200) -> float:
+def _imu_period_s(raw: RawLog, conn_ids: set[int], n: int = PROBE_MESSAGES) -> float:
     """The IMU's sample period for the attitude filter, s: the median log-time step of the
     topic's first ``n`` messages (read before replay, so it does not depend on chunking);
-    0.01 s when fewer than two are readable."""
+    :data:`~mowerwatch.sources.attitude.DEFAULT_PERIOD_S` when fewer than two are readable."""
     times: list[int] = []
     with suppress(Exception):  # damage: the real read will report it
         for _cid, log_ns, _data in raw.messages(conn_ids):
             times.append(int(log_ns))
             if len(times) >= n:
                 break
-    steps = [b - a for a, b in itertools.pairwise(times) if b > a]
-    if not steps:
-        return 0.01
-    return float(sorted(steps)[len(steps) // 2]) * 1e-9
+    period = median_period_s(times)
+    return DEFAULT_PERIOD_S if period is None else period
 
 
 def _peek_many(
-    raw: RawLog, conn_ids: set[int], deser: Any, msgtype: str, n: int = 200
+    raw: RawLog, conn_ids: set[int], deser: Any, msgtype: str, n: int = PROBE_MESSAGES
 ) -> list[Any]:
     """The first ``n`` messages of some connections, deserialized (undecodable ones left out;
     fewer when the log is shorter or damaged)."""

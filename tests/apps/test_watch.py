@@ -16,7 +16,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, cast
 
@@ -35,6 +35,7 @@ from mowerwatch.results import ReplayResult  # noqa: E402
 from mowerwatch.signals import Group  # noqa: E402
 from mowerwatch.sim.writer import write_log  # noqa: E402
 from mowerwatch.sources.foxglove import FoxgloveSource, open_foxglove  # noqa: E402
+from mowerwatch.sources.mounting import apply_config_mount  # noqa: E402
 from mowerwatch.sources.rosbag_source import open_log  # noqa: E402
 
 SAMPLES = Path(__file__).resolve().parents[2] / "samples"
@@ -62,7 +63,8 @@ class LogServer:
     port ``down_s`` later (a bridge restart). ``extra``: more channels
     ``(topic, schema name, schema encoding, schema text, message encoding)`` advertised
     and published five times a second (junk payload). ``late``: topics of the log that are
-    advertised only 2.5 s after the server starts.
+    advertised only 2.5 s after the server starts. ``unmapped``: topics of the log the
+    client does not subscribe to (publishing does not wait for them).
     """
 
     def __init__(
@@ -74,8 +76,10 @@ class LogServer:
         down_s: float = 1.0,
         extra: tuple[tuple[str, str, str, str, str], ...] = (),
         late: tuple[str, ...] = (),
+        unmapped: tuple[str, ...] = (),
     ) -> None:
         self.conns, self.msgs = read_log(path)
+        self.unmapped = unmapped
         self.speed = speed
         self.drop_after = drop_after
         self.down_s = down_s
@@ -129,7 +133,7 @@ class LogServer:
             time.sleep(0.01)
 
     def _publish(self) -> None:
-        mapped = [t for t, *_ in self.conns]
+        mapped = [t for t, *_ in self.conns if t not in self.unmapped]
         if self.late:  # topics of nodes that start after the bridge
             if self._stop.wait(2.5):
                 return
@@ -188,11 +192,18 @@ def serve() -> Iterator[Any]:
 
 
 def run_live(
-    srv: LogServer, source: FoxgloveSource, tmp: Path, record: str, settle_s: float = 0.5
+    srv: LogServer,
+    source: FoxgloveSource,
+    tmp: Path,
+    record: str,
+    settle_s: float = 0.5,
+    config: Mapping[str, Any] | None = None,
 ) -> Any:
-    """Watch until every published message has arrived (or 60 s), recording to ``record``."""
-    detectors, skipped = make_detectors(source.available)
-    expected = len(srv.msgs)
+    """Watch until every published message has arrived (or 60 s), recording to ``record``;
+    ``config``: a ``mower.toml`` mapping, used as ``watch --config`` uses it."""
+    apply_config_mount(source, config)
+    detectors, skipped = make_detectors(source.available, config)
+    expected = sum(1 for t, *_ in srv.msgs if t not in srv.unmapped)
 
     def received() -> int:
         return sum(s.read for s in source.topic_stats())
@@ -226,9 +237,10 @@ def srv_lost(srv: LogServer) -> int:
     return 0 if not srv.dropped else len(srv.msgs)
 
 
-def replay_file(path: Path) -> ReplayResult:
+def replay_file(path: Path, config: Mapping[str, Any] | None = None) -> ReplayResult:
     src = open_log(path)
-    detectors, skipped = make_detectors(src.available)
+    apply_config_mount(src, config)  # as ``replay --config`` does
+    detectors, skipped = make_detectors(src.available, config)
     return replay(src, detectors, None, skipped=skipped)
 
 
@@ -459,11 +471,16 @@ def test_a_custom_message_type_from_the_bridge_schema_decodes_as_in_replay(
             msgs.append(Msg("ll/diff_drive/measured_twist", t + 3, c.twist_stamped(t, 0.1, 0.0)))
     assert OPENMOWER_TOPICS["ll/imu/data_raw"] == IMU_T
     path = write_bag(tmp_path / "om.bag", "ros1", OPENMOWER_TOPICS, msgs, store=store)
-    srv = serve(path)
+    srv = serve(path, unmapped=("ll/diff_drive/measured_twist",))  # OpenMower's own estimate
     source = open_foxglove(srv.url)
     assert source.profile_name == "openmower"
     run = run_live(srv, source, tmp_path, "live.bag")
     offline = replay_file(path)
+    # the raw IMU's attitude is estimated live as in replay, at the rate its messages show
+    offline_source = open_log(path)
+    assert source.available == offline_source.available
+    assert offline_source.orientation_source.endswith("because the profile maps no orientation")
+    assert source.orientation_source.startswith(offline_source.orientation_source.split(",")[0])
     stats = {s.topic: s for s in source.topic_stats()}
     esc = stats["/ll/diff_drive/left_esc_status"]
     assert esc.msgtype == "mower_msgs/msg/ESCStatus"
@@ -472,6 +489,150 @@ def test_a_custom_message_type_from_the_bridge_schema_decodes_as_in_replay(
     assert "current_left_a" in source.available[Group.WHEELS]
     again = replay_file(tmp_path / "live.bag")
     assert stream_counts(again) == stream_counts(run.result)
+
+
+@pytest.fixture(scope="module")
+def raw_imu_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A simulated, labelled ROS 2 log whose Imu has no orientation (the ``raw-imu`` layout:
+    REP-145 ``orientation_covariance[0] = -1``)."""
+    path = tmp_path_factory.mktemp("raw") / "lift_side_driving_raw.mcap"
+    write_log(path, "lift_side_driving", 20.0, seed=3, layout="raw-imu")
+    return path
+
+
+def test_a_raw_imu_gets_the_estimated_attitude_live_as_in_replay(
+    serve: Any, tmp_path: Path, raw_imu_mcap: Path
+) -> None:
+    """Before, the live source took the missing orientation as it came: every detector that
+    needs ``imu.quat_*`` was skipped, while ``replay`` of the same log estimates it (VQF) and
+    runs them all."""
+    srv = serve(raw_imu_mcap)
+    source = open_foxglove(srv.url)
+    run = run_live(srv, source, tmp_path, "live.mcap")
+    offline_source = open_log(raw_imu_mcap)
+    assert offline_source.orientation_source.startswith("estimated")
+    assert source.available == offline_source.available
+    # the same filter at the same period: from the receive times of the first IMU messages
+    assert source.orientation_source.startswith(offline_source.orientation_source.split(",")[0])
+    assert "receive times" in source.orientation_source
+    assert "orientation_covariance[0] = -1" in source.orientation_source
+    live, offline = run.result, replay_file(raw_imu_mcap)
+    assert offline.alarms, "the labelled log must raise an alarm"
+    assert sorted(live.detectors) == sorted(offline.detectors)
+    assert live.skipped == offline.skipped
+    assert alarms(live) == alarms(offline)
+    assert stream_counts(live) == stream_counts(offline)
+    assert {n: [a.to_dict() for a in v] for n, v in live.detector_alarms.items()} == {
+        n: [a.to_dict() for a in v] for n, v in offline.detector_alarms.items()
+    }
+    again = replay_file(tmp_path / "live.mcap")
+    assert alarms(again) == alarms(live)
+
+
+@pytest.fixture(scope="module")
+def sideways(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """A labelled lift (front, while driving) logged by an IMU mounted on its side and turned
+    a quarter, the same run logged by a z-up IMU, and a ``mower.toml`` whose ``[imu_mount]``
+    was fitted (as ``calibrate`` fits and writes it) on a fault-free log of that IMU."""
+    from mowerwatch.config import write_config
+    from mowerwatch.engine.replay import collect
+    from mowerwatch.sim import simulate
+    from mowerwatch.sources.mounting import fit_mount
+    from tests.sources.bagutil import write_sim_default_log
+    from tests.sources.test_mounting import TRUE_MOUNT
+
+    tmp = tmp_path_factory.mktemp("sideways")
+    fault_free = simulate("fault_free_turns", 90.0, seed=3)  # straight legs, turns, a stop
+    cal = write_sim_default_log(tmp / "fault_free_side.bag", fault_free, TRUE_MOUNT)
+    table = fit_mount([collect(open_log(cal))])
+    assert table["apply"] is True
+    cfg = tmp / "mower.toml"
+    write_config(cfg, {"imu_mount": table})
+    lift = simulate("lift_front_driving", 20.0, seed=3)
+    side = write_sim_default_log(tmp / "lift_side.bag", lift, TRUE_MOUNT)
+    straight = write_sim_default_log(tmp / "lift_straight.bag", lift, None)
+    return side, straight, cfg
+
+
+def test_a_sideways_imu_is_turned_by_the_configs_mount_live_as_in_replay(
+    serve: Any, tmp_path: Path, sideways: tuple[Path, Path, Path]
+) -> None:
+    """Before, ``watch --config`` ran every detector on the unturned rows of a sideways IMU
+    (the mount read as a tilt: wrong labels) while ``replay --config`` turns them."""
+    from mowerwatch.config import load_config
+
+    side, straight, cfg_path = sideways
+    config = load_config(cfg_path)
+    offline = replay_file(side, config)
+    assert [a.fault for a in offline.alarms] == [a.fault for a in replay_file(straight).alarms]
+    assert offline.alarms and {a.fault for a in offline.alarms} == {"lift_front"}
+    srv = serve(side)
+    source = open_foxglove(srv.url)
+    run = run_live(srv, source, tmp_path, "live.bag", config=config)
+    live = run.result
+    assert alarms(live) == alarms(offline)
+    assert stream_counts(live) == stream_counts(offline)
+    assert not [w for w in live.warnings if "z-up" in w]
+    again = replay_file(tmp_path / "live.bag", config)
+    assert alarms(again) == alarms(live)
+
+
+def test_a_sideways_imu_without_a_config_is_warned_about_live_as_in_replay(
+    serve: Any, tmp_path: Path, sideways: tuple[Path, Path, Path]
+) -> None:
+    side, _, _ = sideways
+    offline = replay_file(side)
+    assert [w for w in offline.warnings if "not mounted z-up" in w]
+    srv = serve(side)
+    source = open_foxglove(srv.url)
+    run = run_live(srv, source, tmp_path, "live.bag")
+    live = run.result
+    assert alarms(live) == alarms(offline)  # the mount read as a tilt, as replay reads it
+    mount_lines = [w for w in live.warnings if "not mounted z-up" in w]
+    assert len(mount_lines) == 1 and mount_lines[0].startswith(f"{srv.url}: gravity at rest")
+    assert (
+        mount_lines[0].split(": ", 1)[1]
+        == next(w for w in offline.warnings if "not mounted z-up" in w).split(": ", 1)[1]
+    )
+    assert any("not mounted z-up" in ln for ln in run.extra["lines"])  # shown as it is found
+
+
+def test_watch_command_turns_the_imu_with_the_configs_mount(
+    serve: Any, tmp_path: Path, sideways: tuple[Path, Path, Path]
+) -> None:
+    side, _, cfg = sideways
+    done = tmp_path / "replayed.json"
+    cli = CliRunner()
+    rep = cli.invoke(get_app(), ["replay", str(side), "--config", str(cfg), "--report", str(done)])
+    assert rep.exit_code == 0, rep.output
+    srv = serve(side, speed=20.0)
+    report = tmp_path / "live.json"
+    res = cli.invoke(
+        get_app(),
+        ["watch", srv.url, "--config", str(cfg), "--duration", "4", "--report", str(report)],
+    )
+    assert res.exit_code == 0, res.output
+    assert "not mounted z-up" not in res.output
+    doc, offline = json.loads(report.read_text()), json.loads(done.read_text())
+    assert doc["alarms"] and doc["alarms"] == offline["alarms"]
+
+
+def test_the_live_imu_period_comes_from_receive_times_else_the_config_else_the_default() -> None:
+    from mowerwatch.sources.foxglove import config_imu_rate_hz, imu_period_s
+
+    times = [k * 20_000_000 for k in range(12)]  # 50 Hz
+    period, how = imu_period_s(times, 100.0, 3.0)
+    assert period == pytest.approx(0.02) and "12 IMU messages' receive times" in how
+    period, how = imu_period_s(times[:1], 100.0, 3.0)
+    assert period == pytest.approx(0.01) and "the config's imu_rate_hz" in how
+    period, how = imu_period_s([], None, 3.0)
+    assert period == pytest.approx(1 / 180) and "reference mower" in how and "0 IMU" in how
+    fitted = {"odometry_kf": {"fit_imu_rate_hz": 50.0}}
+    assert config_imu_rate_hz(fitted) == 50.0
+    assert config_imu_rate_hz({**fitted, "pitch_lift": {"imu_rate_hz": 30}}) == 30.0
+    assert config_imu_rate_hz({"imu_mount": {"imu_rate_hz": 30.0}}) is None  # not a detector
+    assert config_imu_rate_hz({"impact": {"imu_rate_hz": True}}) is None
+    assert config_imu_rate_hz(None) is None
 
 
 class _Arrivals:
