@@ -16,17 +16,20 @@ rule for the thresholds, in seconds instead of a replay per rule. This script:
    ``slopes``, ``rough`` and ``steep_rough``, where all of its false alarms are) and the fault
    logs of the ``mowing_tune`` suite (``mowerwatch simulate --suite mowing_tune``, made in
    ``--suite-dir`` when absent), and keeps each channel's deviation and mode per wheel sample;
-2. scores rules: ``max xk`` (the shipped one: ``tail_margin`` = k times the largest
-   deviation of the calibration) and ``gumbel B R`` (a Gumbel law fitted, by its quartiles,
-   to the calibration's maxima over blocks of B s per channel and mode, and the level it
-   exceeds once in R hours of that mode);
+2. scores rules: ``max xk`` (k times the largest deviation of the calibration on every
+   channel, ``tail_margin`` = k), ``default`` (``tail_margin`` times each channel's
+   ``<channel>_tail_factor``, as shipped), x1.25 with one channel at x2, and
+   ``gumbel B R`` (a Gumbel law fitted, by its quartiles, to the calibration's maxima over
+   blocks of B s per channel and mode, and the level it exceeds once in R hours of that
+   mode);
 3. prints per rule: false alarms in the quiet hours (episodes merged within 0.5 s, as
    ``mowerwatch evaluate``), and ``odometry_kf``'s own detection of the suite's events
    (window [start - 0.1 s, end + 1 s]): wheel slips while driving (which only it finds),
    all events, and those within 1 s.
 
 Measured (stop 22, docs/results_history.md): ``max x1.25`` gives 19 false alarms in the 36
-tuning hours (the full replays of stop 19 counted 20); no Gumbel rule comes near it.
+tuning hours (the full replays of stop 19 counted 20); no Gumbel rule comes near it; the
+per-channel margins now shipped (``vx`` x1.25, the others x1.5) give 9 at 179 of 194 events.
 """
 
 from __future__ import annotations
@@ -243,6 +246,25 @@ def main() -> int:
     rules: list[tuple[str, dict[str, list[float]]]] = [
         (f"max x{k:g}", {c: [k * v for v in peaks[c]] for c in CHANNELS})
         for k in (1.0, 1.25, 1.5, 2.0, 2.5)
+    ]
+    from mowerwatch.detectors.odometry import OdometryKalmanSettings
+
+    defaults = OdometryKalmanSettings()
+    factor = {
+        c: defaults.tail_margin * float(getattr(defaults, f"{c}_tail_factor")) for c in CHANNELS
+    }
+    rules.append(
+        (
+            "default (" + ", ".join(f"{c} x{factor[c]:g}" for c in CHANNELS) + ")",
+            {c: [factor[c] * v for v in peaks[c]] for c in CHANNELS},
+        )
+    )
+    rules += [
+        (
+            f"max x1.25, {ch} x2",
+            {c: [(2.0 if c == ch else 1.25) * v for v in peaks[c]] for c in CHANNELS},
+        )
+        for ch in CHANNELS
     ]
     rules += [
         (f"gumbel {b:g} s, {r:g} h", _gumbel(cal, b, r))

@@ -233,8 +233,8 @@ def test_replay_with_the_fitted_track_raises_fewer_alarms_than_with_a_wrong_one(
 def test_an_imu_ahead_of_the_axle_raises_no_more_lateral_alarms_in_turns_once_compensated() -> None:
     """Thresholds from an axle IMU's calibration; the same turns driven with the IMU on the
     axle, 10 cm ahead, and 10 cm ahead with ``[mower] imu_offset_x_m = 0.1``. Measured
-    (seeds 21-23): samples over the ``vy`` threshold 0 / 20 / 0, largest ``|vy|`` 0.075 /
-    0.093 / 0.075 m/s."""
+    (seeds 21-23): samples over the ``vy`` threshold at a 1.25 margin 0 / 20 / 0 (at the
+    default 1.5: none in any), largest ``|vy|`` 0.075 / 0.093 / 0.075 m/s."""
     cal_logs = [dict(simulate("fault_free_turns", 300.0, seed=s).groups) for s in (11, 12)]
     cal = OdometryKalmanDetector.fit(CalibrationData(cal_logs))
     assert cal["imu_filter_tau_s"] == pytest.approx(1.0, rel=0.05)
@@ -248,7 +248,8 @@ def test_an_imu_ahead_of_the_axle_raises_no_more_lateral_alarms_in_turns_once_co
             ("ahead", ahead, MowerGeometry()),
             ("compensated", ahead, MowerGeometry(imu_offset_x_m=0.10)),
         ):
-            out = run(OdometryKalmanDetector(calibration=cal, geometry=geo), log)
+            det = OdometryKalmanDetector(calibration=cal, geometry=geo, vy_tail_factor=1.0)
+            out = run(det, log)
             over[name] += int(np.nansum(out.statistics["vy"] > out.thresholds["vy"]))
             peak[name] = max(peak[name], float(np.nanmax(np.abs(out.residuals["vy_m_s"]))))
     assert over["ahead"] > over["axle"] + 5, over

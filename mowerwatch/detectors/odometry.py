@@ -54,7 +54,8 @@ Two registered detectors:
     mode (standing / driving, from :mod:`mowerwatch.detectors.segments`), then evaluated. The
     residuals are autocorrelated and heavy-tailed (terrain), so when the threshold comes from
     ``false_alarms_per_hour`` the spread is raised until the threshold clears the largest
-    fault-free residual of the calibration by ``tail_margin``; with ``shared_scale`` the
+    fault-free residual of the calibration by ``tail_margin`` times the channel's
+    ``<channel>_tail_factor`` (1.25 for ``vx``, 1.5 for the others); with ``shared_scale`` the
     larger of the two modes' spreads is used in both (standing spreads are tiny and would
     turn every put-down after a lift into an alarm).
 
@@ -304,6 +305,21 @@ class OdometryKalmanSettings(ResidualTest, Labels):
     min_alarm_s: float = setting(0.0, "s", ge=0.0)
     accumulate_tau_s: float = setting(0.5, "s", gt=0.0)
     tail_margin: float = setting(1.25, "1", ge=0.0)
+    vx_tail_factor: float = setting(
+        1.0,
+        "1",
+        gt=0.0,
+        doc="the vx channel's margin is tail_margin times this (1: vx finds the slips)",
+    )
+    vy_tail_factor: float = setting(
+        1.2,
+        "1",
+        gt=0.0,
+        doc="the same for vy; 1.2 (a margin of 1.5) was chosen on tuning data "
+        "(benchmarks/bench_threshold_rules.py, docs/results_history.md stop 22)",
+    )
+    dz_tail_factor: float = setting(1.2, "1", gt=0.0, doc="the same for dz")
+    yaw_rate_tail_factor: float = setting(1.2, "1", gt=0.0, doc="the same for the yaw rate")
     bias_learn_s: float = setting(5.0, "s", ge=0.0, doc="no alarms while the bias is learnt")
     shared_scale: bool = setting(True)
     impact_accel_m_s2: float = setting(4.0, "m/s^2", gt=0.0)
@@ -997,8 +1013,11 @@ class OdometryKalmanDetector(Detector):
         # effective sigma: the calibrated spread, raised so that the threshold clears the
         # largest fault-free residual by ``tail_margin`` when the threshold comes from a rate
         use_tail = cfg.alpha is None and cfg.tail_margin > 0 and probe.threshold > 0
+        margin = {
+            c: cfg.tail_margin * float(getattr(cfg, f"{c}_tail_factor")) for c in self.CHANNELS
+        }
         self.scale = {
-            c: np.maximum(self.sigmas[c], cfg.tail_margin * self.peaks[c] / probe.threshold)
+            c: np.maximum(self.sigmas[c], margin[c] * self.peaks[c] / probe.threshold)
             if use_tail
             else self.sigmas[c].copy()
             for c in self.CHANNELS

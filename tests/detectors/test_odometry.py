@@ -9,6 +9,7 @@ from mowerwatch.detectors.base import CalibrationData, DetectorOutput
 from mowerwatch.detectors.common import MowerGeometry
 from mowerwatch.detectors.odometry import (
     DEFAULT_KF_SIGMA,
+    MODES,
     WHEEL_DELAY_MIN_GAIN,
     OdometryDetector,
     OdometryKalmanDetector,
@@ -264,8 +265,11 @@ def test_kalman_odometry_does_not_compare_with_wheels_off_the_ground(
     unloaded_accel_m_s2: float, quiet: bool
 ) -> None:
     # the wheel periods in free fall get no wheel update: the landing cancels the launch in
-    # the prediction, and the spinning wheels are not compared (1e9: never unloaded)
-    out = run(OdometryKalmanDetector(unloaded_accel_m_s2=unloaded_accel_m_s2), _bump_launch(16.0))
+    # the prediction, and the spinning wheels are not compared (1e9: never unloaded); every
+    # channel at the 1.25 margin, where the ungated launch crosses (at 1.5 it peaks at 0.98)
+    flat = dict.fromkeys(("vy_tail_factor", "dz_tail_factor", "yaw_rate_tail_factor"), 1.0)
+    det = OdometryKalmanDetector(unloaded_accel_m_s2=unloaded_accel_m_s2, **flat)
+    out = run(det, _bump_launch(16.0))
     t_s = out.t_ns / 1e9
     near = (t_s > 15.5) & (t_s < 17.5)
     peak = max(
@@ -474,3 +478,18 @@ def test_calibration_names_a_collision_left_in_its_logs() -> None:
     lines = _lone_peak_lines(tables)
     assert len(lines) == len(sources) and all(line.startswith("  warning: ") for line in lines)
     assert any(line.startswith("  warning: impact.impulse_peak_m_s2 = ") for line in lines)
+
+
+def test_each_channel_clears_its_peak_by_its_own_margin() -> None:
+    """``tail_margin`` times ``<channel>_tail_factor``: vx (the slip channel) at 1.25 by
+    default, the others at 1.5; a factor moves its own channel only."""
+    cal = {f"{c}_{m}_peak": 1.0 for c in OdometryKalmanDetector.CHANNELS for m in MODES}
+    cal |= {f"{c}_{m}_sigma": 1e-6 for c in OdometryKalmanDetector.CHANNELS for m in MODES}
+    base = OdometryKalmanDetector(calibration=cal)
+    threshold = base._tests["vx"].threshold  # the test's threshold in scaled units
+    margins = {c: float(base.scale[c][1]) * threshold for c in base.CHANNELS}
+    assert margins == pytest.approx({"vx": 1.25, "vy": 1.5, "dz": 1.5, "yaw_rate": 1.5})
+    wider = OdometryKalmanDetector(calibration=cal, dz_tail_factor=2.0)
+    assert float(wider.scale["dz"][1]) * threshold == pytest.approx(2.5)
+    for c in ("vx", "vy", "yaw_rate"):
+        assert np.array_equal(wider.scale[c], base.scale[c])
