@@ -1011,7 +1011,8 @@ class OdometryKalmanDetector(Detector):
             false_alarms_per_hour=cfg.false_alarms_per_hour,
         )
         # effective sigma: the calibrated spread, raised so that the threshold clears the
-        # largest fault-free residual by ``tail_margin`` when the threshold comes from a rate
+        # largest fault-free residual by ``tail_margin`` times the channel's factor when the
+        # threshold comes from a rate
         use_tail = cfg.alpha is None and cfg.tail_margin > 0 and probe.threshold > 0
         margin = {
             c: cfg.tail_margin * float(getattr(cfg, f"{c}_tail_factor")) for c in self.CHANNELS
