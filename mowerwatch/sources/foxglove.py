@@ -578,6 +578,7 @@ class FoxgloveSource:
                     yielded = True
                     yield chunk
                 if done:
+                    yield from self._finish()
                     break
                 self._check_stalls()
                 if not yielded:
@@ -674,6 +675,21 @@ class FoxgloveSource:
                 last.group, last.t_ns, last.log_ns, last.values, self._max_log_ns + 1
             )
         yield from out
+
+    def _finish(self) -> Iterator[RawChunk]:
+        """At the end of the stream, the rows still waiting for their paired topic (e.g. one
+        ESC's status without the other's), as a log's last ones are given, so that no
+        decoded message is lost; their arrival is taken as now (monotonic s)."""
+        for group in (Group.CMD, Group.WHEELS, Group.IMU):
+            rows = self._assemblers[group].finish()
+            if rows is None:
+                continue
+            t_ns, log_ns, values = rows
+            if group is Group.IMU:
+                self._imu_rows(values)
+            self._remember(group, t_ns, np.full(t_ns.shape[0], time.monotonic()))
+            upto = None if self._max_log_ns is None else self._max_log_ns + 1
+            yield RawChunk(group, t_ns, log_ns, values, upto)
 
     def _imu_rows(self, values: F64Array) -> None:
         """Mounting rotation, estimated attitude, mounting check, as for a log

@@ -469,6 +469,9 @@ def test_a_custom_message_type_from_the_bridge_schema_decodes_as_in_replay(
             msgs.append(Msg("/ll/diff_drive/left_esc_status", t + 1, c.esc(60 + k, 1.25)))
             msgs.append(Msg("ll/diff_drive/right_esc_status", t + 2, c.esc(-30, 2.5)))
             msgs.append(Msg("ll/diff_drive/measured_twist", t + 3, c.twist_stamped(t, 0.1, 0.0)))
+    # the last left ESC status has no right partner: a log's end gives its row, so must the
+    # end of the stream (before, live lost it)
+    msgs.append(Msg("/ll/diff_drive/left_esc_status", t + 4, c.esc(700, 1.0)))
     assert OPENMOWER_TOPICS["ll/imu/data_raw"] == IMU_T
     path = write_bag(tmp_path / "om.bag", "ros1", OPENMOWER_TOPICS, msgs, store=store)
     srv = serve(path, unmapped=("ll/diff_drive/measured_twist",))  # OpenMower's own estimate
@@ -484,7 +487,7 @@ def test_a_custom_message_type_from_the_bridge_schema_decodes_as_in_replay(
     stats = {s.topic: s for s in source.topic_stats()}
     esc = stats["/ll/diff_drive/left_esc_status"]
     assert esc.msgtype == "mower_msgs/msg/ESCStatus"
-    assert esc.read == esc.decoded == 54 and not esc.rejected
+    assert esc.read == esc.decoded == 55 and not esc.rejected
     assert stream_counts(run.result) == stream_counts(offline)
     assert "current_left_a" in source.available[Group.WHEELS]
     again = replay_file(tmp_path / "live.bag")
