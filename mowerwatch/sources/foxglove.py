@@ -46,7 +46,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -668,12 +668,19 @@ class FoxgloveSource:
                 self._imu_rows(values)
             walls = np.array([wall_by_log[int(x)] for x in log_ns], dtype=np.float64)
             self._remember(group, t_ns, walls)
-            out.append(RawChunk(group, t_ns, log_ns, values))
-        if out and self._max_log_ns is not None:
-            last = out[-1]
-            out[-1] = RawChunk(
-                last.group, last.t_ns, last.log_ns, last.values, self._max_log_ns + 1
+            # header-clock jumps the decoders re-anchored, counted as for a log
+            jumps = [b.clock_jumps_ns for b in blocks[group] if b.clock_jumps_ns.shape[0]]
+            out.append(
+                RawChunk(
+                    group,
+                    t_ns,
+                    log_ns,
+                    values,
+                    clock_jumps_ns=np.sort(np.concatenate(jumps)) if jumps else None,
+                )
             )
+        if out and self._max_log_ns is not None:
+            out[-1] = replace(out[-1], read_upto_ns=self._max_log_ns + 1)
         yield from out
 
     def _finish(self) -> Iterator[RawChunk]:

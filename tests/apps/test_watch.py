@@ -691,3 +691,32 @@ def test_alarm_printer_prints_a_rename_by_the_isolation_as_a_label_not_a_new_ala
     ]
     assert "(isolation; onset lift_back)" in lines[1]
     assert printer.start_latencies_s == [2.5]  # the rename is not an alarm start
+
+
+def test_a_header_clock_that_jumps_back_is_counted_live_as_in_replay(
+    serve: Any, tmp_path: Path
+) -> None:
+    """Like the ROS 2 bag whose IMU stamps jump back 34 s: the decoders re-anchor the clock
+    live as in replay, and the jump is counted (``streams[].clock_jumps``) in both; before,
+    live re-anchored it without counting it."""
+    from tests.sources.bagutil import IMU_T, T0_NS, Classes, Msg, typestore
+    from tests.sources.bagutil import write_log as write_bag
+
+    c = Classes(typestore("ros1"))
+    n = 4 * 50  # 4 s at 50 Hz
+    msgs = []
+    for k in range(n):
+        t = T0_NS + k * 20_000_000
+        stamp = t - 1_000_000 - (34_000_000_000 if k >= 2 * n // 3 else 0)
+        msgs.append(Msg("/imu/data", t, c.imu(stamp, (0, 0, 9.82), (0, 0, 0), (1, 0, 0, 0))))
+        if k % 5 == 0:
+            msgs.append(Msg("/odom", t + 3, c.odometry(t + 2, 0.5, 0.1)))
+    path = write_bag(
+        tmp_path / "jump.bag", "ros1", {"/imu/data": IMU_T, "/odom": "nav_msgs/msg/Odometry"}, msgs
+    )
+    srv = serve(path)
+    source = open_foxglove(srv.url)
+    run = run_live(srv, source, tmp_path, "live.bag")
+    offline = replay_file(path)
+    assert offline.streams[Group.IMU].clock_jumps == 1
+    assert stream_counts(run.result) == stream_counts(offline)
