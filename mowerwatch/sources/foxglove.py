@@ -163,6 +163,9 @@ class FoxgloveClient:
         self.open_timeout_s = open_timeout_s
         self.retry_s = retry_s
         self.items: queue.Queue[Item] = queue.Queue()
+        self.early: list[Item] = []
+        """Connection and status items taken off :attr:`items` while the source was being set
+        up (:func:`open_foxglove`'s waits), in order: the source handles them first."""
         self._want: set[str] = set()
         self._want_changed = threading.Event()
         self._lock = threading.Lock()
@@ -546,6 +549,9 @@ class FoxgloveSource:
             raise LiveSourceError(f"{self.name}: chunks() can only be iterated once")
         self._consumed = True
         self._wall0 = time.monotonic()
+        for early in self.client.early:  # a lost connection or a server warning at startup
+            self._handle(early)
+        self.client.early = []
         for arr in self._pending:
             self._take(arr)
         self._pending = []
@@ -827,9 +833,9 @@ def _drain_until(
     channels: dict[str, Advertised],
     stop: Callable[[], bool],
     timeout_s: float,
-) -> list[Item]:
-    """Take items until ``stop()`` or the timeout; keep arrivals and advertisements."""
-    others: list[Item] = []
+) -> None:
+    """Take items until ``stop()`` or the timeout; keep arrivals (in ``pending``),
+    advertisements (in ``channels``) and the rest (in ``client.early``, for the source)."""
     deadline = time.monotonic() + timeout_s
     while not stop():
         left = deadline - time.monotonic()
@@ -844,8 +850,7 @@ def _drain_until(
         elif isinstance(item, Advertised):
             channels[item.topic] = item
         else:
-            others.append(item)
-    return others
+            client.early.append(item)
 
 
 def open_foxglove(

@@ -720,3 +720,45 @@ def test_a_header_clock_that_jumps_back_is_counted_live_as_in_replay(
     offline = replay_file(path)
     assert offline.streams[Group.IMU].clock_jumps == 1
     assert stream_counts(run.result) == stream_counts(offline)
+
+
+def test_a_lost_connection_or_server_warning_during_startup_is_reported() -> None:
+    """What arrives while ``open_foxglove`` waits (for the advertisements, the first
+    messages) is kept for the source, not dropped: before, an outage in the first seconds
+    was never an outage."""
+    import queue
+
+    from mowerwatch.sources.foxglove import (
+        Advertised,
+        Arrival,
+        Disconnected,
+        FoxgloveClient,
+        ServerStatus,
+        _drain_until,
+    )
+
+    client = FoxgloveClient("ws://127.0.0.1:9")  # never started: items are put by hand
+    items: list[Any] = [
+        Advertised(1, "/imu/data", "ros1", "sensor_msgs/Imu", "", "ros1msg"),
+        Arrival("/imu/data", 5, b"", 1.0),
+        ServerStatus(1, "topic /odom is not published"),
+        Disconnected(2.0, "reset"),
+    ]
+    for item in items:
+        client.items.put(item)
+    pending: list[Arrival] = []
+    channels: dict[str, Advertised] = {}
+    _drain_until(client, pending, channels, lambda: client.items.empty(), 1.0)
+    assert list(channels) == ["/imu/data"] and pending == [items[1]]
+    assert client.early == items[2:]
+    assert isinstance(client.items, queue.Queue) and client.items.empty()
+
+
+def test_the_source_reports_what_came_before_it_ran(serve: Any, tmp_path: Path) -> None:
+    from mowerwatch.sources.foxglove import ServerStatus
+
+    srv = serve(SAMPLES / "lift_front_driving.bag")
+    source = open_foxglove(srv.url)
+    source.client.early.append(ServerStatus(1, "topic /odom is not published"))
+    run = run_live(srv, source, tmp_path, "live.bag")
+    assert any("server: topic /odom is not published" in ln for ln in run.extra["lines"])
