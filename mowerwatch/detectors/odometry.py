@@ -125,6 +125,7 @@ from mowerwatch.detectors.segments import (
     MotionState,
     SegmentRules,
     motion_flags,
+    speed_turn,
 )
 from mowerwatch.errors import CalibrationError, ConfigError
 from mowerwatch.geometry import (
@@ -762,18 +763,15 @@ def _envelope(
     batches: Sequence[Batch],
     mode: I64Array,
     warm: BoolArray,
-    geometry: MowerGeometry,
+    rules: SegmentRules,
     rate_hz: float,
 ) -> dict[str, float | str]:
     """The ``envelope_*`` keys of :class:`~mowerwatch.detectors.envelope.Envelope` from the
     calibration batches' wheel speeds (``mode`` and ``warm``: per wheel sample of all
     batches in order; ``rate_hz``: the wheel rate)."""
-    wl = [b[Group.WHEELS].col("speed_left_rad_s") for b in batches]
-    wr = [b[Group.WHEELS].col("speed_right_rad_s") for b in batches]
-    left = np.concatenate(wl) if wl else np.empty(0)
-    right = np.concatenate(wr) if wr else np.empty(0)
-    speed = geometry.wheel_radius_m * 0.5 * (left + right)
-    yaw = geometry.wheel_radius_m * (right - left) / geometry.track_width_m
+    motion = [speed_turn(b[Group.WHEELS], rules) for b in batches]
+    speed = np.concatenate([v for v, _ in motion]) if motion else np.empty(0)
+    yaw = np.concatenate([w for _, w in motion]) if motion else np.empty(0)
     env = Envelope.fit(speed[warm], yaw[warm], mode[warm], MODES, MODES.index("driving"), rate_hz)
     return env.to_table()
 
@@ -1430,12 +1428,7 @@ class OdometryKalmanDetector(Detector):
         d_pitch, d_roll = self._hist.change(*pitch_roll_rad(q_at))
         tilt = np.deg2rad(self.config.label_tilt_deg)
         peak = self._window_peak(self.seg_peak_m_s2)
-        wheels = batch[Group.WHEELS]
-        yaw_wheel = (
-            self.wheel_radius_m
-            * (wheels.col("speed_right_rad_s") - wheels.col("speed_left_rad_s"))
-            / self.track_width_m
-        )
+        speed, yaw_wheel = speed_turn(batch[Group.WHEELS], self._motion.rules)
         # gyro = yaw_wheel + yaw_res: the body turns less than the wheels, same way round
         turn_more = (yaw_res * yaw_wheel < 0.0) & (np.abs(yaw_res) < 2.0 * np.abs(yaw_wheel))
 
@@ -1459,11 +1452,6 @@ class OdometryKalmanDetector(Detector):
         if self._tally is not None:
             on = codes > 0
             onsets = on & ~np.concatenate(([was_alarm], on[:-1]))
-            speed = (
-                self.wheel_radius_m
-                * 0.5
-                * (wheels.col("speed_left_rad_s") + wheels.col("speed_right_rad_s"))
-            )
             # time counts while judged and not alarming (an alarm's own wheel spin is the
             # fault's doing, not the calibration's); onsets by the motion before them
             judged = warm & ~on & np.any([np.isfinite(v) for v in stats.values()], axis=0)
@@ -1550,7 +1538,7 @@ class OdometryKalmanDetector(Detector):
         mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)
         t_of, log_of = sample_places(stamps, batches)
         warm_of = np.concatenate(warms) if warms else np.empty(0, dtype=bool)
-        out.update(_envelope(batches, mode_of, warm_of, geo, data.rate_hz(Group.WHEELS)))
+        out.update(_envelope(batches, mode_of, warm_of, rules, data.rate_hz(Group.WHEELS)))
         n_samples = 0
         for c in cls.CHANNELS:
             vals = np.concatenate(parts[c]) if parts[c] else np.empty(0)

@@ -42,7 +42,7 @@ import numpy as np
 from vqf import VQF
 
 from mowerwatch.geometry import QUAT_FIELDS
-from mowerwatch.signals import GROUP_FIELDS, F64Array, Group
+from mowerwatch.signals import GROUP_FIELDS, IMU_FIELDS, F64Array, Group
 from mowerwatch.sources.decode import compile_getter
 
 if TYPE_CHECKING:
@@ -67,15 +67,9 @@ the filter's sample period."""
 DEFAULT_PERIOD_S = 0.01
 """The filter's sample period when fewer than two of those messages are readable, s."""
 
-IMU_MOTION_FIELDS = (
-    "accel_x_m_s2",
-    "accel_y_m_s2",
-    "accel_z_m_s2",
-    "gyro_x_rad_s",
-    "gyro_y_rad_s",
-    "gyro_z_rad_s",
-)
-"""The IMU fields the estimate is made from: without all of them there is none."""
+IMU_MOTION_FIELDS = IMU_FIELDS[:6]
+"""The IMU fields the estimate is made from (accel_*, gyro_*): without all of them there is
+none."""
 
 
 def median_period_s(times_ns: Iterable[int]) -> float | None:

@@ -86,6 +86,14 @@ class Block:
     """Corrected times of header-clock jumps in this block, ns."""
 
 
+def clock_jumps_of(blocks: list[Block]) -> I64Array | None:
+    """The header-clock jumps (corrected times, ns, sorted) of the blocks assembled into one
+    chunk, for :attr:`RawChunk.clock_jumps_ns <mowerwatch.sources.base.RawChunk>`; None
+    without any."""
+    jumps = [b.clock_jumps_ns for b in blocks if b.clock_jumps_ns.shape[0]]
+    return np.sort(np.concatenate(jumps)) if jumps else None
+
+
 class TopicDecoder:
     """Decoder of one resolved topic; counts into ``stats``."""
 

@@ -62,7 +62,12 @@ from mowerwatch.sources.attitude import (
     median_period_s,
 )
 from mowerwatch.sources.base import RawChunk, TopicStats
-from mowerwatch.sources.decode import GroupAssembler, TopicDecoder, compile_getter
+from mowerwatch.sources.decode import (
+    GroupAssembler,
+    TopicDecoder,
+    clock_jumps_of,
+    compile_getter,
+)
 from mowerwatch.sources.profiles import (
     JOINT_STATE_TYPE,
     FieldMap,
@@ -675,16 +680,8 @@ class FoxgloveSource:
             walls = np.array([wall_by_log[int(x)] for x in log_ns], dtype=np.float64)
             self._remember(group, t_ns, walls)
             # header-clock jumps the decoders re-anchored, counted as for a log
-            jumps = [b.clock_jumps_ns for b in blocks[group] if b.clock_jumps_ns.shape[0]]
-            out.append(
-                RawChunk(
-                    group,
-                    t_ns,
-                    log_ns,
-                    values,
-                    clock_jumps_ns=np.sort(np.concatenate(jumps)) if jumps else None,
-                )
-            )
+            jumps = clock_jumps_of(blocks[group])
+            out.append(RawChunk(group, t_ns, log_ns, values, clock_jumps_ns=jumps))
         if out and self._max_log_ns is not None:
             out[-1] = replace(out[-1], read_upto_ns=self._max_log_ns + 1)
         yield from out
@@ -796,20 +793,23 @@ def config_imu_rate_hz(config: Mapping[str, Any] | None) -> float | None:
     return None
 
 
+def _message(arr: Arrival, channels: dict[str, Advertised], typestore: Any) -> Any | None:
+    """One arrival deserialized by its channel's schema; None when it does not decode (the
+    decoder counts it when it is read)."""
+    ch = channels[arr.topic]
+    deser = typestore.deserialize_cdr if ch.encoding == "cdr" else typestore.deserialize_ros1
+    try:
+        return deser(arr.data, normalize_msgtype(ch.schema_name))
+    except Exception:  # a damaged message
+        return None
+
+
 def _deserialize(
     arrivals: list[Arrival], channels: dict[str, Advertised], typestore: Any
 ) -> list[Any]:
-    """Messages as they arrived, deserialized by their channel's schema (undecodable ones left
-    out: the decoder counts them when they are read)."""
-    out: list[Any] = []
-    for arr in arrivals:
-        ch = channels[arr.topic]
-        deser = typestore.deserialize_cdr if ch.encoding == "cdr" else typestore.deserialize_ros1
-        try:
-            out.append(deser(arr.data, normalize_msgtype(ch.schema_name)))
-        except Exception:  # a damaged message
-            continue
-    return out
+    """Messages as they arrived, deserialized (undecodable ones left out)."""
+    msgs = (_message(arr, channels, typestore) for arr in arrivals)
+    return [m for m in msgs if m is not None]
 
 
 def _fmt_ns(t_ns: int | None) -> str:
@@ -916,12 +916,7 @@ def _peek(
     def got_all() -> bool:
         for arr in pending:
             if arr.topic in missing and arr.topic not in first_msgs:
-                ch = channels[arr.topic]
-                deser = store.deserialize_cdr if ch.encoding == "cdr" else store.deserialize_ros1
-                try:
-                    first_msgs[arr.topic] = deser(arr.data, normalize_msgtype(ch.schema_name))
-                except Exception:  # a damaged first message: decoding counts it later
-                    first_msgs[arr.topic] = None
+                first_msgs[arr.topic] = _message(arr, channels, store)
         return all(t in first_msgs for t in missing)
 
     _drain_until(client, pending, channels, got_all, peek_s)

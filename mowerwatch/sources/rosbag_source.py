@@ -30,8 +30,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from mowerwatch.errors import ConfigError, LogReadError, MowerwatchError, ProfileError
 from mowerwatch.geometry import QUAT_FIELDS
 from mowerwatch.rates import SampleRate
@@ -43,7 +41,7 @@ from mowerwatch.sources.attitude import (
     median_period_s,
 )
 from mowerwatch.sources.base import RawChunk, TopicStats
-from mowerwatch.sources.decode import GroupAssembler, TopicDecoder
+from mowerwatch.sources.decode import GroupAssembler, TopicDecoder, clock_jumps_of
 from mowerwatch.sources.mounting import Mount
 from mowerwatch.sources.profiles import (
     JOINT_STATE_TYPE,
@@ -399,16 +397,8 @@ class LogSource:
                 t_ns, log_ns, values = rows
                 if group is Group.IMU:
                     self._imu_rows(values)
-                jumps = [b.clock_jumps_ns for b in blocks[group] if b.clock_jumps_ns.shape[0]]
-                out.append(
-                    RawChunk(
-                        group,
-                        t_ns,
-                        log_ns,
-                        values,
-                        clock_jumps_ns=np.sort(np.concatenate(jumps)) if jumps else None,
-                    )
-                )
+                jumps = clock_jumps_of(blocks[group])
+                out.append(RawChunk(group, t_ns, log_ns, values, clock_jumps_ns=jumps))
         if out:
             out[-1] = replace(out[-1], read_upto_ns=upto_ns)
         yield from out
