@@ -58,15 +58,18 @@ BEFORE_S, GRACE_S = 0.1, 1.0
 
 
 def deviations(log: Any, table: dict[str, Any]) -> dict[str, np.ndarray]:
-    """``odometry_kf``'s per-channel ``|residual - mean|`` (NaN where it does not test),
-    motion mode and time (ns) per wheel sample of one log, as its ``fit`` computes them."""
+    """``odometry_kf``'s per-channel ``|residual - mean|`` (NaN where it does not test:
+    warm-up, climb gate), motion mode and time (ns) per wheel sample of one log, as its
+    ``fit`` computes them."""
     from mowerwatch.config import split_detector_table
     from mowerwatch.detectors.odometry import MODES, OdometryKalmanDetector, whole_log_batch
+    from mowerwatch.signals import Group
 
     cal, settings = split_detector_table(dict(table), "odometry_kf")
     det = OdometryKalmanDetector(calibration=cal, **settings)
-    t_w, innov, _, yaw_res, _, mode = det._run(whole_log_batch(log))
-    warm = det._warm(t_w)
+    batch = whole_log_batch(log)
+    t_w, innov, _, yaw_res, q_at, mode = det._run(batch)
+    warm = det._warm(t_w) & ~det._climb_gated(q_at, batch[Group.WHEELS])
     out: dict[str, np.ndarray] = {"t_ns": t_w, "mode": mode.astype(np.int8)}
     for c, v in det._channels(innov, yaw_res).items():
         d = np.where(warm, np.abs(v - det.means[c][mode]), np.nan)
@@ -214,8 +217,12 @@ def main() -> int:
     if not any(args.suite_dir.glob("mowing_*.bag")):
         cli("simulate", "--suite", "mowing_tune", "--out", str(args.suite_dir))
     table = calibrate(list(MOWING_TERRAINS), 10.0)["odometry_kf"]
-    # one cache folder per calibration table: a detector change refits, and misses the cache
-    key = hashlib.sha256(json.dumps(table, sort_keys=True, default=str).encode()).hexdigest()
+    # one cache folder per calibration table and default settings: a detector change refits
+    # or changes a default, and misses the cache
+    from mowerwatch.detectors.odometry import OdometryKalmanSettings
+
+    stamp = {"table": table, "settings": OdometryKalmanSettings().to_dict()}
+    key = hashlib.sha256(json.dumps(stamp, sort_keys=True, default=str).encode()).hexdigest()
     args.cache = args.cache / key[:12]
     args.cache.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, str, Any, dict[str, Any], Path]] = [
@@ -247,8 +254,6 @@ def main() -> int:
         (f"max x{k:g}", {c: [k * v for v in peaks[c]] for c in CHANNELS})
         for k in (1.0, 1.25, 1.5, 2.0, 2.5)
     ]
-    from mowerwatch.detectors.odometry import OdometryKalmanSettings
-
     defaults = OdometryKalmanSettings()
     factor = {
         c: defaults.tail_margin * float(getattr(defaults, f"{c}_tail_factor")) for c in CHANNELS

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -98,6 +99,38 @@ def _envelope_lines(doc: dict[str, dict[str, object]]) -> list[str]:
     return lines
 
 
+def _climb_gate_line(doc: dict[str, dict[str, object]]) -> list[str]:
+    """``odometry_kf``'s climb gate as calibrated (docs/detectors.md, ``odometry_kf``): the
+    current it holds the test at, or that the logs had no wheel currents."""
+    from mowerwatch.detectors.odometry import OdometryKalmanSettings
+
+    table = doc.get("odometry_kf")
+    if not table or "drive_current_p999_a" not in table:
+        return []
+    cfg = OdometryKalmanSettings()
+    p999 = table["drive_current_p999_a"]
+    factor = table.get("climb_gate_current_factor", cfg.climb_gate_current_factor)
+    grade = table.get("climb_gate_grade", cfg.climb_gate_grade)
+    change = table.get("climb_gate_change", cfg.climb_gate_change)
+    window = table.get("climb_gate_window_s", cfg.climb_gate_window_s)
+    if not isinstance(p999, float | int) or p999 <= 0:
+        return ["  odometry_kf climb gate: off (the logs hold no wheel currents)"]
+    if not isinstance(factor, float | int) or factor <= 0:
+        return [
+            f"  odometry_kf climb gate: off (climb_gate_current_factor = 0; with 1 it would "
+            f"hold the test at >= {p999:.3g} A on a steady climb, docs/detectors.md)"
+        ]
+    if not isinstance(grade, float | int):
+        return []
+    grade_deg = math.degrees(math.asin(min(float(grade), 1.0)))
+    return [
+        f"  odometry_kf climb gate: no test while a wheel draws >= {factor * p999:.3g} A "
+        f"({factor:g} x the logs' 99.9th percentile while driving) on a climb of >= "
+        f"{grade_deg:.1f} deg held steady (world up along x moved < {change} in "
+        f"{window} s)"
+    ]
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``calibrate`` command."""
 
@@ -159,5 +192,5 @@ def register(app: typer.Typer) -> None:
             typer.echo(line)
         for line in doc["meta"].get("not_calibrated", []):
             typer.echo(f"  not calibrated: {line}")
-        for line in _envelope_lines(doc) + _lone_peak_lines(doc):
+        for line in _envelope_lines(doc) + _climb_gate_line(doc) + _lone_peak_lines(doc):
             typer.echo(line)

@@ -57,7 +57,10 @@ Two registered detectors:
     fault-free residual of the calibration by ``tail_margin`` times the channel's
     ``<channel>_tail_factor`` (1.25 for ``vx``, 1.5 for the others); with ``shared_scale`` the
     larger of the two modes' spreads is used in both (standing spreads are tiny and would
-    turn every put-down after a lift into an alarm).
+    turn every put-down after a lift into an alarm). Opt-in climb gate
+    (``climb_gate_current_factor`` > 0): no test on a steady climb with a wheel at the
+    calibration's highest driving currents (``drive_current_p999_a``), where wheels slip at
+    their traction limit (docs/detectors.md).
 
 Specific force convention (REP-145): the accelerometer reads ``f = a - g_world`` in body axes,
 ``+9.82`` on z at rest, so the kinematic acceleration is ``a_body = f - g * up_body`` where
@@ -88,6 +91,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -333,6 +337,31 @@ class OdometryKalmanSettings(ResidualTest, Labels):
         gt=0.0,
         doc="a wheel period whose mean vertical acceleration is below minus this has no "
         "ground contact: no wheel update",
+    )
+    climb_gate_grade: float = setting(
+        0.05,
+        "1",
+        ge=0.0,
+        doc="the climb gate holds the test while the mower climbs steeper than this (world "
+        "up along body x: the sine of the climb; 0.05 = 2.9 deg) with a wheel at "
+        "climb_gate_current_factor x drive_current_p999_a or more",
+    )
+    climb_gate_change: float = setting(
+        0.05,
+        "1",
+        ge=0.0,
+        doc="the climb gate holds only where world up along body x moved by less than this "
+        "within climb_gate_window_s: a lift tilts the nose at once (a 5 deg front lift by "
+        "0.087, and back when put down), a slope comes on slowly",
+    )
+    climb_gate_window_s: float = setting(5.0, "s", gt=0.0)
+    climb_gate_current_factor: float = setting(
+        0.0,
+        "1",
+        ge=0.0,
+        doc="the climb gate's current, in units of the calibration's drive_current_p999_a "
+        "(a drive wheel at its traction limit on a climb slips); 0: no gate (the default: "
+        "opt-in, 1 to use it; docs/detectors.md, odometry_kf)",
     )
 
 
@@ -786,6 +815,19 @@ def whole_log_batch(log: dict[Group, Any]) -> Batch:
     return Batch(min(ts) - 1, max(te), chunks)
 
 
+def drive_current_p999_a(batches: Sequence[Batch], driving: Sequence[BoolArray]) -> float:
+    """The 99.9th percentile of the larger wheel current (A) over the wheel samples marked
+    ``driving`` (one mask per batch), -1.0 where no such sample has a current."""
+    vals = [
+        np.fmax(b[Group.WHEELS].col("current_left_a"), b[Group.WHEELS].col("current_right_a"))[d]
+        for b, d in zip(batches, driving, strict=True)
+        if len(b[Group.WHEELS])
+    ]
+    cur = np.concatenate(vals) if vals else np.empty(0)
+    cur = cur[np.isfinite(cur)]
+    return float(np.quantile(cur, 0.999)) if cur.size else -1.0
+
+
 # --------------------------------------------------------------------------- Kalman filter
 
 MODES: tuple[str, ...] = ("standing", "driving", "starting")
@@ -843,6 +885,9 @@ class OdometryKalmanCalibration(KeyedCalibration):
     wheel_delay_s: float = param(0.0, "s")
     """How far the wheel samples lag the IMU, >= 0: a wheel sample stamped t describes the
     motion up to ``t - wheel_delay_s`` (:func:`wheel_delay_s`)."""
+    drive_current_p999_a: float = param(-1.0, "A")
+    """The calibration's 99.9th percentile of the larger wheel current while driving, A
+    (:func:`drive_current_p999_a`); <= 0: the logs had no currents, no climb gate."""
 
 
 def kf_label(
@@ -943,7 +988,7 @@ class OdometryKalmanDetector(Detector):
     calibration_keys: ClassVar[str] = (
         r"accel_bias_m_s2|accel_vibration_driving_m_s2|(?:vx|vy|dz|"
         r"yaw_rate)_(?:standing|driving|starting)_(?:mean|sigma|peak)|imu_filter_tau_s|"
-        r"wheel_delay_(?:s|gain)|" + ENVELOPE_KEYS
+        r"wheel_delay_(?:s|gain)|drive_current_p999_a|" + ENVELOPE_KEYS
     )
     title: ClassVar[str] = "Velocity Kalman filter, IMU vs wheel odometry innovations (§6.2)"
     requires: ClassVar[dict[Group, tuple[str, ...]]] = {
@@ -1045,6 +1090,8 @@ class OdometryKalmanDetector(Detector):
         self._delay_ns = round(cal.wheel_delay_s * NS_PER_S)
         envelope = Envelope.from_table(cal.keyed, MODES)
         self._tally = None if envelope is None else EnvelopeTally(envelope, self.wheel_rate_hz)
+        gate_a = cfg.climb_gate_current_factor * cal.drive_current_p999_a
+        self._gate_a = gate_a if cfg.climb_gate_current_factor > 0 and gate_a > 0 else math.inf
         self.reset()
 
     @property
@@ -1095,6 +1142,10 @@ class OdometryKalmanDetector(Detector):
         self._motion.reset()
         self._debounce.reset()
         self._first_t_ns: int | None = None
+        # (t_ns, world up along body x) of the climb gate's window: increasing (its min
+        # first) and decreasing (its max first)
+        self._low: deque[tuple[int, float]] = deque()
+        self._high: deque[tuple[int, float]] = deque()
         self._acc_v = np.zeros(3)  # leaky sums of the innovations, m/s
         self._acc_dz_m = 0.0  # leaky sum of the vertical one times the wheel period, m
         self._tests = channel_evaluators(
@@ -1390,6 +1441,39 @@ class OdometryKalmanDetector(Detector):
         win = np.lib.stride_tricks.sliding_window_view(x, k + 1)
         return np.asarray(win.max(axis=1), dtype=np.float64)
 
+    def _climb_gated(self, q_at: F64Array, wheels: GroupChunk) -> BoolArray:
+        """Per wheel sample: True where the climb gate holds the test: the mower climbs at
+        ``climb_gate_grade`` or steeper, world up along body x moved by less than
+        ``climb_gate_change`` within the last ``climb_gate_window_s`` (state carried: the
+        window's running min and max), and a wheel draws at least the gate's current."""
+        m = len(wheels)
+        if not math.isfinite(self._gate_a) or not m:
+            return np.zeros(m, dtype=bool)
+        cfg = self.config
+        up_x = up_in_body(q_at)[:, 0]
+        cur = np.fmax(wheels.col("current_left_a"), wheels.col("current_right_a"))
+        window_ns = round(cfg.climb_gate_window_s * NS_PER_S)
+        grade, change, gate_a = cfg.climb_gate_grade, cfg.climb_gate_change, self._gate_a
+        out = np.zeros(m, dtype=bool)
+        low, high = self._low, self._high
+        # monotonic queues in plain floats: one step per wheel sample, ~18 per second
+        rows = zip(wheels.t_ns.tolist(), up_x.tolist(), cur.tolist(), strict=True)
+        for i, (t, u, c) in enumerate(rows):
+            while low and low[0][0] <= t - window_ns:
+                low.popleft()
+            while high and high[0][0] <= t - window_ns:
+                high.popleft()
+            if not math.isfinite(u):
+                continue
+            while low and low[-1][1] >= u:
+                low.pop()
+            low.append((t, u))
+            while high and high[-1][1] <= u:
+                high.pop()
+            high.append((t, u))
+            out[i] = u >= grade and high[0][1] - low[0][1] < change and c >= gate_a
+        return out
+
     def _warm(self, t_ns: I64Array) -> BoolArray:
         """True once ``bias_learn_s`` has passed since the first wheel sample (bias learnt)."""
         if self._first_t_ns is None and t_ns.shape[0]:
@@ -1404,6 +1488,7 @@ class OdometryKalmanDetector(Detector):
         if m == 0:
             return DetectorOutput.empty()
         warm = self._warm(t_w)
+        gated = self._climb_gated(q_at, batch[Group.WHEELS])
         ch = self._channels(innov, yaw_res)
         residuals = {
             "innov_vx_m_s": innov[:, 0],
@@ -1421,7 +1506,7 @@ class OdometryKalmanDetector(Detector):
             z = (ch[c] - self.means[c][mode]) / self.scale[c][mode]
             if c == "yaw_rate" and not self.config.yaw_while_starting:
                 z = np.where(mode == MODES.index("starting"), np.nan, z)
-            ev = self._tests[c].update(np.where(warm, z, np.nan))
+            ev = self._tests[c].update(np.where(warm & ~gated, z, np.nan))
             stats[c], thr[c] = ev.statistic, ev.threshold
             alarm |= ev.alarm
         alarm = self._debounce.update(t_w, alarm)
@@ -1521,20 +1606,28 @@ class OdometryKalmanDetector(Detector):
         modes: list[I64Array] = []
         warms: list[BoolArray] = []
         stamps: list[I64Array] = []
+        quats: list[F64Array] = []
         batches = [whole_log_batch(log) for log in data.logs]
+        kwargs = {**data.rate_settings(cls), **(settings or {})}
         for batch in batches:
-            det = cls(
-                calibration=out,
-                geometry=data.geometry,
-                **{**data.rate_settings(cls), **(settings or {})},
-            )
-            t_w, innov, _, yaw_res, _, mode = det._run(batch)
+            det = cls(calibration=out, geometry=data.geometry, **kwargs)
+            t_w, innov, _, yaw_res, q_at, mode = det._run(batch)
             warm = det._warm(t_w)
             for c, v in det._channels(innov, yaw_res).items():
                 parts[c].append(np.where(warm, v, np.nan))
             modes.append(mode)
             warms.append(warm)
             stamps.append(t_w)
+            quats.append(q_at)
+        out["drive_current_p999_a"] = drive_current_p999_a(batches, [m != 0 for m in modes])
+        out["drive_current_p999_a_unit"] = "A"
+        # the statistics leave out what the climb gate will not test
+        gate = cls(calibration=out, geometry=data.geometry, **kwargs)
+        for k, (batch, q_at) in enumerate(zip(batches, quats, strict=True)):
+            gate.reset()
+            held = gate._climb_gated(q_at, batch[Group.WHEELS])
+            for c in cls.CHANNELS:
+                parts[c][k] = np.where(held, np.nan, parts[c][k])
         mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)
         t_of, log_of = sample_places(stamps, batches)
         warm_of = np.concatenate(warms) if warms else np.empty(0, dtype=bool)

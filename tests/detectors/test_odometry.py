@@ -27,12 +27,14 @@ from mowerwatch.signals import (
     F64Array,
     Group,
     GroupChunk,
+    I64Array,
 )
 from mowerwatch.sim import simulate
 from tests.detectors.detkit import assert_identical, random_cuts, run
 from tests.detectors.synth import make_arx_log, make_log
 
 T0 = 1_000_000_000
+WHEEL_COLS = GROUP_FIELDS[Group.WHEELS]
 
 
 def test_gravity_free_accel_is_zero_for_a_mower_resting_nose_down() -> None:
@@ -493,3 +495,155 @@ def test_each_channel_clears_its_peak_by_its_own_margin() -> None:
     assert float(wider.scale["dz"][1]) * threshold == pytest.approx(2.5)
     for c in ("vx", "vy", "yaw_rate"):
         assert np.array_equal(wider.scale[c], base.scale[c])
+
+
+def _slide(slope_deg: float, current_a: float | None) -> dict[Group, GroupChunk]:
+    """:func:`_wheels_turning_alone` at 16.2 s (driving), on a lawn whose pitch peaks at
+    ``slope_deg`` there (negative: climbing, nose up), both wheels drawing ``current_a``
+    during the slide (None: the log's own currents)."""
+    groups, _ = make_log(drive=((6.0, 26.0),), seed=3, slope_deg=slope_deg, lawn_wavelength_m=12.0)
+    w = groups[Group.WHEELS]
+    elapsed_s = w.t_ns / 1e9
+    on = (elapsed_s >= 16.2) & (elapsed_s < 16.6)
+    d = np.where(on, 0.15 * TRACK_WIDTH_M / (2.0 * WHEEL_RADIUS_M), 0.0)
+    cols = {c: w.col(c).copy() for c in ("current_left_a", "current_right_a")}
+    if current_a is not None:
+        for c in cols.values():
+            c[on] = current_a
+    cols["speed_left_rad_s"] = w.col("speed_left_rad_s") - d
+    cols["speed_right_rad_s"] = w.col("speed_right_rad_s") + d
+    return {**groups, Group.WHEELS: make_chunk(Group.WHEELS, w.t_ns, cols)}
+
+
+@pytest.mark.parametrize(
+    "slope_deg, current_a, settings, alarms",
+    [
+        (-8.0, 0.9, {}, False),  # climbing at the traction limit: held
+        (0.0, 0.9, {}, True),  # the same current on the level (a push): tested
+        (-8.0, None, {}, True),  # climbing at the log's own ~0.48 A: tested
+        (-8.0, 0.9, {"climb_gate_current_factor": 0.0}, True),  # gate off
+        (-8.0, 0.9, {"climb_gate_grade": 0.25}, True),  # an 8 deg climb is below 14.5 deg
+    ],
+)
+def test_the_climb_gate_holds_the_test_only_on_a_climb_at_the_traction_limit(
+    slope_deg: float, current_a: float | None, settings: dict[str, float], alarms: bool
+) -> None:
+    on = {"climb_gate_current_factor": 1.0, **settings}  # opt-in
+    det = OdometryKalmanDetector(calibration={"drive_current_p999_a": 0.72}, **on)
+    out = run(det, _slide(slope_deg, current_a))
+    t_s = out.t_ns / 1e9
+    near = (t_s > 16.0) & (t_s < 17.0)
+    assert out.alarm[near].any() == alarms
+    held = (t_s >= 16.25) & (t_s < 16.55)
+    # a held sample has no statistic on any channel: the blind time counts it
+    assert np.isnan(out.statistics["yaw_rate"][held]).all() != alarms
+
+
+def test_without_a_calibrated_current_or_by_default_there_is_no_climb_gate() -> None:
+    for det in (
+        OdometryKalmanDetector(climb_gate_current_factor=1.0),  # no drive_current_p999_a
+        OdometryKalmanDetector(calibration={"drive_current_p999_a": 0.72}),  # default: off
+    ):
+        out = run(det, _slide(-8.0, 0.9))
+        assert out.alarm[(out.t_ns / 1e9 > 16.0) & (out.t_ns / 1e9 < 17.0)].any()
+
+
+def test_fit_writes_the_drive_current_and_leaves_held_samples_out_of_the_peaks() -> None:
+    logs = [make_log(seed=s, slope_deg=-8.0, lawn_wavelength_m=12.0)[0] for s in (31, 32)]
+    base = OdometryKalmanDetector.fit(CalibrationData(logs))
+    w = np.concatenate([g[Group.WHEELS].values for g in logs])
+    cols = [GROUP_FIELDS[Group.WHEELS].index(c) for c in ("current_left_a", "current_right_a")]
+    assert 0.5 < base["drive_current_p999_a"] <= float(w[:, cols].max())
+    # the same logs with a slide at the traction limit on the climb: held, so the fitted
+    # yaw-rate peak stays; without the gate the slide sets it
+    slid = [_slide(-8.0, 0.9), *logs[1:]]
+    held = OdometryKalmanDetector.fit(
+        CalibrationData(slid), settings={"climb_gate_current_factor": 1.0}
+    )
+    ungated = OdometryKalmanDetector.fit(CalibrationData(slid))  # the default: no gate
+    assert held["yaw_rate_driving_peak"] < 0.5 * ungated["yaw_rate_driving_peak"]
+    no_current = {
+        **logs[0],
+        Group.WHEELS: make_chunk(
+            Group.WHEELS,
+            logs[0][Group.WHEELS].t_ns,
+            {c: logs[0][Group.WHEELS].col(c) for c in ("speed_left_rad_s", "speed_right_rad_s")},
+        ),
+    }
+    assert OdometryKalmanDetector.fit(CalibrationData([no_current]))["drive_current_p999_a"] == -1.0
+
+
+def _gate_inputs(up_x: F64Array) -> tuple[F64Array, GroupChunk, I64Array]:
+    """Quaternions nose up by ``asin(up_x)`` and wheels at 0.9 A, 20 Hz from 0 s."""
+    t_ns = np.arange(up_x.shape[0], dtype=np.int64) * 50_000_000
+    pitch = -np.arcsin(up_x)
+    zero = np.zeros_like(pitch)
+    quat = np.column_stack((np.cos(pitch / 2), zero, np.sin(pitch / 2), zero))
+    cols = {c: np.full(t_ns.shape[0], 0.9) for c in ("current_left_a", "current_right_a")}
+    cols |= {c: np.full(t_ns.shape[0], 2.0) for c in ("speed_left_rad_s", "speed_right_rad_s")}
+    return quat, make_chunk(Group.WHEELS, t_ns, cols), t_ns
+
+
+@pytest.mark.parametrize("cut", [7, 40, 99, 150])
+def test_the_climb_gate_holds_only_while_the_attitude_is_steady(cut: int) -> None:
+    """A slope coming on at 0.008/s of world up along body x (0.04 in the 5 s window) is
+    held once it reaches the 0.05 grade (6.25 s). A nose coming up by 0.2 at once (a front
+    lift at 1 s) is tested until the step has left the window (5 s after the last level
+    sample), and again for 5 s from its first sample back down (put down at 8 s), however
+    the samples are cut into batches."""
+    n = 300  # 15 s
+    ms = np.arange(n) * 50
+    slow = 0.008 * ms / 1000.0
+    lift = np.where((ms >= 1000) & (ms < 8000), 0.2, 0.0) + np.where(ms >= 8000, 0.1, 0.0)
+    det = OdometryKalmanDetector(
+        calibration={"drive_current_p999_a": 0.72}, climb_gate_current_factor=1.0
+    )
+    for up_x, held in (
+        (slow, ms >= 6250),
+        (lift, ((ms >= 5950) & (ms < 8000)) | (ms >= 12950)),
+    ):
+        quat, wheels, t_ns = _gate_inputs(up_x)
+        det.reset()
+        whole = det._climb_gated(quat, wheels)
+        assert np.array_equal(whole, held)
+        det.reset()
+        parts = [
+            det._climb_gated(
+                quat[a:b],
+                make_chunk(Group.WHEELS, t_ns[a:b], {c: wheels.col(c)[a:b] for c in WHEEL_COLS}),
+            )
+            for a, b in ((0, cut), (cut, n))
+        ]
+        assert np.array_equal(np.concatenate(parts), whole)
+
+
+def test_the_climb_gate_keeps_the_output_independent_of_the_cuts() -> None:
+    groups = simulate("fault_free_mowing", 90.0, seed=4, terrain="steep_rough").groups
+    # a low gate current, so that the gate holds on this short log's climbs
+    cal = {"drive_current_p999_a": 0.4}
+    whole = run(OdometryKalmanDetector(calibration=cal, climb_gate_current_factor=1.0), groups)
+    ungated = run(OdometryKalmanDetector(), groups)
+    held = np.isnan(whole.statistics["vx"]) & np.isfinite(ungated.statistics["vx"])
+    assert held.sum() > 9  # over half a second of wheel samples held (20 here)
+    for seed in (1, 2):
+        det = OdometryKalmanDetector(calibration=cal, climb_gate_current_factor=1.0)
+        cut = run(det, groups, random_cuts(groups, seed=seed))
+        assert_identical(whole, cut)
+
+
+def test_calibrate_prints_the_climb_gate_it_fitted() -> None:
+    from mowerwatch.cli.calibrate import _climb_gate_line
+
+    on = {"drive_current_p999_a": 0.72, "climb_gate_current_factor": 1.0}
+    (line,) = _climb_gate_line({"odometry_kf": on})
+    assert line.startswith("  odometry_kf climb gate: no test while a wheel draws >= 0.72 A")
+    assert "climb of >= 2.9 deg" in line
+    doubled = {"drive_current_p999_a": 0.72, "climb_gate_current_factor": 2.0}
+    assert ">= 1.44 A" in _climb_gate_line({"odometry_kf": doubled})[0]
+    assert _climb_gate_line({"odometry_kf": {"drive_current_p999_a": -1.0}}) == [
+        "  odometry_kf climb gate: off (the logs hold no wheel currents)"
+    ]
+    off = {"drive_current_p999_a": 0.72, "climb_gate_current_factor": 0.0}
+    assert "off (climb_gate_current_factor = 0; with 1" in _climb_gate_line({"odometry_kf": off})[0]
+    assert "off (" in _climb_gate_line({"odometry_kf": {"drive_current_p999_a": 0.72}})[0]
+    assert _climb_gate_line({"standstill": {}}) == []
