@@ -102,32 +102,29 @@ def _envelope_lines(doc: dict[str, dict[str, object]]) -> list[str]:
 def _climb_gate_line(doc: dict[str, dict[str, object]]) -> list[str]:
     """``odometry_kf``'s climb gate as calibrated (docs/detectors.md, ``odometry_kf``): the
     current it holds the test at, or that the logs had no wheel currents."""
-    from mowerwatch.detectors.odometry import OdometryKalmanSettings
+    from mowerwatch.config import split_detector_table
+    from mowerwatch.detectors.odometry import OdometryKalmanCalibration, OdometryKalmanSettings
 
     table = doc.get("odometry_kf")
     if not table or "drive_current_p999_a" not in table:
         return []
-    cfg = OdometryKalmanSettings()
-    p999 = table["drive_current_p999_a"]
-    factor = table.get("climb_gate_current_factor", cfg.climb_gate_current_factor)
-    grade = table.get("climb_gate_grade", cfg.climb_gate_grade)
-    change = table.get("climb_gate_change", cfg.climb_gate_change)
-    window = table.get("climb_gate_window_s", cfg.climb_gate_window_s)
-    if not isinstance(p999, float | int) or p999 <= 0:
+    cal, settings = split_detector_table(dict(table), "odometry_kf")
+    cfg = OdometryKalmanSettings.build("odometry_kf", settings)
+    p999 = OdometryKalmanCalibration.from_table(cal).drive_current_p999_a
+    if p999 <= 0:
         return ["  odometry_kf climb gate: off (the logs hold no wheel currents)"]
-    if not isinstance(factor, float | int) or factor <= 0:
+    factor = cfg.climb_gate_current_factor
+    if factor <= 0:
         return [
             f"  odometry_kf climb gate: off (climb_gate_current_factor = 0; with 1 it would "
             f"hold the test at >= {p999:.3g} A on a steady climb, docs/detectors.md)"
         ]
-    if not isinstance(grade, float | int):
-        return []
-    grade_deg = math.degrees(math.asin(min(float(grade), 1.0)))
+    grade_deg = math.degrees(math.asin(min(cfg.climb_gate_grade, 1.0)))
     return [
         f"  odometry_kf climb gate: no test while a wheel draws >= {factor * p999:.3g} A "
         f"({factor:g} x the logs' 99.9th percentile while driving) on a climb of >= "
-        f"{grade_deg:.1f} deg held steady (world up along x moved < {change} in "
-        f"{window} s)"
+        f"{grade_deg:.1f} deg held steady (world up along x moved < {cfg.climb_gate_change} "
+        f"in {cfg.climb_gate_window_s} s)"
     ]
 
 
