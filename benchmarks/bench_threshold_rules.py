@@ -69,7 +69,7 @@ def deviations(log: Any, table: dict[str, Any]) -> dict[str, np.ndarray]:
     det = OdometryKalmanDetector(calibration=cal, **settings)
     batch = whole_log_batch(log)
     t_w, innov, _, yaw_res, q_at, mode = det._run(batch)
-    warm = det._warm(t_w) & ~det._climb_gated(q_at, batch[Group.WHEELS])
+    warm = det._warm(t_w) & ~det._climb_gated(q_at, det.seg_pitch_rad, batch[Group.WHEELS])
     out: dict[str, np.ndarray] = {"t_ns": t_w, "mode": mode.astype(np.int8)}
     for c, v in det._channels(innov, yaw_res).items():
         d = np.where(warm, np.abs(v - det.means[c][mode]), np.nan)

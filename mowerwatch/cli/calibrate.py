@@ -123,7 +123,7 @@ def _climb_gate_line(doc: dict[str, dict[str, object]]) -> list[str]:
     return [
         f"  odometry_kf climb gate: no test while a wheel draws >= {factor * p999:.3g} A "
         f"({factor:g} x the logs' 99.9th percentile while driving) on a climb of >= "
-        f"{grade_deg:.1f} deg held steady (world up along x moved < {cfg.climb_gate_change} "
+        f"{grade_deg:.1f} deg held steady (the body pitched < {cfg.climb_gate_pitch_rad} rad "
         f"in {cfg.climb_gate_window_s} s)"
     ]
 

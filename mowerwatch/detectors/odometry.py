@@ -91,7 +91,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -123,6 +122,7 @@ from mowerwatch.detectors.evaluation import (
     Evaluator,
     make_evaluator,
 )
+from mowerwatch.detectors.running import WindowRange
 from mowerwatch.detectors.segments import (
     NO_RUN_NS,
     NS_PER_S,
@@ -346,15 +346,16 @@ class OdometryKalmanSettings(ResidualTest, Labels):
         "up along body x: the sine of the climb; 0.05 = 2.9 deg) with a wheel at "
         "climb_gate_current_factor x drive_current_p999_a or more",
     )
-    climb_gate_change: float = setting(
-        0.05,
-        "1",
+    climb_gate_pitch_rad: float = setting(
+        0.06,
+        "rad",
         ge=0.0,
-        doc="the climb gate holds only where world up along body x moved by less than this "
-        "within climb_gate_window_s: a lift tilts the nose at once (a 5 deg front lift by "
-        "0.087, and back when put down), a slope comes on slowly",
+        doc="the climb gate holds only where the body pitched (turned about its own y axis: "
+        "gyro, integrated) by less than this within climb_gate_window_s: a lift turns the "
+        "nose against the ground (a 5 deg front lift by 0.087 rad), a turn on a plane slope "
+        "does not, however much it changes the climb",
     )
-    climb_gate_window_s: float = setting(5.0, "s", gt=0.0)
+    climb_gate_window_s: float = setting(1.5, "s", gt=0.0)
     climb_gate_current_factor: float = setting(
         0.0,
         "1",
@@ -1142,10 +1143,11 @@ class OdometryKalmanDetector(Detector):
         self._motion.reset()
         self._debounce.reset()
         self._first_t_ns: int | None = None
-        # (t_ns, world up along body x) of the climb gate's window: increasing (its min
-        # first) and decreasing (its max first)
-        self._low: deque[tuple[int, float]] = deque()
-        self._high: deque[tuple[int, float]] = deque()
+        # the body's rotation about its y axis since the start (rad, integrated gyro) and
+        # its running range over the climb gate's window
+        self._pitch_rad = 0.0
+        self._pitch_range = WindowRange()
+        self.seg_pitch_rad = np.empty(0)
         self._acc_v = np.zeros(3)  # leaky sums of the innovations, m/s
         self._acc_dz_m = 0.0  # leaky sum of the vertical one times the wheel period, m
         self._tests = channel_evaluators(
@@ -1365,6 +1367,7 @@ class OdometryKalmanDetector(Detector):
         all_q = np.concatenate((self._pending_q, quat)) if n_pending else quat
         if m == 0:
             self.seg_peak_m_s2 = np.zeros(0)
+            self.seg_pitch_rad = np.empty(0)
             self._pending, self._pending_t, self._pending_q = all_rows, all_t, all_q
             e = np.empty((0, 3))
             return wheels.t_ns, e, e, np.empty(0), np.empty((0, 4)), mode
@@ -1372,6 +1375,7 @@ class OdometryKalmanDetector(Detector):
         # the wheels' delay behind the IMU (wheel_delay_s)
         bounds = np.searchsorted(all_t, wheels.t_ns - self._delay_ns, side="left")
         sums, self.seg_peak_m_s2 = self._segments(all_rows, bounds)
+        self.seg_pitch_rad = sums[:, 4].copy()  # about body y in each wheel period, rad
         w_l = wheels.col("speed_left_rad_s")
         w_r = wheels.col("speed_right_rad_s")
         t_s = sums[:, 6]
@@ -1441,37 +1445,33 @@ class OdometryKalmanDetector(Detector):
         win = np.lib.stride_tricks.sliding_window_view(x, k + 1)
         return np.asarray(win.max(axis=1), dtype=np.float64)
 
-    def _climb_gated(self, q_at: F64Array, wheels: GroupChunk) -> BoolArray:
+    def _climb_gated(self, q_at: F64Array, d_pitch_rad: F64Array, wheels: GroupChunk) -> BoolArray:
         """Per wheel sample: True where the climb gate holds the test: the mower climbs at
-        ``climb_gate_grade`` or steeper, world up along body x moved by less than
-        ``climb_gate_change`` within the last ``climb_gate_window_s`` (state carried: the
-        window's running min and max), and a wheel draws at least the gate's current."""
+        ``climb_gate_grade`` or steeper, the body pitched (turned about its own y axis) by less
+        than ``climb_gate_pitch_rad`` within the last ``climb_gate_window_s`` (``d_pitch_rad``:
+        that rotation in each wheel period, rad, :attr:`seg_pitch_rad`; state carried: the
+        angle and its window range), both wheels turn forward, and a wheel draws at least
+        the gate's current."""
         m = len(wheels)
         if not math.isfinite(self._gate_a) or not m:
             return np.zeros(m, dtype=bool)
         cfg = self.config
         up_x = up_in_body(q_at)[:, 0]
         cur = np.fmax(wheels.col("current_left_a"), wheels.col("current_right_a"))
+        # both wheels turning forward: climbing, not turning on the spot (where a wheel
+        # pushing against an obstacle meets no slope to explain it)
+        ahead = np.fmin(wheels.col("speed_left_rad_s"), wheels.col("speed_right_rad_s")) > 0.0
         window_ns = round(cfg.climb_gate_window_s * NS_PER_S)
-        grade, change, gate_a = cfg.climb_gate_grade, cfg.climb_gate_change, self._gate_a
+        grade, steady, gate_a = cfg.climb_gate_grade, cfg.climb_gate_pitch_rad, self._gate_a
         out = np.zeros(m, dtype=bool)
-        low, high = self._low, self._high
-        # monotonic queues in plain floats: one step per wheel sample, ~18 per second
-        rows = zip(wheels.t_ns.tolist(), up_x.tolist(), cur.tolist(), strict=True)
-        for i, (t, u, c) in enumerate(rows):
-            while low and low[0][0] <= t - window_ns:
-                low.popleft()
-            while high and high[0][0] <= t - window_ns:
-                high.popleft()
-            if not math.isfinite(u):
-                continue
-            while low and low[-1][1] >= u:
-                low.pop()
-            low.append((t, u))
-            while high and high[-1][1] <= u:
-                high.pop()
-            high.append((t, u))
-            out[i] = u >= grade and high[0][1] - low[0][1] < change and c >= gate_a
+        climbing = (up_x >= grade) & (cur >= gate_a) & ahead
+        pitch, pitched = self._pitch_rad, self._pitch_range
+        # plain floats, one step per wheel sample, ~18 per second
+        rows = zip(wheels.t_ns.tolist(), climbing.tolist(), d_pitch_rad.tolist(), strict=True)
+        for i, (t, climb, d) in enumerate(rows):
+            pitch += d
+            out[i] = pitched.push(t, pitch, window_ns) < steady and climb
+        self._pitch_rad = pitch
         return out
 
     def _warm(self, t_ns: I64Array) -> BoolArray:
@@ -1488,7 +1488,7 @@ class OdometryKalmanDetector(Detector):
         if m == 0:
             return DetectorOutput.empty()
         warm = self._warm(t_w)
-        gated = self._climb_gated(q_at, batch[Group.WHEELS])
+        gated = self._climb_gated(q_at, self.seg_pitch_rad, batch[Group.WHEELS])
         ch = self._channels(innov, yaw_res)
         residuals = {
             "innov_vx_m_s": innov[:, 0],
@@ -1607,6 +1607,7 @@ class OdometryKalmanDetector(Detector):
         warms: list[BoolArray] = []
         stamps: list[I64Array] = []
         quats: list[F64Array] = []
+        pitches: list[F64Array] = []
         batches = [whole_log_batch(log) for log in data.logs]
         kwargs = {**data.rate_settings(cls), **(settings or {})}
         for batch in batches:
@@ -1619,13 +1620,14 @@ class OdometryKalmanDetector(Detector):
             warms.append(warm)
             stamps.append(t_w)
             quats.append(q_at)
+            pitches.append(det.seg_pitch_rad)
         out["drive_current_p999_a"] = drive_current_p999_a(batches, [m != 0 for m in modes])
         out["drive_current_p999_a_unit"] = "A"
         # the statistics leave out what the climb gate will not test
         gate = cls(calibration=out, geometry=data.geometry, **kwargs)
-        for k, (batch, q_at) in enumerate(zip(batches, quats, strict=True)):
+        for k, (batch, q_at, d_pitch) in enumerate(zip(batches, quats, pitches, strict=True)):
             gate.reset()
-            held = gate._climb_gated(q_at, batch[Group.WHEELS])
+            held = gate._climb_gated(q_at, d_pitch, batch[Group.WHEELS])
             for c in cls.CHANNELS:
                 parts[c][k] = np.where(held, np.nan, parts[c][k])
         mode_of = np.concatenate(modes) if modes else np.empty(0, dtype=np.int64)

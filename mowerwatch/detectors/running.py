@@ -10,6 +10,8 @@ how the stream is cut. NaN samples add nothing and are counted; a window holding
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from mowerwatch.signals import F64Array, I64Array
@@ -91,3 +93,33 @@ class WindowMin:
         out = np.lib.stride_tricks.sliding_window_view(allx, self.n, axis=0).min(axis=2)
         self._hist = allx[-(self.n - 1) :].copy()
         return np.asarray(out, dtype=np.float64)
+
+
+class WindowRange:
+    """Range (max - min) of a scalar stream over a time window, one sample at a time:
+    two monotonic queues of ``(t_ns, value)``, so each sample costs O(1) amortised and the
+    result does not depend on how the stream is cut (the state is the queues)."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self._low: deque[tuple[int, float]] = deque()  # increasing: its min first
+        self._high: deque[tuple[int, float]] = deque()  # decreasing: its max first
+
+    def push(self, t_ns: int, value: float, window_ns: int) -> float:
+        """Add ``value`` at ``t_ns``; return the range of the values in ``(t_ns -
+        window_ns, t_ns]`` (in the value's unit)."""
+        low, high = self._low, self._high
+        while low and low[0][0] <= t_ns - window_ns:
+            low.popleft()
+        while high and high[0][0] <= t_ns - window_ns:
+            high.popleft()
+        while low and low[-1][1] >= value:
+            low.pop()
+        low.append((t_ns, value))
+        while high and high[-1][1] <= value:
+            high.pop()
+        high.append((t_ns, value))
+        return high[0][1] - low[0][1]

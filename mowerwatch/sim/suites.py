@@ -65,6 +65,12 @@ and labels on, so that the ``mowing`` suite's seeds stay held out."""
 MOWING_TUNE_HELD_OUT_FROM = 300
 """Fault-free held-out logs of the ``mowing_tune`` suite use seeds 300, 301, ..."""
 
+MOWING_REPLICATE_SEEDS_FROM = 80
+"""Fault logs of the ``mowing_replicate`` suite use seeds 80, 81, ...: a second held-out draw
+of the ``mowing`` suite, to see how much its figures move with the seeds."""
+MOWING_REPLICATE_HELD_OUT_FROM = 400
+"""Fault-free held-out logs of the ``mowing_replicate`` suite use seeds 400, 401, ..."""
+
 
 def _mowing(
     duration_s: float,
@@ -125,6 +131,12 @@ SUITES: dict[str, tuple[str, list[SuiteEntry]]] = {
         "the mowing suite with other seeds (fault logs 50+, held-out fault-free 300+): tune "
         "detectors and labels on it, report on `mowing`",
         _mowing(150.0, 600.0, MOWING_TUNE_SEEDS_FROM, MOWING_TUNE_HELD_OUT_FROM),
+    ),
+    "mowing_replicate": (
+        "the mowing suite with a second set of held-out seeds (fault logs 80+, held-out "
+        "fault-free 400+): nothing is tuned on it; it shows how far the mowing figures move "
+        "with the draw",
+        _mowing(150.0, 600.0, MOWING_REPLICATE_SEEDS_FROM, MOWING_REPLICATE_HELD_OUT_FROM),
     ),
     "thesis": (
         "5 seeds of each case (120 s) + 2 h mixed (1 h calibration, 1 h held out), "

@@ -584,37 +584,66 @@ def _gate_inputs(up_x: F64Array) -> tuple[F64Array, GroupChunk, I64Array]:
     return quat, make_chunk(Group.WHEELS, t_ns, cols), t_ns
 
 
+def _pitching(up_x: F64Array) -> F64Array:
+    """Per-sample pitch (rad, about body y) of a body whose climb is ``up_x``, all of it the
+    nose turning against the ground."""
+    return np.diff(-np.arcsin(up_x), prepend=0.0)
+
+
 @pytest.mark.parametrize("cut", [7, 40, 99, 150])
-def test_the_climb_gate_holds_only_while_the_attitude_is_steady(cut: int) -> None:
-    """A slope coming on at 0.008/s of world up along body x (0.04 in the 5 s window) is
-    held once it reaches the 0.05 grade (6.25 s). A nose coming up by 0.2 at once (a front
-    lift at 1 s) is tested until the step has left the window (5 s after the last level
-    sample), and again for 5 s from its first sample back down (put down at 8 s), however
-    the samples are cut into batches."""
+def test_the_climb_gate_holds_only_while_the_body_does_not_rotate(cut: int) -> None:
+    """A slope coming on at 0.008/s of world up along body x (0.012 rad of pitch in the
+    1.5 s window) is held once it reaches the 0.05 grade (6.25 s). A nose coming up by 0.2
+    at once (a front lift at 1 s) is tested until the step has left the window (1.5 s after
+    the last level sample), and again for 1.5 s from its first sample back down (put down to
+    0.1 at 8 s). A turn across a plane slope swings the climb from 0.2 to -0.2 and back
+    without pitching the body: held wherever it climbs at the grade. The same
+    however the samples are cut into batches."""
     n = 300  # 15 s
     ms = np.arange(n) * 50
     slow = 0.008 * ms / 1000.0
     lift = np.where((ms >= 1000) & (ms < 8000), 0.2, 0.0) + np.where(ms >= 8000, 0.1, 0.0)
+    turn = 0.2 * np.cos(2.0 * np.pi * ms / 10_000.0)
     det = OdometryKalmanDetector(
         calibration={"drive_current_p999_a": 0.72}, climb_gate_current_factor=1.0
     )
-    for up_x, held in (
-        (slow, ms >= 6250),
-        (lift, ((ms >= 5950) & (ms < 8000)) | (ms >= 12950)),
+    for up_x, rot, held in (
+        (slow, _pitching(slow), ms >= 6250),
+        (lift, _pitching(lift), ((ms >= 2450) & (ms < 8000)) | (ms >= 9450)),
+        (turn, np.zeros(n), turn >= 0.05),
     ):
         quat, wheels, t_ns = _gate_inputs(up_x)
         det.reset()
-        whole = det._climb_gated(quat, wheels)
+        whole = det._climb_gated(quat, rot, wheels)
         assert np.array_equal(whole, held)
         det.reset()
         parts = [
             det._climb_gated(
                 quat[a:b],
+                rot[a:b],
                 make_chunk(Group.WHEELS, t_ns[a:b], {c: wheels.col(c)[a:b] for c in WHEEL_COLS}),
             )
             for a, b in ((0, cut), (cut, n))
         ]
         assert np.array_equal(np.concatenate(parts), whole)
+
+
+def test_the_climb_gate_does_not_hold_a_turn_on_the_spot() -> None:
+    """A steady climb at the gate's current is held while both wheels turn forward; with one
+    wheel turning backward (a turn on the spot: a wheel pushing into an obstacle meets no
+    slope to explain it) or standing still, it is tested."""
+    up_x = np.full(100, 0.2)
+    quat, wheels, t_ns = _gate_inputs(up_x)
+    det = OdometryKalmanDetector(
+        calibration={"drive_current_p999_a": 0.72}, climb_gate_current_factor=1.0
+    )
+    assert det._climb_gated(quat, np.zeros(100), wheels).all()
+    for right_rad_s in (-2.0, 0.0):
+        cols = {c: wheels.col(c) for c in WHEEL_COLS}
+        cols["speed_right_rad_s"] = np.full(100, right_rad_s)
+        det.reset()
+        spun = make_chunk(Group.WHEELS, t_ns, cols)
+        assert not det._climb_gated(quat, np.zeros(100), spun).any()
 
 
 def test_the_climb_gate_keeps_the_output_independent_of_the_cuts() -> None:

@@ -132,6 +132,17 @@ def test_mowing_tune_suite_shares_no_fault_or_held_out_seed_with_mowing() -> Non
     assert tune_own and not held & tune_own
 
 
+def test_mowing_replicate_shares_no_fault_or_held_out_seed_with_the_other_mowing_suites() -> None:
+    _, mowing = SUITES["mowing"]
+    own = {}
+    for name in ("mowing", "mowing_tune", "mowing_replicate"):
+        _, entries = SUITES[name]
+        assert [e.scenario for e in entries] == [e.scenario for e in mowing]
+        own[name] = {e.seed for e in entries if e.seed < 100 or e.seed >= 200}
+    assert own["mowing_replicate"]
+    assert not own["mowing_replicate"] & (own["mowing"] | own["mowing_tune"])
+
+
 def test_a_collision_in_a_turn_on_the_spot_touches_the_leading_side_and_stops_the_turn() -> None:
     def static_turn_hit(plan: Plan) -> bool:
         return any(
