@@ -94,26 +94,15 @@ def calibrate(terrains: list[str], minutes: float, layout: str = "default") -> d
 def with_setting(config: dict[str, Any], item: str) -> dict[str, Any]:
     """``config`` with one ``DETECTOR.KEY=VALUE`` setting (VALUE parsed as TOML) in
     DETECTOR's table; exits with one ``ERROR:`` line for a malformed item or a bad setting."""
-    import tomllib
-
-    from mowerwatch.config import split_detector_table
+    from mowerwatch.config import parse_setting
     from mowerwatch.errors import ConfigError
 
-    target, sep, text = item.partition("=")
-    name, dot, key = target.strip().partition(".")
     try:
-        if not (sep and dot and key):
-            raise ConfigError(f"--set {item!r}: expected DETECTOR.KEY=VALUE")
-        try:
-            value = tomllib.loads(f"v = {text.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text.strip()
-        table = {**config.get(name, {}), key.strip(): value}
-        split_detector_table(table, name)  # validates the detector, the key and the value
+        name, key, value = parse_setting(item)
     except ConfigError as err:
         print(f"ERROR: {err}", file=sys.stderr)
         raise SystemExit(2) from None
-    return {**config, name: table}
+    return {**config, name: {**config.get(name, {}), key: value}}
 
 
 def run_one(job: tuple[Any, ...]) -> dict[str, Any]:

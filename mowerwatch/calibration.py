@@ -16,6 +16,7 @@ measure its rates up front, runs at them. Logs of one calibration must share the
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -86,8 +87,13 @@ def calibrate_logs(
     not_fitted: dict[str, str] | None = None,
     geometry: MowerGeometry | None = None,
     rates: Sequence[Mapping[Group, float]] | None = None,
+    settings: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Fit every calibratable detector (or ``detectors``) on already-read logs.
+
+    ``settings``: per detector, settings to fit with (the detectors whose ``fit`` takes
+    settings: ``odometry``, ``odometry_kf``) and to write into its table, so that replay
+    runs with them too.
 
     ``rates``: each log's sample rate per group, Hz (as :func:`read_log_rates` gives them);
     None measures them from the chunks' sample times (:func:`chunk_rates`). The logs must
@@ -130,8 +136,9 @@ def calibrate_logs(
         if missing and not strict:
             reasons[name] = "missing input " + ", ".join(missing)
             continue
+        own = dict((settings or {}).get(name, {}))
         try:
-            tables[name] = {**REGISTRY[name].fit(data), **fitted_rates(REGISTRY[name], data)}
+            tables[name] = {**_fit(name, data, own), **fitted_rates(REGISTRY[name], data), **own}
         except CalibrationError as err:
             if strict:
                 raise CalibrationError(
@@ -144,6 +151,20 @@ def calibrate_logs(
         why = "; ".join(f"{n}: {r}" for n, r in reasons.items())
         raise CalibrationError(f"cannot calibrate any detector from {', '.join(labels)} ({why})")
     return tables
+
+
+def fit_takes_settings(name: str) -> bool:
+    """True where detector ``name``'s ``fit`` depends on its settings (it takes them)."""
+    return "settings" in inspect.signature(REGISTRY[name].fit).parameters
+
+
+def _fit(name: str, data: CalibrationData, settings: dict[str, Any]) -> dict[str, Any]:
+    """``REGISTRY[name].fit(data)``, given ``settings`` where its ``fit`` takes them."""
+    fit = REGISTRY[name].fit
+    if settings and fit_takes_settings(name):
+        table: dict[str, Any] = fit(data, settings=settings)  # type: ignore[call-arg]
+        return table
+    return fit(data)
 
 
 def chunk_rates(log: Mapping[Group, GroupChunk]) -> dict[Group, float]:
@@ -211,9 +232,11 @@ def calibrate(
     detectors: Sequence[str] | None = None,
     strict: bool = True,
     time_range_s: tuple[float | None, float | None] | None = None,
+    settings: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Read fault-free logs (each only in ``time_range_s``: seconds after its first message,
-    either end None: open) and fit every calibratable detector.
+    either end None: open) and fit every calibratable detector (with ``settings``, as
+    :func:`calibrate_logs` takes them).
 
     Returns the whole ``mower.toml`` content: ``[meta]`` (tool version, inputs and their
     sha256, mass if given, and without ``strict`` ``not_calibrated``: one ``"name: reason"``
@@ -239,6 +262,7 @@ def calibrate(
         not_fitted=not_fitted,
         geometry=geo.geometry,
         rates=[r for _, r, _ in read],
+        settings=settings,
     )
     meta: dict[str, Any] = {
         "tool": "mowerwatch",

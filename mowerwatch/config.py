@@ -145,6 +145,25 @@ def load_config(path: Path) -> dict[str, dict[str, Any]]:
     return doc
 
 
+def parse_setting(item: str) -> tuple[str, str, Any]:
+    """``DETECTOR.KEY=VALUE`` (VALUE read as a TOML value, else kept as text) as (detector,
+    key, value), checked against the detector's settings; ConfigError (one line) for a
+    malformed item, an unknown detector or key, or a value the setting does not allow."""
+    target, sep, text = item.partition("=")
+    name, dot, key = target.strip().partition(".")
+    name, key = name.strip(), key.strip()
+    if not (sep and dot and name and key):
+        raise ConfigError(f"--set {item!r}: expected DETECTOR.KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    _, settings = split_detector_table({key: value}, name)
+    if key not in settings:
+        raise ConfigError(f"--set {item!r}: {key} is a calibration parameter, not a setting")
+    return name, key, value
+
+
 def split_detector_table(
     table: Mapping[str, Any] | None, name: str
 ) -> tuple[dict[str, Any] | None, dict[str, Any]]:

@@ -284,19 +284,59 @@ def run_mowing(args: argparse.Namespace, command: str) -> str:
     held = aggregate([s for s in ev.scores if s.log in held_names], ev.rules)
     json_path = work / "eval_mowing.json"
     json_path.write_text(json.dumps(ev.to_dict(), indent=1) + "\n")
-    return mowing_markdown(
-        ev,
-        held,
-        suite_table=thesis.suite_markdown(out, suite).replace(
-            "calibration + tuning", "calibration"
-        ),
-        stamp=_stamp("mowing", command),
-        n_fault=len(suite.fault),
-        n_held=len(suite.held_out),
-        n_cal=len(suite.calibration),
-        wall_s=time.monotonic() - t0,
-        json_path=json_path,
+    replicate = run_replicate(args, config) if args.replicate_suite else ""
+    return (
+        mowing_markdown(
+            ev,
+            held,
+            suite_table=thesis.suite_markdown(out, suite).replace(
+                "calibration + tuning", "calibration"
+            ),
+            stamp=_stamp("mowing", command),
+            n_fault=len(suite.fault),
+            n_held=len(suite.held_out),
+            n_cal=len(suite.calibration),
+            wall_s=time.monotonic() - t0,
+            json_path=json_path,
+        )
+        + replicate
     )
+
+
+def run_replicate(args: argparse.Namespace, config: Path) -> str:
+    """The second held-out draw (``--replicate-suite``, other seeds, the same calibration
+    logs 100+): simulated unless reused, scored with section 5's calibration ``config``;
+    the subsection that closes section 5."""
+    from mowerwatch.evaluation.job import evaluate_logs
+    from mowerwatch.evaluation.runs import default_executor
+
+    out: Path = args.replicate_out
+    if not (args.reuse and thesis.find_logs(out)):
+        out.mkdir(parents=True, exist_ok=True)
+        cmd = ["simulate", "--suite", args.replicate_suite, "--out", str(out), "--force"]
+        thesis.run_cli(cmd)
+    suite = thesis.split_suite(thesis.find_logs(out))
+    say(f"replicate: {len(suite.fault)} fault logs, {len(suite.held_out)} held-out in {out}")
+    with default_executor(max(1, args.jobs)) as pool:
+        ev, _ = evaluate_logs(
+            [*suite.fault, *suite.held_out], config_path=config, executor=pool, echo=say
+        )
+    held_names = {p.name for p in suite.held_out}
+    held = aggregate([s for s in ev.scores if s.log in held_names], ev.rules)
+    json_path = args.work / f"eval_{args.replicate_suite}.json"
+    json_path.write_text(json.dumps(ev.to_dict(), indent=1) + "\n")
+    det = COMBINED if COMBINED in ev.detectors else next(iter(ev.detectors))
+    return f"""
+### A second held-out draw: `{args.replicate_suite}`
+
+The same suite with other seeds (`mowerwatch simulate --suite {args.replicate_suite}`:
+{len(suite.fault)} fault logs, {len(suite.held_out)} held-out fault-free logs), scored with
+the calibration above (the calibration logs are the same). Nothing is tuned on it; it shows
+how far the figures above move with the draw. The evaluation is in `{json_path}`.
+
+{chr(10).join("- " + line for line in target_lines(ev, held))}
+
+{markdown_table(FIRST_LABEL_HEADER, first_label_rows(ev, det))}"""
 
 
 # --------------------------------------------------------------------------- layouts
@@ -676,6 +716,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         type=Path,
         default=Path("/tmp/mowerwatch-suite-mowing"),
         help="Folder of the mowing suite (read only with --reuse).",
+    )
+    ap.add_argument(
+        "--replicate-suite",
+        default="mowing_replicate",
+        help="Second held-out draw of section 5, scored with the same calibration ('' skips).",
+    )
+    ap.add_argument(
+        "--replicate-out",
+        type=Path,
+        default=Path("/tmp/mowerwatch-suite-mowing_replicate"),
+        help="Folder of the replicate suite (read only with --reuse).",
     )
     ap.add_argument(
         "--layouts-out",

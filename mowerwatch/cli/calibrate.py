@@ -145,7 +145,8 @@ def register(app: typer.Typer) -> None:
             "when anything cannot).\n\n"
             "Examples:\n\n"
             "  mowerwatch calibrate lawn1.bag lawn2.mcap --out mower.toml --mass 11\n\n"
-            "  mowerwatch calibrate field.bag --end 300 --out mower.toml   # hold out the rest"
+            "  mowerwatch calibrate field.bag --end 300 --out mower.toml   # hold out the rest\n\n"
+            "  mowerwatch calibrate lawn.bag --set odometry_kf.climb_gate_current_factor=1"
         ),
     )
     @guarded
@@ -166,15 +167,32 @@ def register(app: typer.Typer) -> None:
         ),
         start: float | None = typer.Option(None, "--start", metavar="S", help=START_HELP),
         end: float | None = typer.Option(None, "--end", metavar="S", help=END_HELP),
+        set_: list[str] = typer.Option(
+            [],
+            "--set",
+            metavar="DETECTOR.KEY=VALUE",
+            help="A detector setting to fit with and write into its table (repeatable), "
+            "e.g. odometry_kf.climb_gate_current_factor=1.",
+        ),
     ) -> None:
-        from mowerwatch.calibration import calibrate, write_calibration
+        from mowerwatch.calibration import calibrate, fit_takes_settings, write_calibration
+        from mowerwatch.config import parse_setting
         from mowerwatch.outputs import check_outputs
 
         if mass is not None and not mass > 0:
             raise CalibrationError(f"--mass must be > 0 kg, got {mass}")
+        settings: dict[str, dict[str, object]] = {}
+        for item in set_:
+            name, key, value = parse_setting(item)
+            settings.setdefault(name, {})[key] = value
         check_outputs(logs, {"--out": out})
         doc = calibrate(
-            logs, profile, mass, strict=strict and not partial, time_range_s=(start, end)
+            logs,
+            profile,
+            mass,
+            strict=strict and not partial,
+            time_range_s=(start, end),
+            settings=settings,
         )
         write_calibration(out, doc)
         fitted = [k for k in doc if k not in ("meta", "mower", "mower_fit", "imu_mount")]
@@ -189,5 +207,14 @@ def register(app: typer.Typer) -> None:
             typer.echo(line)
         for line in doc["meta"].get("not_calibrated", []):
             typer.echo(f"  not calibrated: {line}")
+        for name, values in settings.items():
+            if name not in doc:
+                where = "not written: the detector was not calibrated"
+            elif fit_takes_settings(name):
+                where = "fitted with it and written to its table"
+            else:
+                where = "written to its table (its fit does not depend on it)"
+            for key, value in values.items():
+                typer.echo(f"  setting {name}.{key} = {value!r}: {where}")
         for line in _envelope_lines(doc) + _climb_gate_line(doc) + _lone_peak_lines(doc):
             typer.echo(line)

@@ -124,3 +124,44 @@ def test_cli_calibrate_reports_a_missing_file(tmp_path: Path) -> None:
     _register_all()
     result = CliRunner().invoke(app, ["calibrate", str(tmp_path / "none.bag")])
     assert result.exit_code == 2 and "ERROR:" in result.output
+
+
+def test_cli_calibrate_fits_with_and_writes_the_settings_given(
+    sim_bag: Path, tmp_path: Path
+) -> None:
+    from mowerwatch.config import split_detector_table
+
+    _register_all()
+    out = tmp_path / "mower.toml"
+    args = ["calibrate", str(sim_bag), "--out", str(out)]
+    gate = "odometry_kf.climb_gate_current_factor=1"
+    result = CliRunner().invoke(
+        app, [*args, "--set", gate, "--set", "standstill.threshold_scale=2"]
+    )
+    assert result.exit_code == 0, result.output
+    doc = load_config(out)
+    _, kf = split_detector_table(doc["odometry_kf"], "odometry_kf")
+    _, still = split_detector_table(doc["standstill"], "standstill")
+    assert kf == {"climb_gate_current_factor": 1} and still == {"threshold_scale": 2}
+    assert "odometry_kf.climb_gate_current_factor = 1: fitted with it" in result.output
+    assert "standstill.threshold_scale = 2: written to its table" in result.output
+    assert "odometry_kf climb gate: no test while a wheel draws >= " in result.output
+    for bad in ("odometry_kf.no_such_key=1", "odometry_kf", "odometry_kf.tail_margin=-1"):
+        failed = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x.toml"), "--set", bad])
+        lines = [ln for ln in failed.output.splitlines() if ln.strip()]
+        assert failed.exit_code == 2 and len(lines) == 1 and lines[0].startswith("ERROR:")
+        assert not (tmp_path / "x.toml").exists()
+
+
+def test_calibrate_logs_passes_settings_to_the_fits_that_take_them() -> None:
+    from mowerwatch.calibration import fit_takes_settings
+
+    assert fit_takes_settings("odometry_kf") and not fit_takes_settings("standstill")
+    logs = [make_log(40.0, seed=2, drive=((5.0, 35.0),))[0]]
+    on = {"odometry_kf": {"climb_gate_current_factor": 1.0}}
+    tables = calibrate_logs(logs, detectors=["odometry_kf"], settings=on)
+    assert tables["odometry_kf"]["climb_gate_current_factor"] == 1.0
+    assert (
+        "climb_gate_current_factor"
+        not in calibrate_logs(logs, detectors=["odometry_kf"])["odometry_kf"]
+    )
