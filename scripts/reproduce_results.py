@@ -262,7 +262,7 @@ def run_mowing(args: argparse.Namespace, command: str) -> str:
     out: Path = args.mowing_out
     work: Path = args.work
     work.mkdir(parents=True, exist_ok=True)
-    if not (args.reuse and thesis.find_logs(out)):
+    if not (args.reuse and out.is_dir() and thesis.find_logs(out)):
         out.mkdir(parents=True, exist_ok=True)
         thesis.run_cli(["simulate", "--suite", args.mowing_suite, "--out", str(out), "--force"])
     logs = thesis.find_logs(out)
@@ -311,7 +311,7 @@ def run_replicate(args: argparse.Namespace, config: Path) -> str:
     from mowerwatch.evaluation.runs import default_executor
 
     out: Path = args.replicate_out
-    if not (args.reuse and thesis.find_logs(out)):
+    if not (args.reuse and out.is_dir() and thesis.find_logs(out)):
         out.mkdir(parents=True, exist_ok=True)
         cmd = ["simulate", "--suite", args.replicate_suite, "--out", str(out), "--force"]
         thesis.run_cli(cmd)
@@ -424,7 +424,7 @@ def run_layouts(args: argparse.Namespace, command: str) -> str:
     lines: list[str] = []
     for layout, spec in LAYOUT_SPECS.items():
         out = Path(f"{args.layouts_out}-{layout}")
-        if not (args.reuse and thesis.find_logs(out)):
+        if not (args.reuse and out.is_dir() and thesis.find_logs(out)):
             out.mkdir(parents=True, exist_ok=True)
             sim = ["simulate", "--suite", args.mowing_suite, "--layout", layout]
             thesis.run_cli([*sim, "--out", str(out), "--force"])
