@@ -253,19 +253,40 @@ could not decide.
 {markdown_table(BLIND_HEADER, blind_rows(ev))}"""
 
 
-def run_mowing(args: argparse.Namespace, command: str) -> str:
-    """Simulate (unless reused), calibrate and evaluate the mowing suite; section 5."""
+def suite_logs(out: Path, reuse: bool, simulate: Sequence[str]) -> list[Path]:
+    """The logs of the suite in ``out``: simulated there (``mowerwatch simulate`` with
+    ``simulate``'s options) unless ``reuse`` and the folder already holds them."""
+    if not (reuse and thesis.find_logs(out)):
+        out.mkdir(parents=True, exist_ok=True)
+        thesis.run_cli(["simulate", *simulate, "--out", str(out), "--force"])
+    return thesis.find_logs(out)
+
+
+def score_suite(
+    suite: thesis.Suite, config: Path, jobs: int, json_path: Path, profile: str | None = None
+) -> tuple[Evaluation, Evaluation]:
+    """``mowerwatch evaluate`` of a suite's fault and held-out fault-free logs with
+    ``config``: the whole evaluation (also written to ``json_path``) and that of the
+    held-out logs alone."""
     from mowerwatch.evaluation.job import evaluate_logs
     from mowerwatch.evaluation.runs import default_executor
 
+    scored = [*suite.fault, *suite.held_out]
+    with default_executor(max(1, jobs)) as pool:
+        ev, _ = evaluate_logs(scored, config_path=config, profile=profile, executor=pool, echo=say)
+    held_names = {p.name for p in suite.held_out}
+    held = aggregate([s for s in ev.scores if s.log in held_names], ev.rules)
+    json_path.write_text(json.dumps(ev.to_dict(), indent=1) + "\n")
+    return ev, held
+
+
+def run_mowing(args: argparse.Namespace, command: str) -> str:
+    """Simulate (unless reused), calibrate and evaluate the mowing suite; section 5."""
     t0 = time.monotonic()
     out: Path = args.mowing_out
     work: Path = args.work
     work.mkdir(parents=True, exist_ok=True)
-    if not (args.reuse and out.is_dir() and thesis.find_logs(out)):
-        out.mkdir(parents=True, exist_ok=True)
-        thesis.run_cli(["simulate", "--suite", args.mowing_suite, "--out", str(out), "--force"])
-    logs = thesis.find_logs(out)
+    logs = suite_logs(out, args.reuse, ["--suite", args.mowing_suite])
     if not logs:
         raise SystemExit(f"no logs with truth sidecars in {out}")
     suite = thesis.split_suite(logs)
@@ -277,13 +298,8 @@ def run_mowing(args: argparse.Namespace, command: str) -> str:
     )
     config = work / "mowing_mower.toml"
     thesis.run_cli(["calibrate", *map(str, suite.calibration), "--out", str(config)])
-    scored = [*suite.fault, *suite.held_out]
-    with default_executor(max(1, args.jobs)) as pool:
-        ev, _ = evaluate_logs(scored, config_path=config, executor=pool, echo=say)
-    held_names = {p.name for p in suite.held_out}
-    held = aggregate([s for s in ev.scores if s.log in held_names], ev.rules)
     json_path = work / "eval_mowing.json"
-    json_path.write_text(json.dumps(ev.to_dict(), indent=1) + "\n")
+    ev, held = score_suite(suite, config, args.jobs, json_path)
     replicate = run_replicate(args, config) if args.replicate_suite else ""
     return (
         mowing_markdown(
@@ -307,24 +323,11 @@ def run_replicate(args: argparse.Namespace, config: Path) -> str:
     """The second held-out draw (``--replicate-suite``, other seeds, the same calibration
     logs 100+): simulated unless reused, scored with section 5's calibration ``config``;
     the subsection that closes section 5."""
-    from mowerwatch.evaluation.job import evaluate_logs
-    from mowerwatch.evaluation.runs import default_executor
-
     out: Path = args.replicate_out
-    if not (args.reuse and out.is_dir() and thesis.find_logs(out)):
-        out.mkdir(parents=True, exist_ok=True)
-        cmd = ["simulate", "--suite", args.replicate_suite, "--out", str(out), "--force"]
-        thesis.run_cli(cmd)
-    suite = thesis.split_suite(thesis.find_logs(out))
+    suite = thesis.split_suite(suite_logs(out, args.reuse, ["--suite", args.replicate_suite]))
     say(f"replicate: {len(suite.fault)} fault logs, {len(suite.held_out)} held-out in {out}")
-    with default_executor(max(1, args.jobs)) as pool:
-        ev, _ = evaluate_logs(
-            [*suite.fault, *suite.held_out], config_path=config, executor=pool, echo=say
-        )
-    held_names = {p.name for p in suite.held_out}
-    held = aggregate([s for s in ev.scores if s.log in held_names], ev.rules)
     json_path = args.work / f"eval_{args.replicate_suite}.json"
-    json_path.write_text(json.dumps(ev.to_dict(), indent=1) + "\n")
+    ev, held = score_suite(suite, config, args.jobs, json_path)
     det = COMBINED if COMBINED in ev.detectors else next(iter(ev.detectors))
     return f"""
 ### A second held-out draw: `{args.replicate_suite}`
@@ -412,8 +415,6 @@ LAYOUT_HEADER = (
 def run_layouts(args: argparse.Namespace, command: str) -> str:
     """The ``mowing`` suite written in every layout (``simulate --suite mowing --layout``),
     each calibrated on its own fault-free logs with its profile and scored with it."""
-    from mowerwatch.evaluation.job import evaluate_logs
-    from mowerwatch.evaluation.runs import default_executor
     from mowerwatch.sim.layouts import LAYOUT_SPECS
 
     t0 = time.monotonic()
@@ -424,24 +425,14 @@ def run_layouts(args: argparse.Namespace, command: str) -> str:
     lines: list[str] = []
     for layout, spec in LAYOUT_SPECS.items():
         out = Path(f"{args.layouts_out}-{layout}")
-        if not (args.reuse and out.is_dir() and thesis.find_logs(out)):
-            out.mkdir(parents=True, exist_ok=True)
-            sim = ["simulate", "--suite", args.mowing_suite, "--layout", layout]
-            thesis.run_cli([*sim, "--out", str(out), "--force"])
-        suite = thesis.split_suite(thesis.find_logs(out))
+        sim = ["--suite", args.mowing_suite, "--layout", layout]
+        suite = thesis.split_suite(suite_logs(out, args.reuse, sim))
         config = work / f"layout_{layout}_mower.toml"
         cal = ["calibrate", *map(str, suite.calibration), "--profile", spec.profile]
         thesis.run_cli([*cal, "--out", str(config)])
-        scored = [*suite.fault, *suite.held_out]
-        with default_executor(max(1, args.jobs)) as pool:
-            ev, _ = evaluate_logs(
-                scored, config_path=config, profile=spec.profile, executor=pool, echo=say
-            )
-        held_names = {p.name for p in suite.held_out}
-        evs[layout] = ev
-        helds[layout] = aggregate([s for s in ev.scores if s.log in held_names], ev.rules)
         json_path = work / f"eval_layout_{layout}.json"
-        json_path.write_text(json.dumps(ev.to_dict(), indent=1) + "\n")
+        ev, held = score_suite(suite, config, args.jobs, json_path, spec.profile)
+        evs[layout], helds[layout] = ev, held
         lines.append(
             f"- `{layout}` ({spec.description}; `--profile {spec.profile}`): "
             f"{len(suite.fault)} fault logs, {len(suite.calibration)} calibration, "

@@ -101,7 +101,10 @@ def run_cli(args: Sequence[str]) -> None:
 def find_logs(folder: Path) -> list[Path]:
     """The suite's logs: those ``suite.json`` lists when the folder has one (files left over
     from an earlier suite in the same folder are not part of it), else every log file (or
-    ROS2 bag folder) directly inside ``folder`` that has a truth sidecar."""
+    ROS2 bag folder) directly inside ``folder`` that has a truth sidecar; none when there is
+    no such folder."""
+    if not folder.is_dir():
+        return []
     doc_path = folder / "suite.json"
     if doc_path.exists():
         listed = [folder / entry["path"] for entry in json.loads(doc_path.read_text())["logs"]]
