@@ -12,6 +12,12 @@ Every fit runs at the logs' own sample rates (measured as replay measures them, 
 ``fit_wheel_rate_hz``, Hz) for the rate settings its detector has: a replay at another rate
 warns (and refuses a model whose orders are in samples), and a live ``watch``, which cannot
 measure its rates up front, runs at them. Logs of one calibration must share their rates.
+
+A log with a wheel or IMU gap longer than the restart gap (0.35 s: messages lost) is fitted as
+its pieces between the gaps (:func:`split_at_gaps`), as replay restarts the detectors there:
+otherwise the fits would take the hole for motion (measured: 1 s holes once a minute in the
+calibration logs made ``odometry_kf``'s driving peaks 4-5 times larger). ``[meta]
+split_at_gaps`` says which logs were cut.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from mowerwatch.config import META_TABLE, MOWER_FIT_TABLE, MOWER_TABLE, write_co
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import CalibrationData, Detector
 from mowerwatch.detectors.common import MowerGeometry
+from mowerwatch.engine.step import RESTART_GAP_S, RESTART_GROUPS
 from mowerwatch.errors import CalibrationError
 from mowerwatch.geometry_fit import fit_geometry
 from mowerwatch.rates import (
@@ -114,6 +121,7 @@ def calibrate_logs(
     labels = list(names) if names else [f"log {i + 1}" for i in range(len(logs))]
     per_log = list(rates) if rates is not None else [chunk_rates(log) for log in logs]
     common = common_rates(per_log, labels)
+    logs, labels, per_log, _ = split_logs_at_gaps(logs, labels, per_log)
     data = CalibrationData(
         logs=[dict(log) for log in logs], mass_kg=mass_kg, rates_hz=common, geometry=geometry
     )
@@ -151,6 +159,62 @@ def calibrate_logs(
         why = "; ".join(f"{n}: {r}" for n, r in reasons.items())
         raise CalibrationError(f"cannot calibrate any detector from {', '.join(labels)} ({why})")
     return tables
+
+
+def split_at_gaps(
+    log: Mapping[Group, GroupChunk], gap_ns: int = round(RESTART_GAP_S * 1e9)
+) -> tuple[list[dict[Group, GroupChunk]], list[float]]:
+    """A log cut into pieces at every wheel or IMU step longer than ``gap_ns`` (the gap that
+    restarts the detectors in replay, :mod:`mowerwatch.engine.step`), so that each fit starts
+    afresh after a gap as the detectors do; every row is in one piece (rows before the first
+    sample after the gap in the earlier one). Returns the pieces and the gaps' lengths, s."""
+    cuts: dict[int, float] = {}
+    for group in RESTART_GROUPS:
+        chunk = log.get(group)
+        if chunk is None or chunk.t_ns.shape[0] < 2:
+            continue
+        steps = np.diff(chunk.t_ns)
+        for i in np.flatnonzero(steps > gap_ns).tolist():
+            t = int(chunk.t_ns[i + 1])
+            cuts[t] = max(cuts.get(t, 0.0), float(steps[i]) * 1e-9)
+    if not cuts:
+        return [dict(log)], []
+    edges = sorted(cuts)
+    pieces: list[dict[Group, GroupChunk]] = []
+    for lo, hi in zip([None, *edges], [*edges, None], strict=True):
+        piece = {}
+        for group, chunk in log.items():
+            a = 0 if lo is None else int(np.searchsorted(chunk.t_ns, lo, side="left"))
+            b = chunk.t_ns.shape[0] if hi is None else int(np.searchsorted(chunk.t_ns, hi, "left"))
+            piece[group] = GroupChunk(group, chunk.t_ns[a:b], chunk.values[a:b])
+        pieces.append(piece)
+    return pieces, [cuts[t] for t in edges]
+
+
+def split_logs_at_gaps(
+    logs: Sequence[Mapping[Group, GroupChunk]],
+    labels: Sequence[str],
+    rates: Sequence[Mapping[Group, float]],
+) -> tuple[list[dict[Group, GroupChunk]], list[str], list[Mapping[Group, float]], list[str]]:
+    """:func:`split_at_gaps` over logs: the pieces, their labels (``name, part k of n``) and
+    rates (their log's), and one line per log that was cut (for ``[meta] split_at_gaps``)."""
+    pieces: list[dict[Group, GroupChunk]] = []
+    names: list[str] = []
+    piece_rates: list[Mapping[Group, float]] = []
+    lines: list[str] = []
+    for log, label, rate in zip(logs, labels, rates, strict=True):
+        parts, gaps = split_at_gaps(log)
+        pieces += parts
+        piece_rates += [rate] * len(parts)
+        if not gaps:
+            names.append(label)
+            continue
+        names += [f"{label}, part {k + 1} of {len(parts)}" for k in range(len(parts))]
+        lines.append(
+            f"{label}: {len(gaps)} wheel/IMU gap(s) over {RESTART_GAP_S:g} s (largest "
+            f"{max(gaps):.2f} s); fitted as {len(parts)} pieces, as replay restarts there"
+        )
+    return pieces, names, piece_rates, lines
 
 
 def fit_takes_settings(name: str) -> bool:
@@ -249,19 +313,21 @@ def calibrate(
 
     paths = [Path(p) for p in paths]
     read = [_read(p, profile, time_range_s) for p in paths]
-    logs = [log for log, _, _ in read]
+    logs, names, piece_rates, split_lines = split_logs_at_gaps(
+        [log for log, _, _ in read], [p.name for p in paths], [r for _, r, _ in read]
+    )
     not_fitted: dict[str, str] = {}
     mount_table, logs = _mount(logs, not_fitted)
     geo = fit_geometry(logs, read[0][2])
     tables = calibrate_logs(
         logs,
-        names=[p.name for p in paths],
+        names=names,
         mass_kg=mass_kg,
         detectors=detectors,
         strict=strict,
         not_fitted=not_fitted,
         geometry=geo.geometry,
-        rates=[r for _, r, _ in read],
+        rates=piece_rates,
         settings=settings,
     )
     meta: dict[str, Any] = {
@@ -276,6 +342,8 @@ def calibrate(
             meta[key] = float(t)
     if mass_kg is not None:
         meta["mass_kg"] = float(mass_kg)
+    if split_lines:
+        meta["split_at_gaps"] = split_lines
     rates = common_rates([r for _, r, _ in read], [p.name for p in paths])
     meta["sample_rates_hz"] = {g.value: hz for g, hz in rates.items()}
     if not strict:

@@ -52,6 +52,21 @@ class StreamCounts:
         }
 
 
+@dataclass(frozen=True)
+class Restart:
+    """A detector restarted after a data gap: ``t_ns`` the first row after the gap (log
+    clock, ns), ``group`` the gapped group, ``gap_s`` the step that ended there (s)."""
+
+    t_ns: int
+    group: Group
+    gap_s: float
+    detector: str
+
+    def to_dict(self) -> dict[str, object]:
+        """report.json ``detectors.<name>.restarts[]`` entry."""
+        return {"t_ns": self.t_ns, "group": self.group.value, "gap_s": round(self.gap_s, 6)}
+
+
 @dataclass
 class ReplayResult:
     """Everything a replay produced apart from what went to the sink."""
@@ -71,3 +86,5 @@ class ReplayResult:
     n_batches: int = 0
     interrupted: str | None = None
     """The signal that stopped the replay early (``"SIGTERM"``), None when it ran to the end."""
+    restarts: list[Restart] = field(default_factory=list)
+    """Detectors restarted after a data gap (:mod:`mowerwatch.engine.step`), in time order."""

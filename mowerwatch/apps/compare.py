@@ -32,7 +32,7 @@ from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector
 from mowerwatch.engine.merge import Merger
 from mowerwatch.engine.setup import make_detectors, recording_properties, source_rates
-from mowerwatch.engine.step import Stepper
+from mowerwatch.engine.step import Stepper, restart_warnings
 from mowerwatch.errors import ConfigError
 from mowerwatch.evaluation.matching import (
     NS_PER_H,
@@ -223,7 +223,8 @@ def replay_variants(
     truth = list(source.truth)
     final = {"interrupted": interrupted or ""}
     for st, run in zip(steppers, runs, strict=True):
-        det_alarms, alarms = st.finish(t_start, t_end, warnings, truth, final)
+        mine = warnings + restart_warnings(st.restarts, st.restart_gap_ns)
+        det_alarms, alarms = st.finish(t_start, t_end, mine, truth, final)
         run.result = ReplayResult(
             source_name=source.name,
             profile_name=source.profile_name,
@@ -235,10 +236,11 @@ def replay_variants(
             detector_alarms=det_alarms,
             alarms=alarms,
             skipped=run.skipped,
-            warnings=warnings,
+            warnings=mine,
             truth=truth,
             n_batches=merger.n_batches,
             interrupted=interrupted,
+            restarts=list(st.restarts),
         )
     return interrupted
 

@@ -157,6 +157,14 @@ class AlarmPrinter:
             self.inner.log_events(t_ns, texts, levels)
         self._flush(dict(zip(t_ns, texts, strict=True)))
 
+    def log_restart(self, t_ns: int, names: list[str], group: Group, gap_s: float) -> None:
+        """Print one line: which detectors a data gap restarted (they warm up again)."""
+        rel = (t_ns - (self._t0 or t_ns)) * 1e-9
+        self.print_line(
+            f"{time.strftime('%H:%M:%S')}  GAP    {group.value:<16} t = {rel:9.2f} s  "
+            f"({gap_s:.2f} s without data; restarted {', '.join(names)})"
+        )
+
     def log_truth(self, events: list[TruthEvent]) -> None:
         """Forward."""
         if self.inner is not None:

@@ -207,6 +207,8 @@ def register(app: typer.Typer) -> None:
             typer.echo(line)
         for line in doc["meta"].get("not_calibrated", []):
             typer.echo(f"  not calibrated: {line}")
+        for line in doc["meta"].get("split_at_gaps", []):
+            typer.echo(f"  data gaps: {line}")
         for name, values in settings.items():
             if name not in doc:
                 where = "not written: the detector was not calibrated"

@@ -17,7 +17,15 @@ from mowerwatch.detectors.base import Detector
 from mowerwatch.engine.coverage import coverage_warnings
 from mowerwatch.engine.isolation import IsolationSettings
 from mowerwatch.engine.merge import GAP_FACTOR, GroupStream, Merger
-from mowerwatch.engine.step import GROUP_ORDER, Combiner, Stepper, detector_info, missing_inputs
+from mowerwatch.engine.step import (
+    GROUP_ORDER,
+    RESTART_GAP_S,
+    Combiner,
+    Stepper,
+    detector_info,
+    missing_inputs,
+    restart_warnings,
+)
 from mowerwatch.results import ReplayResult, StreamCounts
 from mowerwatch.signals import GROUP_FIELDS, SAMPLE_LIMITS, Batch, Group, GroupChunk
 from mowerwatch.sinks.base import Sink
@@ -54,6 +62,7 @@ def replay(
     stop: Callable[[], str | None] | None = None,
     limits: Mapping[str, float] | None = None,
     isolation: IsolationSettings | None = None,
+    restart_gap_ns: int | None = round(RESTART_GAP_S * 1e9),
 ) -> ReplayResult:
     """Replay a source through detectors into a sink; return counts and alarm intervals.
 
@@ -68,6 +77,8 @@ def replay(
     magnitude limits (default :data:`~mowerwatch.signals.SAMPLE_LIMITS`); a sample beyond
     one is rejected as ``out_of_range``. ``isolation``: settings of the combined decision's
     isolation step (default :class:`~mowerwatch.engine.isolation.IsolationSettings`).
+    ``restart_gap_ns``: a wheel or IMU gap longer than this restarts the detectors that read
+    the group (:mod:`mowerwatch.engine.step`); None: never.
     """
     skipped = dict(skipped or {})
     merger = Merger(
@@ -78,7 +89,7 @@ def replay(
         batch_rows=batch_rows,
         limits=SAMPLE_LIMITS if limits is None else limits,
     )
-    stepper = Stepper(detectors, sink, isolation)
+    stepper = Stepper(detectors, sink, isolation, restart_gap_ns)
     stepper.begin(properties or {}, source.available, skipped)
 
     def step(batch: Batch) -> None:
@@ -106,6 +117,7 @@ def replay(
     warnings = list(source.warnings())
     warnings += [w for d in detectors for w in getattr(d, "rate_warnings", ())]
     warnings += [w for d in detectors for w in d.run_warnings()]
+    warnings += restart_warnings(stepper.restarts, restart_gap_ns)
     warnings += coverage_warnings(
         {g: c.accepted for g, c in merger.counts().items()}, source.topic_stats(), detectors
     )
@@ -133,6 +145,7 @@ def replay(
         truth=truth,
         n_batches=merger.n_batches,
         interrupted=interrupted,
+        restarts=list(stepper.restarts),
     )
 
 

@@ -18,6 +18,16 @@ label and ``label_refined_at_ns`` the isolation time (None when the evidence was
 incomplete and the fast label stayed, or the log ended first). An interval that ended
 before its isolation time still gets its class then (its ``fault``; the level, already
 changed, is not rewritten).
+
+**Restart after a data gap.** A step longer than ``restart_gap_ns`` (default
+:data:`RESTART_GAP_S`) between consecutive rows of a sampled group (:data:`RESTART_GROUPS`:
+wheels, IMU) restarts every detector that requires that group: the batch is cut just before
+the row that ends the gap, the detector is :meth:`~mowerwatch.detectors.base.Detector.reset`
+there (its calibration stays) and warms up again on what follows, so a stretch of lost
+messages (a recorder that fell behind, a dropped bridge) is not judged as motion. Each
+restart is a :class:`Restart` (an ``/events`` line, a report entry, one warning line per
+group); the detector is blind while it warms up again, which the evaluation counts as blind
+time. The command group is not watched: command topics are silent while the mower stands.
 """
 
 from __future__ import annotations
@@ -30,7 +40,9 @@ import numpy as np
 from mowerwatch.alarms import AlarmInterval, IntervalTracker
 from mowerwatch.detectors.base import Detector, DetectorOutput
 from mowerwatch.detectors.common import MowerGeometry
+from mowerwatch.engine.batching import slice_chunk
 from mowerwatch.engine.isolation import Isolation, IsolationSettings, Isolator
+from mowerwatch.results import Restart
 from mowerwatch.signals import (
     FAULT_CODES,
     GROUP_FIELDS,
@@ -47,6 +59,15 @@ from mowerwatch.truth import TruthEvent
 GROUP_ORDER: tuple[Group, ...] = (Group.CMD, Group.WHEELS, Group.IMU)
 """Tie order of groups at equal timestamps (see :class:`~mowerwatch.signals.Batch`)."""
 
+RESTART_GAP_S = 0.35
+"""A step between rows of a sampled group longer than this (s) restarts the detectors that
+require the group. Chosen with ``benchmarks/bench_gaps.py`` on the ``mowing_tune`` logs
+(holes every 60 s on average): without a restart, IMU holes of 0.2 and 0.3 s raised no more
+false alarms than no holes (3-5 against 3), holes of 0.4 s 14, of 1 s 70; with it, 4 each."""
+
+RESTART_GROUPS: tuple[Group, ...] = (Group.WHEELS, Group.IMU)
+"""Groups whose gaps restart detectors (sampled streams, not event-like commands)."""
+
 _EXTERNAL = FAULT_CODES.index(Fault.EXTERNAL_FORCE.value)
 
 
@@ -57,6 +78,36 @@ class IsolationSink(Protocol):
 
     def log_isolation(self, t_ns: int, text: str) -> None:
         """One isolation decision at ``t_ns`` (log clock): class, rule and evidence."""
+        ...
+
+
+def restart_warnings(restarts: Sequence[Restart], restart_gap_ns: int | None) -> list[str]:
+    """One line per gapped group: how many gaps longer than ``restart_gap_ns`` restarted
+    which detectors."""
+    lines = []
+    for group in RESTART_GROUPS:
+        mine = [r for r in restarts if r.group is group]
+        if not mine:
+            continue
+        gaps = sorted({r.t_ns for r in mine})
+        names = sorted({r.detector for r in mine})
+        largest = max(r.gap_s for r in mine)
+        lines.append(
+            f"{group.value}: {len(gaps)} gap(s) longer than {(restart_gap_ns or 0) * 1e-9:.2f} s "
+            f"(largest {largest:.2f} s) restarted {', '.join(names)}; each warms up again "
+            "after the gap and cannot alarm meanwhile"
+        )
+    return lines
+
+
+@runtime_checkable
+class RestartSink(Protocol):
+    """A sink that shows detector restarts apart from the event log (optional: every sink
+    gets them as ``/events`` lines)."""
+
+    def log_restart(self, t_ns: int, names: list[str], group: Group, gap_s: float) -> None:
+        """Detectors ``names`` restarted at ``t_ns`` (log clock) after ``gap_s`` s without
+        ``group`` data."""
         ...
 
 
@@ -203,6 +254,12 @@ class Combiner:
         return [ep.interval(ep.end_ns if ep.end_ns is not None else ep.onset_ns) for ep in episodes]
 
 
+def _sub_batch(batch: Batch, lo_ns: int, hi_ns: int) -> Batch:
+    """The rows of ``batch`` with ``lo_ns < t <= hi_ns``."""
+    groups = {g: slice_chunk(batch[g], lo_ns, hi_ns) for g in GROUP_FIELDS}
+    return Batch(lo_ns, hi_ns, groups)
+
+
 def missing_inputs(
     detector_cls: type[Detector], available: dict[Group, tuple[str, ...]]
 ) -> list[str]:
@@ -240,9 +297,14 @@ class Stepper:
         detectors: Sequence[Detector],
         sink: Sink | None,
         isolation: IsolationSettings | None = None,
+        restart_gap_ns: int | None = round(RESTART_GAP_S * 1e9),
     ) -> None:
         self.detectors = list(detectors)
         self.sink = sink
+        self.restart_gap_ns = restart_gap_ns
+        """Gap (ns) after which detectors restart; None: never."""
+        self.restarts: list[Restart] = []
+        self._last_t: dict[Group, int] = {}
         self.trackers = {d.name: IntervalTracker() for d in self.detectors}
         # the mower's geometry, as every detector got it (``mower.toml``, profile, default)
         geometries = [g for d in self.detectors if (g := getattr(d, "geometry", None))]
@@ -272,7 +334,55 @@ class Stepper:
                 self.sink.log_issues(item)
 
     def step(self, batch: Batch) -> None:
-        """Log a batch's inputs, step every detector over it, combine their decisions."""
+        """Log a batch's inputs, step every detector over it, combine their decisions; cut
+        it where a data gap restarts detectors (see the module docstring)."""
+        points = self._gaps(batch)
+        lo = batch.t_start_ns
+        for t_ns, gaps in points:
+            if t_ns - 1 > lo:
+                self._step(_sub_batch(batch, lo, t_ns - 1))
+                lo = t_ns - 1
+            self._restart(t_ns, gaps)
+        self._step(batch if lo == batch.t_start_ns else _sub_batch(batch, lo, batch.t_end_ns))
+
+    def _gaps(self, batch: Batch) -> list[tuple[int, list[tuple[Group, int]]]]:
+        """Rows of the batch that end a gap longer than the restart gap, in time order:
+        ``(t_ns, [(group, gap_ns)])``; remembers each group's last row."""
+        found: dict[int, list[tuple[Group, int]]] = {}
+        for g in RESTART_GROUPS:
+            t = batch[g].t_ns
+            if not t.shape[0]:
+                continue
+            if self.restart_gap_ns is not None:
+                prev = np.concatenate(([self._last_t.get(g, int(t[0]))], t[:-1]))
+                steps = t - prev
+                for i in np.flatnonzero(steps > self.restart_gap_ns).tolist():
+                    found.setdefault(int(t[i]), []).append((g, int(steps[i])))
+            self._last_t[g] = int(t[-1])
+        return sorted(found.items())
+
+    def _restart(self, t_ns: int, gaps: list[tuple[Group, int]]) -> None:
+        """Reset the detectors that require a gapped group, just before ``t_ns``."""
+        new: list[Restart] = []
+        for det in self.detectors:
+            hit = [(g, n) for g, n in gaps if g in det.requires]
+            if not hit:
+                continue
+            det.reset()
+            group, gap_ns = max(hit, key=lambda x: x[1])
+            new.append(Restart(t_ns, group, gap_ns * 1e-9, det.name))
+        self.restarts += new
+        if not new or self.sink is None:
+            return
+        texts = [
+            f"{r.detector} restarted: {r.gap_s:.2f} s without {r.group.value} data" for r in new
+        ]
+        self.sink.log_events([t_ns] * len(texts), texts, ["WARN"] * len(texts))
+        if isinstance(self.sink, RestartSink):
+            worst = max(new, key=lambda r: r.gap_s)
+            self.sink.log_restart(t_ns, [r.detector for r in new], worst.group, worst.gap_s)
+
+    def _step(self, batch: Batch) -> None:
         sink = self.sink
         if sink is not None:
             for g in GROUP_ORDER:

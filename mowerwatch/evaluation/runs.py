@@ -24,6 +24,7 @@ import numpy as np
 from mowerwatch.alarms import AlarmInterval
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
+from mowerwatch.engine.step import RESTART_GAP_S
 from mowerwatch.errors import ConfigError, MowerwatchError
 from mowerwatch.evaluation.aggregate import COMBINED, Evaluation, aggregate
 from mowerwatch.evaluation.blind import BlindTracker, blind_of_combined, undecided
@@ -313,6 +314,7 @@ def run_source(
     keep_series: bool = False,
     require_truth: bool = True,
     fault_free_without_truth: bool = False,
+    restart_gap_ns: int | None = round(RESTART_GAP_S * 1e9),
 ) -> LogRun:
     """Replay a source through detectors and keep alarms, truth and motion.
 
@@ -320,13 +322,21 @@ def run_source(
     a log file with neither raises :class:`NoTruthError` with ``require_truth``, unless
     ``fault_free_without_truth``: then it is scored as fault-free and the run is marked
     ``fault_free_assumed``. Without ``truth_path`` (an in-memory source, e.g. the simulator)
-    the source's truth is taken as complete, even when empty.
+    the source's truth is taken as complete, even when empty. ``restart_gap_ns``: as for
+    :func:`~mowerwatch.engine.replay.replay`.
     """
     from mowerwatch.engine.replay import replay
 
     probe = _MotionProbe()
     sink = _RunSink(keep_series)
-    result = replay(source, detectors, sink, skipped=dict(skipped or {}), on_batch=probe)
+    result = replay(
+        source,
+        detectors,
+        sink,
+        skipped=dict(skipped or {}),
+        on_batch=probe,
+        restart_gap_ns=restart_gap_ns,
+    )
     if result.t_start_ns is None or result.t_end_ns is None:
         raise MowerwatchError(f"{source.name} holds no samples")
     truth = list(result.truth)

@@ -47,6 +47,7 @@ def build_report(
             "rates": {k: r.to_dict() for k, r in getattr(det, "rates", {}).items()},
             "in_combined": det.in_combined,
             "alarms": [a.to_dict() for a in result.detector_alarms.get(name, [])],
+            "restarts": [r.to_dict() for r in result.restarts if r.detector == name],
         }
     return {
         "schema": REPORT_SCHEMA,

@@ -33,6 +33,7 @@ from mowerwatch.engine.setup import make_detectors  # noqa: E402
 from mowerwatch.errors import MowerwatchError  # noqa: E402
 from mowerwatch.results import ReplayResult  # noqa: E402
 from mowerwatch.signals import Group  # noqa: E402
+from mowerwatch.sim.holes import HoledSource  # noqa: E402
 from mowerwatch.sim.writer import write_log  # noqa: E402
 from mowerwatch.sources.foxglove import FoxgloveSource, open_foxglove  # noqa: E402
 from mowerwatch.sources.mounting import apply_config_mount  # noqa: E402
@@ -41,6 +42,12 @@ from mowerwatch.sources.rosbag_source import open_log  # noqa: E402
 SAMPLES = Path(__file__).resolve().parents[2] / "samples"
 SPEED = 16.0
 """Publishing pace, times real time."""
+BACKLOG = 1 << 17
+"""Messages the test server buffers per client (foxglove-sdk's default, 1024, is 0.3 s of this
+log at 16 times real time: a client slowed by a loaded machine lost the oldest ones, and the
+live alarms then differed from the file's). These tests check what the client does with
+what it gets; ``test_messages_the_server_drops_show_as_gaps_and_restart_the_detectors``
+checks what it does when the server drops."""
 
 
 def read_log(path: Path) -> tuple[list[tuple[str, str, str, str]], list[tuple[str, int, bytes]]]:
@@ -64,7 +71,10 @@ class LogServer:
     ``(topic, schema name, schema encoding, schema text, message encoding)`` advertised
     and published five times a second (junk payload). ``late``: topics of the log that are
     advertised only 2.5 s after the server starts. ``unmapped``: topics of the log the
-    client does not subscribe to (publishing does not wait for them).
+    client does not subscribe to (publishing does not wait for them). ``backlog``: messages
+    the server buffers per client before it drops the oldest. ``holes_s``: spans
+    ``[start, end)`` (s after the first message) in which the messages of ``hole_topics`` are
+    not published (lost before the bridge; counted in :attr:`lost`).
     """
 
     def __init__(
@@ -77,8 +87,14 @@ class LogServer:
         extra: tuple[tuple[str, str, str, str, str], ...] = (),
         late: tuple[str, ...] = (),
         unmapped: tuple[str, ...] = (),
+        backlog: int = BACKLOG,
+        holes_s: tuple[tuple[float, float], ...] = (),
+        hole_topics: tuple[str, ...] = ("/imu/data",),
     ) -> None:
         self.conns, self.msgs = read_log(path)
+        self.backlog = backlog
+        self.holes_s = holes_s
+        self.hole_topics = hole_topics
         self.unmapped = unmapped
         self.speed = speed
         self.drop_after = drop_after
@@ -101,7 +117,9 @@ class LogServer:
 
     def _open(self, port: int) -> None:
         self.ctx = foxglove.Context()
-        self.server = foxglove.start_server(host="127.0.0.1", port=port, context=self.ctx)
+        self.server = foxglove.start_server(
+            host="127.0.0.1", port=port, context=self.ctx, message_backlog_size=self.backlog
+        )
         self.channels = {}
         self._add_channels(skip=self.late)
         for topic, name, schema_enc, text, msg_enc in self.extra:
@@ -155,6 +173,10 @@ class LogServer:
             due = wall0 + (log_ns - t0_log) * 1e-9 / self.speed
             if self.dropped and due < time.monotonic() - 0.05:
                 self.lost += 1  # due while the bridge was down: the robot went on without us
+                continue
+            rel_s = (log_ns - t0_log) * 1e-9
+            if topic in self.hole_topics and any(a <= rel_s < b for a, b in self.holes_s):
+                self.lost += 1
                 continue
             wait = due - time.monotonic()
             if wait > 0 and self._stop.wait(wait):
@@ -233,8 +255,9 @@ def run_live(
 
 
 def srv_lost(srv: LogServer) -> int:
-    """Messages the client cannot have had: none, unless the connection was dropped."""
-    return 0 if not srv.dropped else len(srv.msgs)
+    """Messages the client cannot have had: those in holes, all if the connection was
+    dropped."""
+    return srv.lost if not srv.dropped else len(srv.msgs)
 
 
 def replay_file(path: Path, config: Mapping[str, Any] | None = None) -> ReplayResult:
@@ -339,6 +362,27 @@ def test_a_topic_with_an_unknown_schema_is_reported_and_the_others_go_on(
     assert any("/camera/meta" in w and "protobuf" in w for w in run.result.warnings)
     assert live_report(run)["unreadable_topics"].keys() == {"/camera/meta", "/diag/bad"}
     assert alarms(run.result) == alarms(replay_file(path))
+
+
+def test_messages_the_server_drops_show_as_gaps_and_restart_the_detectors(
+    serve: Any, tmp_path: Path
+) -> None:
+    """An IMU hole of 0.8 s (messages a bridge dropped): the live run counts the gap, prints
+    which detectors restarted, and gives the alarms and restarts a file replay with the same
+    hole gives."""
+    path = SAMPLES / "lift_front_driving.bag"
+    srv = serve(path, holes_s=((3.0, 3.8),))
+    source = open_foxglove(srv.url)
+    run = run_live(srv, source, tmp_path, "live.bag")
+    assert srv.lost > 100
+    assert run.result.streams[Group.IMU].gaps == 1
+    gap_lines = [ln for ln in run.extra["lines"] if "  GAP    imu" in ln]
+    assert len(gap_lines) == 1 and "restarted" in gap_lines[0] and "odometry_kf" in gap_lines[0]
+    src = HoledSource(open_log(path), [Group.IMU], [(3.0, 3.8)], origin_ns=srv.msgs[0][1])
+    detectors, skipped = make_detectors(src.available, None)
+    offline = replay(src, detectors, None, skipped=skipped)
+    assert offline.restarts and run.result.restarts == offline.restarts
+    assert alarms(run.result) == alarms(offline)
 
 
 def test_a_silent_topic_is_reported_stalled_and_does_not_hold_the_others(

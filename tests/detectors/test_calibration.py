@@ -5,6 +5,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -165,3 +166,77 @@ def test_calibrate_logs_passes_settings_to_the_fits_that_take_them() -> None:
         "climb_gate_current_factor"
         not in calibrate_logs(logs, detectors=["odometry_kf"])["odometry_kf"]
     )
+
+
+def _holed_copy(src: Path, dst: Path, topic: str, hole_s: tuple[float, float]) -> Path:
+    """``src`` (a ROS1 bag) without ``topic``'s messages in ``hole_s`` (s after the first)."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    with Reader(src) as reader, Writer(dst) as writer:
+        conns = {
+            c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in reader.connections
+        }
+        t0 = reader.start_time
+        for c, t, data in reader.messages():
+            if c.topic == topic and hole_s[0] <= (t - t0) * 1e-9 < hole_s[1]:
+                continue
+            writer.write(conns[c.id], t, data)
+    return dst
+
+
+def test_a_log_is_fitted_in_pieces_between_its_data_gaps() -> None:
+    from mowerwatch.calibration import split_at_gaps
+    from mowerwatch.engine.replay import collect
+    from mowerwatch.signals import Group, GroupChunk
+    from mowerwatch.sim.source import SimSource
+
+    full = collect(SimSource("fault_free_mowing", 60.0, 4, terrain="rough"))
+    t0 = min(int(c.t_ns[0]) for c in full.values() if len(c))
+
+    def holed(holes: dict[Group, list[tuple[float, float]]]) -> dict[Group, GroupChunk]:
+        out = {}
+        for group, chunk in full.items():
+            rel = (chunk.t_ns - t0) * 1e-9
+            keep = np.ones(rel.shape[0], dtype=bool)
+            for a, b in holes.get(group, []):
+                keep &= (rel < a) | (rel >= b)
+            out[group] = GroupChunk(group, chunk.t_ns[keep], chunk.values[keep])
+        return out
+
+    log = holed({Group.IMU: [(10.0, 10.2), (20.0, 21.0)], Group.WHEELS: [(40.0, 40.5)]})
+    pieces, gaps = split_at_gaps(log)
+    assert len(pieces) == 3  # the 0.2 s hole is no restart gap
+    assert gaps == pytest.approx([1.0, 0.5], abs=0.06)
+    for group, chunk in log.items():  # every row in exactly one piece, in order
+        joined = np.concatenate([p[group].t_ns for p in pieces])
+        np.testing.assert_array_equal(joined, chunk.t_ns)
+    imu_starts = [int(p[Group.IMU].t_ns[0]) for p in pieces[1:]]
+    t_imu = log[Group.IMU].t_ns
+    assert imu_starts[0] == int(t_imu[np.flatnonzero(np.diff(t_imu) > 0.35e9)[0] + 1])
+    assert int(pieces[2][Group.WHEELS].t_ns[0]) > int(pieces[1][Group.WHEELS].t_ns[-1]) + 0.35e9
+    assert (
+        len(split_at_gaps(holed({Group.CMD: [(5.0, 15.0)]}))[0]) == 1
+    )  # a silent command topic is no gap
+
+
+def test_cli_calibrate_says_which_logs_it_cut_at_a_gap_and_fits_as_without_it(
+    sim_bag: Path, tmp_path: Path
+) -> None:
+    holed = _holed_copy(sim_bag, tmp_path / "holed.bag", "/imu/data", (30.0, 31.0))
+    runner = CliRunner()
+    _register_all()
+    outs = {}
+    for name, log in (("plain", sim_bag), ("holed", holed)):
+        out = tmp_path / f"{name}.toml"
+        res = runner.invoke(app, ["calibrate", str(log), "--out", str(out), "--partial"])
+        assert res.exit_code == 0, res.output
+        outs[name] = (res.output, tomllib.loads(out.read_text()))
+    output, doc = outs["holed"]
+    (line,) = doc["meta"]["split_at_gaps"]
+    assert line.startswith("holed.bag: 1 wheel/IMU gap(s) over 0.35 s (largest 1.01 s)")
+    assert f"  data gaps: {line}" in output
+    assert "split_at_gaps" not in outs["plain"][1]["meta"]
+    plain_kf, holed_kf = outs["plain"][1]["odometry_kf"], doc["odometry_kf"]
+    for key in ("vx_driving_peak", "vx_driving_sigma", "dz_driving_peak"):
+        assert holed_kf[key] == pytest.approx(plain_kf[key], rel=0.15), key
