@@ -300,7 +300,7 @@ def run_mowing(args: argparse.Namespace, command: str) -> str:
     thesis.run_cli(["calibrate", *map(str, suite.calibration), "--out", str(config)])
     json_path = work / "eval_mowing.json"
     ev, held = score_suite(suite, config, args.jobs, json_path)
-    replicate = run_replicate(args, config) if args.replicate_suite else ""
+    replicate = run_replicate(args, config, ev) if args.replicate_suite else ""
     return (
         mowing_markdown(
             ev,
@@ -319,27 +319,80 @@ def run_mowing(args: argparse.Namespace, command: str) -> str:
     )
 
 
-def run_replicate(args: argparse.Namespace, config: Path) -> str:
-    """The second held-out draw (``--replicate-suite``, other seeds, the same calibration
-    logs 100+): simulated unless reused, scored with section 5's calibration ``config``;
-    the subsection that closes section 5."""
-    out: Path = args.replicate_out
-    suite = thesis.split_suite(suite_logs(out, args.reuse, ["--suite", args.replicate_suite]))
-    say(f"replicate: {len(suite.fault)} fault logs, {len(suite.held_out)} held-out in {out}")
-    json_path = args.work / f"eval_{args.replicate_suite}.json"
-    ev, held = score_suite(suite, config, args.jobs, json_path)
-    det = COMBINED if COMBINED in ev.detectors else next(iter(ev.detectors))
-    return f"""
-### A second held-out draw: `{args.replicate_suite}`
+def run_replicate(args: argparse.Namespace, config: Path, first: Evaluation) -> str:
+    """The further held-out draws (``--replicate-suite``, comma-separated: other seeds, the
+    same calibration logs 100+): each simulated unless reused (into ``--replicate-out`` +
+    its name), scored with section 5's calibration ``config``; one subsection each, then the
+    cases pooled over them and ``first`` (section 5's own draw)."""
+    parts, evs = [], [first]
+    names = [n for n in args.replicate_suite.split(",") if n]
+    for k, name in enumerate(names, start=2):
+        out = Path(f"{args.replicate_out}{name}")
+        suite = thesis.split_suite(suite_logs(out, args.reuse, ["--suite", name]))
+        say(f"replicate {name}: {len(suite.fault)} fault logs, {len(suite.held_out)} held-out")
+        json_path = args.work / f"eval_{name}.json"
+        ev, held = score_suite(suite, config, args.jobs, json_path)
+        evs.append(ev)
+        det = COMBINED if COMBINED in ev.detectors else next(iter(ev.detectors))
+        parts.append(f"""
+### Held-out draw {k}: `{name}`
 
-The same suite with other seeds (`mowerwatch simulate --suite {args.replicate_suite}`:
+The same suite with other seeds (`mowerwatch simulate --suite {name}`:
 {len(suite.fault)} fault logs, {len(suite.held_out)} held-out fault-free logs), scored with
 the calibration above (the calibration logs are the same). Nothing is tuned on it; it shows
 how far the figures above move with the draw. The evaluation is in `{json_path}`.
 
 {chr(10).join("- " + line for line in target_lines(ev, held))}
 
-{markdown_table(FIRST_LABEL_HEADER, first_label_rows(ev, det))}"""
+{markdown_table(FIRST_LABEL_HEADER, first_label_rows(ev, det))}""")
+    if len(evs) > 1:
+        parts.append(pooled_markdown(evs, ["mowing", *names]))
+    return "".join(parts)
+
+
+POOLED_HEADER = ("case", "events", "detected", "first label right")
+
+
+def pooled_markdown(evs: list[Evaluation], names: list[str]) -> str:
+    """``combined`` per case summed over the held-out draws ``evs`` (named ``names``)."""
+    rows: dict[str, list[int]] = {}
+    for ev in evs:
+        if COMBINED not in ev.detectors:
+            continue
+        for case, c in ev.detectors[COMBINED].cases.items():
+            r = rows.setdefault(case, [0, 0, 0])
+            r[0] += c.n_events
+            r[1] += c.detected
+            r[2] += c.first_label_correct
+    table = [[f"`{case}`", str(n), _pct(d, n), _pct(f, n)] for case, (n, d, f) in rows.items()]
+    n_all = sum(r[0] for r in rows.values())
+    table.append(
+        [
+            "all",
+            str(n_all),
+            _pct(sum(r[1] for r in rows.values()), n_all),
+            _pct(sum(r[2] for r in rows.values()), n_all),
+        ]
+    )
+    short = [case for case, (n, d, _) in rows.items() if n and d / n < TARGETS["detected"]]
+    verdict = (
+        "every case reaches the detection target pooled"
+        if not short
+        else "pooled, "
+        + ", ".join(f"`{c}`" for c in short)
+        + (" stays" if len(short) == 1 else " stay")
+        + " below the detection target"
+    )
+    return f"""
+
+### The held-out draws pooled
+
+`combined` per case over the {len(evs)} draws ({", ".join(f"`{n}`" for n in names)}; the
+same calibration): one draw has about 30 events per case, so a case truly at 95 % misses 4 or
+more of 28 in about one draw in 20, and pooling narrows that. Here {verdict}.
+
+{markdown_table(POOLED_HEADER, table)}
+"""
 
 
 # --------------------------------------------------------------------------- layouts
@@ -710,14 +763,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ap.add_argument(
         "--replicate-suite",
-        default="mowing_replicate",
-        help="Second held-out draw of section 5, scored with the same calibration ('' skips).",
+        default="mowing_replicate,mowing_replicate2",
+        help="Further held-out draws of section 5 (comma-separated suites), scored with the "
+        "same calibration ('' skips).",
     )
     ap.add_argument(
         "--replicate-out",
-        type=Path,
-        default=Path("/tmp/mowerwatch-suite-mowing_replicate"),
-        help="Folder of the replicate suite (read only with --reuse).",
+        default="/tmp/mowerwatch-suite-",
+        help="Folder prefix of the replicate suites (<prefix><suite>; read only with --reuse).",
     )
     ap.add_argument(
         "--layouts-out",

@@ -117,8 +117,8 @@ def simulate_cmd(
     suite: str = typer.Option(
         None,
         "--suite",
-        help="Write a whole suite (smoke, quick, mowing, mowing_tune, mowing_replicate, thesis) "
-        "into --out.",
+        help="Write a whole suite (smoke, quick, mowing, mowing_tune, mowing_replicate, "
+        "mowing_replicate2, thesis) into --out.",
         show_default=False,
     ),
     compress: str = typer.Option(

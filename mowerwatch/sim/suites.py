@@ -71,6 +71,12 @@ of the ``mowing`` suite, to see how much its figures move with the seeds."""
 MOWING_REPLICATE_HELD_OUT_FROM = 400
 """Fault-free held-out logs of the ``mowing_replicate`` suite use seeds 400, 401, ..."""
 
+MOWING_REPLICATE2_SEEDS_FROM = 90
+"""Fault logs of the ``mowing_replicate2`` suite use seeds 90, 91, ...: a third held-out draw
+(added when the second one missed the detection target, to tell chance from a shortfall)."""
+MOWING_REPLICATE2_HELD_OUT_FROM = 500
+"""Fault-free held-out logs of the ``mowing_replicate2`` suite use seeds 500, 501, ..."""
+
 
 def _mowing(
     duration_s: float,
@@ -137,6 +143,11 @@ SUITES: dict[str, tuple[str, list[SuiteEntry]]] = {
         "fault-free 400+): nothing is tuned on it; it shows how far the mowing figures move "
         "with the draw",
         _mowing(150.0, 600.0, MOWING_REPLICATE_SEEDS_FROM, MOWING_REPLICATE_HELD_OUT_FROM),
+    ),
+    "mowing_replicate2": (
+        "the mowing suite with a third set of held-out seeds (fault logs 90+, held-out "
+        "fault-free 500+): nothing is tuned on it either",
+        _mowing(150.0, 600.0, MOWING_REPLICATE2_SEEDS_FROM, MOWING_REPLICATE2_HELD_OUT_FROM),
     ),
     "thesis": (
         "5 seeds of each case (120 s) + 2 h mixed (1 h calibration, 1 h held out), "

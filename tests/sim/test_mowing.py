@@ -132,15 +132,18 @@ def test_mowing_tune_suite_shares_no_fault_or_held_out_seed_with_mowing() -> Non
     assert tune_own and not held & tune_own
 
 
-def test_mowing_replicate_shares_no_fault_or_held_out_seed_with_the_other_mowing_suites() -> None:
+def test_the_replicates_share_no_fault_or_held_out_seed_with_the_other_mowing_suites() -> None:
     _, mowing = SUITES["mowing"]
+    names = ("mowing", "mowing_tune", "mowing_replicate", "mowing_replicate2")
     own = {}
-    for name in ("mowing", "mowing_tune", "mowing_replicate"):
+    for name in names:
         _, entries = SUITES[name]
         assert [e.scenario for e in entries] == [e.scenario for e in mowing]
+        assert [e.terrain for e in entries] == [e.terrain for e in mowing]
         own[name] = {e.seed for e in entries if e.seed < 100 or e.seed >= 200}
-    assert own["mowing_replicate"]
-    assert not own["mowing_replicate"] & (own["mowing"] | own["mowing_tune"])
+    for name in names:
+        others = set().union(*(own[n] for n in names if n != name))
+        assert own[name] and not own[name] & others, name
 
 
 def test_a_collision_in_a_turn_on_the_spot_touches_the_leading_side_and_stops_the_turn() -> None:
