@@ -575,7 +575,53 @@ command):
 Blind time: share of the time (%) in which each detector could not decide (every statistic
 NaN; `combined`: all of its detectors at once), per terrain:
 
-{markdown_table(("terrain", *(f"`{n}`" for n in names)), blind_rows_)}"""
+{markdown_table(("terrain", *(f"`{n}`" for n in names)), blind_rows_)}{further_markdown(doc)}"""
+
+
+def further_markdown(doc: dict[str, Any]) -> str:
+    """The further draws of the quiet hours (other seed bases): ``combined`` false alarms
+    per terrain, and all draws pooled."""
+    further = doc.get("further_draws") or {}
+    if not further:
+        return ""
+    terrains = [t for t in doc["hours"] if t != "all"]
+    first = doc["false_alarms"]
+    base0 = str(doc.get("seed_base", 1000))
+    draws = [(base0, {t: first[t].get(COMBINED, 0) for t in terrains}, doc["hours"]["all"])]
+    draws += [(b, {t: row.get(t, 0) for t in terrains}, row["hours"]) for b, row in further.items()]
+    rows = []
+    for base, counts, hours in draws:
+        n = sum(counts.values())
+        rows.append(
+            [
+                f"{base}+",
+                f"{hours:.1f}",
+                *(str(counts[t]) for t in terrains),
+                f"{n} ({n / hours:.2f}/h)",
+            ]
+        )
+    n_all = sum(sum(c.values()) for _, c, _ in draws)
+    h_all = sum(h for *_, h in draws)
+    pooled = {t: sum(c[t] for _, c, _ in draws) for t in terrains}
+    rows.append(
+        [
+            "pooled",
+            f"{h_all:.1f}",
+            *(str(pooled[t]) for t in terrains),
+            f"{n_all} ({n_all / h_all:.2f}/h)",
+        ]
+    )
+    verdict = "met" if n_all / h_all <= TARGETS["fa_per_h"] else "**not met**"
+    return f"""
+
+### Further draws of the quiet hours
+
+The same hours with other seeds (`bench_quiet_hours.py --seed-base B --hours-per-terrain
+{doc["hours_per_terrain"]:g}` with the same calibration), `combined` false alarms per
+terrain: one draw of 30 h shows how far the figure above moves with the seeds, and all of
+them pooled give {n_all / h_all:.2f} per hour (target <= {TARGETS["fa_per_h"]}: {verdict}).
+
+{markdown_table(("seeds", "hours", *terrains, "all"), rows)}"""
 
 
 def quiet_job(job: tuple[str, int, float, dict[str, Any]]) -> dict[str, Any]:
@@ -632,15 +678,24 @@ def run_quiet(args: argparse.Namespace, command: str) -> str:
     config = bench.calibrate(terrains, args.quiet_calibration_min)
     say(f"quiet: calibrated on {args.quiet_calibration_min:g} min per terrain")
     n_logs = max(1, round(args.quiet_hours / args.quiet_log_hours))
+    bases = [int(b) for b in str(args.quiet_seed_bases).split(",") if b]
     jobs = [
-        (t, 1000 + 100 * i + k, 3600.0 * args.quiet_log_hours, config)
+        (t, base + 100 * i + k, 3600.0 * args.quiet_log_hours, config)
+        for base in bases
         for i, t in enumerate(terrains)
         for k in range(n_logs)
     ]
     workers = max(1, args.quiet_workers or args.jobs)
     results: list[dict[str, Any]] = []
+    further: dict[str, dict[str, float]] = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for r in pool.map(quiet_job, jobs):
+        for job, r in zip(jobs, pool.map(quiet_job, jobs), strict=True):
+            base = next(b for b in reversed(sorted(bases)) if job[1] >= b)
+            if base != bases[0]:  # a further draw: its combined false alarms per terrain
+                row = further.setdefault(str(base), {})
+                row[r["terrain"]] = row.get(r["terrain"], 0) + r["false_alarms"][COMBINED]
+                row["hours"] = row.get("hours", 0.0) + r["hours"]
+                continue
             results.append(r)
             say(
                 f"  quiet {r['terrain']} seed {r['seed']}: {r['hours']:.2f} h in "
@@ -674,6 +729,8 @@ def run_quiet(args: argparse.Namespace, command: str) -> str:
         "workers": workers,
         "wall_s": time.monotonic() - t0,
         "logs": results,
+        "seed_base": bases[0],
+        "further_draws": further,
     }
     args.work.mkdir(parents=True, exist_ok=True)
     (args.work / "quiet.json").write_text(json.dumps(doc, indent=1) + "\n")
@@ -781,6 +838,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quiet-log-hours", type=float, default=1.0, help="Length of one log, h.")
     ap.add_argument("--quiet-calibration-min", type=float, default=10.0)
     ap.add_argument("--quiet-workers", type=int, default=None, help="Default: --jobs.")
+    ap.add_argument(
+        "--quiet-seed-bases",
+        default="1000,9000,13000",
+        help="Seed bases of the quiet hours: the first gives section 6's tables, the others "
+        "further draws (combined false alarms per terrain, pooled).",
+    )
     ap.add_argument("--sweep-args", default="", help="Options passed to scripts/mower_sweep.py.")
     args = ap.parse_args(argv)
     sections = parse_sections(args.sections)

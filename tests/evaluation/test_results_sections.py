@@ -96,6 +96,14 @@ def test_quiet_section_renders_rates_per_terrain(results: ModuleType) -> None:
     assert "| `combined` | 1 | 3 |" in text
     assert "`combined`: 4 false alarms, 1.00 per hour" in text
     assert "| rough | 75.0 | 10.0 |" in text  # blind % of the terrain's hours
+    assert "Further draws" not in text
+    doc["seed_base"] = 1000
+    doc["further_draws"] = {"9000": {"gentle": 1, "rough": 0, "hours": 4.0}}
+    text = results.quiet_markdown(doc, "stamp")
+    assert "| 1000+ | 4.0 | 0 | 4 | 4 (1.00/h) |" in text
+    assert "| 9000+ | 4.0 | 1 | 0 | 1 (0.25/h) |" in text
+    assert "| pooled | 8.0 | 1 | 4 | 5 (0.62/h) |" in text
+    assert "pooled give 0.62 per hour (target <= 0.1: **not met**)" in text
 
 
 def test_quiet_job_counts_false_alarms_as_the_benchmark_does(results: ModuleType) -> None:
