@@ -377,3 +377,18 @@ def test_progress_shows_logs_hours_of_log_rate_and_time_left() -> None:
     shown = buf.getvalue()
     assert "3/5 logs (1 failed)" in shown and "2.00 h of log" in shown
     assert "200 h of log/h" in shown and "left" in shown
+
+
+def test_a_log_with_a_data_gap_counts_its_restarts(tmp_path: Path) -> None:
+    from tests.sources.bagutil import holed_copy
+
+    folder = tmp_path / "gappy"
+    folder.mkdir()
+    plain = tmp_path / "plain.bag"
+    write_log(plain, "fault_free_flat", 12.0, 6)
+    holed_copy(plain, folder / "gappy.bag", "/imu/data", (5.0, 6.0))
+    code, _, err = run("scan", str(folder), "--out", str(tmp_path / "idx"), "--jobs", "1")
+    assert code == 0, err
+    (row,) = rows(tmp_path / "idx", "logs")
+    assert row["status"] == "ok" and row["restarts"] == 1 and row["gaps"] >= 1
+    assert any("restarted" in w for w in row["warnings"])

@@ -14,6 +14,7 @@ from mowerwatch.cli import _register_all, app
 from mowerwatch.config import load_config
 from mowerwatch.errors import CalibrationError
 from tests.detectors.synth import make_log
+from tests.sources.bagutil import holed_copy
 
 
 @pytest.mark.slow
@@ -168,23 +169,6 @@ def test_calibrate_logs_passes_settings_to_the_fits_that_take_them() -> None:
     )
 
 
-def _holed_copy(src: Path, dst: Path, topic: str, hole_s: tuple[float, float]) -> Path:
-    """``src`` (a ROS1 bag) without ``topic``'s messages in ``hole_s`` (s after the first)."""
-    from rosbags.rosbag1 import Reader, Writer
-
-    with Reader(src) as reader, Writer(dst) as writer:
-        conns = {
-            c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
-            for c in reader.connections
-        }
-        t0 = reader.start_time
-        for c, t, data in reader.messages():
-            if c.topic == topic and hole_s[0] <= (t - t0) * 1e-9 < hole_s[1]:
-                continue
-            writer.write(conns[c.id], t, data)
-    return dst
-
-
 def test_a_log_is_fitted_in_pieces_between_its_data_gaps() -> None:
     from mowerwatch.calibration import split_at_gaps
     from mowerwatch.engine.replay import collect
@@ -223,7 +207,7 @@ def test_a_log_is_fitted_in_pieces_between_its_data_gaps() -> None:
 def test_cli_calibrate_says_which_logs_it_cut_at_a_gap_and_fits_as_without_it(
     sim_bag: Path, tmp_path: Path
 ) -> None:
-    holed = _holed_copy(sim_bag, tmp_path / "holed.bag", "/imu/data", (30.0, 31.0))
+    holed = holed_copy(sim_bag, tmp_path / "holed.bag", "/imu/data", (30.0, 31.0))
     runner = CliRunner()
     _register_all()
     outs = {}

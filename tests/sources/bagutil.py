@@ -263,3 +263,20 @@ def write_sim_default_log(path: Path, res: Any, mount: Any = None) -> Path:
         vals[:, 3:6] = imu.values[:, 3:6] @ inv.T
         res = replace(res, groups={**res.groups, Group.IMU: GroupChunk(Group.IMU, imu.t_ns, vals)})
     return write_result(path, res, "raw-imu", truth_topic=False)
+
+
+def holed_copy(src: Path, dst: Path, topic: str, hole_s: tuple[float, float]) -> Path:
+    """``src`` (a ROS1 bag) without ``topic``'s messages in ``hole_s`` (s after the first)."""
+    from rosbags.rosbag1 import Reader
+
+    with Reader(src) as reader, Writer1(dst) as writer:
+        conns = {
+            c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in reader.connections
+        }
+        t0 = reader.start_time
+        for c, t, data in reader.messages():
+            if c.topic == topic and hole_s[0] <= (t - t0) * 1e-9 < hole_s[1]:
+                continue
+            writer.write(conns[c.id], t, data)
+    return dst
