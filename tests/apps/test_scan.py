@@ -387,8 +387,11 @@ def test_a_log_with_a_data_gap_counts_its_restarts(tmp_path: Path) -> None:
     plain = tmp_path / "plain.bag"
     write_log(plain, "fault_free_flat", 12.0, 6)
     holed_copy(plain, folder / "gappy.bag", "/imu/data", (5.0, 6.0))
-    code, _, err = run("scan", str(folder), "--out", str(tmp_path / "idx"), "--jobs", "1")
-    assert code == 0, err
+    # in a process of its own, as the index fixture, so that the pool's workers end with it
+    cmd = [sys.executable, "-c", "from mowerwatch.cli import main; main()"]
+    args = ["scan", str(folder), "--out", str(tmp_path / "idx"), "--jobs", "1"]
+    done = run_group([*cmd, *args], timeout_s=300)
+    assert done.returncode == 0, done.stderr
     (row,) = rows(tmp_path / "idx", "logs")
     assert row["status"] == "ok" and row["restarts"] == 1 and row["gaps"] >= 1
     assert any("restarted" in w for w in row["warnings"])
