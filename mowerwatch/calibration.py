@@ -34,7 +34,7 @@ from mowerwatch.config import META_TABLE, MOWER_FIT_TABLE, MOWER_TABLE, write_co
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import CalibrationData, Detector
 from mowerwatch.detectors.common import MowerGeometry
-from mowerwatch.engine.step import RESTART_GAP_S, RESTART_GROUPS
+from mowerwatch.engine.step import RESTART_GAP_NS, RESTART_GAP_S, gap_ends
 from mowerwatch.errors import CalibrationError
 from mowerwatch.geometry_fit import fit_geometry
 from mowerwatch.rates import (
@@ -162,21 +162,14 @@ def calibrate_logs(
 
 
 def split_at_gaps(
-    log: Mapping[Group, GroupChunk], gap_ns: int = round(RESTART_GAP_S * 1e9)
+    log: Mapping[Group, GroupChunk], gap_ns: int = RESTART_GAP_NS
 ) -> tuple[list[dict[Group, GroupChunk]], list[float]]:
     """A log cut into pieces at every wheel or IMU step longer than ``gap_ns`` (the gap that
     restarts the detectors in replay, :mod:`mowerwatch.engine.step`), so that each fit starts
     afresh after a gap as the detectors do; every row is in one piece (rows before the first
     sample after the gap in the earlier one). Returns the pieces and the gaps' lengths, s."""
-    cuts: dict[int, float] = {}
-    for group in RESTART_GROUPS:
-        chunk = log.get(group)
-        if chunk is None or chunk.t_ns.shape[0] < 2:
-            continue
-        steps = np.diff(chunk.t_ns)
-        for i in np.flatnonzero(steps > gap_ns).tolist():
-            t = int(chunk.t_ns[i + 1])
-            cuts[t] = max(cuts.get(t, 0.0), float(steps[i]) * 1e-9)
+    found = gap_ends({g: chunk.t_ns for g, chunk in log.items()}, gap_ns)
+    cuts = {t: max(step for _, step in gaps) * 1e-9 for t, gaps in found.items()}
     if not cuts:
         return [dict(log)], []
     edges = sorted(cuts)

@@ -679,8 +679,8 @@ def run_quiet(args: argparse.Namespace, command: str) -> str:
     say(f"quiet: calibrated on {args.quiet_calibration_min:g} min per terrain")
     n_logs = max(1, round(args.quiet_hours / args.quiet_log_hours))
     bases = [int(b) for b in str(args.quiet_seed_bases).split(",") if b]
-    jobs = [
-        (t, base + 100 * i + k, 3600.0 * args.quiet_log_hours, config)
+    job_bases = [
+        (base, (t, base + 100 * i + k, 3600.0 * args.quiet_log_hours, config))
         for base in bases
         for i, t in enumerate(terrains)
         for k in range(n_logs)
@@ -689,8 +689,8 @@ def run_quiet(args: argparse.Namespace, command: str) -> str:
     results: list[dict[str, Any]] = []
     further: dict[str, dict[str, float]] = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for job, r in zip(jobs, pool.map(quiet_job, jobs), strict=True):
-            base = next(b for b in reversed(sorted(bases)) if job[1] >= b)
+        jobs = [job for _, job in job_bases]
+        for (base, _), r in zip(job_bases, pool.map(quiet_job, jobs), strict=True):
             if base != bases[0]:  # a further draw: its combined false alarms per terrain
                 row = further.setdefault(str(base), {})
                 row[r["terrain"]] = row.get(r["terrain"], 0) + r["false_alarms"][COMBINED]

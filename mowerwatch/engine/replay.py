@@ -19,7 +19,7 @@ from mowerwatch.engine.isolation import IsolationSettings
 from mowerwatch.engine.merge import GAP_FACTOR, GroupStream, Merger
 from mowerwatch.engine.step import (
     GROUP_ORDER,
-    RESTART_GAP_S,
+    RESTART_GAP_NS,
     Combiner,
     Stepper,
     detector_info,
@@ -62,7 +62,7 @@ def replay(
     stop: Callable[[], str | None] | None = None,
     limits: Mapping[str, float] | None = None,
     isolation: IsolationSettings | None = None,
-    restart_gap_ns: int | None = round(RESTART_GAP_S * 1e9),
+    restart_gap_ns: int | None = RESTART_GAP_NS,
 ) -> ReplayResult:
     """Replay a source through detectors into a sink; return counts and alarm intervals.
 

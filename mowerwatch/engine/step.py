@@ -65,8 +65,30 @@ require the group. Chosen with ``benchmarks/bench_gaps.py`` on the ``mowing_tune
 (holes every 60 s on average): without a restart, IMU holes of 0.2 and 0.3 s raised no more
 false alarms than no holes (3-5 against 3), holes of 0.4 s 14, of 1 s 70; with it, 4 each."""
 
+RESTART_GAP_NS = round(RESTART_GAP_S * 1e9)
+""":data:`RESTART_GAP_S` in ns."""
+
 RESTART_GROUPS: tuple[Group, ...] = (Group.WHEELS, Group.IMU)
 """Groups whose gaps restart detectors (sampled streams, not event-like commands)."""
+
+
+def gap_ends(
+    times: Mapping[Group, I64Array], gap_ns: int, last_ns: Mapping[Group, int] | None = None
+) -> dict[int, list[tuple[Group, int]]]:
+    """The rows of :data:`RESTART_GROUPS` that end a step longer than ``gap_ns``: ``{t_ns:
+    [(group, step_ns)]}``, from each group's increasing sample times ``times`` (ns; the step
+    into a group's first row counts from ``last_ns[group]`` when given)."""
+    found: dict[int, list[tuple[Group, int]]] = {}
+    for g in RESTART_GROUPS:
+        t = times.get(g)
+        if t is None or not t.shape[0]:
+            continue
+        prev = np.concatenate(([(last_ns or {}).get(g, int(t[0]))], t[:-1]))
+        steps = t - prev
+        for i in np.flatnonzero(steps > gap_ns).tolist():
+            found.setdefault(int(t[i]), []).append((g, int(steps[i])))
+    return found
+
 
 _EXTERNAL = FAULT_CODES.index(Fault.EXTERNAL_FORCE.value)
 
@@ -297,7 +319,7 @@ class Stepper:
         detectors: Sequence[Detector],
         sink: Sink | None,
         isolation: IsolationSettings | None = None,
-        restart_gap_ns: int | None = round(RESTART_GAP_S * 1e9),
+        restart_gap_ns: int | None = RESTART_GAP_NS,
     ) -> None:
         self.detectors = list(detectors)
         self.sink = sink
@@ -348,17 +370,10 @@ class Stepper:
     def _gaps(self, batch: Batch) -> list[tuple[int, list[tuple[Group, int]]]]:
         """Rows of the batch that end a gap longer than the restart gap, in time order:
         ``(t_ns, [(group, gap_ns)])``; remembers each group's last row."""
-        found: dict[int, list[tuple[Group, int]]] = {}
-        for g in RESTART_GROUPS:
-            t = batch[g].t_ns
-            if not t.shape[0]:
-                continue
-            if self.restart_gap_ns is not None:
-                prev = np.concatenate(([self._last_t.get(g, int(t[0]))], t[:-1]))
-                steps = t - prev
-                for i in np.flatnonzero(steps > self.restart_gap_ns).tolist():
-                    found.setdefault(int(t[i]), []).append((g, int(steps[i])))
-            self._last_t[g] = int(t[-1])
+        times = {g: batch[g].t_ns for g in RESTART_GROUPS}
+        gap_ns = self.restart_gap_ns
+        found = {} if gap_ns is None else gap_ends(times, gap_ns, self._last_t)
+        self._last_t.update({g: int(t[-1]) for g, t in times.items() if t.shape[0]})
         return sorted(found.items())
 
     def _restart(self, t_ns: int, gaps: list[tuple[Group, int]]) -> None:

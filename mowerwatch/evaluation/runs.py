@@ -24,7 +24,7 @@ import numpy as np
 from mowerwatch.alarms import AlarmInterval
 from mowerwatch.detectors import REGISTRY
 from mowerwatch.detectors.base import Detector, DetectorOutput, SettingValue
-from mowerwatch.engine.step import RESTART_GAP_S
+from mowerwatch.engine.step import RESTART_GAP_NS
 from mowerwatch.errors import ConfigError, MowerwatchError
 from mowerwatch.evaluation.aggregate import COMBINED, Evaluation, aggregate
 from mowerwatch.evaluation.blind import BlindTracker, blind_of_combined, undecided
@@ -314,7 +314,7 @@ def run_source(
     keep_series: bool = False,
     require_truth: bool = True,
     fault_free_without_truth: bool = False,
-    restart_gap_ns: int | None = round(RESTART_GAP_S * 1e9),
+    restart_gap_ns: int | None = RESTART_GAP_NS,
 ) -> LogRun:
     """Replay a source through detectors and keep alarms, truth and motion.
 
